@@ -1,14 +1,22 @@
-"""experiment: the paper's Table I experiment (sec. V), with tables and plots.
+"""experiment: the paper's Table I experiment (sec. V), with statistics, provenance and plots.
 
-    ./tic run tic_bringup experiment                         # 3 strategies x 2 objects x 10 trials
-    ./tic run tic_bringup experiment --strategies tic --objects cup --trials 1   # one TIC trial
+    make experiment                                          # Table I into docs/results, README's table
+    ./tic run tic_bringup experiment --backend inprocess --rows tic tic+slew_limit --objects cup --trials 5
+    ./tic run tic_bringup experiment --strategies tic --objects cup --trials 1   # one TIC trial, full graph
 
-Each trial is a fresh graph: sim_hand (object preset and randomisation from the trial's seed),
-tracker, reactive_node, rollout_executor (records every rollout to MCAP) and the learner, started
-as separate processes (tic_bringup.launch). `--backend inprocess` runs the same pure modules in one
-process without ROS (sim_env), much faster than real time, for the full table.
-Results are resumable: a trial whose JSON exists is not run again. Progress goes to stdout; the
-report (REPORT.md, PNGs) to the output folder.
+Rows: a strategy plus named additions ("tic", "visual+slew_limit"; docs/experiment.md); `--strategies`
+is the shorthand for rows without additions. Seeds: `--seed-set evaluation` (default, the reported
+Table I) or `tuning`, disjoint (tic_bringup.plan); every row gets the same seeds at a trial index.
+
+Backends: `graph` starts each trial as a fresh node graph (sim_hand, tracker, reactive_node,
+rollout_executor recording every rollout to MCAP, learner; real time, one trial at a time).
+`inprocess` runs the same pure modules without ROS (sim_env) on the simulator's clock, spread over
+`--workers` processes or, with `--dask-scheduler tcp://host:8786`, over a Dask cluster.
+
+Resumable: a trial whose JSON exists with the same configuration hash (code, settings, object files,
+seed; tic_bringup.provenance) is not run again; a JSON from other code or configuration stops the run
+with the differences named, unless `--force-rerun`. A trial that raises is recorded as "aborted" with
+its error; the run goes on, and the exit code is 1 when any trial was aborted.
 """
 
 from __future__ import annotations
@@ -22,11 +30,15 @@ from pathlib import Path
 
 from tic_bringup.launch import Graph, NodeDied
 from tic_bringup.outcome import TrialStatus
-from tic_bringup.report import load_results, write_report
+from tic_bringup.plan import OBJECTS, SEED_SETS, Row, TrialSpec, result_path, seed_set_name, trial_seed
 from tic_bringup.rollout import RolloutSettings, Strategy
 from tic_bringup.trial import TrialResult
 
-OBJECTS = ("cup", "bottle")
+PAPER_ROWS = ("visual", "visuo_tactile", "tic")
+# Rows with additions run by default after the paper's three (chosen with the science part, issue 13;
+# give an addition for every strategy, so that the report compares like with like).
+ADDITION_ROWS: tuple[str, ...] = ()
+DEFAULT_ROWS = PAPER_ROWS + ADDITION_ROWS
 
 
 def goal_yaw(object_name: str) -> float:
@@ -35,12 +47,6 @@ def goal_yaw(object_name: str) -> float:
     from tic_hand_driver.hand_model import PRESETS
 
     return PRESETS[object_name].task_turn_rad
-
-
-def trial_seed(object_name: str, strategy: Strategy, trial: int, base: int) -> int:
-    # The same object randomisation for every strategy at a trial index: strategies are compared on
-    # the same ten hands-and-objects; the learner's own seed differs per strategy through its name.
-    return base + 100 * OBJECTS.index(object_name) + trial
 
 
 def start_rollout_nodes(graph: Graph, object_name: str, seed: int, record: bool, record_dir: Path,
@@ -60,19 +66,23 @@ def start_rollout_nodes(graph: Graph, object_name: str, seed: int, record: bool,
                  "slip_source": "truth", **(executor_parameters or {})})
 
 
-def run_graph_trial(args, object_name: str, strategy: Strategy, trial: int, seed: int, out: Path) -> TrialResult:
-    name = f"{strategy.value}_{object_name}"
-    logs = out / "logs" / f"{name}_trial{trial:02d}"
-    result_path = out / f"{name}_trial{trial:02d}.json"
-    goal = goal_yaw(object_name)
-    env = dict(os.environ)
-    with Graph(logs, env=env) as graph:
-        start_rollout_nodes(graph, object_name, seed, args.record, out / "recordings")
-        learner = graph.start("tic_bringup", "learner", "learner", {
-            "strategy": strategy.value, "object_name": object_name, "trial": trial, "seed": seed,
-            "experiment": name, "output": str(result_path), "dt": args.dt, "horizon": args.horizon,
-            "hold_time": args.hold_time, "max_rollouts": args.max_rollouts, "goal_yaw": goal,
-            "max_policy_iter": args.max_policy_iter, "force_scale": force_scale(object_name)})
+def run_graph_trial(args, spec: TrialSpec, out: Path) -> TrialResult:
+    strategy = Strategy(spec.strategy)
+    name = f"{spec.row}_{spec.object_name}"
+    logs = out / "logs" / spec.name
+    result_path = Path(spec.path)
+    goal = goal_yaw(spec.object_name)
+    learner_parameters = {
+        "strategy": strategy.value, "object_name": spec.object_name, "trial": spec.trial, "seed": spec.seed,
+        "experiment": name, "output": str(result_path), "dt": args.dt, "horizon": args.horizon,
+        "hold_time": args.hold_time, "max_rollouts": args.max_rollouts, "goal_yaw": goal,
+        "max_policy_iter": args.max_policy_iter, "force_scale": force_scale(spec.object_name)}
+    if spec.additions:  # a string list parameter of the learner and the executor (docs/experiment.md)
+        learner_parameters["additions"] = list(spec.additions)
+    with Graph(logs, env=dict(os.environ)) as graph:
+        start_rollout_nodes(graph, spec.object_name, spec.seed, args.record, out / "recordings",
+                            {"additions": list(spec.additions)} if spec.additions else None)
+        learner = graph.start("tic_bringup", "learner", "learner", learner_parameters)
         budget = args.max_rollouts * (args.horizon * args.dt + args.hold_time + 120.0) + 120.0
         graph.wait(learner, timeout=budget, on_line=_show_progress)
     if not result_path.exists():
@@ -101,61 +111,211 @@ def force_scale(object_name: str) -> float:
     return float(SlipCalibration.load(calibration_file(object_name)).force_scale.mean())
 
 
+def object_files(object_name: str) -> dict:
+    """Digests of the files that describe the object to a trial: its slip calibration and, where
+    the code has one, its object file (tic_objects)."""
+    from tic_bringup.provenance import file_digest
+
+    files = {f"tic_reactive/{calibration_file(object_name).name}": file_digest(calibration_file(object_name))}
+    try:
+        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+
+        objects = Path(get_package_share_directory("tic_objects")) / "config" / f"{object_name}.yaml"
+        if objects.exists():
+            files[f"tic_objects/{objects.name}"] = file_digest(objects)
+    except (ImportError, PackageNotFoundError, LookupError):
+        pass
+    return files
+
+
+def trial_config(args, object_name: str, row: Row, seed: int, code: str, libraries: dict) -> dict:
+    """Everything that decides a trial's result (hashed into the JSON's config_hash)."""
+    return {"backend": args.backend, "object": object_name, "strategy": row.strategy.value,
+            "additions": list(row.additions), "seed": seed, "settings": settings_of(args),
+            "files": object_files(object_name), "code": code, "libraries": libraries}
+
+
+def settings_of(args) -> dict:
+    return {"dt": args.dt, "horizon": args.horizon, "hold_time": args.hold_time,
+            "max_rollouts": args.max_rollouts, "max_policy_iter": args.max_policy_iter}
+
+
+def make_plan(args) -> list[TrialSpec]:
+    from tic_bringup.provenance import code_version, config_hash, library_versions
+
+    code, libraries = code_version().version, library_versions()
+    base = args.seed_base if args.seed_base is not None else SEED_SETS[args.seed_set]
+    seed_set = seed_set_name(args.seed_set, args.seed_base)
+    plan = []
+    for object_name in args.objects:
+        files = object_files(object_name)  # once per object, not per trial
+        for row in args.rows:
+            for trial in range(args.first_trial, args.first_trial + args.trials):
+                seed = trial_seed(object_name, trial, base)
+                config = trial_config(args, object_name, row, seed, code, libraries) | {"files": files}
+                plan.append(TrialSpec(object_name, row.name, row.strategy.value, row.additions, trial, seed, seed_set,
+                                      args.backend, settings_of(args), code, config, config_hash(config),
+                                      str(result_path(args.out, row, object_name, trial))))
+    return plan
+
+
+def check_existing(plan: list[TrialSpec]) -> tuple[list[TrialSpec], dict, list[str]]:
+    """Split the plan into trials to run and results to reuse; name every JSON that is stale."""
+    from tic_bringup.provenance import differences
+
+    todo, reused, stale = [], {}, []
+    for spec in plan:
+        path = Path(spec.path)
+        if not path.exists():
+            todo.append(spec)
+            continue
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as error:
+            stale.append(f"{path}: unreadable ({error})")
+            todo.append(spec)
+            continue
+        if data.get("config_hash") == spec.config_hash and not data.get("error"):
+            reused[spec.path] = data
+            continue
+        if data.get("config_hash") == spec.config_hash:
+            todo.append(spec)  # same configuration, but the trial raised: worth another go
+            continue
+        if not data.get("config_hash"):
+            why = "no provenance (written before configuration hashes)"
+        else:
+            why = "; ".join(differences(data.get("config", {}), spec.config)[:4]) or "a different configuration hash"
+        stale.append(f"{path}: {why}")
+        todo.append(spec)
+    return todo, reused, stale
+
+
 def parse_args(argv):
     p = argparse.ArgumentParser(prog="experiment", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--backend", choices=("graph", "inprocess"), default="graph")
     p.add_argument("--objects", nargs="+", choices=OBJECTS, default=list(OBJECTS))
-    p.add_argument("--strategies", nargs="+", choices=[s.value for s in Strategy], default=[s.value for s in Strategy])
-    p.add_argument("--trials", type=int, default=10, help="trials per strategy and object (paper: 10)")
+    rows = p.add_mutually_exclusive_group()
+    rows.add_argument("--rows", nargs="+", metavar="ROW", default=None,
+                      help=f"Table I rows: strategy[+addition...] (default: {' '.join(DEFAULT_ROWS)})")
+    rows.add_argument("--strategies", nargs="+", choices=[s.value for s in Strategy], default=None,
+                      help="shorthand for --rows without additions")
+    p.add_argument("--trials", type=int, default=50, help="trials per row and object (paper: 10; default 50)")
     p.add_argument("--first-trial", type=int, default=0)
+    p.add_argument("--seed-set", choices=tuple(SEED_SETS), default="evaluation",
+                   help="evaluation (the reported Table I) or tuning; disjoint seed ranges, see tic_bringup.plan")
+    p.add_argument("--seed-base", type=int, default=None,
+                   help="a custom seed base instead of the seed set's (seed = base + 1000 * object index + trial)")
     p.add_argument("--max-rollouts", type=int, default=11, help="paper: 11")
     p.add_argument("--dt", type=float, default=RolloutSettings.dt)
     p.add_argument("--horizon", type=int, default=RolloutSettings.horizon)
     p.add_argument("--hold-time", type=float, default=RolloutSettings.hold_time, help="paper: 10 s")
     p.add_argument("--max-policy-iter", type=int, default=40)
-    p.add_argument("--seed-base", type=int, default=1000)
     p.add_argument("--out", type=Path, default=Path("results/experiment"))
-    p.add_argument("--no-record", dest="record", action="store_false", help="do not record rollouts to MCAP")
-    return p.parse_args(argv)
+    p.add_argument("--no-record", dest="record", action="store_false", help="graph: do not record rollouts to MCAP")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                   help="inprocess: worker processes (default: the core count; 0 = in this process, for debugging)")
+    p.add_argument("--dask-scheduler", metavar="ADDRESS", default=None,
+                   help="inprocess: run the trials on a Dask cluster, e.g. tcp://10.0.0.5:8786")
+    p.add_argument("--force-rerun", action="store_true",
+                   help="run again (and overwrite) the trials whose JSON is from other code or configuration")
+    p.add_argument("--report-only", action="store_true", help="run nothing; report the plan's existing results")
+    p.add_argument("--update-readme", type=Path, metavar="README", default=None,
+                   help="rewrite the generated Table I block in this README from the report")
+    args = p.parse_args(argv)
+    try:
+        texts = args.rows or args.strategies or list(DEFAULT_ROWS)
+        args.rows = list(dict.fromkeys(Row.parse(text) for text in texts))
+    except ValueError as error:
+        p.error(str(error))
+    if args.trials < 1 or args.first_trial < 0:
+        p.error(f"--trials must be >= 1 and --first-trial >= 0, got {args.trials} and {args.first_trial}")
+    if args.workers < 0:
+        p.error(f"--workers must be >= 0 (0 = in this process), got {args.workers}")
+    if args.dask_scheduler and args.backend != "inprocess":
+        p.error("--dask-scheduler needs --backend inprocess (graph trials run one at a time on this machine)")
+    if args.dask_scheduler and not args.dask_scheduler.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")):
+        p.error(f"--dask-scheduler {args.dask_scheduler!r}: give the scheduler's address, e.g. tcp://127.0.0.1:8786")
+    return args
+
+
+def _clock(seconds: float) -> str:
+    seconds = int(round(seconds))
+    return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
+
+
+def _finished(spec: TrialSpec, data: dict) -> TrialResult:
+    result = TrialResult.from_dict(dict(data))
+    Path(spec.path).write_text(result.to_json())
+    return result
+
+
+def _run_graph(args, specs):
+    from dataclasses import asdict
+
+    from tic_bringup.distribute import error_result, stamp
+
+    for spec in specs:
+        started = time.monotonic()
+        try:
+            result = run_graph_trial(args, spec, args.out)
+        except Exception as error:  # noqa: BLE001 - recorded as the trial's result; the run goes on
+            result = error_result(spec, error, time.monotonic() - started)
+        yield spec, asdict(stamp(result, spec))
 
 
 def main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    plan = [(o, Strategy(s), t) for o in args.objects for s in args.strategies
-            for t in range(args.first_trial, args.first_trial + args.trials)]
-    started = time.monotonic()
-    failures = 0
-    for n, (object_name, strategy, trial) in enumerate(plan, 1):
-        name = f"{strategy.value}_{object_name}_trial{trial:02d}"
-        path = args.out / f"{name}.json"
-        if path.exists():
-            print(f"[{n}/{len(plan)}] {name}: done before ({json.loads(path.read_text())['status']})", flush=True)
-            continue
-        elapsed = time.monotonic() - started
-        print(f"[{n}/{len(plan)}] {name}: starting ({elapsed / 60:.1f} min elapsed)", flush=True)
-        seed = trial_seed(object_name, strategy, trial, args.seed_base)
-        try:
-            if args.backend == "graph":
-                result = run_graph_trial(args, object_name, strategy, trial, seed, args.out)
-            else:
-                from tic_bringup.sim_env import run_inprocess_trial
+    plan = make_plan(args)
+    todo, reused, stale = check_existing(plan)
+    if stale and not args.force_rerun and not args.report_only:
+        shown = "\n  ".join(stale[:5]) + (f"\n  ... and {len(stale) - 5} more" if len(stale) > 5 else "")
+        print(f"experiment: {len(stale)} trial JSON(s) in {args.out} are from other code or configuration:\n  {shown}\n"
+              "Run them again with --force-rerun (overwrites them), or give another --out.", file=sys.stderr)
+        return 2
+    if args.report_only:
+        todo = []
+    print(f"experiment: {len(plan)} trials ({len(args.rows)} rows x {len(args.objects)} objects x {args.trials}), "
+          f"seed set {plan[0].seed_set}; {len(reused)} done before, {len(todo)} to run", flush=True)
+    results = {path: TrialResult.from_dict(dict(data)) for path, data in reused.items()}
+    failures = sum(r.status == TrialStatus.ABORTED.value for r in results.values())
+    if todo:
+        if args.backend == "graph":
+            stream = _run_graph(args, todo)
+        elif args.dask_scheduler:
+            from tic_bringup.distribute import run_dask
 
-                result = run_inprocess_trial(args, object_name, strategy, trial, seed)
-                path.write_text(result.to_json())
-        except (NodeDied, TimeoutError) as error:
-            failures += 1
-            print(f"[{n}/{len(plan)}] {name}: ABORTED: {error}", file=sys.stderr, flush=True)
-            continue
-        print(f"[{n}/{len(plan)}] {name}: {result.status} after {len(result.rollouts)} rollouts "
-              f"({result.wall_seconds:.0f} s)", flush=True)
-        if result.status == TrialStatus.ABORTED.value:
-            failures += 1
-    report = write_report(load_results(args.out), args.out, args.max_rollouts)
+            stream = run_dask(todo, args.dask_scheduler)
+        else:
+            from tic_bringup.distribute import run_local
+
+            stream = run_local(todo, args.workers)
+        started = time.monotonic()
+        for done, (spec, data) in enumerate(stream, 1):
+            result = results[spec.path] = _finished(spec, data)
+            elapsed = time.monotonic() - started
+            eta = elapsed / done * (len(todo) - done)
+            print(f"[{done}/{len(todo)}] {spec.name}: {result.status} after {len(result.rollouts)} rollouts "
+                  f"({result.wall_seconds:.0f} s); elapsed {_clock(elapsed)}, ETA {_clock(eta)}", flush=True)
+            if result.status == TrialStatus.ABORTED.value:
+                failures += 1
+                print(f"[{done}/{len(todo)}] {spec.name}: ABORTED: {result.error or 'see its log'}",
+                      file=sys.stderr, flush=True)
+    from tic_bringup.report import update_readme, write_report
+
+    ordered = [results[spec.path] for spec in plan if spec.path in results]
+    command = " ".join(["python -m tic_bringup.experiment", *(sys.argv[1:] if argv is None else argv)])
+    report = write_report(ordered, args.out, args.max_rollouts, command=command)
     print(f"report: {report}")
     print(report.read_text().split("## Median")[0])
-    return 1 if failures else 0
+    if args.update_readme:
+        update_readme(args.update_readme, report, ordered)
+        print(f"README Table I block rewritten: {args.update_readme}")
+    missing = len(plan) - len(ordered)
+    if missing:
+        print(f"experiment: {missing} planned trials have no result (--report-only)", file=sys.stderr)
+    return 1 if failures or missing else 0
 
 
 if __name__ == "__main__":

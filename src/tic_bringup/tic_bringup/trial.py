@@ -70,6 +70,17 @@ class TrialResult:
     status: str
     rollouts: list[RolloutSummary] = field(default_factory=list)
     wall_seconds: float = 0.0
+    # Provenance (set by the experiment runner, tic_bringup.provenance; empty in a bare run_trial).
+    additions: list[str] = field(default_factory=list)  # the Table I row's additions to the strategy
+    seed_set: str = ""  # "evaluation", "tuning" or "custom:<base>" (experiment.SEED_SETS)
+    commit: str = ""  # git describe --dirty of the code that ran the trial
+    commit_sha: str = ""
+    dirty: bool = False  # uncommitted changes below src/ when the trial ran
+    code_version: str = ""  # content identity of src/ (provenance.code_version)
+    config_hash: str = ""  # digest of `config`: resuming refuses a JSON whose hash differs from the plan's
+    config: dict = field(default_factory=dict)  # everything that decides the result (provenance)
+    tic_version: str = ""  # tic_bringup's package version
+    error: str = ""  # the exception that ended the trial (status "aborted"), or ""
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2)
