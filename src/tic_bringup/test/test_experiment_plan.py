@@ -1,0 +1,155 @@
+"""The experiment's plan, seeds, provenance and resume rules, with a stand-in trial (fast)."""
+
+import json
+import subprocess
+from dataclasses import replace
+
+import pytest
+
+from tic_bringup import experiment, plan, provenance
+from tic_bringup.distribute import run_spec
+from tic_bringup.plan import OBJECTS, SEED_SETS, Row, trial_seed
+from tic_bringup.rollout import Strategy
+from tic_bringup.trial import RolloutSummary, TrialResult
+
+ARGS = ["--backend", "inprocess", "--objects", "cup", "--trials", "3", "--max-rollouts", "2", "--horizon", "6",
+        "--workers", "0"]
+
+
+def test_rows_parse_and_name(monkeypatch):
+    monkeypatch.setattr(plan, "known_additions", lambda: None)
+    row = Row.parse("visual+slew_limit+no_er_cost")
+    assert row.strategy is Strategy.VISUAL_RL and row.additions == ("no_er_cost", "slew_limit")
+    assert row.name == "visual+no_er_cost+slew_limit" and Row.parse(row.name) == row
+    assert Row.parse("tic") == Row.of(Strategy.TIC) and Row.parse("tic").name == "tic"
+    with pytest.raises(ValueError, match="unknown strategy 'tics'.*visual, visuo_tactile, tic"):
+        Row.parse("tics+slew_limit")
+    with pytest.raises(ValueError, match="'Slew' is not a name"):
+        Row.parse("tic+Slew")
+    with pytest.raises(ValueError, match="named twice"):
+        Row.parse("tic+a+a")
+    monkeypatch.setattr(plan, "known_additions", lambda: ("slew_limit",))
+    with pytest.raises(ValueError, match="unknown addition 'paper_fdes'; known: slew_limit"):
+        Row.parse("tic+paper_fdes")
+
+
+def test_seed_sets_are_disjoint_and_the_same_for_every_row():
+    sets = {name: {trial_seed(o, t, base) for o in OBJECTS for t in range(plan.OBJECT_STRIDE)}
+            for name, base in SEED_SETS.items()}
+    assert not sets["tuning"] & sets["evaluation"]
+    assert all(len(s) == len(OBJECTS) * plan.OBJECT_STRIDE for s in sets.values())
+    seen_before = set(range(1000, 1110)) | set(range(3000, 3110))  # the seeds used before issue 13
+    assert not (sets["evaluation"] | sets["tuning"]) & seen_before
+    with pytest.raises(ValueError, match="trial index 1000 outside"):
+        trial_seed("cup", 1000, 0)
+    specs = experiment.make_plan(experiment.parse_args(["--rows", "visual", "tic", "tic+slew_limit", "--trials", "4"]))
+    seeds = {}
+    for spec in specs:
+        seeds.setdefault((spec.object_name, spec.trial), set()).add(spec.seed)
+        assert spec.seed_set == "evaluation"
+    assert all(len(s) == 1 for s in seeds.values()) and len(seeds) == 8
+    assert len({s.pop() for s in seeds.values()}) == 8  # and a different object or trial, a different seed
+    assert len({spec.config_hash for spec in specs}) == len(specs)
+
+
+def _fake_trial(calls, fail_trial=None):
+    def run(args, object_name, strategy, trial, seed):
+        calls.append((strategy.value, tuple(args.additions), trial))
+        if trial == fail_trial:
+            raise RuntimeError("boom")
+        rollout = RolloutSummary(1, "IN_GOAL", 0.1, 70.0, 0, 0.0, 0.0, "random")
+        return TrialResult("x", strategy.value, object_name, trial, seed, "learned", [rollout], wall_seconds=0.5)
+    return run
+
+
+def test_errors_are_recorded_and_resume_reuses_only_matching_results(tmp_path, monkeypatch, capsys):
+    import tic_bringup.sim_env as sim_env
+
+    monkeypatch.setattr(plan, "known_additions", lambda: None)
+    calls = []
+    monkeypatch.setattr(sim_env, "run_inprocess_trial", _fake_trial(calls, fail_trial=1))
+    args = [*ARGS, "--rows", "tic", "visual+slew_limit", "--out", str(tmp_path)]
+    assert experiment.main(args) == 1  # one trial per row failed; the others ran
+    assert sorted(calls) == sorted([(s, a, t) for s, a in (("tic", ()), ("visual", ("slew_limit",))) for t in range(3)])
+    failed = json.loads((tmp_path / "tic_cup_trial01.json").read_text())
+    assert failed["status"] == "aborted" and failed["error"].startswith("RuntimeError: boom (at ")
+    good = json.loads((tmp_path / "visual+slew_limit_cup_trial02.json").read_text())
+    assert good["status"] == "learned" and good["additions"] == ["slew_limit"] and good["seed_set"] == "evaluation"
+    assert good["config"]["settings"]["horizon"] == 6 and good["code_version"] == provenance.code_version().version
+    assert good["config_hash"] == provenance.config_hash(good["config"]) and good["commit"]
+    assert good["config"]["files"] and all(len(digest) == 16 for digest in good["config"]["files"].values())
+    assert "ABORTED: RuntimeError: boom" in capsys.readouterr().err
+
+    calls.clear()  # the same plan again: only the trials that raised run again
+    assert experiment.main(args) == 1 and sorted(calls) == [("tic", (), 1), ("visual", ("slew_limit",), 1)]
+
+    calls.clear()  # another configuration: refused, nothing runs, the difference is named
+    assert experiment.main([*args, "--horizon", "7"]) == 2 and calls == []
+    err = capsys.readouterr().err
+    assert "6 trial JSON(s)" in err and "settings.horizon: 6 -> 7" in err and "--force-rerun" in err
+    monkeypatch.setattr(sim_env, "run_inprocess_trial", _fake_trial(calls))
+    assert experiment.main([*args, "--horizon", "7", "--force-rerun"]) == 0 and len(calls) == 6
+    assert json.loads((tmp_path / "tic_cup_trial00.json").read_text())["config"]["settings"]["horizon"] == 7
+
+
+def test_a_json_without_provenance_is_refused(tmp_path, monkeypatch, capsys):
+    old = TrialResult("tic_cup", "tic", "cup", 0, 1000, "learned")
+    (tmp_path / "tic_cup_trial00.json").write_text(old.to_json())
+    assert experiment.main([*ARGS, "--rows", "tic", "--out", str(tmp_path)]) == 2
+    assert "tic_cup_trial00.json: no provenance" in capsys.readouterr().err
+
+
+def test_a_worker_with_other_code_refuses(tmp_path):
+    spec = experiment.make_plan(experiment.parse_args([*ARGS, "--rows", "tic", "--out", str(tmp_path)]))[0]
+    result = run_spec(replace(spec, code_version="tree:0000"))
+    assert result["status"] == "aborted" and "this worker runs code" in result["error"] and result["rollouts"] == []
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--rows", "tik"], "unknown strategy 'tik'"),
+    (["--rows", "tic", "--strategies", "tic"], "not allowed with argument"),
+    (["--dask-scheduler", "tcp://127.0.0.1:1"], "needs --backend inprocess"),
+    (["--backend", "inprocess", "--dask-scheduler", "127.0.0.1:8786"], "give the scheduler's address"),
+    (["--workers", "-1"], "--workers must be >= 0"),
+])
+def test_bad_arguments_are_named(argv, message, capsys):
+    with pytest.raises(SystemExit) as stop:
+        experiment.parse_args(argv)
+    assert stop.value.code == 2 and message in capsys.readouterr().err
+
+
+def _git(repo, *args):
+    subprocess.run(["git", "-C", str(repo), *args], check=True, capture_output=True)
+
+
+def test_code_version_follows_the_code_not_the_commit(tmp_path, monkeypatch):
+    repo = tmp_path / "repo"
+    (repo / "src" / "pkg" / "pkg").mkdir(parents=True)
+    (repo / "src" / "pkg" / "pkg" / "a.py").write_text("x = 1\n")
+    (repo / "docs").mkdir()
+    _git(repo, "init", "-q")
+    _git(repo, "add", ".")
+    _git(repo, "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "one")
+    monkeypatch.setattr(provenance, "SRC", repo / "src")
+    version = provenance.code_version.__wrapped__
+    clean = version()
+    assert not clean.dirty and clean.version.startswith("tree:") and "+diff" not in clean.version
+    (repo / "docs" / "results.md").write_text("results\n")  # committing results does not change the code
+    _git(repo, "add", ".")
+    _git(repo, "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "results")
+    after = version()
+    assert after.version == clean.version and after.sha != clean.sha
+    (repo / "src" / "pkg" / "pkg" / "a.py").write_text("x = 2\n")  # an edit below src/ does
+    edited = version()
+    assert edited.dirty and edited.version.startswith(clean.version + "+diff:") and edited.commit.endswith("-dirty")
+    (repo / "src" / "pkg" / "pkg" / "b.py").write_text("y = 1\n")  # and so does a new file
+    assert version().version != edited.version
+
+
+def test_differences_are_named():
+    old = {"seed": 1, "settings": {"horizon": 6, "dt": 0.25}, "files": {"a": "1"}}
+    new = {"seed": 1, "settings": {"horizon": 7, "dt": 0.25}, "files": {"a": "2", "b": "3"}}
+    assert provenance.differences(old, new) == ["files.a: '1' -> '2'", "files.b: '<missing>' -> '3'",
+                                                "settings.horizon: 6 -> 7"]
+    assert provenance.config_hash(old) == provenance.config_hash(dict(reversed(list(old.items()))))
+    assert provenance.config_hash(old) != provenance.config_hash(new)
