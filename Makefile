@@ -10,8 +10,10 @@ test:  ## set up when needed, then run all tests
 demo:  ## set up when needed, then run the main job
 	scripts/demo.sh $(ARGS)
 
-experiment:  ## the paper's Table I (3 strategies x 2 objects x 10 trials), in-process backend
-	scripts/setup.sh && source scripts/env.sh && python -m tic_bringup.experiment --backend inprocess --out results/experiment $(ARGS)
+OUT ?= docs/results
+experiment:  ## Table I (rows x 2 objects x 50 trials, evaluation seeds, all cores) into $(OUT); into docs/results also README's table
+	scripts/setup.sh && source scripts/env.sh && python -m tic_bringup.experiment --backend inprocess --out $(OUT) \
+		$(if $(filter docs/results,$(OUT)),--update-readme README.md) $(ARGS)
 
 bench:  ## set up when needed, then run the benchmarks in bench/
 	scripts/setup.sh && source scripts/env.sh && python bench/run_all.py $(ARGS)

@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import pytest
 
@@ -89,6 +90,14 @@ def test_readme_block_is_rewritten_and_the_rest_kept(tmp_path):
     readme.write_text("no markers\n")
     with pytest.raises(ValueError, match="needs exactly one generated Table I block"):
         update_readme(readme, report, results)
+
+
+def test_the_projects_readme_has_its_block(tmp_path):
+    readme = tmp_path / "README.md"
+    readme.write_text((Path(__file__).resolve().parents[3] / "README.md").read_text())
+    results = [_trial("tic", 0, "learned", [0.9])]
+    update_readme(readme, write_report(results, tmp_path / "docs" / "results"), results)
+    assert "| cup | TIC | 1 | 1/1 = 100%" in readme.read_text()
 
 
 def test_a_corrupt_result_is_named(tmp_path):

@@ -281,6 +281,10 @@ def main(argv=None) -> int:
     results = {path: TrialResult.from_dict(dict(data)) for path, data in reused.items()}
     failures = sum(r.status == TrialStatus.ABORTED.value for r in results.values())
     if todo:
+        # Round-robin over the cells (every row and object's trial 0, then trial 1, ...): the mean time
+        # of the trials finished so far, and so the ETA, is then representative from the start.
+        position = {spec.path: i for i, spec in enumerate(plan)}
+        todo.sort(key=lambda spec: (spec.trial, position[spec.path]))
         if args.backend == "graph":
             stream = _run_graph(args, todo)
         elif args.dask_scheduler:

@@ -159,13 +159,16 @@ def _plt():
 def plot_costs(trials: list[TrialResult], path: Path, title: str, max_rollouts: int = 11) -> None:
     plt = _plt()
     trials = sorted(trials, key=lambda t: t.trial)
-    fig, ax = plt.subplots(figsize=(1.0 + 0.7 * max_rollouts, 0.8 + 0.3 * max(1, len(trials))))
+    fig, ax = plt.subplots(figsize=(2.5 + 0.7 * max_rollouts, 1.6 + 0.3 * max(1, len(trials))))
     fontsize = 8 if len(trials) <= 20 else 6
     for row, trial in enumerate(trials):
         colour = OUTCOME_COLOURS.get(trial.status, "#ffffff")
         for r in trial.rollouts:
             ax.add_patch(plt.Rectangle((r.index - 0.5, row - 0.5), 1, 1, color=colour))
             ax.text(r.index, row, f"{r.cost:.2f}", ha="center", va="center", fontsize=fontsize)
+        if not trial.rollouts:  # aborted before its first rollout was summarised: say so, not a blank line
+            ax.add_patch(plt.Rectangle((0.5, row - 0.5), 1, 1, color=colour))
+            ax.text(1, row, "error" if trial.error else trial.status, ha="center", va="center", fontsize=fontsize)
     ax.set_xlim(0.5, max_rollouts + 0.5)
     ax.set_ylim(len(trials) - 0.5, -0.5)
     ax.set_xticks(range(1, max_rollouts + 1))
@@ -173,8 +176,7 @@ def plot_costs(trials: list[TrialResult], path: Path, title: str, max_rollouts: 
     ax.set_xlabel("rollout")
     ax.set_ylabel("trial")
     handles = [plt.Rectangle((0, 0), 1, 1, color=c) for c in OUTCOME_COLOURS.values()]
-    ax.legend(handles, OUTCOME_COLOURS.keys(), loc="upper center",
-              bbox_to_anchor=(0.5, -0.6 / max(1, len(trials)) ** 0.5), ncol=4, fontsize=8)
+    ax.legend(handles, OUTCOME_COLOURS.keys(), loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8)
     ax.set_title(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -255,10 +257,15 @@ def write_report(results: list[TrialResult], out: Path, max_rollouts: int = 11, 
                  "## Median reactions (E_r > 0.25) per rollout (Fig. 8)", "",
                  reactions_table(results, max_rollouts), "",
                  "![reactions.png](reactions.png)", "", "## Cost per rollout (Figs. 5, 7, 11)", ""]
+    written = set()
     for (obj, row), trials in group(results).items():
         name = f"costs_{obj}_{row.name}.png"
         plot_costs(trials, out / name, f"{row.label}, {obj}: mean cost per rollout", max_rollouts)
         sections.append(f"![{name}]({name})")
+        written.add(name)
+    for stale in out.glob("costs_*.png"):  # plots of cells this report does not have would be mistaken for it
+        if stale.name not in written:
+            stale.unlink()
     plot_reactions(results, out / "reactions.png", max_rollouts)
     plot_rates(results, out / "rates.png")
     report = out / "REPORT.md"
