@@ -18,14 +18,14 @@ ARGS = ["--backend", "inprocess", "--objects", "cup", "--trials", "3", "--max-ro
 
 def test_rows_parse_and_name(monkeypatch):
     monkeypatch.setattr(plan, "known_additions", lambda: None)
-    row = Row.parse("visual+slew_limit+no_er_cost")
-    assert row.strategy is Strategy.VISUAL_RL and row.additions == ("no_er_cost", "slew_limit")
-    assert row.name == "visual+no_er_cost+slew_limit" and Row.parse(row.name) == row
+    row = Row.parse("visual+slew_limit+no_Er_cost")
+    assert row.strategy is Strategy.VISUAL_RL and row.additions == ("no_Er_cost", "slew_limit")
+    assert row.name == "visual+no_Er_cost+slew_limit" and Row.parse(row.name) == row
     assert Row.parse("tic") == Row.of(Strategy.TIC) and Row.parse("tic").name == "tic"
     with pytest.raises(ValueError, match="unknown strategy 'tics'.*visual, visuo_tactile, tic"):
         Row.parse("tics+slew_limit")
-    with pytest.raises(ValueError, match="'Slew' is not a name"):
-        Row.parse("tic+Slew")
+    with pytest.raises(ValueError, match="'slew-limit' is not a name"):
+        Row.parse("tic+slew-limit")
     with pytest.raises(ValueError, match="named twice"):
         Row.parse("tic+a+a")
     monkeypatch.setattr(plan, "known_additions", lambda: ("slew_limit",))

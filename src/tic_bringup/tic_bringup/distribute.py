@@ -111,15 +111,20 @@ def run_local(specs: Iterable[TrialSpec], workers: int) -> Iterator[tuple[TrialS
             yield spec, run_spec(spec)
         return
     # Spawned children read the environment when they start; the pool starts them on first submit.
-    with _environment(SINGLE_THREAD_ENV), ProcessPoolExecutor(
-            max_workers=max(1, min(workers, len(specs))), mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {pool.submit(run_spec, spec): spec for spec in specs}
-        for future in as_completed(futures):
-            spec = futures[future]
-            try:
-                yield spec, future.result()
-            except Exception as error:  # noqa: BLE001 - a worker died (killed, out of memory): that trial's result
-                yield spec, asdict(stamp(error_result(spec, error), spec))
+    with _environment(SINGLE_THREAD_ENV):
+        pool = ProcessPoolExecutor(max_workers=max(1, min(workers, len(specs))),
+                                   mp_context=multiprocessing.get_context("spawn"))
+        try:
+            futures = {pool.submit(run_spec, spec): spec for spec in specs}
+            for future in as_completed(futures):
+                spec = futures[future]
+                try:
+                    yield spec, future.result()
+                except Exception as error:  # noqa: BLE001 - a worker died (killed, out of memory): that trial's result
+                    yield spec, asdict(stamp(error_result(spec, error), spec))
+        finally:
+            # Ctrl-C or a failing caller: trials not started yet are dropped instead of run to the end.
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 def run_dask(specs: Iterable[TrialSpec], scheduler: str) -> Iterator[tuple[TrialSpec, dict]]:

@@ -116,23 +116,24 @@ def object_files(object_name: str) -> dict:
     the code has one, its object file (tic_objects)."""
     from tic_bringup.provenance import file_digest
 
-    files = {f"tic_reactive/{calibration_file(object_name).name}": file_digest(calibration_file(object_name))}
+    calibration = calibration_file(object_name)
+    files = {f"slip_calibration/{calibration.name}": file_digest(calibration)}
     try:
         from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 
         objects = Path(get_package_share_directory("tic_objects")) / "config" / f"{object_name}.yaml"
         if objects.exists():
-            files[f"tic_objects/{objects.name}"] = file_digest(objects)
+            files[f"object/{objects.name}"] = file_digest(objects)
     except (ImportError, PackageNotFoundError, LookupError):
         pass
     return files
 
 
-def trial_config(args, object_name: str, row: Row, seed: int, code: str, libraries: dict) -> dict:
+def trial_config(args, object_name: str, row: Row, seed: int, files: dict, code: str, libraries: dict) -> dict:
     """Everything that decides a trial's result (hashed into the JSON's config_hash)."""
     return {"backend": args.backend, "object": object_name, "strategy": row.strategy.value,
             "additions": list(row.additions), "seed": seed, "settings": settings_of(args),
-            "files": object_files(object_name), "code": code, "libraries": libraries}
+            "files": files, "code": code, "libraries": libraries}
 
 
 def settings_of(args) -> dict:
@@ -152,7 +153,7 @@ def make_plan(args) -> list[TrialSpec]:
         for row in args.rows:
             for trial in range(args.first_trial, args.first_trial + args.trials):
                 seed = trial_seed(object_name, trial, base)
-                config = trial_config(args, object_name, row, seed, code, libraries) | {"files": files}
+                config = trial_config(args, object_name, row, seed, files, code, libraries)
                 plan.append(TrialSpec(object_name, row.name, row.strategy.value, row.additions, trial, seed, seed_set,
                                       args.backend, settings_of(args), code, config, config_hash(config),
                                       str(result_path(args.out, row, object_name, trial))))

@@ -26,7 +26,7 @@ from tic_bringup.rollout import Strategy
 OBJECTS = ("cup", "bottle")
 SEED_SETS = {"tuning": 10_000, "evaluation": 20_000}
 OBJECT_STRIDE = 1000  # seeds per object within a set: at most this many trials per cell
-_ADDITION_NAME = re.compile(r"[a-z][a-z0-9_]*$")
+_ADDITION_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*$")
 
 
 def known_additions() -> tuple[str, ...] | None:
@@ -62,7 +62,7 @@ class Row:
             if known is not None and addition not in known:
                 raise ValueError(f"row {text!r}: unknown addition {addition!r}; known: {', '.join(known) or 'none'}")
             if known is None and not _ADDITION_NAME.match(addition):
-                raise ValueError(f"row {text!r}: addition {addition!r} is not a name (lower case, digits, _)")
+                raise ValueError(f"row {text!r}: addition {addition!r} is not a name (letters, digits, _)")
         if len(set(additions)) != len(additions):
             raise ValueError(f"row {text!r}: an addition is named twice")
         return cls.of(head, sorted(additions))
