@@ -191,6 +191,11 @@ def check_existing(plan: list[TrialSpec]) -> tuple[list[TrialSpec], dict, list[s
     return todo, reused, stale
 
 
+def _cores() -> int:
+    """The cores this process may run on (a container or taskset may allow fewer than the machine has)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 def parse_args(argv):
     p = argparse.ArgumentParser(prog="experiment", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -214,7 +219,7 @@ def parse_args(argv):
     p.add_argument("--max-policy-iter", type=int, default=40)
     p.add_argument("--out", type=Path, default=Path("results/experiment"))
     p.add_argument("--no-record", dest="record", action="store_false", help="graph: do not record rollouts to MCAP")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+    p.add_argument("--workers", type=int, default=_cores(),
                    help="inprocess: worker processes (default: the core count; 0 = in this process, for debugging)")
     p.add_argument("--dask-scheduler", metavar="ADDRESS", default=None,
                    help="inprocess: run the trials on a Dask cluster, e.g. tcp://10.0.0.5:8786")
