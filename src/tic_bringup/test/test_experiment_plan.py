@@ -9,6 +9,7 @@ import pytest
 from tic_bringup import experiment, plan, provenance
 from tic_bringup.distribute import run_spec
 from tic_bringup.plan import OBJECTS, SEED_SETS, Row, trial_seed
+from tic_bringup.report import README_BEGIN, README_END
 from tic_bringup.rollout import Strategy
 from tic_bringup.trial import RolloutSummary, TrialResult
 
@@ -88,8 +89,14 @@ def test_errors_are_recorded_and_resume_reuses_only_matching_results(tmp_path, m
     err = capsys.readouterr().err
     assert "6 trial JSON(s)" in err and "settings.horizon: 6 -> 7" in err and "--force-rerun" in err
     monkeypatch.setattr(sim_env, "run_inprocess_trial", _fake_trial(calls))
-    assert experiment.main([*args, "--horizon", "7", "--force-rerun"]) == 0 and len(calls) == 6
+    readme = tmp_path / "README.md"
+    readme.write_text(f"intro\n{README_BEGIN}\nold\n{README_END}\n")
+    assert experiment.main([*args, "--horizon", "7", "--force-rerun", "--update-readme", str(readme)]) == 0
+    assert len(calls) == 6
     assert json.loads((tmp_path / "tic_cup_trial00.json").read_text())["config"]["settings"]["horizon"] == 7
+    block = readme.read_text()
+    assert "| cup | TIC | 3 | 3/3 = 100%" in block and "| cup | Visual RL + slew_limit | 3 | 3/3 = 100%" in block
+    assert "seed set evaluation; 3 trials per cell" in block and "old" not in block
 
 
 def test_a_json_without_provenance_is_refused(tmp_path, monkeypatch, capsys):
