@@ -144,6 +144,7 @@ def settings_of(args) -> dict:
 def make_plan(args) -> list[TrialSpec]:
     from tic_bringup.provenance import code_version, config_hash, library_versions
 
+    code_version.cache_clear()  # the code as it is now, not when this (possibly long-lived) process first asked
     code, libraries = code_version().version, library_versions()
     base = args.seed_base if args.seed_base is not None else SEED_SETS[args.seed_set]
     seed_set = seed_set_name(args.seed_set, args.seed_base)

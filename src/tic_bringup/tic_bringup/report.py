@@ -144,6 +144,9 @@ def provenance_text(results: list[TrialResult]) -> str:
              f"- seed sets: {', '.join(seed_sets)} (seeds {seeds[0]}-{seeds[-1]})" if seeds else "- no trials",
              f"- settings: {'; '.join(settings)}",
              f"- {len({r.config_hash for r in results})} configuration hashes over {len(results)} trials"]
+    if results:  # the trials' own wall time (their sum over the workers is the run's length)
+        walls = [r.wall_seconds for r in results]
+        lines.append(f"- trial wall time: median {np.median(walls):.0f} s, total {sum(walls) / 60:.1f} min")
     return "\n".join(lines)
 
 
