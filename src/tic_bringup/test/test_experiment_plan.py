@@ -41,8 +41,9 @@ def test_seed_sets_are_disjoint_and_the_same_for_every_row():
     assert all(len(s) == len(OBJECTS) * plan.OBJECT_STRIDE for s in sets.values())
     seen_before = set(range(1000, 1110)) | set(range(3000, 3110))  # the seeds used before issue 13
     assert not (sets["evaluation"] | sets["tuning"]) & seen_before
-    with pytest.raises(ValueError, match="trial index 1000 outside"):
-        trial_seed("cup", 1000, 0)
+    with pytest.raises(ValueError, match="trial index 100 outside"):
+        trial_seed("cup", 100, 0)
+    assert experiment.trial_seed("bottle", Strategy.TIC, 3, 5000) == 5103  # the layout the benchmarks use
     specs = experiment.make_plan(experiment.parse_args(["--rows", "visual", "tic", "tic+slew_limit", "--trials", "4"]))
     seeds = {}
     for spec in specs:

@@ -30,7 +30,8 @@ from pathlib import Path
 
 from tic_bringup.launch import Graph, NodeDied
 from tic_bringup.outcome import TrialStatus
-from tic_bringup.plan import OBJECTS, SEED_SETS, Row, TrialSpec, result_path, seed_set_name, trial_seed
+from tic_bringup.plan import OBJECTS, SEED_SETS, Row, TrialSpec, result_path, seed_set_name
+from tic_bringup.plan import trial_seed as plan_trial_seed
 from tic_bringup.rollout import RolloutSettings, Strategy
 from tic_bringup.trial import TrialResult
 
@@ -47,6 +48,12 @@ def goal_yaw(object_name: str) -> float:
     from tic_hand_driver.hand_model import PRESETS
 
     return PRESETS[object_name].task_turn_rad
+
+
+def trial_seed(object_name: str, strategy: Strategy, trial: int, base: int) -> int:
+    """The seed of a trial (tic_bringup.plan.trial_seed; kept with this signature for the benchmarks):
+    the same for every strategy at a trial index, so strategies meet the same hands and objects."""
+    return plan_trial_seed(object_name, trial, base)
 
 
 def start_rollout_nodes(graph: Graph, object_name: str, seed: int, record: bool, record_dir: Path,
@@ -153,7 +160,7 @@ def make_plan(args) -> list[TrialSpec]:
         files = object_files(object_name)  # once per object, not per trial
         for row in args.rows:
             for trial in range(args.first_trial, args.first_trial + args.trials):
-                seed = trial_seed(object_name, trial, base)
+                seed = plan_trial_seed(object_name, trial, base)
                 config = trial_config(args, object_name, row, seed, files, code, libraries)
                 plan.append(TrialSpec(object_name, row.name, row.strategy.value, row.additions, trial, seed, seed_set,
                                       args.backend, settings_of(args), code, config, config_hash(config),
@@ -212,7 +219,7 @@ def parse_args(argv):
     p.add_argument("--seed-set", choices=tuple(SEED_SETS), default="evaluation",
                    help="evaluation (the reported Table I) or tuning; disjoint seed ranges, see tic_bringup.plan")
     p.add_argument("--seed-base", type=int, default=None,
-                   help="a custom seed base instead of the seed set's (seed = base + 1000 * object index + trial)")
+                   help="a custom seed base instead of the seed set's (seed = base + 100 * object index + trial)")
     p.add_argument("--max-rollouts", type=int, default=11, help="paper: 11")
     p.add_argument("--dt", type=float, default=RolloutSettings.dt)
     p.add_argument("--horizon", type=int, default=RolloutSettings.horizon)

@@ -8,11 +8,12 @@ Seeds: a trial's seed decides the object and sensor randomisation and the learne
 policy. It depends on the seed set, the object and the trial index, never on the row, so every row
 is compared on the same hands and objects at a trial index.
 
-    tuning      seeds 10000 + 1000 * object index + trial (cup 10000-10999, bottle 11000-11999)
-    evaluation  seeds 20000 + 1000 * object index + trial (cup 20000-20999, bottle 21000-21999)
+    tuning      seeds  5000 + 100 * object index + trial (cup  5000-5099,  bottle  5100-5199)
+    evaluation  seeds 20000 + 100 * object index + trial (cup 20000-20099, bottle 20100-20199)
 
-The two sets are disjoint, and disjoint from the seeds used before issue 13 (1000-1109, 3000-3109).
-Tune on `--seed-set tuning`; Table I is reported on `--seed-set evaluation` (the default).
+The two sets are disjoint, and disjoint from the seeds looked at before issue 13 (1000-1109 and the
+issue's 3000-3109). The tuning set holds the seeds the science part of issue 13 tuned on (base
+5000). Tune on `--seed-set tuning`; Table I is reported on `--seed-set evaluation` (the default).
 """
 
 from __future__ import annotations
@@ -24,8 +25,8 @@ from pathlib import Path
 from tic_bringup.rollout import Strategy
 
 OBJECTS = ("cup", "bottle")
-SEED_SETS = {"tuning": 10_000, "evaluation": 20_000}
-OBJECT_STRIDE = 1000  # seeds per object within a set: at most this many trials per cell
+SEED_SETS = {"tuning": 5_000, "evaluation": 20_000}
+OBJECT_STRIDE = 100  # seeds per object within a set: at most this many trials per cell (the old layout)
 _ADDITION_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*$")
 
 
