@@ -134,7 +134,7 @@ def run_dask(specs: Iterable[TrialSpec], scheduler: str) -> Iterator[tuple[Trial
     from distributed import as_completed as dask_completed
 
     specs = list(specs)
-    with Client(scheduler, timeout="30s") as client:
+    with Client(scheduler, timeout="60s") as client:  # a loaded scheduler machine can be slow to answer
         # pure=False: a trial is never deduplicated or cached by the scheduler; retries=0: a failure is
         # recorded, not hidden by a silent rerun.
         futures = {client.submit(run_spec, spec, key=f"tic-trial-{spec.name}-{spec.config_hash}", pure=False): spec
