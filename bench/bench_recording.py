@@ -40,10 +40,10 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402
 from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
 
-from tic_bringup.bag_reader import read_bag  # noqa: E402
 from tic_bringup.cli import resolve_executable  # noqa: E402
 from tic_msgs.msg import HandCommand, HandState, ObjectState, ReactiveState, SimTruth, Tactile  # noqa: E402
 from tic_msgs.srv import StartRecording, StopRecording  # noqa: E402
+from tic_recording.bag_reader import read_bag  # noqa: E402
 
 CONFIGS = {  # name -> recorder parameters
     "default (zstd, 5 MB budget, 1 image/s)": [],
@@ -125,7 +125,7 @@ def call(node, client, request, timeout=20.0):
 
 def run_config(name, extra, graph, window, out_dir):
     recorder = subprocess.Popen(
-        [str(resolve_executable("tic_bringup", "recorder")), "--ros-args", "-p", f"out_dir:={out_dir}", *extra],
+        [str(resolve_executable("tic_recording", "recorder")), "--ros-args", "-p", f"out_dir:={out_dir}", *extra],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         start_client = graph.create_client(StartRecording, "recorder/start")

@@ -41,7 +41,7 @@ def test_short_tic_trial_through_the_graph(tmp_path):
 
     from rosbags.highlevel import AnyReader
 
-    from tic_bringup.bag_reader import read_bag
+    from tic_recording.bag_reader import read_bag
 
     recordings = sorted((out / "recordings").glob("tic_cup_trial00_rollout*.mcap"))
     assert len(recordings) == len(rollouts)

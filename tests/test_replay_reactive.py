@@ -19,12 +19,12 @@ pytest.importorskip("tic_reactive.reactive_node")
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
-from tic_bringup.bag_reader import read_bag  # noqa: E402
-from tic_bringup.recorder import RolloutRecorder  # noqa: E402
-from tic_bringup.replayer import ReplayNode  # noqa: E402
 from tic_hand_driver.hand_model import PRESETS, HandModel  # noqa: E402
 from tic_msgs.msg import GraspBounds, HandCommand, PolicyCommand, ReactiveState, Tactile  # noqa: E402
 from tic_reactive.reactive_node import LATCHED_1, RELIABLE_10, ReactiveNode  # noqa: E402
+from tic_recording.bag_reader import read_bag  # noqa: E402
+from tic_recording.recorder import RolloutRecorder  # noqa: E402
+from tic_recording.replayer import ReplayNode  # noqa: E402
 
 pytestmark = pytest.mark.ros
 

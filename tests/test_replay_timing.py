@@ -15,10 +15,10 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
 
-from tic_bringup.mcap_writer import BagWriter, TopicSpec  # noqa: E402
-from tic_bringup.replay_plan import parse_remaps, plan_replay  # noqa: E402
-from tic_bringup.replayer import ReplayNode  # noqa: E402
 from tic_msgs.msg import PolicyCommand, Tactile  # noqa: E402
+from tic_recording.mcap_writer import BagWriter, TopicSpec  # noqa: E402
+from tic_recording.replay_plan import parse_remaps, plan_replay  # noqa: E402
+from tic_recording.replayer import ReplayNode  # noqa: E402
 
 PERIOD = 0.1  # [s] between recorded tactile samples
 N = 21  # samples: the bag spans 2.0 s

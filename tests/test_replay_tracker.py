@@ -20,12 +20,12 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402
 from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
 
-from tic_bringup.bag_reader import read_bag  # noqa: E402
-from tic_bringup.recorder import RecorderOptions, RolloutRecorder  # noqa: E402
-from tic_bringup.recording_policy import BudgetOptions  # noqa: E402
-from tic_bringup.replayer import ReplayNode  # noqa: E402
 from tic_hand_driver.camera_model import CameraModel, CameraParams  # noqa: E402
 from tic_msgs.msg import ObjectState  # noqa: E402
+from tic_recording.bag_reader import read_bag  # noqa: E402
+from tic_recording.recorder import RecorderOptions, RolloutRecorder  # noqa: E402
+from tic_recording.recording_policy import BudgetOptions  # noqa: E402
+from tic_recording.replayer import ReplayNode  # noqa: E402
 from tic_tracker.tracker_node import TrackerNode  # noqa: E402
 
 pytestmark = pytest.mark.ros

@@ -3,7 +3,7 @@
 <package format="3">
   <name>tic_bringup</name>
   <version>0.1.0</version>
-  <description>Orchestration of the TIC hand graph: command line, rollout executor, recording, replay, experiment runner.</description>
+  <description>Orchestration of the TIC hand graph: command line, rollout executor, experiment runner (recording and replay: tic_recording).</description>
   <maintainer email="maintainers@tic-hand.org">TIC hand maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -13,6 +13,7 @@
   <exec_depend>tic_tracker</exec_depend>
   <exec_depend>tic_reactive</exec_depend>
   <exec_depend>tic_pilco</exec_depend>
+  <exec_depend>tic_recording</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
 

@@ -15,15 +15,13 @@ setup(
     zip_safe=True,
     maintainer='TIC hand maintainers',
     maintainer_email='maintainers@tic-hand.org',
-    description=('Orchestration of the TIC hand graph: command line, rollout executor, recording,'
-                 ' replay, experiment runner.'),
+    description=('Orchestration of the TIC hand graph: command line, rollout executor, experiment'
+                 ' runner (recording and replay: tic_recording).'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
             'interface_probe = tic_bringup.interface_check:probe_main',
             'interface_echo = tic_bringup.interface_check:echo_main',
-            'recorder = tic_bringup.recorder:main',
-            'replay = tic_bringup.replayer:main',
             'rollout_executor = tic_bringup.executor_node:main',
             'learner = tic_bringup.learner_node:main',
             'experiment = tic_bringup.experiment:main',

@@ -1,1 +1,1 @@
-"""Orchestration of the TIC hand graph: command line, rollout executor, recording, replay, experiment runner."""
+"""Orchestration of the TIC hand graph: command line, rollout executor, experiment runner."""

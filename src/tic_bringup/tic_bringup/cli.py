@@ -3,8 +3,8 @@
     tic run <package> <executable> [args...]   like `ros2 run`: resolves lib/<package>/<executable>
                                                through the ament index, then execs it
     tic list [package]                         executables per package, as `ros2 pkg executables`
-    tic record [args...]                       = tic run tic_bringup recorder [args...]
-    tic replay [args...]                       = tic run tic_bringup replay [args...]
+    tic record [args...]                       = tic run tic_recording recorder [args...]
+    tic replay [args...]                       = tic run tic_recording replay [args...]
 
 It does not shadow `ros2`: on an apt install of Jazzy use `ros2 run` directly.
 """
@@ -17,8 +17,8 @@ import sys
 from pathlib import Path
 
 ALIASES = {
-    "record": ("tic_bringup", "recorder"),
-    "replay": ("tic_bringup", "replay"),
+    "record": ("tic_recording", "recorder"),
+    "replay": ("tic_recording", "replay"),
 }
 
 

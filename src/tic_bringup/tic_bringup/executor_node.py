@@ -2,7 +2,7 @@
 
 Message in, library call, message out: the learning state comes from rollout.StateAssembler, the
 policy from tic_pilco (policy_io.policy_from_msg), the outcome from outcome.judge_rollout. Each
-rollout is recorded to MCAP (tic_bringup.recorder.RolloutRecorder) when recording is on.
+rollout is recorded to MCAP (tic_recording.recorder.RolloutRecorder) when recording is on.
 
 Per goal: switch the reactive loop on/off (reactive/enable), wait for a fresh state, then for each
 of the T steps sample x_t, publish u_p = pi(x_t) on policy/command (re-published at
@@ -29,7 +29,6 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from std_srvs.srv import SetBool
 
-from tic_bringup.mcap_writer import RecordingError
 from tic_bringup.outcome import GoalSpec, RolloutOutcome, SlipRule, judge_rollout
 from tic_bringup.parameters import declare
 from tic_bringup.policy_io import policy_from_msg
@@ -44,6 +43,7 @@ from tic_bringup.rollout import (
 )
 from tic_msgs.action import ExecuteRollout
 from tic_msgs.msg import ObjectState, PolicyCommand, ReactiveState, SimTruth, Tactile
+from tic_recording.mcap_writer import RecordingError
 
 
 @dataclass(frozen=True)
@@ -110,7 +110,7 @@ class RolloutExecutor(Node):
         self.create_timer(1.0 / self.config.policy_publish_rate, self._republish, callback_group=sensors)
         self._recorder = None
         if self.config.record:
-            from tic_bringup.recorder import DEFAULT_TOPICS, RolloutRecorder
+            from tic_recording.recorder import DEFAULT_TOPICS, RolloutRecorder
 
             self._recorder = RolloutRecorder(self, DEFAULT_TOPICS, Path(self.config.record_dir),
                                              on_error=self._on_recording_error)

@@ -18,12 +18,12 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rosbags.highlevel import AnyReader  # noqa: E402
 from sensor_msgs.msg import Image  # noqa: E402
 
-from tic_bringup.bag_reader import read_bag  # noqa: E402
-from tic_bringup.mcap_writer import END_METADATA_NAME, START_METADATA_NAME, RecordingError, RecordingStorageError  # noqa: E402
-from tic_bringup.recorder import RecorderNode, RecorderOptions, RolloutRecorder  # noqa: E402
-from tic_bringup.recording_policy import BudgetOptions  # noqa: E402
 from tic_msgs.msg import ReactiveState, Tactile  # noqa: E402
 from tic_msgs.srv import StartRecording, StopRecording  # noqa: E402
+from tic_recording.bag_reader import read_bag  # noqa: E402
+from tic_recording.mcap_writer import END_METADATA_NAME, START_METADATA_NAME, RecordingError, RecordingStorageError  # noqa: E402
+from tic_recording.recorder import RecorderNode, RecorderOptions, RolloutRecorder  # noqa: E402
+from tic_recording.recording_policy import BudgetOptions  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
@@ -98,7 +98,7 @@ def test_per_topic_counts_in_the_file_equal_what_was_published(graph, wait, tmp_
     np.testing.assert_allclose(bag["tactile"].array("force")[:, 0], 0.01 * np.arange(300))
     assert bag.metadata[START_METADATA_NAME]["policy"] == {"theta": [0.5, -1.0]}
     assert bag.metadata[START_METADATA_NAME]["trial"] == 1
-    assert "tic_bringup" in bag.metadata[START_METADATA_NAME]["software_version"]
+    assert "tic_recording" in bag.metadata[START_METADATA_NAME]["software_version"]
     assert bag.metadata[END_METADATA_NAME]["outcome"] == "NOT_IN_GOAL"
     assert bag.metadata[END_METADATA_NAME]["message_counts"]["/tactile"] == 300
     # Receive times come from the middleware and are ordered per topic.

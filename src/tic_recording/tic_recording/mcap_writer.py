@@ -416,11 +416,11 @@ def _plain(value: Any) -> Any:
 
 @functools.lru_cache(maxsize=1)
 def software_version() -> str:
-    """tic_bringup's package version and, in a git checkout, the commit (with '-dirty')."""
+    """tic_recording's package version and, in a git checkout, the commit (with '-dirty')."""
     try:
         from importlib.metadata import version
 
-        package_version = version("tic_bringup")
+        package_version = version("tic_recording")
     except Exception:  # not installed as a distribution (plain source checkout)
         package_version = "unknown"
     commit = ""
@@ -437,7 +437,7 @@ def software_version() -> str:
             except (OSError, subprocess.SubprocessError):
                 commit = ""
             break
-    return f"tic_bringup {package_version}" + (f" ({commit})" if commit else "")
+    return f"tic_recording {package_version}" + (f" ({commit})" if commit else "")
 
 
 class BagWriter:

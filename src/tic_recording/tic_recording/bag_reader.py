@@ -1,6 +1,6 @@
 """Read a recorded rollout (.mcap) into numpy arrays per topic and field (no rclpy import).
 
-    from tic_bringup.bag_reader import read_bag
+    from tic_recording.bag_reader import read_bag
     bag = read_bag("runs/tic_trial00_rollout03.mcap")
     tactile = bag["/tactile"]                  # or bag["tactile"]: a leading "/" is optional
     tactile.time                               # [s] receive (log) times, shape (n,)

@@ -22,8 +22,8 @@ from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from tic_bringup.bag_reader import read_bag
-from tic_bringup.mcap_writer import (
+from tic_recording.bag_reader import read_bag
+from tic_recording.mcap_writer import (
     DEFINITION_SEPARATOR,
     END_METADATA_NAME,
     START_METADATA_NAME,
@@ -291,7 +291,7 @@ def test_file_size_limit_stops_a_writer_process_with_a_clear_error(tmp_path):
         import resource, signal, sys
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
         resource.setrlimit(resource.RLIMIT_FSIZE, (20000, 20000))
-        from tic_bringup.mcap_writer import BagWriter, TopicSpec, RecordingStorageError
+        from tic_recording.mcap_writer import BagWriter, TopicSpec, RecordingStorageError
         writer = BagWriter({str(tmp_path / 'limited.mcap')!r}, {{"/tactile": TopicSpec("{TACTILE}")}}, chunk_size=2048)
         try:
             for i in range(100000):
@@ -343,7 +343,7 @@ def test_writer_killed_mid_rollout_leaves_a_file_readable_to_its_last_chunk(tmp_
     n, payload = 600, 100
     script = textwrap.dedent(f"""
         import sys, time
-        from tic_bringup.mcap_writer import BagWriter, TopicSpec, START_METADATA_NAME
+        from tic_recording.mcap_writer import BagWriter, TopicSpec, START_METADATA_NAME
         writer = BagWriter({str(path)!r}, {{"/tactile": TopicSpec("{TACTILE}")}}, chunk_size=1024,
                            max_chunk_age=3600)
         writer.add_metadata(START_METADATA_NAME, {{"experiment": "killed"}})
@@ -397,7 +397,7 @@ def test_rollout_file_names():
 
 
 def test_bag_reader_refuses_a_non_mcap_file(tmp_path):
-    from tic_bringup.bag_reader import BagReadError
+    from tic_recording.bag_reader import BagReadError
 
     path = tmp_path / "not.mcap"
     path.write_bytes(b"hello world, not an mcap file at all")

@@ -1,6 +1,6 @@
 """Whole-graph tests: the `recorder` and `replay` executables as separate processes.
 
-They are started the way `ros2 run` starts them (lib/tic_bringup/<executable> from the ament
+They are started the way `ros2 run` starts them (lib/tic_recording/<executable> from the ament
 index), talk to this test process over DDS, and are stopped with SIGINT (clean exit, no
 traceback, a complete file) or SIGKILL (a file readable up to its last chunk).
 """
@@ -8,6 +8,7 @@ traceback, a complete file) or SIGKILL (a file readable up to its last chunk).
 import signal
 import subprocess
 import time
+from pathlib import Path
 
 import pytest
 
@@ -15,16 +16,22 @@ rclpy = pytest.importorskip("rclpy")
 from rclpy.node import Node  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
 
-from tic_bringup.bag_reader import read_bag  # noqa: E402
-from tic_bringup.cli import resolve_executable  # noqa: E402
-from tic_bringup.mcap_writer import START_METADATA_NAME, BagWriter, TopicSpec  # noqa: E402
 from tic_msgs.msg import Tactile  # noqa: E402
+from tic_recording.bag_reader import read_bag  # noqa: E402
+from tic_recording.mcap_writer import START_METADATA_NAME, BagWriter, TopicSpec  # noqa: E402
 
 pytestmark = pytest.mark.graph
 
 
+def resolve_executable(package: str, executable: str):
+    """<prefix>/lib/<package>/<executable> from the ament index, as ros2run finds it."""
+    from ament_index_python.packages import get_package_prefix
+
+    return Path(get_package_prefix(package)) / "lib" / package / executable
+
+
 def start_recorder(tmp_path, experiment, *extra):
-    command = [str(resolve_executable("tic_bringup", "recorder")), "--ros-args",
+    command = [str(resolve_executable("tic_recording", "recorder")), "--ros-args",
                "-p", f"out_dir:={tmp_path}", "-p", f"experiment:={experiment}", "-p", "trial:=1",
                "-p", "rollout:=2", "-p", "topics:=[tactile]", *extra]
     return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -96,7 +103,7 @@ def test_replay_process_plays_a_bag_and_exits(ros_context, wait, tmp_path):
     node = ros_context.add(Node("graph_listener", context=ros_context.context))
     received = []
     node.create_subscription(Tactile, "replayed/tactile", lambda m: received.append(m.force[0]), 50)
-    command = [str(resolve_executable("tic_bringup", "replay")), "--ros-args", "-p", f"bag:={bag}",
+    command = [str(resolve_executable("tic_recording", "replay")), "--ros-args", "-p", f"bag:={bag}",
                "-p", "remap:=['tactile:=replayed/tactile']", "-p", "wait_for_subscribers:=10.0"]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from tic_bringup.bag_reader import image_to_array, read_bag, rollout_transitions, sample_and_hold
-from tic_bringup.mcap_writer import BagWriter, TopicSpec, find_definition_file
-from tic_bringup.recording_policy import Admission, BudgetOptions, ImageBudget
+from tic_recording.bag_reader import image_to_array, read_bag, rollout_transitions, sample_and_hold
+from tic_recording.mcap_writer import BagWriter, TopicSpec, find_definition_file
+from tic_recording.recording_policy import Admission, BudgetOptions, ImageBudget
 
 
 def test_sample_and_hold_matches_a_brute_force_search():

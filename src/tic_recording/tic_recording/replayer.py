@@ -1,6 +1,6 @@
 """`replay` node: publish a recorded rollout's messages into the graph with their original timing.
 
-    ./tic run tic_bringup replay --ros-args -p bag:=recordings/tic_trial00_rollout03.mcap \
+    ./tic run tic_recording replay --ros-args -p bag:=recordings/tic_trial00_rollout03.mcap \
         -p rate:=2.0 -p topics:="['tactile']" -p remap:="['tactile:=replay/tactile']" -p start_offset:=1.5
 
 Messages are published as the serialized bytes stored in the file (no decode / re-encode), each
