@@ -65,7 +65,16 @@ class TopicData:
     def messages(self) -> list:
         """Decoded messages (objects with the message's field names as attributes)."""
         if self._decoded is None:
-            self._decoded = [self._decoder(data) for data in self.raw]
+            decoded = []
+            for index, data in enumerate(self.raw):
+                try:
+                    decoded.append(self._decoder(data))
+                except Exception as exc:  # the decoder's own errors: struct, Unicode, index, ...
+                    raise BagReadError(
+                        f"message {index} on {self.name} is not valid CDR for {self.type_name} "
+                        f"({type(exc).__name__}: {exc}); its {len(data)} bytes do not match the schema"
+                    ) from None
+            self._decoded = decoded
         return self._decoded
 
     @property
@@ -154,11 +163,18 @@ class Bag:
     complete: bool
     problem: str
     statistics: Statistics | None
+    # Channels that cannot be decoded (unsupported encoding, unparsable schema) -> why; the
+    # other channels are read normally.
+    unreadable: dict[str, str] = dataclasses.field(default_factory=dict)
 
     def __getitem__(self, topic: str) -> TopicData:
         for candidate in (topic, "/" + topic.lstrip("/"), topic.lstrip("/")):
             if candidate in self.topics:
                 return self.topics[candidate]
+        for candidate in (topic, "/" + topic.lstrip("/"), topic.lstrip("/")):
+            if candidate in self.unreadable:
+                raise BagReadError(
+                    f"topic {candidate} in {self.path.name} cannot be read: {self.unreadable[candidate]}")
         raise KeyError(f"topic {topic!r} is not in {self.path.name}; topics: {sorted(self.topics)}")
 
     def __contains__(self, topic: str) -> bool:
@@ -200,7 +216,7 @@ def read_bag(path: Path | str, topics: Sequence[str] | None = None) -> Bag:
     """Read every message (or those of `topics`) of an .mcap file, tolerating a truncated end."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"no recording at {path}")
+        raise FileNotFoundError(f"no recording at {path} (give an existing .mcap file)")
     wanted = None if topics is None else {"/" + t.lstrip("/") for t in topics} | set(topics)
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
@@ -234,6 +250,8 @@ def read_bag(path: Path | str, topics: Sequence[str] | None = None) -> Bag:
             statistics = record
 
     data = path.read_bytes()
+    if not data:
+        raise BagReadError(f"{path} is empty (0 bytes): not a recording; an MCAP file starts with its magic and header")
     reader = StreamReader(io.BytesIO(data), skip_magic=False, emit_chunks=True)
     try:
         for record in reader.records:
@@ -257,12 +275,27 @@ def read_bag(path: Path | str, topics: Sequence[str] | None = None) -> Bag:
         problem = "the file ends without a footer (its writer stopped before closing it)"
 
     result: dict[str, TopicData] = {}
+    unreadable: dict[str, str] = {}
     for channel_id, channel in channels.items():
         if wanted is not None and channel.topic not in wanted:
             continue
         schema = schemas.get(channel.schema_id)
         if schema is None:
-            raise BagReadError(f"channel {channel.topic} in {path} has no schema record")
+            unreadable[channel.topic] = f"channel {channel.topic} has no schema record (schema id {channel.schema_id})"
+            continue
+        if channel.message_encoding != "cdr" or schema.encoding != "ros2msg":
+            unreadable[channel.topic] = (
+                f"message encoding {channel.message_encoding!r} with schema encoding {schema.encoding!r}; "
+                "this reader decodes ROS 2 messages: 'cdr' with 'ros2msg'")
+            continue
+        try:
+            decoder = factory.decoder_for(channel.message_encoding, schema)
+        except Exception as exc:  # mcap_ros2 parses the schema text here
+            unreadable[channel.topic] = f"schema {schema.name!r} cannot be parsed ({type(exc).__name__}: {exc})"
+            continue
+        if decoder is None:
+            unreadable[channel.topic] = f"no decoder for message encoding {channel.message_encoding!r}"
+            continue
         log, pub, raw = buckets.get(channel_id, ([], [], []))
         result[channel.topic] = TopicData(
             name=channel.topic,
@@ -271,9 +304,13 @@ def read_bag(path: Path | str, topics: Sequence[str] | None = None) -> Bag:
             publish_time_ns=np.asarray(pub, dtype=np.int64),
             raw=raw,
             offered_qos_yaml=channel.metadata.get("offered_qos_profiles", ""),
-            _decoder=factory.decoder_for(channel.message_encoding, schema),
+            _decoder=decoder,
         )
-    return Bag(path, result, metadata, profile, complete, "" if complete else problem, statistics)
+    if unreadable:
+        problem = "; ".join(filter(None, [problem if not complete else "",
+                                          f"unreadable channels: {sorted(unreadable)}"]))
+    return Bag(path, result, metadata, profile, complete, problem if (unreadable or not complete) else "",
+               statistics, unreadable)
 
 
 # ---------------------------------------------------------------------------------------------

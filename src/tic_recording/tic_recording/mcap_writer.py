@@ -389,14 +389,26 @@ class _UnbufferedSink:
 
 
 def _metadata_strings(metadata: Mapping[str, Any]) -> dict[str, str]:
-    """MCAP metadata values are strings: keep strings, write everything else as YAML."""
+    """MCAP metadata values are strings: keep strings, write everything else as YAML.
+
+    Scalars are written as bare YAML scalars (yaml.safe_dump of a top-level scalar appends a
+    document end marker, "\\n...", that a reader would see in the value).
+    """
     out = {}
     for key, value in metadata.items():
-        if isinstance(value, str):
-            out[str(key)] = value
-        else:
-            out[str(key)] = yaml.safe_dump(_plain(value), default_flow_style=True, sort_keys=False).strip()
+        out[str(key)] = value if isinstance(value, str) else yaml_value(_plain(value))
     return out
+
+
+def yaml_value(value: Any) -> str:
+    """One value as YAML text that yaml.safe_load reads back to it, without document markers."""
+    if isinstance(value, Mapping | list | tuple):
+        return yaml.safe_dump(value, default_flow_style=True, sort_keys=False, width=2**31 - 1).strip()
+    text = yaml.safe_dump(value, explicit_end=False, width=2**31 - 1)
+    # A top-level plain scalar is emitted as "<scalar>\n...\n": drop the document end marker.
+    if text.endswith("\n...\n"):
+        text = text[: -len("\n...\n")]
+    return text.strip()
 
 
 def _plain(value: Any) -> Any:
@@ -415,6 +427,23 @@ def _plain(value: Any) -> Any:
 
 
 @functools.lru_cache(maxsize=1)
+def software_commit() -> str:
+    """`git describe --always --dirty` of the checkout this module runs from ('' outside git)."""
+    for parent in Path(__file__).resolve().parents:
+        if (parent / ".git").exists():
+            import subprocess
+
+            try:
+                return subprocess.run(
+                    ["git", "-C", str(parent), "describe", "--always", "--dirty", "--abbrev=12"],
+                    capture_output=True, text=True, timeout=5, check=True,
+                ).stdout.strip()
+            except (OSError, subprocess.SubprocessError):
+                return ""
+    return ""
+
+
+@functools.lru_cache(maxsize=1)
 def software_version() -> str:
     """tic_recording's package version and, in a git checkout, the commit (with '-dirty')."""
     try:
@@ -423,20 +452,7 @@ def software_version() -> str:
         package_version = version("tic_recording")
     except Exception:  # not installed as a distribution (plain source checkout)
         package_version = "unknown"
-    commit = ""
-    here = Path(__file__).resolve()
-    for parent in here.parents:
-        if (parent / ".git").exists():
-            import subprocess
-
-            try:
-                commit = subprocess.run(
-                    ["git", "-C", str(parent), "describe", "--always", "--dirty", "--abbrev=12"],
-                    capture_output=True, text=True, timeout=5, check=True,
-                ).stdout.strip()
-            except (OSError, subprocess.SubprocessError):
-                commit = ""
-            break
+    commit = software_commit()
     return f"tic_recording {package_version}" + (f" ({commit})" if commit else "")
 
 

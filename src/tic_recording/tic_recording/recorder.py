@@ -26,15 +26,14 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-import rclpy
 import yaml
 from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
-    ParameterDescriptor,
 )
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (
     DurabilityPolicy,
@@ -58,10 +57,14 @@ from .mcap_writer import (
     canonical_type_name,
     prepare_output_dir,
     rollout_file_name,
+    software_commit,
     software_version,
     split_type_name,
 )
 from .recording_policy import IMAGE_TYPES, Admission, BudgetOptions, ImageBudget
+from .startup import declare as declare_checked
+from .startup import run_node
+from .write_pipeline import BackgroundWriter, SequenceCheck, SequenceTracker
 
 # The graph's topics (docs/CONVENTIONS.md) recorded by default, with their types.
 DEFAULT_TOPICS: dict[str, str] = {
@@ -84,14 +87,29 @@ def default_recording_qos(topic: str, type_name: str) -> QoSProfile:
 
     Images and camera info are best effort (sensor-data publishers; a best-effort subscriber
     also matches reliable ones); grasp bounds are latched; everything else reliable. The depth
-    is larger than the publishers' so that a busy executor loses nothing.
+    (1000: 5 s of the fastest topic) is far larger than the publishers' so that a briefly starved
+    executor loses nothing; what is lost anyway shows as a sequence gap.
     """
     canonical = canonical_type_name(type_name)
     if canonical in IMAGE_TYPES or canonical == "sensor_msgs/msg/CameraInfo":
         return QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
     if topic.rstrip("/").endswith("grasp_bounds"):
         return QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    return QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+    return QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+
+
+def offered_history_depth(topic: str, type_name: str, offer: QosSpec) -> tuple[History, int]:
+    """History and depth of a publisher, which DDS discovery does not carry: the graph's own.
+
+    docs/CONVENTIONS.md: the graph's publishers are keep-last 10 (reliable streams), keep-last 5
+    (sensor-data QoS: images, camera info) and keep-last 1 (latched grasp bounds).
+    """
+    canonical = canonical_type_name(type_name)
+    if offer.durability is Durability.TRANSIENT_LOCAL or topic.rstrip("/").endswith("grasp_bounds"):
+        return History.KEEP_LAST, 1
+    if canonical in IMAGE_TYPES or canonical == "sensor_msgs/msg/CameraInfo":
+        return History.KEEP_LAST, 5
+    return History.KEEP_LAST, 10
 
 
 def _duration_pair(duration: Duration) -> tuple[int, int]:
@@ -142,6 +160,14 @@ class RecorderOptions:
     chunk_size: int = 256 * 1024  # [bytes] uncompressed chunk size
     max_chunk_age: float = 1.0  # [s] a chunk is closed after this long: a kill loses at most ~1 s
     compression: Compression = Compression.ZSTD
+    # [bytes] message data held in memory waiting for the writer thread (queue + reorder buffer);
+    # 64 MB holds about 2 s of every topic with all camera frames kept (the heaviest recording, 28 MB/s).
+    memory_budget: int = 64 * 1024 * 1024
+    reorder_window: float = 0.5  # [s] messages are written in receive order over this window
+    # stop(): wait for every streaming topic's messages published before the stop, until a later
+    # one arrives, the topic is quiet for drain_quiet, or drain_timeout has passed.
+    drain_quiet: float = 0.5  # [s]
+    drain_timeout: float = 5.0  # [s]
     opener: Callable[[Path], Any] | None = None  # tests only: path -> binary file (default: open)
 
     def __post_init__(self):
@@ -149,11 +175,22 @@ class RecorderOptions:
             raise ValueError(f"chunk_size must be >= 1024 bytes, got {self.chunk_size}")
         if self.max_chunk_age <= 0:
             raise ValueError(f"max_chunk_age must be > 0 s, got {self.max_chunk_age}")
+        if self.memory_budget < 1024 * 1024:
+            raise ValueError(f"memory_budget must be >= 1 MiB, got {self.memory_budget}")
+        if not 0 <= self.reorder_window <= 10:
+            raise ValueError(f"reorder_window must be in [0, 10] s, got {self.reorder_window}")
+        if not 0 <= self.drain_quiet <= self.drain_timeout:
+            raise ValueError(
+                f"drain_quiet must be in [0, drain_timeout={self.drain_timeout}] s, got {self.drain_quiet}")
 
 
 @dataclasses.dataclass(frozen=True)
 class RecordingResult(os.PathLike):
-    """A closed rollout file and what went into it; usable wherever a path is expected."""
+    """A closed rollout file and what went into it; usable wherever a path is expected.
+
+    Per topic: received = counts + decimated + dropped; `lost` were published but never reached
+    the recorder (publication sequence gaps), counted where `sequence_check` says "ok".
+    """
 
     path: Path
     counts: dict[str, int]  # messages written, per fully qualified topic
@@ -161,6 +198,10 @@ class RecordingResult(os.PathLike):
     decimated: dict[str, int]  # received but deliberately not written (images, see the budget)
     size_bytes: int
     duration: float  # [s] wall time between start and stop
+    dropped: dict[str, int] = dataclasses.field(default_factory=dict)  # received, memory budget full
+    lost: dict[str, int] = dataclasses.field(default_factory=dict)  # never reached the recorder
+    sequence_check: dict[str, str] = dataclasses.field(default_factory=dict)
+    tail_unverified: tuple[str, ...] = ()  # topics whose last messages could not be proven complete
 
     def __fspath__(self) -> str:
         return str(self.path)
@@ -168,15 +209,49 @@ class RecordingResult(os.PathLike):
     def __str__(self) -> str:
         return str(self.path)
 
+    @property
+    def unaccounted(self) -> int:
+        """Messages received that are neither written nor counted as decimated or dropped (0)."""
+        return sum(self.received[t] - self.counts[t] - self.decimated[t] - self.dropped.get(t, 0)
+                   for t in self.received)
+
+    def summary(self) -> str:
+        """One line for a log: written, and every message not written with its reason."""
+        def nonzero(counts):
+            return {t: n for t, n in counts.items() if n}
+
+        parts = [f"{self.path.name}: {sum(self.counts.values())} messages written"]
+        for label, counts in (("decimated (budget)", self.decimated), ("dropped (memory budget)", self.dropped),
+                              ("lost before the recorder", self.lost)):
+            if nonzero(counts):
+                parts.append(f"{label} {nonzero(counts)}")
+        unchecked = sorted(t for t, v in self.sequence_check.items() if v != SequenceCheck.OK)
+        if unchecked:
+            parts.append(f"loss not measurable on {unchecked}")
+        if self.tail_unverified:
+            parts.append(f"tail not proven complete on {list(self.tail_unverified)}")
+        if len(parts) == 1:
+            parts.append("nothing lost")
+        return "; ".join(parts)
+
 
 class _Recording:
-    """State of one open file (lives between start() and stop())."""
+    """State of one open file (lives between start() and the end of stop())."""
 
-    def __init__(self, writer: BagWriter, budget: ImageBudget, topics: list[str]):
-        self.writer = writer
+    def __init__(self, pipeline: BackgroundWriter, budget: ImageBudget, topics: list[str],
+                 publishers: dict[str, int]):
+        self.pipeline = pipeline
+        self.writer = pipeline.writer
         self.budget = budget
         self.received = dict.fromkeys(topics, 0)
         self.decimated = dict.fromkeys(topics, 0)
+        self.lost = dict.fromkeys(topics, 0)
+        self.restarts = dict.fromkeys(topics, 0)
+        self.no_sequence = set()
+        self.publishers = dict(publishers)  # most publishers seen per topic (start and stop)
+        self.last_arrival: dict[str, float] = {}  # monotonic time of the last delivery
+        self.stop_ns: int | None = None  # set when stop() begins: the source-time end of the file
+        self.after_stop: set[str] = set()  # topics that delivered a message published after stop_ns
         self.started_wall = time.time()
         self.started_monotonic = time.monotonic()
 
@@ -186,7 +261,7 @@ class RolloutRecorder:
 
     topics: topic name (relative names resolve in the node's namespace) -> type 'pkg/msg/Name'.
     qos: optional per-topic subscription QoS (default: default_recording_qos).
-    on_error: called with the RecordingStorageError from the executor thread when a write fails.
+    on_error: called with the RecordingStorageError from the writer thread when a write fails.
     """
 
     def __init__(
@@ -198,6 +273,7 @@ class RolloutRecorder:
         *,
         options: RecorderOptions | None = None,
         on_error: Callable[[RecordingStorageError], None] | None = None,
+        callback_group=None,
     ):
         if not topics:
             raise ValueError("RolloutRecorder needs at least one topic to record")
@@ -208,12 +284,13 @@ class RolloutRecorder:
         self._lock = threading.Lock()
         self._recording: _Recording | None = None
         self.failure: RecordingStorageError | None = None
+        self._sequences = SequenceTracker()
+        self.late_after_close: dict[str, int] = {}  # published before a stop, delivered after the close
+        self._last_stop_ns: int | None = None
         qos = dict(qos or {})
-        # Closes chunks that have waited max_chunk_age even when no message arrives to do it.
-        self._flush_timer = node.create_timer(self.options.max_chunk_age / 2, self._flush_old_chunk)
         self._types: dict[str, str] = {}
         self._latched_topics: set[str] = set()
-        self._latched: dict[str, tuple[bytes, dict]] = {}
+        self._latched: dict[str, bytes] = {}
         self._subscription_qos: dict[str, QoSProfile] = {}
         self._subscriptions = []
         for topic, type_name in topics.items():
@@ -227,6 +304,8 @@ class RolloutRecorder:
             self._subscription_qos[resolved] = profile
             if profile.durability == DurabilityPolicy.TRANSIENT_LOCAL:
                 self._latched_topics.add(resolved)
+            # A callback taking (msg, info) gets rmw's MessageInfo: receive and source times and
+            # the publication sequence number the loss accounting needs.
             self._subscriptions.append(
                 node.create_subscription(
                     msg_class,
@@ -234,6 +313,7 @@ class RolloutRecorder:
                     lambda data, info, name=resolved: self._on_message(name, data, info),
                     profile,
                     raw=True,
+                    callback_group=callback_group,
                 )
             )
 
@@ -254,16 +334,35 @@ class RolloutRecorder:
 
     @property
     def received(self) -> dict[str, int]:
-        """Messages delivered so far while recording (written + decimated), per topic."""
+        """Messages delivered so far while recording (written, queued, decimated or dropped), per topic."""
         with self._lock:
             return dict(self._recording.received) if self._recording else {}
 
-    def _offered_qos(self, topic: str) -> tuple[QosSpec, ...]:
-        """What the topic's publishers offer now (rosbag2 stores this for replay)."""
+    def _publisher_count(self, topic: str) -> int:
         try:
-            offers = [qos_spec_from_rclpy(info.qos_profile) for info in self.node.get_publishers_info_by_topic(topic)]
+            return len(self.node.get_publishers_info_by_topic(topic))
+        except Exception:  # graph query failed (context shutting down)
+            return 0
+
+    def _offered_qos(self, topic: str) -> tuple[QosSpec, ...]:
+        """What the topic's publishers offer now (rosbag2 stores this for replay).
+
+        DDS discovery carries reliability, durability, deadline, lifespan and liveliness but not
+        history and depth (measured with Fast DDS: get_publishers_info_by_topic reports history
+        UNKNOWN, depth 0 even for a publisher in the same process); those two come from the
+        graph's conventions for its topics (offered_history_depth), not a made-up default.
+        """
+        try:
+            infos = self.node.get_publishers_info_by_topic(topic)
         except Exception:  # graph query failed (context shutting down): use our own profile
-            offers = []
+            infos = []
+        offers = []
+        for info in infos:
+            spec = qos_spec_from_rclpy(info.qos_profile)
+            if spec.history is History.SYSTEM_DEFAULT or spec.depth == 0:
+                history, depth = offered_history_depth(topic, self._types[topic], spec)
+                spec = dataclasses.replace(spec, history=history, depth=depth)
+            offers.append(spec)
         if not offers:
             offers = [qos_spec_from_rclpy(self._subscription_qos[topic])]
         return tuple(offers)
@@ -280,113 +379,191 @@ class RolloutRecorder:
                 raise RecordingError(
                     f"already recording {self._recording.writer.path.name}; stop() it before starting another"
                 )
-            name = rollout_file_name(experiment, trial, rollout)
-            folder = prepare_output_dir(self.out_dir)
-            path = (folder / name).resolve()
-            specs = {topic: TopicSpec(self._types[topic], self._offered_qos(topic)) for topic in self._types}
-            writer = BagWriter(
-                path,
-                specs,
-                chunk_size=self.options.chunk_size,
-                max_chunk_age=self.options.max_chunk_age,
-                compression=self.options.compression,
-                opener=self.options.opener,
-            )
-            image_topics = {t for t, type_name in self._types.items() if type_name in IMAGE_TYPES}
-            header = {
-                "experiment": experiment,
-                "trial": int(trial),
-                "rollout": int(rollout),
-                "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                "software_version": software_version(),
-                "node": self.node.get_fully_qualified_name(),
-                "recording": {
-                    "max_bytes": self.options.budget.max_bytes,
-                    "reserve_bytes": self.options.budget.reserve_bytes,
-                    "image_period": self.options.budget.image_period,
-                    "image_topics": sorted(image_topics),
-                    "compression": self.options.compression.value,
-                    "chunk_size": self.options.chunk_size,
-                },
-                **dict(metadata or {}),
-            }
-            try:
-                writer.add_metadata(START_METADATA_NAME, header)
-            except RecordingStorageError as error:
-                self.failure = error
-                raise
+        name = rollout_file_name(experiment, trial, rollout)
+        folder = prepare_output_dir(self.out_dir)
+        path = (folder / name).resolve()
+        specs = {topic: TopicSpec(self._types[topic], self._offered_qos(topic)) for topic in self._types}
+        publishers = {topic: self._publisher_count(topic) for topic in self._types}
+        writer = BagWriter(
+            path,
+            specs,
+            chunk_size=self.options.chunk_size,
+            max_chunk_age=self.options.max_chunk_age,
+            compression=self.options.compression,
+            opener=self.options.opener,
+        )
+        image_topics = {t for t, type_name in self._types.items() if type_name in IMAGE_TYPES}
+        header = {
+            "experiment": experiment,
+            "trial": int(trial),
+            "rollout": int(rollout),
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "software_version": software_version(),
+            "commit": software_commit(),
+            "node": self.node.get_fully_qualified_name(),
+            "recording": {
+                "max_bytes": self.options.budget.max_bytes,
+                "reserve_bytes": self.options.budget.reserve_bytes,
+                "image_period": self.options.budget.image_period,
+                "image_topics": sorted(image_topics),
+                "compression": self.options.compression.value,
+                "chunk_size": self.options.chunk_size,
+                "memory_budget": self.options.memory_budget,
+                "reorder_window": self.options.reorder_window,
+                # DDS discovery has no history/depth: those of offered_qos_profiles are the graph's.
+                "offered_history_depth": "graph conventions (docs/CONVENTIONS.md)",
+            },
+            **dict(metadata or {}),
+        }
+        try:
+            writer.add_metadata(START_METADATA_NAME, header)
+        except RecordingStorageError as error:
+            self.failure = error
+            raise
+        pipeline = BackgroundWriter(writer, memory_budget=self.options.memory_budget,
+                                    reorder_window=self.options.reorder_window, on_error=self._writer_failed)
+        with self._lock:
             self.failure = None
-            recording = _Recording(writer, ImageBudget(self.options.budget, image_topics), list(self._types))
+            recording = _Recording(pipeline, ImageBudget(self.options.budget, image_topics), list(self._types),
+                                   publishers)
             # A latched message received before start (e.g. the grasp bounds, published once at
             # grasp) opens every file, as rosbag2 records it when it subscribes: a replay of the
-            # file must restore it.
-            try:
-                for topic, (data, info) in self._latched.items():
-                    log_time = int(info.get("received_timestamp") or 0) or time.time_ns()
-                    writer.write(topic, data, log_time, int(info.get("source_timestamp") or 0) or log_time)
-                    recording.received[topic] += 1
-            except RecordingStorageError as error:
-                self.failure = error
-                raise
+            # file must restore it. Its log time is the start (minus the reorder window, so that
+            # it precedes what the middleware received just before start and delivers after it).
+            opened_ns = time.time_ns() - int(self.options.reorder_window * 1e9)
+            for topic, data in self._latched.items():
+                recording.received[topic] += 1
+                pipeline.submit(topic, data, opened_ns, opened_ns)
             self._recording = recording
-            return path
+        return path
 
     def _on_message(self, topic: str, data: bytes, info: Mapping[str, Any]) -> None:
-        failed = None
+        sequence = info.get("publication_sequence_number")
+        # rmw gives both stamps in ns of the system clock; 0 means "not provided".
+        receive_ns = int(info.get("received_timestamp") or 0) or time.time_ns()
+        publish_ns = int(info.get("source_timestamp") or 0) or receive_ns
         with self._lock:
-            recording = self._recording
+            missing, restarted = self._sequences.observe(topic, sequence)
             if topic in self._latched_topics:
                 # Latched topics (grasp bounds) publish once: keep the last one for the next file.
-                self._latched[topic] = (data, dict(info))
-            if recording is None or self.failure is not None:
+                self._latched[topic] = data
+            recording = self._recording
+            if recording is None:
+                if self._last_stop_ns is not None and publish_ns <= self._last_stop_ns:
+                    # Published before the last stop but delivered after its file was closed.
+                    self.late_after_close[topic] = self.late_after_close.get(topic, 0) + 1
+                return
+            if self.failure is not None:
+                return
+            recording.last_arrival[topic] = time.monotonic()
+            if sequence is None:
+                recording.no_sequence.add(topic)
+            recording.lost[topic] += missing
+            recording.restarts[topic] += int(restarted)
+            if recording.stop_ns is not None and publish_ns > recording.stop_ns:
+                # Published after stop() began: not part of this file; it proves the tail complete.
+                recording.after_stop.add(topic)
                 return
             recording.received[topic] += 1
-            # rmw gives both stamps in ns of the system clock; 0 means "not provided".
-            log_time = int(info.get("received_timestamp") or 0) or time.time_ns()
-            publish_time = int(info.get("source_timestamp") or 0) or log_time
-            verdict = recording.budget.admit(topic, log_time, len(data), recording.writer.size_upper_bound)
+            verdict = recording.budget.admit(topic, receive_ns, len(data),
+                                             recording.writer.size_upper_bound + recording.pipeline.bytes_held)
             if verdict is not Admission.WRITTEN:
                 recording.decimated[topic] += 1
                 return
-            try:
-                recording.writer.write(topic, data, log_time, publish_time)
-            except RecordingStorageError as error:
-                self.failure = failed = error
-        if failed is not None:
-            self._report(failed)
+            recording.pipeline.submit(topic, data, receive_ns, publish_ns)
 
-    def _flush_old_chunk(self) -> None:
-        failed = None
+    def _writer_failed(self, error: RecordingStorageError) -> None:
         with self._lock:
-            if self._recording is None or self.failure is not None:
-                return
-            try:
-                self._recording.writer.flush_if_older()
-            except RecordingStorageError as error:
-                self.failure = failed = error
-        if failed is not None:
-            self._report(failed)
+            self.failure = error
+        self._report(error)
 
     def _report(self, error: RecordingStorageError) -> None:
         self.node.get_logger().error(f"recording stopped: {error}")
         if self._on_error is not None:
             self._on_error(error)
 
-    def stop(self, metadata: Mapping[str, Any] | None = None) -> RecordingResult:
-        """Close the file with end metadata (outcome, counts); raises the storage error if any."""
+    def _drain(self, recording: _Recording, timeout: float) -> tuple[str, ...]:
+        """Wait for the messages published before the stop (see RecorderOptions); unproven topics."""
+        started = time.monotonic()
+        quiet = self.options.drain_quiet
+
+        def pending() -> list[str]:
+            now = time.monotonic()
+            with self._lock:
+                return [t for t, last in recording.last_arrival.items()
+                        if t not in recording.after_stop and now - last < quiet]
+
+        waiting = pending()
+        while waiting and time.monotonic() - started < timeout:
+            time.sleep(0.005)
+            waiting = pending()
+        with self._lock:
+            # Topics that went quiet without a message published after the stop: their last
+            # messages are probably all here, but nothing proves it (the file says so).
+            streaming = [t for t, last in recording.last_arrival.items() if started - last < 2.0]
+            return tuple(sorted(set(waiting) | {t for t in streaming if t not in recording.after_stop}))
+
+    def stop(self, metadata: Mapping[str, Any] | None = None, *, drain_timeout: float | None = None) -> RecordingResult:
+        """Close the file with end metadata (outcome, counts); raises the storage error if any.
+
+        Everything published before the call that reaches the recorder within the drain (see
+        RecorderOptions) is written first; drain_timeout overrides options.drain_timeout (0: no
+        wait, e.g. at shutdown when nothing spins).
+        """
         with self._lock:
             recording = self._recording
             if recording is None:
                 raise RecordingError("stop() called while not recording; call start() first")
+            recording.stop_ns = time.time_ns()
+        timeout = self.options.drain_timeout if drain_timeout is None else drain_timeout
+        tail_unverified = self._drain(recording, timeout) if timeout > 0 else tuple(recording.last_arrival)
+        for topic in recording.publishers:
+            recording.publishers[topic] = max(recording.publishers[topic], self._publisher_count(topic))
+        with self._lock:
             self._recording = None
-            writer = recording.writer
-            end = {
-                "stopped": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                "message_counts": dict(writer.counts),
-                "received_counts": dict(recording.received),
-                "decimated_counts": dict(recording.decimated),
-                **dict(metadata or {}),
-            }
+            self._last_stop_ns = recording.stop_ns
+        pipeline = recording.pipeline
+        writer = recording.writer
+        pipeline.finish()
+        sequence_check = {}
+        for topic in recording.received:
+            if topic in recording.no_sequence:
+                sequence_check[topic] = SequenceCheck.NO_SEQUENCE_NUMBERS
+            elif recording.publishers[topic] > 1 or recording.restarts[topic]:
+                sequence_check[topic] = SequenceCheck.MULTIPLE_PUBLISHERS
+            else:
+                sequence_check[topic] = SequenceCheck.OK
+        lost = {t: (n if sequence_check[t] == SequenceCheck.OK else 0) for t, n in recording.lost.items()}
+        dropped = {t: pipeline.dropped.get(t, 0) for t in recording.received}
+        result = RecordingResult(
+            path=writer.path,
+            counts=dict(writer.counts),
+            received=dict(recording.received),
+            decimated=dict(recording.decimated),
+            size_bytes=0,
+            duration=time.monotonic() - recording.started_monotonic,
+            dropped=dropped,
+            lost=lost,
+            sequence_check=sequence_check,
+            tail_unverified=tail_unverified,
+        )
+        end = {
+            "stopped": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "message_counts": result.counts,
+            "received_counts": result.received,
+            "decimated_counts": result.decimated,
+            "dropped_counts": dropped,
+            "lost_before_recorder_counts": lost,
+            "sequence_check": sequence_check,
+            "publisher_counts": dict(recording.publishers),
+            "tail_unverified": list(tail_unverified),
+            "unaccounted": result.unaccounted,
+            "log_time_adjusted_counts": {t: pipeline.adjusted.get(t, 0) for t in recording.received},
+            "log_time_max_adjustment_s": pipeline.max_adjustment_ns * 1e-9,
+            "peak_queued_bytes": pipeline.peak_bytes,
+            **dict(metadata or {}),
+        }
+        with self._lock:
             if self.failure is None:
                 try:
                     writer.close(end)
@@ -395,26 +572,18 @@ class RolloutRecorder:
             failure = self.failure
         if failure is not None:
             raise failure
-        return RecordingResult(
-            path=writer.path,
-            counts=dict(writer.counts),
-            received=dict(recording.received),
-            decimated=dict(recording.decimated),
-            size_bytes=writer.path.stat().st_size,
-            duration=time.monotonic() - recording.started_monotonic,
-        )
+        return dataclasses.replace(result, size_bytes=writer.path.stat().st_size)
 
     def destroy(self) -> None:
         """Stop recording if needed (the file is closed, not lost) and remove the subscriptions."""
         if self._recording is not None:
             try:
-                self.stop({"stopped_by": "destroy"})
+                self.stop({"stopped_by": "destroy"}, drain_timeout=0.0)
             except RecordingError as error:
                 self.node.get_logger().error(f"while closing the recording: {error}")
         for subscription in self._subscriptions:
             self.node.destroy_subscription(subscription)
         self._subscriptions = []
-        self.node.destroy_timer(self._flush_timer)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -455,10 +624,14 @@ class RecorderNode(Node):
         self.config = self._read_parameters()
         from tic_msgs.srv import StartRecording, StopRecording
 
-        # A write failure is logged by the recorder and reported by the stop service.
-        self.recorder = RolloutRecorder(self, self.config.topics, self.config.out_dir, options=self.config.options)
-        self.create_service(StartRecording, "~/start", self._on_start)
-        self.create_service(StopRecording, "~/stop", self._on_stop)
+        # A write failure is logged by the recorder and reported by the stop service. The services
+        # have their own callback group: stop() waits for the last messages, which the
+        # subscriptions must keep delivering meanwhile (main spins a multi-threaded executor).
+        self.recorder = RolloutRecorder(self, self.config.topics, self.config.out_dir, options=self.config.options,
+                                        callback_group=MutuallyExclusiveCallbackGroup())
+        services = MutuallyExclusiveCallbackGroup()
+        self.create_service(StartRecording, "~/start", self._on_start, callback_group=services)
+        self.create_service(StopRecording, "~/stop", self._on_stop, callback_group=services)
         if self.config.experiment:
             path = self.recorder.start(self.config.experiment, self.config.trial, self.config.rollout,
                                        {"started_by": "parameters"})
@@ -471,7 +644,7 @@ class RecorderNode(Node):
 
     def _read_parameters(self) -> RecorderNodeConfig:
         def declare(name, default, description, **ranges):
-            return self.declare_parameter(name, default, ParameterDescriptor(description=description, **ranges)).value
+            return declare_checked(self, name, default, description, **ranges)
 
         out_dir = declare("out_dir", "recordings", "folder of the rollout files (created if missing)")
         topics = declare("topics", list(DEFAULT_TOPICS),
@@ -490,6 +663,16 @@ class RecorderNode(Node):
         max_chunk_age = declare("max_chunk_age", 1.0, "[s] close a chunk after this long (bounds loss on a kill)",
                                 floating_point_range=[FloatingPointRange(from_value=0.01, to_value=60.0, step=0.0)])
         compression = declare("compression", "zstd", "chunk compression: zstd, lz4 or none")
+        memory_budget = declare("memory_budget", RecorderOptions.memory_budget,
+                                "[bytes] message data held in memory for the writer thread; beyond it messages are "
+                                "dropped and counted", integer_range=[IntegerRange(from_value=2**20, to_value=2**40,
+                                                                                   step=1)])
+        reorder_window = declare("reorder_window", RecorderOptions.reorder_window,
+                                 "[s] messages are written in middleware receive order over this window",
+                                 floating_point_range=[FloatingPointRange(from_value=0.0, to_value=10.0, step=0.0)])
+        drain_timeout = declare("drain_timeout", RecorderOptions.drain_timeout,
+                                "[s] at stop, wait at most this long for messages published before the stop",
+                                floating_point_range=[FloatingPointRange(from_value=0.0, to_value=600.0, step=0.0)])
         experiment = declare("experiment", "", "if set, start recording this experiment at once")
         trial = declare("trial", 0, "trial number when recording from parameters",
                         integer_range=[IntegerRange(from_value=0, to_value=9999, step=1)])
@@ -520,7 +703,9 @@ class RecorderNode(Node):
         try:
             budget = BudgetOptions(max_bytes=max_bytes, reserve_bytes=reserve, image_period=image_period)
             options = RecorderOptions(budget=budget, chunk_size=chunk_size, max_chunk_age=max_chunk_age,
-                                      compression=compression_value)
+                                      compression=compression_value, memory_budget=memory_budget,
+                                      reorder_window=reorder_window, drain_timeout=drain_timeout,
+                                      drain_quiet=min(RecorderOptions.drain_quiet, drain_timeout))
         except ValueError as exc:
             raise ValueError(f"recorder parameters are invalid: {exc}") from None
         if experiment:
@@ -562,8 +747,8 @@ class RecorderNode(Node):
         response.topics = list(result.counts)
         response.message_counts = [result.counts[t] for t in response.topics]
         response.decimated_counts = [result.decimated[t] for t in response.topics]
-        response.message = (f"closed {result.path.name}: {sum(result.counts.values())} messages, "
-                            f"{result.size_bytes} bytes")
+        response.message = f"closed {result.summary()}; {result.size_bytes} bytes"
+        self.get_logger().info(response.message)
         return response
 
     def destroy_node(self):
@@ -571,24 +756,16 @@ class RecorderNode(Node):
         return super().destroy_node()
 
 
+def _spin_recorder(node) -> None:
+    # Multi-threaded: stop() (a service callback) waits while the subscriptions deliver the tail.
+    executor = MultiThreadedExecutor(num_threads=3)
+    executor.add_node(node)
+    executor.spin()
+
+
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = RecorderNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (RecordingError, ValueError) as error:
-        # Bad parameters or an unwritable folder: say so plainly and exit non-zero.
-        print(f"[recorder] ERROR: {error}", flush=True)
-        return 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+    """Bad parameters or an unwritable folder: one line naming it, exit code 2."""
+    return run_node("recorder", RecorderNode, _spin_recorder, args)
 
 
 if __name__ == "__main__":

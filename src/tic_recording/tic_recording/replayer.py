@@ -18,16 +18,17 @@ import time
 from pathlib import Path
 
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 
-from .bag_reader import Bag, read_bag
+from .bag_reader import Bag, BagReadError, read_bag
 from .mcap_writer import History, QosSpec
 from .recorder import import_message_type
 from .replay_plan import ScheduledMessage, parse_remaps, plan_replay
+from .startup import declare as declare_checked
+from .startup import run_node
 
 
 def rclpy_qos_from_spec(spec: QosSpec) -> QoSProfile:
@@ -83,7 +84,12 @@ class ReplayNode(Node):
     def __init__(self, **kwargs):
         super().__init__("replay", **kwargs)
         self.config = self._read_parameters()
-        self.bag = read_bag(self.config.bag)
+        try:
+            self.bag = read_bag(self.config.bag)
+        except (BagReadError, OSError) as error:
+            raise ValueError(f"parameter bag={str(self.config.bag)!r} is invalid: {error}") from None
+        if self.bag.unreadable:
+            self.get_logger().warning(f"not replayed (unreadable): {self.bag.unreadable}")
         if not self.bag.complete:
             self.get_logger().warning(
                 f"{self.config.bag.name} is incomplete ({self.bag.problem}); replaying what it holds")
@@ -128,7 +134,7 @@ class ReplayNode(Node):
 
     def _read_parameters(self) -> ReplayConfig:
         def declare(name, default, description, **ranges):
-            return self.declare_parameter(name, default, ParameterDescriptor(description=description, **ranges)).value
+            return declare_checked(self, name, default, description, **ranges)
 
         bag = declare("bag", "", "the .mcap file to replay")
         rate = declare("rate", 1.0, "playback speed factor (2 = twice as fast)",
@@ -149,7 +155,7 @@ class ReplayNode(Node):
             raise ValueError("parameter bag='' is invalid: give the .mcap file to replay (-p bag:=path.mcap)")
         path = Path(bag).expanduser()
         if not path.is_file():
-            raise ValueError(f"parameter bag={bag!r} is invalid: no such file")
+            raise ValueError(f"parameter bag={bag!r} is invalid: no such file (give an existing .mcap file)")
         if not rate > 0:
             raise ValueError(f"parameter rate={rate!r} is invalid: must be > 0")
         if start_offset < 0:
@@ -199,25 +205,15 @@ class ReplayNode(Node):
         return super().destroy_node()
 
 
+def _spin_replay(node) -> None:
+    while rclpy.ok(context=node.context) and not node.done.is_set():
+        rclpy.spin_once(node, timeout_sec=0.1)
+    node.get_logger().info(f"replay finished: {node.published} messages published")
+
+
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ReplayNode()
-        while rclpy.ok() and not node.done.is_set():
-            rclpy.spin_once(node, timeout_sec=0.1)
-        node.get_logger().info(f"replay finished: {node.published} messages published")
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as error:
-        print(f"[replay] ERROR: {error}", flush=True)
-        return 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+    """A bad parameter or bag: one line naming it and what is allowed, exit code 2."""
+    return run_node("replay", ReplayNode, _spin_replay, args)
 
 
 if __name__ == "__main__":
