@@ -43,7 +43,7 @@ from tic_bringup.rollout import (
 )
 from tic_msgs.action import ExecuteRollout
 from tic_msgs.msg import ObjectState, PolicyCommand, ReactiveState, SimTruth, Tactile
-from tic_recording.mcap_writer import RecordingError
+from tic_recording.mcap_writer import RecordingError, RecordingStorageError, prepare_output_dir
 
 
 @dataclass(frozen=True)
@@ -112,6 +112,12 @@ class RolloutExecutor(Node):
         if self.config.record:
             from tic_recording.recorder import DEFAULT_TOPICS, RolloutRecorder
 
+            try:
+                # Checked now, not at the first rollout: a bad folder stops the node at start.
+                prepare_output_dir(self.config.record_dir)
+            except RecordingStorageError as error:
+                raise ValueError(f"parameter record_dir={self.config.record_dir!r} is invalid: {error}; give a "
+                                 "writable folder (or -p record:=false)") from None
             self._recorder = RolloutRecorder(self, DEFAULT_TOPICS, Path(self.config.record_dir),
                                              on_error=self._on_recording_error)
         self._recording_error: str | None = None
@@ -233,9 +239,7 @@ class RolloutExecutor(Node):
         error = None
         self._recording_error = None
         if self._recorder is not None:
-            metadata = {**metadata, "policy": {k: (list(v) if hasattr(v, "__len__") and not isinstance(v, str) else v)
-                                               for k, v in policy.to_fields().items()} if hasattr(policy, "to_fields")
-                        else {"policy_type": goal.policy.policy_type}}
+            metadata = {**metadata, **self._rollout_metadata(goal, settings, metadata)}
             try:
                 self._recorder.start(goal.experiment or "rollout", goal.trial, goal.rollout, metadata)
             except RecordingError as failure:
@@ -285,20 +289,33 @@ class RolloutExecutor(Node):
                 slipped = slip
                 error = self._silent_streams("while holding the last command")
                 aborted = error is not None
-        if self._recorder is not None and self._recorder.recording:
-            try:
-                recording = str(self._recorder.stop({"slipped": slipped, "aborted": aborted,
-                                                     "slip_displacement": max_slip}))
-            except RecordingError as failure:
-                aborted, error = True, f"recording failed: {failure}"
-        self._policy_command = None
         result = ExecuteRollout.Result()
         if len(buffer.states) == len(buffer.actions) + 1 and buffer.states:
             record = buffer.finish(slipped, max_slip)
         else:
             record = None
-        outcome = judge_rollout(record.final_yaw if record else float("nan"), slipped, self.goal, aborted,
-                                final_yaw_seen=record.final_yaw_seen if record else False)
+
+        def judge(aborted_now: bool) -> RolloutOutcome:
+            return judge_rollout(record.final_yaw if record else float("nan"), slipped, self.goal, aborted_now,
+                                 final_yaw_seen=record.final_yaw_seen if record else False)
+
+        outcome = judge(aborted)
+        # The recording is stopped after the judge, so that its end metadata holds the outcome.
+        if self._recorder is not None and self._recorder.recording:
+            end = {"outcome": outcome.name, "final_yaw": record.final_yaw if record else None,
+                   "final_yaw_seen": bool(record.final_yaw_seen) if record else False,
+                   "slipped": slipped, "aborted": aborted, "error": error or "", "slip_displacement": max_slip,
+                   "reactions": int(record.total_reactions) if record else 0}
+            try:
+                stopped = self._recorder.stop(end)
+                recording = str(stopped)
+                summary = f"recording {stopped.summary()}"
+                lossy = any(stopped.lost.values()) or any(stopped.dropped.values()) or stopped.unaccounted
+                (self.get_logger().warning if lossy else self.get_logger().info)(summary)
+            except RecordingError as failure:
+                aborted, error = True, f"recording failed: {failure}"
+                outcome = judge(aborted)
+        self._policy_command = None
         self._fill_result(result, record, names, outcome, error, max_slip, recording, settings)
         if aborted:
             self.get_logger().error(f"rollout aborted: {error}")
@@ -306,6 +323,25 @@ class RolloutExecutor(Node):
         else:
             goal_handle.succeed()
         return result
+
+    def _rollout_metadata(self, goal, settings: RolloutSettings, request_metadata: dict) -> dict:
+        """What a rollout file must say about how it was run (start metadata, beside the request's)."""
+        msg = goal.policy
+        policy = {
+            "policy_type": msg.policy_type, "state_names": list(msg.state_names), "state_dim": int(msg.state_dim),
+            "action_dim": int(msg.action_dim), "theta": [float(v) for v in msg.theta],
+            "action_lower": [float(v) for v in msg.action_lower], "action_upper": [float(v) for v in msg.action_upper],
+            "state_offset": [float(v) for v in msg.state_offset], "state_scale": [float(v) for v in msg.state_scale],
+            "seed": int(msg.seed),
+        }
+        return {
+            "policy": policy,
+            "seed": request_metadata.get("seed", int(msg.seed)),
+            "rollout_settings": {"dt": settings.dt, "horizon": settings.horizon, "hold_time": settings.hold_time,
+                                 "reactive_enabled": bool(goal.reactive_enabled)},
+            "goal": {"goal_yaw": self.goal.phi_des, "goal_tolerance": self.goal.tolerance},
+            "slip": {"source": self.config.slip_source, "displacement_limit": self.config.slip_displacement},
+        }
 
     def _fill_result(self, result, record: RolloutRecord | None, names, outcome: RolloutOutcome, error,
                      max_slip: float, recording: str, settings: RolloutSettings):
