@@ -6,12 +6,10 @@ and before stop() was called must be in the file, or counted as lost; what the f
 be contiguous except where the recorder counted a loss (the counted number equals the holes).
 """
 
-import importlib.util
 import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,6 +20,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy  # noqa: E
 
 from tic_msgs.msg import Tactile  # noqa: E402
 from tic_recording.bag_reader import read_bag  # noqa: E402
+from tic_recording.mcap_check import check_mcap  # noqa: E402
 from tic_recording.mcap_writer import END_METADATA_NAME, START_METADATA_NAME  # noqa: E402
 from tic_recording.recorder import RolloutRecorder  # noqa: E402
 from tic_recording.write_pipeline import SequenceCheck  # noqa: E402
@@ -30,16 +29,6 @@ pytestmark = pytest.mark.ros
 
 TOPICS = {"tactile": "tic_msgs/msg/Tactile", "hand/tactile_copy": "tic_msgs/msg/Tactile",
           "quiet/tactile": "tic_msgs/msg/Tactile"}
-
-
-def load_doctor():
-    name = "tic_recording_mcap_doctor"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name("mcap_doctor.py"))
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
 
 
 class Publishers:
@@ -96,7 +85,7 @@ def check_against_publishers(result, publishers, started_ns, stop_called_ns):
         assert result.received[name] == result.counts[name] + result.decimated[name] + result.dropped[name]
         assert result.sequence_check[name] == SequenceCheck.OK
     assert result.unaccounted == 0
-    assert load_doctor().check_mcap(result.path) == []
+    assert check_mcap(result.path) == []
 
 
 def record_while_publishing(ros_context, wait, tmp_path, seconds=1.5, options=None):

@@ -2,29 +2,17 @@
 checker the other tests use (it must catch what the old recorder wrote: log times out of order).
 """
 
-import importlib.util
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 from mcap.writer import CompressionType, Writer
 
+from tic_recording import mcap_check
 from tic_recording.bag_reader import read_bag
+from tic_recording.mcap_check import check_mcap
 from tic_recording.mcap_writer import BagWriter, TopicSpec, _metadata_strings, yaml_value
 from tic_recording.write_pipeline import BackgroundWriter, SequenceTracker
-
-
-def load_doctor():
-    name = "tic_recording_mcap_doctor"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name("mcap_doctor.py"))
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
-
 
 TOPICS = {"/tactile": TopicSpec("tic_msgs/msg/Tactile"), "/hand/state": TopicSpec("tic_msgs/msg/HandState")}
 
@@ -45,7 +33,6 @@ def test_sequence_tracker_counts_exactly_the_missing_numbers():
 
 
 def test_writer_thread_writes_in_receive_order_within_the_window(tmp_path):
-    doctor = load_doctor()
     now = [0]  # nothing is due until the clock moves past every receive time + window
     writer = BagWriter(tmp_path / "order.mcap", TOPICS, chunk_size=4096)
     pipeline = BackgroundWriter(writer, memory_budget=10_000_000, reorder_window=1.0, clock_ns=lambda: now[0])
@@ -60,7 +47,7 @@ def test_writer_thread_writes_in_receive_order_within_the_window(tmp_path):
     now[0] = 20_000_000_000
     pipeline.finish(timeout=10)
     writer.close({"n": 300})
-    assert doctor.check_mcap(writer.path) == []
+    assert check_mcap(writer.path) == []
     bag = read_bag(writer.path)
     logs = np.sort(np.concatenate([bag["/tactile"].log_time_ns, bag["/hand/state"].log_time_ns]))
     assert np.array_equal(logs, np.sort(receive))
@@ -68,7 +55,6 @@ def test_writer_thread_writes_in_receive_order_within_the_window(tmp_path):
 
 
 def test_late_message_is_clamped_and_counted_not_written_backwards(tmp_path):
-    doctor = load_doctor()
     writer = BagWriter(tmp_path / "late.mcap", TOPICS)
     pipeline = BackgroundWriter(writer, memory_budget=10_000_000, reorder_window=0.0)
     base = 1_700_000_000_000_000_000
@@ -81,7 +67,7 @@ def test_late_message_is_clamped_and_counted_not_written_backwards(tmp_path):
     pipeline.submit("/tactile", b"\1" * 30, base + 500_000_000, base)  # 1.5 s older than the frontier
     pipeline.finish(timeout=10)
     writer.close()
-    assert doctor.check_mcap(writer.path) == []
+    assert check_mcap(writer.path) == []
     assert pipeline.adjusted == {"/tactile": 1}
     assert pipeline.max_adjustment_ns == 1_500_000_000
 
@@ -98,8 +84,7 @@ def test_memory_budget_drops_are_counted_exactly(tmp_path):
     assert read_bag(writer.path).counts["/hand/state"] == 10
 
 
-def test_doctor_catches_log_time_out_of_order_and_a_bad_statistics_count(tmp_path):
-    doctor = load_doctor()
+def test_checker_catches_log_time_out_of_order_and_a_bad_statistics_count(tmp_path):
     path = tmp_path / "backwards.mcap"
     with open(path, "wb") as stream:
         writer = Writer(stream, chunk_size=200, compression=CompressionType.ZSTD)
@@ -109,17 +94,17 @@ def test_doctor_catches_log_time_out_of_order_and_a_bad_statistics_count(tmp_pat
         for k, t in enumerate([5, 6, 7, 3, 8, 9, 1, 10] * 5):  # what the old recorder wrote
             writer.add_message(channel, log_time=t, data=b"\0\1\0\0\7", publish_time=t, sequence=k)
         writer.finish()
-    problems = doctor.check_mcap(path)
+    problems = check_mcap(path)
     assert any("log time goes back" in p for p in problems), problems
     assert any("overlap" in p for p in problems), problems
     # Change the Statistics' message count by one: the checker must see it.
     data = bytearray(path.read_bytes())
-    start = len(doctor.MAGIC)
-    offset = next(o for o, op, _ in doctor._records(data, start, len(data) - start) if op == doctor.STATISTICS)
+    start = len(mcap_check.MAGIC)
+    offset = next(o for o, op, _ in mcap_check._records(data, start, len(data) - start) if op == mcap_check.STATISTICS)
     data[offset + 9] ^= 0x01
     bad = tmp_path / "bad_stats.mcap"
     bad.write_bytes(bytes(data))
-    assert any("Statistics.message_count" in p for p in doctor.check_mcap(bad))
+    assert any("Statistics.message_count" in p for p in check_mcap(bad))
 
 
 @pytest.mark.parametrize("value", [1, 0.1, 1e300, True, None, "text", [1.0, 2.5], {"a": {"b": [1, "x"]}}, -7])

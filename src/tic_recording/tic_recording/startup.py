@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Callable
+from pathlib import Path
 
 import rclpy
+import yaml
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, ParameterException
 from rclpy.executors import ExternalShutdownException
@@ -48,6 +50,47 @@ def declare(node, name: str, default, description: str, **ranges):
                          f"({description})") from exc
 
 
+def check_params_files(argv: list[str]) -> None:
+    """Read every --params-file of a command line before rcl does (rcl logs its own multi-line
+    error first); ValueError naming the file and the expected layout."""
+    layout = "a YAML mapping '<node name or /**>: {ros__parameters: {name: value, ...}}'"
+    for index, arg in enumerate(argv):
+        if arg != "--params-file":
+            continue
+        if index + 1 >= len(argv):
+            raise ValueError("--params-file needs a file name")
+        path = Path(argv[index + 1])
+        try:
+            loaded = yaml.safe_load(path.read_text())
+        except OSError as exc:
+            raise ValueError(f"--params-file {path}: cannot be read ({exc.strerror})") from None
+        except yaml.YAMLError as exc:
+            mark = getattr(exc, "problem_mark", None)
+            where = f" at line {mark.line + 1}" if mark is not None else ""
+            raise ValueError(f"--params-file {path}: not valid YAML{where}; expected {layout}") from None
+        if not isinstance(loaded, dict) or not all(
+                isinstance(v, dict) and isinstance(v.get("ros__parameters"), dict) for v in loaded.values()):
+            raise ValueError(f"--params-file {path}: expected {layout}")
+        for node_name, entry in loaded.items():
+            _check_parameter_values(path, node_name, entry["ros__parameters"])
+
+
+def _check_parameter_values(path: Path, prefix: str, values: dict) -> None:
+    """What rcl's parser accepts: scalars, and lists whose items all have one scalar type."""
+    for name, value in values.items():
+        where = f"--params-file {path}: parameter {prefix}.{name}"
+        if isinstance(value, dict):
+            _check_parameter_values(path, f"{prefix}.{name}", value)
+        elif isinstance(value, list):
+            kinds = {type(v) for v in value}
+            if not value or len(kinds) > 1 or not kinds <= {bool, int, float, str}:
+                raise ValueError(f"{where}={value!r}: a list must be non-empty with items of one type "
+                                 "(all booleans, integers, floats or strings)")
+        elif value is None or not isinstance(value, bool | int | float | str):
+            raise ValueError(f"{where} has no value or an unsupported one ({value!r}); give a boolean, integer, "
+                             "float, string or a list of one of them")
+
+
 def _one_line(error: BaseException) -> str:
     text = str(error).strip()
     if type(error).__name__ == "RCLError":
@@ -64,6 +107,7 @@ def run_node(program: str, make_node: Callable[[], object], spin: Callable[[obje
     """
     node = None
     try:
+        check_params_files(list(sys.argv if args is None else args))
         rclpy.init(args=args)
         node = make_node()
         spin(node)

@@ -1,7 +1,9 @@
-"""A strict MCAP checker for the tests, written from the MCAP specification (mcap.dev/spec) with
-struct and the decompressors only: it shares no code with the mcap library the writer uses.
+"""A strict MCAP checker written from the MCAP specification (mcap.dev/spec) with struct and the
+decompressors only: it shares no code with the mcap library the writer uses, so the tests use it
+as an independent oracle (pure: no rclpy).
 
     problems = check_mcap(path)       # [] for a valid file; each problem is one readable line
+    python -m tic_recording.mcap_check runs/recordings/*.mcap     # exit 1 if any file has problems
 
 What it checks, in the spirit of `mcap doctor` plus message order:
 * magic at both ends, Header first, Footer last, DataEnd between data and summary;
@@ -263,3 +265,27 @@ def check_mcap(path: Path | str) -> list[str]:
     if offsets and summary_offset_start != groups.get(SUMMARY_OFFSET, [0])[0]:
         problems.append("Footer.summary_offset_start does not point at the SummaryOffset records")
     return problems
+
+
+def main(argv: list[str] | None = None) -> int:
+    import sys
+
+    paths = sys.argv[1:] if argv is None else argv
+    if not paths:
+        print("usage: python -m tic_recording.mcap_check FILE.mcap [...]", file=sys.stderr)
+        return 2
+    bad = 0
+    for path in paths:
+        try:
+            problems = check_mcap(path)
+        except (OSError, ValueError, struct.error) as exc:
+            problems = [f"cannot be checked: {exc}"]
+        bad += bool(problems)
+        print(f"{path}: " + ("ok" if not problems else f"{len(problems)} problem(s)"))
+        for problem in problems[:20]:
+            print(f"  {problem}")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

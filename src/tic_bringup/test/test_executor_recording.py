@@ -1,0 +1,27 @@
+"""The rollout executor's recording side: a bad record_dir stops it at start with one line naming
+the parameter (in-process ROS, private Context)."""
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+from rclpy.parameter import Parameter  # noqa: E402
+
+from tic_bringup.executor_node import RolloutExecutor  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+
+def test_unwritable_record_dir_is_refused_at_start(ros_context, tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    with pytest.raises(ValueError, match=r"parameter record_dir='.*a_file/runs' is invalid: .*Not a directory"):
+        RolloutExecutor(context=ros_context.context,
+                        parameter_overrides=[Parameter("record_dir", value=str(blocker / "runs"))])
+
+
+def test_writable_record_dir_or_no_recording_starts(ros_context, tmp_path):
+    for overrides in ([Parameter("record_dir", value=str(tmp_path / "runs"))],
+                      [Parameter("record", value=False), Parameter("record_dir", value="/proc/none")]):
+        node = RolloutExecutor(context=ros_context.context, parameter_overrides=overrides)
+        node.destroy_node()
+    assert (tmp_path / "runs").is_dir()
