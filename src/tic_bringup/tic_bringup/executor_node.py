@@ -310,7 +310,8 @@ class RolloutExecutor(Node):
                 stopped = self._recorder.stop(end)
                 recording = str(stopped)
                 summary = f"recording {stopped.summary()}"
-                lossy = any(stopped.lost.values()) or any(stopped.dropped.values()) or stopped.unaccounted
+                lossy = (any(stopped.lost.values()) or any(stopped.dropped.values()) or stopped.unaccounted
+                         or stopped.tail_unverified)
                 (self.get_logger().warning if lossy else self.get_logger().info)(summary)
             except RecordingError as failure:
                 aborted, error = True, f"recording failed: {failure}"

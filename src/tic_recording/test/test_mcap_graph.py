@@ -78,11 +78,12 @@ def test_recorder_process_sigint_closes_a_complete_file(ros_context, wait, tmp_p
 
 
 def test_recorder_process_sigkill_leaves_everything_before_the_last_chunk(ros_context, wait, tmp_path):
-    # A 0.2 s chunk age: a chunk is written by the flush timer even when the topic falls silent.
-    process = start_recorder(tmp_path, "sigkill", "-p", "max_chunk_age:=0.2")
+    # A 0.2 s chunk age: a chunk is written by the writer thread even when the topic falls silent;
+    # what a kill can lose is the reorder window (0.1 s here) plus the chunk age.
+    process = start_recorder(tmp_path, "sigkill", "-p", "max_chunk_age:=0.2", "-p", "reorder_window:=0.1")
     try:
         publish_tactile(ros_context, wait, 150, process)
-        time.sleep(1.0)  # > max_chunk_age: the last messages are in a written chunk
+        time.sleep(1.0)  # > reorder_window + max_chunk_age: the last messages are in a written chunk
     finally:
         stop(process, signal.SIGKILL)
     assert process.returncode == -signal.SIGKILL

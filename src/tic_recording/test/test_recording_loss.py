@@ -167,7 +167,7 @@ def test_messages_overwritten_in_the_middleware_are_counted_exactly(ros_context,
     assert result.lost["/tactile"] > 0, "the test did not provoke any middleware loss"
     assert result.lost["/tactile"] == len(published - written)
     assert result.counts["/tactile"] + result.lost["/tactile"] == len(published)
-    assert "lost before the recorder" in result.summary()
+    assert f"lost before the recorder {result.lost['/tactile']} " in result.summary()
 
 
 def test_two_publishers_on_a_topic_make_the_sequence_check_unavailable(ros_context, wait, tmp_path):

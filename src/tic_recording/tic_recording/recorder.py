@@ -161,9 +161,12 @@ class RecorderOptions:
     max_chunk_age: float = 1.0  # [s] a chunk is closed after this long: a kill loses at most ~1 s
     compression: Compression = Compression.ZSTD
     # [bytes] message data held in memory waiting for the writer thread (queue + reorder buffer);
-    # 64 MB holds about 2 s of every topic with all camera frames kept (the heaviest recording, 28 MB/s).
-    memory_budget: int = 64 * 1024 * 1024
-    reorder_window: float = 0.5  # [s] messages are written in receive order over this window
+    # 128 MiB holds about 4.5 s of every topic with all camera frames kept (the heaviest recording,
+    # 28 MB/s), i.e. the reorder window and a 2 s stall of the disk or the writer thread.
+    memory_budget: int = 128 * 1024 * 1024
+    # [s] messages are written in receive order over this window; 2 s because with both cores
+    # saturated the executor was measured up to 0.67 s behind the middleware (make demo, issue 14).
+    reorder_window: float = 2.0
     # stop(): wait for every streaming topic's messages published before the stop, until a later
     # one arrives, the topic is quiet for drain_quiet, or drain_timeout has passed.
     drain_quiet: float = 0.5  # [s]
@@ -217,21 +220,20 @@ class RecordingResult(os.PathLike):
 
     def summary(self) -> str:
         """One line for a log: written, and every message not written with its reason."""
-        def nonzero(counts):
-            return {t: n for t, n in counts.items() if n}
+        def listed(counts):
+            nonzero = {t: n for t, n in counts.items() if n}
+            return f"{sum(nonzero.values())} {nonzero}" if nonzero else "0"
 
-        parts = [f"{self.path.name}: {sum(self.counts.values())} messages written"]
-        for label, counts in (("decimated (budget)", self.decimated), ("dropped (memory budget)", self.dropped),
-                              ("lost before the recorder", self.lost)):
-            if nonzero(counts):
-                parts.append(f"{label} {nonzero(counts)}")
+        parts = [f"{self.path.name}: {sum(self.counts.values())} messages written",
+                 f"decimated by the image budget {listed(self.decimated)}",
+                 f"dropped at the memory budget {listed(self.dropped)}",
+                 f"lost before the recorder {listed(self.lost)}",
+                 f"unaccounted {self.unaccounted}"]
         unchecked = sorted(t for t, v in self.sequence_check.items() if v != SequenceCheck.OK)
         if unchecked:
             parts.append(f"loss not measurable on {unchecked}")
         if self.tail_unverified:
             parts.append(f"tail not proven complete on {list(self.tail_unverified)}")
-        if len(parts) == 1:
-            parts.append("nothing lost")
         return "; ".join(parts)
 
 

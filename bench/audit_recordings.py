@@ -1,0 +1,83 @@
+"""Audit rollout recordings: is every message accounted for, and is each file strictly valid?
+
+    python bench/audit_recordings.py results/demo-*/recordings/*.mcap
+
+Per file, one row:
+* check: `tic_recording.mcap_check` (record order, log time monotonic in file order, chunk ranges,
+  message indexes, statistics), "ok" or the number of problems;
+* written / lost / dropped / unaccounted: from the end metadata (lost = publication sequence gaps,
+  the publishers' own numbering; dropped = memory budget; unaccounted must be 0);
+* tail: topics whose last messages were not proven complete at stop;
+* xcheck: an independent cross-check between topics: each reactive/state message carries the
+  stamp of the tactile sample it answered (status OK or STALE_POLICY); every such stamp inside the
+  tactile stream's time span must be a tactile message in the file, unless tactile loss was
+  counted (the issue's symptom: reactive/state stamps that /tactile lacks).
+
+Exit code 1 if any file has a problem, an unaccounted message, or a tactile stamp missing without
+counted loss.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from tic_recording.bag_reader import read_bag
+from tic_recording.mcap_check import check_mcap
+from tic_recording.mcap_writer import END_METADATA_NAME
+
+
+def audit(path: str) -> tuple[dict, bool]:
+    problems = check_mcap(path)
+    bag = read_bag(path)
+    end = bag.metadata.get(END_METADATA_NAME, {})
+    lost = sum((end.get("lost_before_recorder_counts") or {}).values())
+    dropped = sum((end.get("dropped_counts") or {}).values())
+    unaccounted = end.get("unaccounted")
+    xcheck = "n/a"
+    missing_stamps = 0
+    if "tactile" in bag and "reactive/state" in bag and len(bag["tactile"]) and len(bag["reactive/state"]):
+        tactile = {int(s * 1e9 + 0.5) for s in bag["tactile"].stamp}
+        # Only states computed from a tactile sample carry its stamp (OK, or a stale policy); a
+        # STALE_TACTILE state is stamped with the time of the check.
+        states = bag["reactive/state"]
+        from_sample = np.isin(states.array("status"), (0, 2))
+        answered = np.array([int(s * 1e9 + 0.5) for s in states.stamp])[from_sample]
+        span = (min(tactile), max(tactile))
+        inside = answered[(answered >= span[0]) & (answered <= span[1])]
+        missing_stamps = int(sum(1 for s in inside if int(s) not in tactile))
+        counted = (end.get("lost_before_recorder_counts") or {}).get("/tactile", 0) + \
+            (end.get("dropped_counts") or {}).get("/tactile", 0)
+        xcheck = "ok" if missing_stamps == 0 else f"{missing_stamps} missing ({counted} counted)"
+        if missing_stamps > counted:
+            xcheck += " UNACCOUNTED"
+    row = {
+        "file": path.rsplit("/", 1)[-1], "check": "ok" if not problems else f"{len(problems)} problems",
+        "outcome": end.get("outcome", "?"), "written": sum(bag.counts.values()), "lost": lost,
+        "dropped": dropped, "unaccounted": unaccounted, "tail": ",".join(end.get("tail_unverified") or []) or "-",
+        "adjusted": sum((end.get("log_time_adjusted_counts") or {}).values()), "xcheck": xcheck,
+        "problems": problems[:3],
+    }
+    bad = bool(problems) or unaccounted != 0 or "UNACCOUNTED" in xcheck
+    return row, bad
+
+
+def main(argv: list[str]) -> int:
+    if not argv:
+        print(__doc__)
+        return 2
+    columns = ["file", "check", "outcome", "written", "lost", "dropped", "unaccounted", "adjusted", "tail", "xcheck"]
+    print(" | ".join(columns))
+    any_bad = False
+    for path in argv:
+        row, bad = audit(path)
+        any_bad |= bad
+        print(" | ".join(str(row[c]) for c in columns))
+        for problem in row["problems"]:
+            print(f"    {problem}")
+    return 1 if any_bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
