@@ -14,6 +14,10 @@ profile src/tic_bringup/config/fastdds_large_data.xml (both processes use it).
 Rates: tactile, hand/command, reactive/state 200 Hz; hand/state, sim/truth 100 Hz; object/state,
 object/pose, camera/camera_info 30 Hz; camera/image_raw 30 Hz 640x480 bgr8 rendered by the
 simulated camera (CameraModel). Usage: python bench/bench_recording.py [--window 10] [--repeat 1]
+[--busy 2] (--busy N: N unrelated busy processes saturate the cores during the bench).
+
+Also reported: drops the recorder did not count (must be 0), the stop call's duration (it drains
+what was published before it), the recorder's peak memory and its writer queue's peak.
 """
 
 from __future__ import annotations
@@ -44,6 +48,8 @@ from tic_bringup.cli import resolve_executable  # noqa: E402
 from tic_msgs.msg import HandCommand, HandState, ObjectState, ReactiveState, SimTruth, Tactile  # noqa: E402
 from tic_msgs.srv import StartRecording, StopRecording  # noqa: E402
 from tic_recording.bag_reader import read_bag  # noqa: E402
+from tic_recording.mcap_check import check_mcap  # noqa: E402
+from tic_recording.mcap_writer import END_METADATA_NAME  # noqa: E402
 
 CONFIGS = {  # name -> recorder parameters
     "default (zstd, 5 MB budget, 1 image/s)": [],
@@ -51,6 +57,14 @@ CONFIGS = {  # name -> recorder parameters
     "all images, lz4": ["-p", "max_bytes:=0", "-p", "image_period:=0.0", "-p", "compression:=lz4"],
     "all images, none": ["-p", "max_bytes:=0", "-p", "image_period:=0.0", "-p", "compression:=none"],
 }
+
+
+def peak_rss_mb(pid: int) -> float:
+    """The process's peak resident memory (VmHWM) [MB]."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
 
 
 def cpu_seconds(pid: int) -> float:
@@ -151,8 +165,10 @@ def run_config(name, extra, graph, window, out_dir):
         for thread in threads:
             thread.join()
         cpu1, wall1 = cpu_seconds(recorder.pid), time.monotonic()
-        time.sleep(2.0)  # the recorder drains its queues before the stop request
+        # No pause before stop: the recorder's stop drains what was published before it.
+        stop_started = time.monotonic()
         reply = call(graph, stop_client, StopRecording.Request())
+        stop_seconds = time.monotonic() - stop_started
         if not reply.success:
             raise RuntimeError(reply.message)
         written = {t.lstrip("/"): int(c) for t, c in zip(reply.topics, reply.message_counts, strict=True)}
@@ -160,6 +176,8 @@ def run_config(name, extra, graph, window, out_dir):
         path = Path(reply.path)
         bag = read_bag(path)
         assert bag.complete, bag.problem
+        end = bag.metadata[END_METADATA_NAME]
+        file_problems = check_mcap(path)
         # Which tactile samples are missing (k from force[0] = 1 + 0.001 k): tells discovery
         # losses (a block at the start) from overload losses (scattered).
         k = np.rint((bag["tactile"].array("force")[:, 0] - 1.0) / 0.001).astype(int) if len(bag["tactile"]) else []
@@ -170,6 +188,11 @@ def run_config(name, extra, graph, window, out_dir):
             "published": dict(graph.counts), "written": written, "decimated": decimated,
             "size": path.stat().st_size, "cpu": (cpu1 - cpu0) / (wall1 - wall0), "wall": wall1 - wall0,
             "late": dict(graph.late), "missing_tactile": missing,
+            "lost": {t.lstrip("/"): n for t, n in end["lost_before_recorder_counts"].items()},
+            "dropped": {t.lstrip("/"): n for t, n in end["dropped_counts"].items()},
+            "unaccounted": end["unaccounted"], "stop_seconds": stop_seconds,
+            "peak_rss_mb": peak_rss_mb(recorder.pid), "peak_queued_mb": end["peak_queued_bytes"] / 1e6,
+            "checker_problems": len(file_problems),
         }
     finally:
         recorder.send_signal(2)
@@ -218,15 +241,24 @@ def measure(args) -> dict:
 
 
 def drops_of(run) -> int:
+    """Messages published but neither written nor decimated (lost in transport or dropped)."""
     return sum(run["published"][t] - run["written"].get(t, 0) - run["decimated"].get(t, 0) for t in run["published"])
+
+
+def silent_of(run) -> int:
+    """Drops the recorder did not count (lost + dropped): must be 0."""
+    return drops_of(run) - sum(run["lost"].values()) - sum(run["dropped"].values())
 
 
 def report(all_results, args) -> None:
     print(f"\nrecording bench: window {args.window:g} s, {args.repeat} run(s) each (medians), reliable publisher "
           f"depth {args.publisher_depth}, recorder as its own process, load average {os.getloadavg()[0]:.1f} on "
-          f"{os.cpu_count()} cores")
+          f"{os.cpu_count()} cores, {args.busy} unrelated busy process(es)")
+    print("drops = published - written - decimated; silent = drops the recorder did not count as lost or "
+          "dropped (worst run); stop s = stop service call; RSS = recorder's peak resident memory; queue = "
+          "most message bytes waiting for the writer thread; check = mcap_check problems")
     print(f"{'transport':12s} {'configuration':40s} {'MB':>7s} {'MB/s':>6s} {'CPU %':>6s} {'drops':>6s} "
-          f"{'images kept/published':>22s}")
+          f"{'silent':>6s} {'stop s':>6s} {'RSS MB':>7s} {'queue MB':>8s} {'check':>5s} {'images kept/published':>22s}")
     base_cpu = None
     for transport, results in all_results.items():
         for name, runs in results.items():
@@ -235,9 +267,15 @@ def report(all_results, args) -> None:
             cpu = statistics.median(r["cpu"] for r in runs) * 100
             base_cpu = base_cpu or cpu
             drops = statistics.median(drops_of(r) for r in runs)
+            silent = max(silent_of(r) for r in runs)  # the worst run: any silent loss shows
+            stop_s = statistics.median(r["stop_seconds"] for r in runs)
+            rss = statistics.median(r["peak_rss_mb"] for r in runs)
+            queued = max(r["peak_queued_mb"] for r in runs)
+            problems = max(r["checker_problems"] for r in runs)
             kept = statistics.median(r["written"]["camera/image_raw"] for r in runs)
             published = statistics.median(r["published"]["camera/image_raw"] for r in runs)
-            print(f"{transport:12s} {name:40s} {size:7.2f} {rate:6.2f} {cpu:6.1f} {drops:6.0f} "
+            print(f"{transport:12s} {name:40s} {size:7.2f} {rate:6.2f} {cpu:6.1f} {drops:6.0f} {silent:6.0f} "
+                  f"{stop_s:6.2f} {rss:7.0f} {queued:8.1f} {problems:5d} "
                   f"{kept:10.0f}/{published:<5.0f} cpu x{cpu / base_cpu:4.2f}")
     print("\nper topic, first run: published/written/decimated (drops = published - written - decimated)")
     for transport, results in all_results.items():
@@ -268,6 +306,8 @@ def main(argv=None):
     parser.add_argument("--publisher-depth", type=int, default=10,
                         help="history depth of the reliable publishers (the graph uses 10)")
     parser.add_argument("--only", default="", help="run only configurations whose name contains this")
+    parser.add_argument("--busy", type=int, default=0,
+                        help="unrelated busy processes (python 'while True: pass') running during the bench")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
@@ -277,6 +317,16 @@ def main(argv=None):
     profile = Path(__file__).resolve().parents[1] / "src" / "tic_bringup" / "config" / "fastdds_large_data.xml"
     transports = {"builtin": {}, "large-data": {"FASTRTPS_DEFAULT_PROFILES_FILE": str(profile)}}
     all_results = {}
+    busy = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.busy)]
+    try:
+        return run_children(args, transports, all_results)
+    finally:
+        for process in busy:
+            process.kill()
+            process.wait(5)
+
+
+def run_children(args, transports, all_results) -> int:
     for transport, env in transports.items():
         child_env = {k: v for k, v in os.environ.items() if k != "FASTRTPS_DEFAULT_PROFILES_FILE"} | env
         command = [sys.executable, __file__, "--child", "--window", str(args.window), "--repeat", str(args.repeat),
