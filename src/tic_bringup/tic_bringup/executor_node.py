@@ -118,8 +118,11 @@ class RolloutExecutor(Node):
             except RecordingStorageError as error:
                 raise ValueError(f"parameter record_dir={self.config.record_dir!r} is invalid: {error}; give a "
                                  "writable folder (or -p record:=false)") from None
+            # Its own callback group: the recorder's callbacks never wait for the executor's, and
+            # stop() (from the action thread) drains while they keep running.
             self._recorder = RolloutRecorder(self, DEFAULT_TOPICS, Path(self.config.record_dir),
-                                             on_error=self._on_recording_error)
+                                             on_error=self._on_recording_error,
+                                             callback_group=MutuallyExclusiveCallbackGroup())
         self._recording_error: str | None = None
         self._busy = threading.Lock()
         self._server = ActionServer(

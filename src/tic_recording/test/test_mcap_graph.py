@@ -62,19 +62,22 @@ def stop(process, sig):
         raise
 
 
-def test_recorder_process_sigint_closes_a_complete_file(ros_context, wait, tmp_path):
-    process = start_recorder(tmp_path, "sigint")
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_recorder_process_sigint_closes_a_complete_file(ros_context, wait, tmp_path, signum):
+    # SIGTERM too: what timeout, CI and service managers send.
+    name = signal.Signals(signum).name.lower()
+    process = start_recorder(tmp_path, name)
     try:
         publish_tactile(ros_context, wait, 150, process)
         time.sleep(0.5)  # reliable delivery of the tail
     finally:
-        out, err = stop(process, signal.SIGINT)
+        out, err = stop(process, signum)
     assert process.returncode == 0, err
     assert "Traceback" not in err + out
-    bag = read_bag(tmp_path / "sigint_trial01_rollout02.mcap")
+    bag = read_bag(tmp_path / f"{name}_trial01_rollout02.mcap")
     assert bag.complete
     assert bag.counts == {"/tactile": 150}
-    assert bag.metadata[START_METADATA_NAME]["experiment"] == "sigint"
+    assert bag.metadata[START_METADATA_NAME]["experiment"] == name
 
 
 def test_recorder_process_sigkill_leaves_everything_before_the_last_chunk(ros_context, wait, tmp_path):

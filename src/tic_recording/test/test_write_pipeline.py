@@ -32,29 +32,56 @@ def test_sequence_tracker_counts_exactly_the_missing_numbers():
     assert tracker.observe("/t", None) == (0, False)
 
 
-def test_writer_thread_writes_in_receive_order_within_the_window(tmp_path):
-    now = [0]  # nothing is due until the clock moves past every receive time + window
+def test_writer_thread_writes_in_receive_order_across_lagging_topics(tmp_path):
+    # Each topic arrives in its own receive order, but /hand/state is delivered 0.4 s later than
+    # /tactile (an executor taking one queue late): the file must hold both merged in receive order,
+    # without waiting for the window and without adjusting any log time.
+    now = [0.0]
     writer = BagWriter(tmp_path / "order.mcap", TOPICS, chunk_size=4096)
-    pipeline = BackgroundWriter(writer, memory_budget=10_000_000, reorder_window=1.0, clock_ns=lambda: now[0])
+    pipeline = BackgroundWriter(writer, memory_budget=10_000_000, reorder_window=1.0, clock=lambda: now[0])
     rng = np.random.default_rng(1)
-    # Receive times 0..2 s, delivered to the pipeline in a shuffled order within 0.5 s: the file
-    # must hold them sorted.
-    receive = np.sort(rng.integers(0, 2_000_000_000, size=300)) + 1_000_000_000
-    order = np.argsort(receive + rng.integers(0, 500_000_000, size=receive.size))
-    for i in order:
-        pipeline.submit("/tactile" if i % 2 else "/hand/state", bytes([i % 256]) * 30 if i % 2 else b"\0" * 40,
-                        int(receive[i]), int(receive[i]))
-    now[0] = 20_000_000_000
+    receive = {"/tactile": np.sort(rng.integers(0, 2_000_000_000, 200)) + 10**9,
+               "/hand/state": np.sort(rng.integers(0, 2_000_000_000, 200)) + 10**9}
+    lag = {"/tactile": 0, "/hand/state": 400_000_000}
+    deliveries = sorted((int(t) + lag[topic], topic, int(t)) for topic, times in receive.items() for t in times)
+    for delivered_at, topic, t in deliveries:
+        now[0] = delivered_at * 1e-9  # the clock advances with the deliveries, never past the window
+        pipeline.submit(topic, bytes([t % 256]) * 30, t, t)
     pipeline.finish(timeout=10)
-    writer.close({"n": 300})
+    writer.close({"n": 400})
     assert check_mcap(writer.path) == []
     bag = read_bag(writer.path)
-    logs = np.sort(np.concatenate([bag["/tactile"].log_time_ns, bag["/hand/state"].log_time_ns]))
-    assert np.array_equal(logs, np.sort(receive))
+    logs = np.concatenate([bag["/tactile"].log_time_ns, bag["/hand/state"].log_time_ns])
+    assert np.array_equal(np.sort(logs), np.sort(np.concatenate(list(receive.values()))))
     assert pipeline.adjusted == {} and pipeline.dropped == {}
 
 
+def test_a_message_waits_for_the_slower_topic_then_at_most_the_window(tmp_path):
+    import time
+
+    now = [100.0]
+    writer = BagWriter(tmp_path / "wait.mcap", TOPICS)
+    pipeline = BackgroundWriter(writer, memory_budget=10_000_000, reorder_window=1.0, clock=lambda: now[0])
+    pipeline.submit("/hand/state", b"\0" * 10, 1_000, 1_000)
+    pipeline.submit("/tactile", b"\1" * 10, 2_000, 2_000)  # /hand/state has not passed 2000 yet
+
+    def written():
+        time.sleep(0.1)  # a few writer-thread ticks
+        return dict(writer.counts)
+
+    assert written() == {"/tactile": 0, "/hand/state": 1}
+    pipeline.delivered("/hand/state", 3_000)  # e.g. a decimated message: the watermark moves on
+    assert written() == {"/tactile": 1, "/hand/state": 1}
+    pipeline.submit("/tactile", b"\1" * 10, 5_000, 5_000)
+    assert written()["/tactile"] == 1  # held: /hand/state is streaming and behind
+    now[0] += 1.5  # past the window: written anyway
+    assert written()["/tactile"] == 2
+    pipeline.finish(timeout=10)
+    writer.close()
+
+
 def test_late_message_is_clamped_and_counted_not_written_backwards(tmp_path):
+    # A window of 0: nothing waits, so a message delivered after a later one must be clamped.
     writer = BagWriter(tmp_path / "late.mcap", TOPICS)
     pipeline = BackgroundWriter(writer, memory_budget=10_000_000, reorder_window=0.0)
     base = 1_700_000_000_000_000_000

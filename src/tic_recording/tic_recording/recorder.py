@@ -164,8 +164,10 @@ class RecorderOptions:
     # 128 MiB holds about 4.5 s of every topic with all camera frames kept (the heaviest recording,
     # 28 MB/s), i.e. the reorder window and a 2 s stall of the disk or the writer thread.
     memory_budget: int = 128 * 1024 * 1024
-    # [s] messages are written in receive order over this window; 2 s because with both cores
-    # saturated the executor was measured up to 0.67 s behind the middleware (make demo, issue 14).
+    # [s] a message waits at most this long for the other streaming topics to pass its receive time
+    # (write_pipeline); 2 s because with both cores saturated the rollout executor was measured up
+    # to 0.67 s behind the middleware (make demo, issue 14). Usually a message waits one period of
+    # the slowest streaming topic.
     reorder_window: float = 2.0
     # stop(): wait for every streaming topic's messages published before the stop, until a later
     # one arrives, the topic is quiet for drain_quiet, or drain_timeout has passed.
@@ -465,12 +467,14 @@ class RolloutRecorder:
             if recording.stop_ns is not None and publish_ns > recording.stop_ns:
                 # Published after stop() began: not part of this file; it proves the tail complete.
                 recording.after_stop.add(topic)
+                recording.pipeline.delivered(topic, receive_ns)
                 return
             recording.received[topic] += 1
             verdict = recording.budget.admit(topic, receive_ns, len(data),
                                              recording.writer.size_upper_bound + recording.pipeline.bytes_held)
             if verdict is not Admission.WRITTEN:
                 recording.decimated[topic] += 1
+                recording.pipeline.delivered(topic, receive_ns)  # the topic is still streaming
                 return
             recording.pipeline.submit(topic, data, receive_ns, publish_ns)
 

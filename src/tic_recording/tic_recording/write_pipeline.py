@@ -17,11 +17,13 @@ Three counts make every message accounted for, per topic:
   its byte budget (the disk or the writer thread is too slow); never silent.
 * decimation (recording_policy) is counted by the recorder.
 
-Order: messages are written in order of their middleware receive time through a reorder buffer of
-`reorder_window` seconds (the executor takes the topics' queues in turn, so arrival order at the
-callback differs from receive order). A message that reaches the buffer later than the window
-behind what was already written gets log time = the last written one (the file's log times never
-go backwards), and is counted in `adjusted`.
+Order: messages are written in order of their middleware receive time. The executor takes the
+topics' queues in turn, so the callback sees them out of receive order across topics (each topic's
+own messages arrive in order). A queued message is written once every topic that is streaming
+has delivered a message received at or after it (a watermark: nothing earlier can still come), or
+once it has waited `reorder_window` seconds. A message that still arrives behind what was written
+(a topic stalled longer than the window) gets log time = the last written one, so the file's log
+times never go backwards, and is counted in `adjusted`.
 """
 
 from __future__ import annotations
@@ -76,6 +78,7 @@ class _Item:
     topic: str = dataclasses.field(compare=False)
     data: bytes = dataclasses.field(compare=False)
     publish_ns: int = dataclasses.field(compare=False)
+    queued_at: float = dataclasses.field(compare=False)  # [s] monotonic
 
 
 class BackgroundWriter:
@@ -83,23 +86,27 @@ class BackgroundWriter:
 
     memory_budget: [bytes] of message data held in memory (queue and reorder buffer) at most; a
         message that would exceed it is dropped and counted in `dropped` (per topic).
-    reorder_window: [s] a message waits this long (wall clock after its receive time) before it
-        is written, so that messages received earlier but delivered later are written first.
+    reorder_window: [s] a message waits at most this long for the streaming topics to pass its
+        receive time (see the module docstring); also how long a topic counts as streaming after
+        its last delivery.
     on_error: called (from the writer thread) with the RecordingStorageError of a failed write.
+    clock: monotonic clock [s] (tests).
     """
 
     def __init__(self, writer: BagWriter, *, memory_budget: int, reorder_window: float,
                  on_error: Callable[[RecordingStorageError], None] | None = None,
-                 clock_ns: Callable[[], int] = time.time_ns):
+                 clock: Callable[[], float] = time.monotonic):
         if memory_budget < 1:
             raise ValueError(f"memory_budget must be >= 1 byte, got {memory_budget}")
         if reorder_window < 0:
             raise ValueError(f"reorder_window must be >= 0 s, got {reorder_window}")
         self.writer = writer
         self.memory_budget = int(memory_budget)
-        self.window_ns = int(reorder_window * 1e9)
+        self.window = float(reorder_window)
         self._on_error = on_error
-        self._clock_ns = clock_ns
+        self._clock = clock
+        self._latest_receive: dict[str, int] = {}  # per topic, the newest receive time delivered
+        self._last_delivery: dict[str, float] = {}  # per topic, monotonic time of that delivery
         self._heap: list[_Item] = []
         self._order = itertools.count()
         self._cv = threading.Condition()
@@ -114,23 +121,42 @@ class BackgroundWriter:
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
         self._thread.start()
 
+    def delivered(self, topic: str, receive_ns: int) -> None:
+        """Note a delivery that is not queued (a decimated image): it still moves the watermark."""
+        with self._cv:
+            self._note(topic, receive_ns)
+            self._cv.notify()
+
+    def _note(self, topic: str, receive_ns: int) -> None:
+        self._latest_receive[topic] = max(self._latest_receive.get(topic, 0), int(receive_ns))
+        self._last_delivery[topic] = self._clock()
+
     def submit(self, topic: str, data: bytes, receive_ns: int, publish_ns: int) -> bool:
         """Queue one message; False when it was dropped (budget hit, writer failed or closed)."""
         size = len(data)
         with self._cv:
+            self._note(topic, receive_ns)
             if self._closing or self.failure is not None or self.bytes_held + size > self.memory_budget:
                 self.dropped[topic] = self.dropped.get(topic, 0) + 1
                 return False
-            heapq.heappush(self._heap, _Item(int(receive_ns), next(self._order), topic, data, int(publish_ns)))
+            heapq.heappush(self._heap, _Item(int(receive_ns), next(self._order), topic, data, int(publish_ns),
+                                             self._clock()))
             self.bytes_held += size
             self.peak_bytes = max(self.peak_bytes, self.bytes_held)
             self._cv.notify()
         return True
 
-    def _due(self, now_ns: int) -> list[_Item]:
-        """Items old enough to be written (all of them when closing); called with the lock held."""
+    def _watermark(self, now: float) -> float:
+        """Receive time up to which every streaming topic has delivered (inf: none streaming)."""
+        streaming = [self._latest_receive[t] for t, last in self._last_delivery.items() if now - last < self.window]
+        return min(streaming) if streaming else float("inf")
+
+    def _due(self, now: float) -> list[_Item]:
+        """Items that can be written in order (all of them when closing); called with the lock held."""
         out = []
-        while self._heap and (self._closing or self._heap[0].receive_ns <= now_ns - self.window_ns):
+        watermark = self._watermark(now)
+        while self._heap and (self._closing or self._heap[0].receive_ns <= watermark
+                              or now - self._heap[0].queued_at >= self.window):
             item = heapq.heappop(self._heap)
             self.bytes_held -= len(item.data)
             out.append(item)
@@ -138,15 +164,12 @@ class BackgroundWriter:
 
     def _run(self) -> None:
         # Wake at least this often to close old chunks (max_chunk_age) and release due messages.
-        tick = max(0.005, min(0.05, self.window_ns * 1e-9 / 4 or 0.05))
+        tick = 0.02
         while True:
             with self._cv:
-                if not self._heap and not self._closing:
+                if not self._closing:
                     self._cv.wait(tick)
-                elif self._heap and not self._closing and self._heap[0].receive_ns > self._clock_ns() - self.window_ns:
-                    wait_s = (self._heap[0].receive_ns + self.window_ns - self._clock_ns()) * 1e-9
-                    self._cv.wait(min(tick, max(0.0, wait_s)))
-                batch = self._due(self._clock_ns())
+                batch = self._due(self._clock())
                 finished = self._closing and not self._heap
             try:
                 if self.failure is None:
