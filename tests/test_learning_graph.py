@@ -42,10 +42,20 @@ def test_short_tic_trial_through_the_graph(tmp_path):
     from rosbags.highlevel import AnyReader
 
     from tic_recording.bag_reader import read_bag
+    from tic_recording.mcap_check import check_mcap
+    from tic_recording.mcap_writer import END_METADATA_NAME, START_METADATA_NAME
 
     recordings = sorted((out / "recordings").glob("tic_cup_trial00_rollout*.mcap"))
     assert len(recordings) == len(rollouts)
-    for path in recordings:
+    for path, summary in zip(recordings, rollouts, strict=True):
+        # Strictly valid (order included), every message accounted for, the outcome after the judge.
+        assert check_mcap(path) == [], path.name
+        metadata = read_bag(path).metadata
+        start, end = metadata[START_METADATA_NAME], metadata[END_METADATA_NAME]
+        assert end["unaccounted"] == 0 and end["outcome"] == summary["outcome"], end
+        assert start["policy"]["state_names"] and start["rollout_settings"]["hold_time"] == 1.0
+        assert set(start["goal"]) == {"goal_yaw", "goal_tolerance"} and start["seed"] == result["seed"]
+        assert start["commit"]
         assert path.stat().st_size < 5 * 1024 * 1024  # a default rollout recording is 5 MB or less
         bag = read_bag(path)
         assert bag.complete, bag.problem
