@@ -315,7 +315,11 @@ class RolloutExecutor(Node):
                 summary = f"recording {stopped.summary()}"
                 lossy = (any(stopped.lost.values()) or any(stopped.dropped.values()) or stopped.unaccounted
                          or stopped.tail_unverified)
-                (self.get_logger().warning if lossy else self.get_logger().info)(summary)
+                # Two call sites: rclpy's logger refuses one call site with changing severities.
+                if lossy:
+                    self.get_logger().warning(summary)
+                else:
+                    self.get_logger().info(summary)
             except RecordingError as failure:
                 aborted, error = True, f"recording failed: {failure}"
                 outcome = judge(aborted)
