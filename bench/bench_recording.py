@@ -94,6 +94,7 @@ class Graph(Node):
         self.groups = {200.0: ["tactile", "hand/command", "reactive/state"], 100.0: ["hand/state", "sim/truth"],
                        30.0: ["object/state", "object/pose", "camera/camera_info", "camera/image_raw"]}
         self.counts = dict.fromkeys(self.pubs, 0)
+        self.published_ns = {topic: [] for topic in self.pubs}
         self.late = dict.fromkeys(self.groups, 0)
 
     def message(self, topic, k):
@@ -116,6 +117,7 @@ class Graph(Node):
             for topic in self.groups[rate]:
                 self.pubs[topic][0].publish(self.message(topic, k))
                 self.counts[topic] += 1
+                self.published_ns[topic].append(time.time_ns())  # after publish(): source stamp <= this
             k += 1
             delay = start + k * period - time.monotonic()
             if delay > 0:
@@ -150,24 +152,40 @@ def run_config(name, extra, graph, window, out_dir):
         while not graph.all_matched() and time.monotonic() < deadline:
             time.sleep(0.05)
         time.sleep(1.0)  # discovery settles both ways before counting
+        # Warm-up: the fresh recorder sees each publisher's sequence numbers before the start, as
+        # the executor's recorder does (it subscribes at construction), so a loss at the very
+        # start is measurable too.
+        warm = threading.Event()
+        warmers = [threading.Thread(target=graph.run_group, args=(rate, 0.5, warm)) for rate in graph.groups]
+        for thread in warmers:
+            thread.start()
+        for thread in warmers:
+            thread.join()
+        time.sleep(0.5)
         tag = name.split(" ")[0].replace(",", "")
         reply = call(graph, start_client, StartRecording.Request(experiment=f"bench-{tag}-{len(os.listdir(out_dir))}",
                                                                  trial=0, rollout=0))
         if not reply.success:
             raise RuntimeError(reply.message)
         graph.counts = dict.fromkeys(graph.pubs, 0)
+        graph.published_ns = {topic: [] for topic in graph.pubs}
         graph.late = dict.fromkeys(graph.groups, 0)
         cpu0, wall0 = cpu_seconds(recorder.pid), time.monotonic()
         stop = threading.Event()
-        threads = [threading.Thread(target=graph.run_group, args=(rate, window, stop)) for rate in graph.groups]
+        # The graph keeps publishing through the stop, as in a rollout: the recorder's stop takes
+        # everything published before it (and proves it by the next message of each topic).
+        threads = [threading.Thread(target=graph.run_group, args=(rate, window + 60.0, stop)) for rate in graph.groups]
         for thread in threads:
             thread.start()
-        for thread in threads:
-            thread.join()
+        time.sleep(window)
         cpu1, wall1 = cpu_seconds(recorder.pid), time.monotonic()
-        # No pause before stop: the recorder's stop drains what was published before it.
         stop_started = time.monotonic()
-        reply = call(graph, stop_client, StopRecording.Request())
+        try:
+            reply = call(graph, stop_client, StopRecording.Request())
+        finally:
+            stop.set()
+            for thread in threads:
+                thread.join()
         stop_seconds = time.monotonic() - stop_started
         if not reply.success:
             raise RuntimeError(reply.message)
@@ -178,21 +196,25 @@ def run_config(name, extra, graph, window, out_dir):
         assert bag.complete, bag.problem
         end = bag.metadata[END_METADATA_NAME]
         file_problems = check_mcap(path)
+        # Published before the recorder's stop time (surely: publish() had returned by then).
+        published_before_stop = {t: sum(1 for ns in times if ns < end["stop_time_ns"])
+                                 for t, times in graph.published_ns.items()}
         # Which tactile samples are missing (k from force[0] = 1 + 0.001 k): tells discovery
         # losses (a block at the start) from overload losses (scattered).
         k = np.rint((bag["tactile"].array("force")[:, 0] - 1.0) / 0.001).astype(int) if len(bag["tactile"]) else []
-        missing = sorted(set(range(graph.counts["tactile"])) - set(int(v) for v in k))
+        missing = sorted(set(range(published_before_stop["tactile"])) - set(int(v) for v in k))
         graph.destroy_client(start_client)
         graph.destroy_client(stop_client)
         return {
-            "published": dict(graph.counts), "written": written, "decimated": decimated,
+            "published": published_before_stop, "written": written, "decimated": decimated,
             "size": path.stat().st_size, "cpu": (cpu1 - cpu0) / (wall1 - wall0), "wall": wall1 - wall0,
             "late": dict(graph.late), "missing_tactile": missing,
             "lost": {t.lstrip("/"): n for t, n in end["lost_before_recorder_counts"].items()},
             "dropped": {t.lstrip("/"): n for t, n in end["dropped_counts"].items()},
             "unaccounted": end["unaccounted"], "stop_seconds": stop_seconds,
             "peak_rss_mb": peak_rss_mb(recorder.pid), "peak_queued_mb": end["peak_queued_bytes"] / 1e6,
-            "checker_problems": len(file_problems),
+            "checker_problems": len(file_problems), "tail_unverified": end["tail_unverified"],
+            "sequence_check": {t.lstrip("/"): v for t, v in end["sequence_check"].items() if v != "ok"},
         }
     finally:
         recorder.send_signal(2)
@@ -241,13 +263,17 @@ def measure(args) -> dict:
 
 
 def drops_of(run) -> int:
-    """Messages published but neither written nor decimated (lost in transport or dropped)."""
-    return sum(run["published"][t] - run["written"].get(t, 0) - run["decimated"].get(t, 0) for t in run["published"])
+    """Messages published before the stop but neither written nor decimated (lost in transport or dropped)."""
+    return sum(max(0, run["published"][t] - run["written"].get(t, 0) - run["decimated"].get(t, 0))
+               for t in run["published"])
 
 
 def silent_of(run) -> int:
-    """Drops the recorder did not count (lost + dropped): must be 0."""
-    return drops_of(run) - sum(run["lost"].values()) - sum(run["dropped"].values())
+    """Messages surely published before the stop that the recorder neither wrote, decimated nor counted
+    as lost or dropped: must be 0. (A message published within microseconds of the stop may be in
+    the file without being counted as published before it: hence the floor at 0 per topic.)"""
+    return sum(max(0, run["published"][t] - run["written"].get(t, 0) - run["decimated"].get(t, 0)
+                   - run["lost"].get(t, 0) - run["dropped"].get(t, 0)) for t in run["published"])
 
 
 def report(all_results, args) -> None:
@@ -285,6 +311,15 @@ def report(all_results, args) -> None:
                      for t in r["published"]
                      if r["published"][t] != r["written"].get(t, 0) + r["decimated"].get(t, 0)]
             print(f"  {transport} / {name}: " + (", ".join(lossy) if lossy else "every message received"))
+            counted = {t: (r["lost"].get(t, 0), r["dropped"].get(t, 0)) for t in r["published"]
+                       if r["lost"].get(t, 0) or r["dropped"].get(t, 0)}
+            if counted:
+                print(f"    counted by the recorder (lost, dropped): {counted}")
+            silent = {t: n for t in r["published"] if (n := r["published"][t] - r["written"].get(t, 0)
+                      - r["decimated"].get(t, 0) - r["lost"].get(t, 0) - r["dropped"].get(t, 0)) > 0}
+            if silent:
+                print(f"    NOT counted: {silent}; sequence check: {r['sequence_check']}; "
+                      f"tail unverified: {r['tail_unverified']}")
             if r["missing_tactile"]:
                 m = r["missing_tactile"]
                 print(f"    missing tactile samples: {len(m)}, first {m[:10]}")

@@ -221,3 +221,21 @@ def test_metadata_scalars_are_clean_and_qos_is_the_offer(ros_context, wait, tmp_
     assert [(i.qos_profile.depth) for i in node.get_publishers_info_by_topic("/tactile")] == [0]
     assert (offers[0].history.value, offers[0].depth) == ("keep_last", 1)
     assert "offered_qos_profiles" in channel.metadata
+
+
+def test_a_publisher_heard_first_mid_stream_is_reported_as_unverified_start(ros_context, wait, tmp_path):
+    source = ros_context.add(Node("early_publisher", context=ros_context.context))
+    node = ros_context.add(Node("late_recorder", context=ros_context.context))
+    early = source.create_publisher(Tactile, "tactile", 10)
+    for _ in range(5):
+        early.publish(Tactile())  # nobody listens yet: sequence numbers 1-5 are gone
+    recorder = RolloutRecorder(node, {"tactile": "tic_msgs/msg/Tactile"}, tmp_path)
+    assert wait(lambda: early.get_subscription_count() > 0, 10.0)
+    recorder.start("late", 0, 0)
+    for _ in range(5):
+        early.publish(Tactile())
+    assert wait(lambda: recorder.counts.get("/tactile") == 5, 10.0)
+    result = recorder.stop()
+    recorder.destroy()
+    assert result.head_unverified == ("/tactile",) and "start not proven complete" in result.summary()
+    assert read_bag(result).metadata[END_METADATA_NAME]["head_unverified"] == ["/tactile"]

@@ -207,6 +207,7 @@ class RecordingResult(os.PathLike):
     lost: dict[str, int] = dataclasses.field(default_factory=dict)  # never reached the recorder
     sequence_check: dict[str, str] = dataclasses.field(default_factory=dict)
     tail_unverified: tuple[str, ...] = ()  # topics whose last messages could not be proven complete
+    head_unverified: tuple[str, ...] = ()  # topics whose first message's predecessor was never seen
 
     def __fspath__(self) -> str:
         return str(self.path)
@@ -236,6 +237,8 @@ class RecordingResult(os.PathLike):
             parts.append(f"loss not measurable on {unchecked}")
         if self.tail_unverified:
             parts.append(f"tail not proven complete on {list(self.tail_unverified)}")
+        if self.head_unverified:
+            parts.append(f"start not proven complete on {list(self.head_unverified)}")
         return "; ".join(parts)
 
 
@@ -256,6 +259,8 @@ class _Recording:
         self.last_arrival: dict[str, float] = {}  # monotonic time of the last delivery
         self.stop_ns: int | None = None  # set when stop() begins: the source-time end of the file
         self.after_stop: set[str] = set()  # topics that delivered a message published after stop_ns
+        self.first_sequence: dict[str, int | None] = {}
+        self.head_unverified: set[str] = set()  # first message's predecessor unknown (see _on_message)
         self.started_wall = time.time()
         self.started_monotonic = time.monotonic()
 
@@ -447,6 +452,7 @@ class RolloutRecorder:
         receive_ns = int(info.get("received_timestamp") or 0) or time.time_ns()
         publish_ns = int(info.get("source_timestamp") or 0) or receive_ns
         with self._lock:
+            previous_known = topic in self._sequences.last
             missing, restarted = self._sequences.observe(topic, sequence)
             if topic in self._latched_topics:
                 # Latched topics (grasp bounds) publish once: keep the last one for the next file.
@@ -460,6 +466,12 @@ class RolloutRecorder:
             if self.failure is not None:
                 return
             recording.last_arrival[topic] = time.monotonic()
+            if topic not in recording.first_sequence:
+                # No earlier message of this publisher seen (recorder subscribed after it had
+                # published): a loss just before this first one cannot be measured.
+                recording.first_sequence[topic] = sequence
+                if previous_known is False and sequence not in (None, 1):
+                    recording.head_unverified.add(topic)
             if sequence is None:
                 recording.no_sequence.add(topic)
             recording.lost[topic] += missing
@@ -552,9 +564,12 @@ class RolloutRecorder:
             lost=lost,
             sequence_check=sequence_check,
             tail_unverified=tail_unverified,
+            head_unverified=tuple(sorted(recording.head_unverified)),
         )
         end = {
             "stopped": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            # [ns, system clock] the file holds what was published before this (source time).
+            "stop_time_ns": recording.stop_ns,
             "message_counts": result.counts,
             "received_counts": result.received,
             "decimated_counts": result.decimated,
@@ -563,6 +578,7 @@ class RolloutRecorder:
             "sequence_check": sequence_check,
             "publisher_counts": dict(recording.publishers),
             "tail_unverified": list(tail_unverified),
+            "head_unverified": list(result.head_unverified),
             "unaccounted": result.unaccounted,
             "log_time_adjusted_counts": {t: pipeline.adjusted.get(t, 0) for t in recording.received},
             "log_time_max_adjustment_s": pipeline.max_adjustment_ns * 1e-9,
