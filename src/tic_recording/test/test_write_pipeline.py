@@ -11,7 +11,7 @@ from mcap.writer import CompressionType, Writer
 from tic_recording import mcap_check
 from tic_recording.bag_reader import read_bag
 from tic_recording.mcap_check import check_mcap
-from tic_recording.mcap_writer import BagWriter, TopicSpec, _metadata_strings, yaml_value
+from tic_recording.mcap_writer import BagWriter, Compression, TopicSpec, _metadata_strings, yaml_value
 from tic_recording.write_pipeline import BackgroundWriter, SequenceTracker
 
 TOPICS = {"/tactile": TopicSpec("tic_msgs/msg/Tactile"), "/hand/state": TopicSpec("tic_msgs/msg/HandState")}
@@ -140,3 +140,19 @@ def test_metadata_values_are_clean_yaml_that_reads_back(value):
     assert "..." not in text and "\n" not in text
     assert yaml.safe_load(text) == value
     assert _metadata_strings({"k": value})["k"] == (value if isinstance(value, str) else text)
+
+
+@pytest.mark.parametrize("compression", list(Compression))
+def test_files_written_through_the_pipeline_pass_the_strict_checker(tmp_path, compression):
+    writer = BagWriter(tmp_path / f"{compression.value}.mcap", TOPICS, chunk_size=2048, compression=compression)
+    writer.add_metadata("tic_rollout", {"trial": 1})
+    pipeline = BackgroundWriter(writer, memory_budget=10_000_000, reorder_window=0.0)
+    rng = np.random.default_rng(7)
+    for k in range(500):
+        topic = "/tactile" if k % 3 else "/hand/state"
+        pipeline.submit(topic, rng.bytes(int(rng.integers(20, 400))), 10**9 + 10**6 * k, 10**9 + 10**6 * k)
+    pipeline.finish(timeout=10)
+    writer.close({"outcome": "IN_GOAL"})
+    assert check_mcap(writer.path) == []
+    counts = read_bag(writer.path).counts
+    assert counts == {"/tactile": 333, "/hand/state": 167}

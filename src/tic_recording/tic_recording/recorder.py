@@ -437,9 +437,9 @@ class RolloutRecorder:
                                    publishers)
             # A latched message received before start (e.g. the grasp bounds, published once at
             # grasp) opens every file, as rosbag2 records it when it subscribes: a replay of the
-            # file must restore it. Its log time is the start (minus the reorder window, so that
-            # it precedes what the middleware received just before start and delivers after it).
-            opened_ns = time.time_ns() - int(self.options.reorder_window * 1e9)
+            # file must restore it. Its log time is the start: the file's time span stays that of
+            # the rollout (a replay does not wait for a bounds message received minutes earlier).
+            opened_ns = time.time_ns()
             for topic, data in self._latched.items():
                 recording.received[topic] += 1
                 pipeline.submit(topic, data, opened_ns, opened_ns)
