@@ -195,8 +195,10 @@ def test_metadata_scalars_are_clean_and_qos_is_the_offer(ros_context, wait, tmp_
     # Transient local: a durability the recorder does not ask for, so it can only come from the offer.
     latched = source.create_publisher(Tactile, "tactile", QoSProfile(
         depth=5, durability=DurabilityPolicy.TRANSIENT_LOCAL))
-    recorder = RolloutRecorder(node, {"tactile": "tic_msgs/msg/Tactile"}, tmp_path)
-    assert wait(lambda: latched.get_subscription_count() > 0, 10.0)
+    own = node.create_publisher(Tactile, "own/tactile", QoSProfile(depth=7))  # the recording node's own
+    recorder = RolloutRecorder(node, {"tactile": "tic_msgs/msg/Tactile", "own/tactile": "tic_msgs/msg/Tactile"},
+                               tmp_path)
+    assert wait(lambda: latched.get_subscription_count() > 0 and own.get_subscription_count() > 0, 10.0)
     assert wait(lambda: len(node.get_publishers_info_by_topic("/tactile")) == 1, 10.0)
     path = recorder.start("meta", 0, 0, {"hold_time": 10.0, "seed": 3, "state_names": ["yaw", "f1"]})
     result = recorder.stop({"outcome": "SLIPPED", "final_yaw": 0.5})
@@ -206,7 +208,7 @@ def test_metadata_scalars_are_clean_and_qos_is_the_offer(ros_context, wait, tmp_
     with open(path, "rb") as stream:
         reader = make_reader(stream)
         raw = {m.name: m.metadata for m in reader.iter_metadata()}
-        channel = next(iter(reader.get_summary().channels.values()))
+        channel = next(c for c in reader.get_summary().channels.values() if c.topic == "/tactile")
     for name in (START_METADATA_NAME, END_METADATA_NAME):
         for key, value in raw[name].items():
             assert not value.endswith("...") and "\n..." not in value, (name, key, value)
@@ -220,6 +222,8 @@ def test_metadata_scalars_are_clean_and_qos_is_the_offer(ros_context, wait, tmp_
     # latched topic, keep-last 1, not "system_default, 0".
     assert [(i.qos_profile.depth) for i in node.get_publishers_info_by_topic("/tactile")] == [0]
     assert (offers[0].history.value, offers[0].depth) == ("keep_last", 1)
+    # A publisher of the recording node itself: its real profile.
+    assert [(o.history.value, o.depth) for o in bag["own/tactile"].offered_qos] == [("keep_last", 7)]
     assert "offered_qos_profiles" in channel.metadata
 
 

@@ -359,14 +359,22 @@ class RolloutRecorder:
         DDS discovery carries reliability, durability, deadline, lifespan and liveliness but not
         history and depth (measured with Fast DDS: get_publishers_info_by_topic reports history
         UNKNOWN, depth 0 even for a publisher in the same process); those two come from the
-        graph's conventions for its topics (offered_history_depth), not a made-up default.
+        graph's conventions for its topics (offered_history_depth), not a made-up default,
+        except for the recording node's own publishers, whose profiles are known exactly.
         """
         try:
             infos = self.node.get_publishers_info_by_topic(topic)
         except Exception:  # graph query failed (context shutting down): use our own profile
             infos = []
+        # Publishers of the recording node itself (the executor's policy/command): their real
+        # profiles are at hand.
+        own = [pub.qos_profile for pub in self.node.publishers if pub.topic_name == topic]
+        me = (self.node.get_name(), self.node.get_namespace())
         offers = []
         for info in infos:
+            if (info.node_name, info.node_namespace) == me and own:
+                offers.append(qos_spec_from_rclpy(own.pop(0)))
+                continue
             spec = qos_spec_from_rclpy(info.qos_profile)
             if spec.history is History.SYSTEM_DEFAULT or spec.depth == 0:
                 history, depth = offered_history_depth(topic, self._types[topic], spec)
