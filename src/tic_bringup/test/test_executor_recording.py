@@ -25,3 +25,19 @@ def test_writable_record_dir_or_no_recording_starts(ros_context, tmp_path):
         node = RolloutExecutor(context=ros_context.context, parameter_overrides=overrides)
         node.destroy_node()
     assert (tmp_path / "runs").is_dir()
+
+
+@pytest.mark.graph
+def test_executable_with_unwritable_record_dir_exits_with_one_line(tmp_path):
+    import subprocess
+
+    from tic_bringup.cli import resolve_executable
+
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    done = subprocess.run([str(resolve_executable("tic_bringup", "rollout_executor")), "--ros-args", "-p",
+                           f"record_dir:={blocker}/runs"], capture_output=True, text=True, timeout=60)
+    output = done.stdout + done.stderr
+    assert done.returncode == 2 and "Traceback" not in output, output
+    errors = [line for line in output.splitlines() if "ERROR" in line]
+    assert len(errors) == 1 and "record_dir=" in errors[0] and "a_file/runs" in errors[0], output
