@@ -18,6 +18,7 @@
   <!-- pip-only on Debian/Ubuntu: mcap, mcap-ros2-support (see README, apt install section) -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>ament_index_python</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -171,7 +171,7 @@ class RecorderOptions:
     reorder_window: float = 2.0
     # stop(): wait for every streaming topic's messages published before the stop, until a later
     # one arrives, the topic is quiet for drain_quiet, or drain_timeout has passed.
-    drain_quiet: float = 0.5  # [s]
+    drain_quiet: float = 1.0  # [s]
     drain_timeout: float = 5.0  # [s]
     opener: Callable[[Path], Any] | None = None  # tests only: path -> binary file (default: open)
 
@@ -514,10 +514,14 @@ class RolloutRecorder:
         quiet = self.options.drain_quiet
 
         def pending() -> list[str]:
+            # A topic streaming at the stop (or delivering since) is waited for until it delivers
+            # a message published after the stop, or is quiet for drain_quiet counted from the
+            # stop at the earliest (a stalled executor delivers nothing for a while).
             now = time.monotonic()
             with self._lock:
                 return [t for t, last in recording.last_arrival.items()
-                        if t not in recording.after_stop and now - last < quiet]
+                        if t not in recording.after_stop and (started - last < 2.0 or last >= started)
+                        and now - max(last, started) < quiet]
 
         waiting = pending()
         while waiting and time.monotonic() - started < timeout:
