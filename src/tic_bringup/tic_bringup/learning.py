@@ -12,6 +12,7 @@ Choices the paper leaves open (docs/experiment.md):
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,6 +58,7 @@ class TicLearner:
         self._pilco: PilcoLearner | None = None
         self._seen = 0
         self.last_report = None
+        self.last_update_line = ""  # tic_pilco's one-line summary of the last update (also logged)
 
     def _state_scale(self) -> np.ndarray:
         return np.array([1.0] + [self.settings.force_scale] * (self._dim - 1))
@@ -109,6 +111,9 @@ class TicLearner:
         self._seen = len(records)
         self._pilco.initial_mean, self._pilco.initial_cov = mean, cov
         self.last_report = self._pilco.update()
+        # GP fit (iterations, NLML), optimiser (iterations, status, J) and PSD repairs of this update
+        self.last_update_line = self.last_report.summary()
+        logging.getLogger(__name__).info(self.last_update_line)
         return self._pilco.policy
 
     def rollout_cost(self, record: RolloutRecord) -> float:

@@ -148,11 +148,17 @@ def test_fit_recovers_the_noise_level_and_predicts_held_out_points():
     assert np.mean(z < 4) > 0.95
 
 
-def test_normalisation_makes_the_fit_equivariant_to_units():
+@pytest.mark.parametrize("prior_mean", ["data_mean", "zero"])
+def test_normalisation_makes_the_fit_equivariant_to_units(prior_mean):
+    # With the data-mean prior the fit is equivariant to any affine change of units of X and Y. With
+    # PILCO's zero prior mean (the default since issue 12) a target offset changes the model itself
+    # (the prior no longer sits at the data), so there the targets are only scaled.
     X, _, Y = _smooth_problem(80, 0.05, seed=5)
-    base = GPDynamicsModel(n_restarts=0, random_state=0).fit(X, Y)
+    base = GPDynamicsModel(n_restarts=0, random_state=0, prior_mean=prior_mean).fit(X, Y)
     ax, bx, ay, by = np.array([100.0, 0.01]), np.array([5.0, -3.0]), np.array([1e3, 1e-2]), np.array([7.0, 0.1])
-    scaled = GPDynamicsModel(n_restarts=0, random_state=0).fit(X * ax + bx, Y * ay + by)
+    if prior_mean == "zero":
+        by = np.zeros(2)
+    scaled = GPDynamicsModel(n_restarts=0, random_state=0, prior_mean=prior_mean).fit(X * ax + bx, Y * ay + by)
     Xt = _smooth_problem(20, 0.0, seed=6)[0]
     m0, v0 = base.predict(Xt)
     m1, v1 = scaled.predict(Xt * ax + bx)
@@ -175,10 +181,11 @@ def test_predict_matches_the_textbook_formulas():
         # independent reference in original units with a dense solve
         K = se_kernel(X, X, hp.lengthscales, hp.signal_std**2) + hp.noise_std**2 * np.eye(40)
         ks = se_kernel(Xt, X, hp.lengthscales, hp.signal_std**2)
-        ym = Y[:, a].mean()
+        ym = 0.0  # PILCO's zero prior mean, the default (model.prior_mean_)
         np.testing.assert_allclose(mean[:, a], ym + ks @ np.linalg.solve(K, Y[:, a] - ym), rtol=1e-6, atol=1e-8)
         ref_var = hp.signal_std**2 - np.sum(ks * np.linalg.solve(K, ks.T).T, 1)
         np.testing.assert_allclose(var[:, a], ref_var, rtol=1e-5, atol=1e-9)
+    np.testing.assert_array_equal(model.prior_mean_, np.zeros(Y.shape[1]))
 
 
 def test_sparse_gp_is_used_above_the_threshold_and_predicts_well():

@@ -190,13 +190,14 @@ def test_augmented_step_matches_monte_carlo_where_it_is_exact():
     F = np.array([[0.1, -1.2, 0.4, 0.3], [0.1, 0.5, -0.8, 0.0]])
     g, Q = np.array([0.05, -0.02]), np.diag([0.01, 0.002])
     model = _LinearAugmentedModel(F, g, Q)
-    policy = LinearPolicy(3, 1, -2.5, 2.5, A=np.zeros((1, 3)), b=[0.4])            # u = 2.5 sin 0.4, certain
+    policy = LinearPolicy(3, 1, -2.5, 2.5, A=np.zeros((1, 3)), b=[0.4])            # u = gSat(0.4), certain
     m, s = np.array([0.4, 2.2]), np.array([[0.3, 0.1], [0.1, 0.4]])
     traj = predict_trajectory(policy, model, SCENARIO.cost(), m, s, 1, grad=False,
                               augmentation=SCENARIO.augmentation())
     rng = np.random.default_rng(21)
     x = rng.multivariate_normal(m, s, size=200_000)
-    z = np.column_stack([x[:, 0], np.sin(x[:, 1]), np.cos(x[:, 1]), np.full(len(x), 2.5 * math.sin(0.4))])
+    u = 2.5 * (9.0 * math.sin(0.4) + math.sin(1.2)) / 8.0                         # PILCO's gSat
+    z = np.column_stack([x[:, 0], np.sin(x[:, 1]), np.cos(x[:, 1]), np.full(len(x), u)])
     nxt = x + z @ F.T + g + rng.multivariate_normal(np.zeros(2), Q, size=len(x))
     n = len(x)
     assert np.all(np.abs(traj.means[1] - nxt.mean(0)) <= 5 * nxt.std(0) / math.sqrt(n))
@@ -216,8 +217,12 @@ def test_augmented_propagation_with_raw_inputs_equals_plain_propagation():
     m0, s0 = np.array([0.1, 0.3]), np.diag([0.05, 0.02])
     plain = predict_trajectory(policy, model, cost, m0, s0, 15)
     augmented = predict_trajectory(policy, model, cost, m0, s0, 15, augmentation=aug)
-    np.testing.assert_allclose(augmented.means, plain.means, atol=1e-10)
-    np.testing.assert_allclose(augmented.covs, plain.covs, atol=1e-10)
+    # The two paths assemble the joint covariance in different orders (differences of 1e-16); the
+    # moment matching resolves the input covariance to full precision since issue 12 (it works with
+    # Lam^-1/2 Sigma Lam^-1/2, where the former Sigma + Lam rounded such differences away), and the
+    # 15-step prediction amplifies them: measured 2e-8 on covariances of order 0.05, grad 1e-11.
+    np.testing.assert_allclose(augmented.means, plain.means, atol=1e-8)
+    np.testing.assert_allclose(augmented.covs, plain.covs, atol=1e-6 * np.abs(plain.covs).max())
     np.testing.assert_allclose(augmented.grad, plain.grad, atol=1e-10)
 
 

@@ -11,13 +11,19 @@ References cited in comments:
 * PILCO's hyperparameter "curb": a smooth, steep penalty on lengthscales far from the data's
   spread and on extreme signal-to-noise ratios; the form used here is written out in `curb_penalty`.
 
-Conventions. Inputs and targets are normalised internally (z = (x - mean)/std per column, same for
-targets); hyperparameters are optimised in that space as log-parameters
-theta_a = [log l_1..l_D, log sf, log sn]; everything public is in original units.
+Conventions. Inputs are normalised internally (z = (x - mean)/std per column); targets relative to
+the prior mean, t = (y - prior mean)/scale, scale = the RMS of y - prior mean. The prior mean is
+zero by default (PILCO's: gp0 and train.m centre nothing, so away from the data a predicted state
+difference returns to 0, "nothing moves"); prior_mean="data_mean" gives the mean of the targets
+(this package's convention before issue 12). Hyperparameters are optimised in the normalised space
+as log-parameters theta_a = [log l_1..l_D, log sf, log sn]; everything public is in original units,
+and `GPDynamicsModel.from_hyperparameters` builds a model from given ones (pilco-matlab's layout)
+without fitting.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 import warnings
@@ -35,6 +41,7 @@ from .moment_matching import (
     check_gaussian_input,
     gaussian_moments,
     pair_weights,
+    scaled_sqdist,
     to_original_units,
 )
 
@@ -42,6 +49,7 @@ __all__ = [
     "CholeskyFailedError",
     "CholeskyJitterWarning",
     "GPDynamicsModel",
+    "PriorMean",
     "ModelKind",
     "OutputHyperparameters",
     "curb_penalty",
@@ -59,6 +67,13 @@ class ModelKind(enum.Enum):
 
     FULL = "full"
     FITC = "fitc"
+
+
+class PriorMean(enum.Enum):
+    """The GP prior mean of the targets (module docstring)."""
+
+    ZERO = "zero"              # PILCO's
+    DATA_MEAN = "data_mean"    # the mean of the training targets
 
 
 class CholeskyJitterWarning(RuntimeWarning):
@@ -132,10 +147,9 @@ _FIT_HINT = ("Try a larger noise_floor, removing duplicate or near-duplicate inp
 # ---------------------------------------------------------------------------------------------------
 
 def _scaled_sqdist(A: np.ndarray, B: np.ndarray, lengthscales: np.ndarray) -> np.ndarray:
-    """(a - b)^T Lam^-1 (a - b) for all row pairs, Lam = diag(lengthscales^2); clipped at 0."""
-    As, Bs = A / lengthscales, B / lengthscales
-    sq = np.sum(As**2, 1)[:, None] + np.sum(Bs**2, 1)[None, :] - 2.0 * As @ Bs.T
-    return np.maximum(sq, 0.0)
+    """(a - b)^T Lam^-1 (a - b) for all row pairs, Lam = diag(lengthscales^2), from the differences
+    (no cancellation at inputs far from zero, see moment_matching.scaled_sqdist)."""
+    return scaled_sqdist(A, B, lengthscales)
 
 
 def se_kernel(A: np.ndarray, B: np.ndarray, lengthscales: np.ndarray, signal_var: float,
@@ -207,7 +221,8 @@ def full_nlml(theta: np.ndarray, X: np.ndarray, y: np.ndarray, grad: bool = True
     # dK/dlog l_d = Kf o (z_id - z_jd)^2 with z = x / l (se_kernel's grad), contracted without
     # forming the D matrices: sum_ij G_ij (z_id - z_jd)^2 = 2 (G 1)^T z_d^2 - 2 z_d^T G z_d, G = Gamma o Kf
     G = Gamma * Kf
-    Zs = X / ell
+    # the expanded contraction is translation invariant: centred inputs keep it free of cancellation
+    Zs = (X - X.mean(0)) / ell
     g[:D] = (G.sum(1) @ Zs**2) - np.sum(Zs * (G @ Zs), axis=0)
     g[D] = np.sum(G)  # 1/2 tr(Gamma 2 Kf)
     g[D + 1] = sn2 * np.trace(Gamma)  # dK/dlog sn = 2 sn^2 I
@@ -286,7 +301,8 @@ def fitc_nlml(theta: np.ndarray, Z: np.ndarray, X: np.ndarray, y: np.ndarray, gr
     # dK/dlog l_d = K o (a_d - b_d)^2 / l_d^2, dK/dlog sf = 2 K, dk(x, z)/dz_d = k (x_d - z_d) / l_d^2.
     Gn = F_nm * f.Knm
     Hm = F_mm * (f.Kmm - _INDUCING_JITTER * sf2 * np.eye(M))  # the jitter does not depend on l or Z
-    Xs, Zs = X / ell, Z / ell
+    centre = X.mean(0)  # the expanded contractions below are translation invariant; centring avoids cancellation
+    Xs, Zs = (X - centre) / ell, (Z - centre) / ell
     g = np.empty(D + 2)
     # sum_nm Gn (x_nd - z_md)^2 / l_d^2 and sum_mm' Hm (z_md - z_m'd)^2 / l_d^2, expanded
     g[:D] = (Gn.sum(1) @ Xs**2 - 2.0 * np.sum(Xs * (Gn @ Zs), 0) + Gn.sum(0) @ Zs**2) \
@@ -296,8 +312,9 @@ def fitc_nlml(theta: np.ndarray, Z: np.ndarray, X: np.ndarray, y: np.ndarray, gr
     g[D + 1] = 0.5 * float(np.sum(gamma)) * 2.0 * sn2
     # Pseudo-inputs: K_NM through its second argument, K_MM through both.
     inv_l2 = 1.0 / ell**2
-    dZ = (Gn.T @ X - Gn.sum(0)[:, None] * Z) * inv_l2
-    dZ -= 2.0 * (Hm @ Z - Hm.sum(1)[:, None] * Z) * inv_l2
+    Xc, Zc = X - centre, Z - centre
+    dZ = (Gn.T @ Xc - Gn.sum(0)[:, None] * Zc) * inv_l2
+    dZ -= 2.0 * (Hm @ Zc - Hm.sum(1)[:, None] * Zc) * inv_l2
     return nlml, g, dZ
 
 
@@ -328,9 +345,16 @@ class GPDynamicsModel:
     max_iter : int >= 1
         L-BFGS-B iteration limit per start (full GP) and for the joint FITC optimisation.
     sparse_threshold : int
-        Use FITC when the number of data N exceeds this.
+        Use FITC when the number of data N exceeds this. Default 1000: the full GP is exact and, at
+        the sizes of this project (the hand: at most 11 rollouts x 16-40 steps = 176-440 points; the
+        pendulum: 440), fast enough (bench/bench_pilco.py), whereas FITC fitted 5.5 nats worse on one
+        of the four GPs of the 440-point workload (issue 12). PILCO's own switch (300 data) is a
+        choice of its MATLAB run times, not of the method.
     n_inducing : int >= 1
-        Number of FITC pseudo-inputs (shared by all outputs), capped at N.
+        Number of FITC pseudo-inputs (shared by all outputs), capped at N (PILCO's 300 by default).
+    prior_mean : "zero" | "data_mean" (PriorMean)
+        The GP prior mean of the targets: zero (PILCO's, default) or the mean of the training
+        targets (module docstring).
     noise_floor : float > 0
         Lower bound on each output's noise std, as a fraction of that target's std. It keeps
         K + sn^2 I well conditioned (the usual reason Cholesky fails in PILCO ports).
@@ -347,13 +371,15 @@ class GPDynamicsModel:
     Fitted attributes: is_sparse_, kind_ (ModelKind), hyperparameters_ (list of OutputHyperparameters,
     original units), log_marginal_likelihood_ (E,) unpenalised log p(Y_a | X) in original target units
     (FITC: the FITC approximation), n_features_in_ (D), n_outputs_ (E), inducing_inputs_ (M, D) or None,
-    n_iter_ (L-BFGS-B iterations of the last fit, all outputs and starts).
+    n_iter_ (L-BFGS-B iterations of the last fit, all outputs and starts), prior_mean_ (E,) the prior
+    mean used, n_psd_repairs_ (predictive covariances predict_moments had to clip to PSD since the fit).
     """
 
-    def __init__(self, n_restarts: int = 2, max_iter: int = 200, sparse_threshold: int = 400,
-                 n_inducing: int = 100, noise_floor: float = 1e-3, max_lengthscale_ratio: float = 100.0,
+    def __init__(self, n_restarts: int = 2, max_iter: int = 200, sparse_threshold: int = 1000,
+                 n_inducing: int = 300, noise_floor: float = 1e-3, max_lengthscale_ratio: float = 100.0,
                  max_snr: float = 500.0, penalty_power: int = 30, random_state: int | None = 0,
-                 warm_start: bool = False):
+                 warm_start: bool = False, prior_mean: str | PriorMean = PriorMean.ZERO):
+        self.prior_mean = prior_mean
         self.n_restarts = n_restarts
         self.max_iter = max_iter
         self.sparse_threshold = sparse_threshold
@@ -388,6 +414,20 @@ class GPDynamicsModel:
             bad("warm_start", self.warm_start, "True or False")
         if not isinstance(self.penalty_power, (int, np.integer)) or self.penalty_power < 2 or self.penalty_power % 2:
             bad("penalty_power", self.penalty_power, "an even integer >= 2")
+        try:
+            PriorMean(self.prior_mean)
+        except ValueError:
+            bad("prior_mean", self.prior_mean, [k.value for k in PriorMean])
+
+    @staticmethod
+    def _normalisation(X, Y, prior_mean):
+        """Input mean/std, target offset (the prior mean) and scale (RMS about it); a constant column keeps unit scale."""
+        x_mean, x_std = X.mean(0), X.std(0)
+        y_mean = np.asarray(prior_mean, dtype=float)
+        y_std = np.sqrt(np.mean((Y - y_mean) ** 2, axis=0))
+        x_std = np.where(x_std > 1e-12 * np.maximum(1.0, np.abs(x_mean)), x_std, 1.0)
+        y_std = np.where(y_std > 1e-12 * np.maximum(1.0, np.abs(Y).max(0)), y_std, 1.0)
+        return x_mean, x_std, y_mean, y_std
 
     @staticmethod
     def _check_data(X, Y):
@@ -422,11 +462,8 @@ class GPDynamicsModel:
         X, Y = self._check_data(X, Y)
         N, D = X.shape
         E = Y.shape[1]
-        # Normalisation: a constant column keeps unit scale (nothing to learn from it)
-        x_mean, x_std = X.mean(0), X.std(0)
-        y_mean, y_std = Y.mean(0), Y.std(0)
-        x_std = np.where(x_std > 1e-12 * np.maximum(1.0, np.abs(x_mean)), x_std, 1.0)
-        y_std = np.where(y_std > 1e-12 * np.maximum(1.0, np.abs(y_mean)), y_std, 1.0)
+        prior = np.zeros(E) if PriorMean(self.prior_mean) is PriorMean.ZERO else Y.mean(0)
+        x_mean, x_std, y_mean, y_std = self._normalisation(X, Y, prior)
         Xn = (X - x_mean) / x_std
         Yn = (Y - y_mean) / y_std
         rng = np.random.default_rng(self.random_state)
@@ -455,6 +492,63 @@ class GPDynamicsModel:
                               for a in range(E)])
             Z = None
 
+        self._install(Xn, Yn, theta, Z, (x_mean, x_std, y_mean, y_std))
+        self.n_iter_ = self._iterations
+        return self
+
+    @classmethod
+    def from_hyperparameters(cls, X, Y, log_hyp, prior_mean="zero", inducing_inputs=None, **params
+                             ) -> GPDynamicsModel:
+        """A model on data (X, Y) with given hyperparameters, without fitting (e.g. trained elsewhere).
+
+        log_hyp (E, D+2): per output pilco-matlab's dynmodel.hyp column, [log l_1..log l_D, log sf,
+        log sn] in original units of X and Y (pass hyp.T of a D+2 x E MATLAB array). prior_mean: "zero"
+        (pilco-matlab's), "data_mean", or the prior mean itself, (E,) numbers. inducing_inputs (M, D):
+        a FITC model on those pseudo-inputs; None: the full GP. Other keyword arguments are the
+        constructor's (they matter for a later fit()). The posterior is exactly the GP's with these
+        hyperparameters; log_marginal_likelihood_ is evaluated, n_iter_ is 0.
+        """
+        model = cls(**params)
+        X, Y = cls._check_data(X, Y)
+        N, D = X.shape
+        E = Y.shape[1]
+        log_hyp = np.asarray(log_hyp, dtype=float)
+        if log_hyp.shape != (E, D + 2) or not np.all(np.isfinite(log_hyp)):
+            raise ValueError(f"log_hyp must be finite with shape ({E}, {D + 2}) = (outputs, [log l_1..log l_{D}, "
+                             f"log sf, log sn]), got {log_hyp.shape}; a pilco-matlab dynmodel.hyp is (D+2, E): pass .T")
+        if isinstance(prior_mean, (str, PriorMean)):
+            try:
+                kind = PriorMean(prior_mean)
+            except ValueError:
+                raise ValueError(f"prior_mean must be one of {[k.value for k in PriorMean]} or {E} numbers, "
+                                 f"got {prior_mean!r}") from None
+            model.prior_mean = kind
+            prior = np.zeros(E) if kind is PriorMean.ZERO else Y.mean(0)
+        else:
+            prior = np.asarray(prior_mean, dtype=float).reshape(-1)
+            if prior.shape != (E,) or not np.all(np.isfinite(prior)):
+                raise ValueError(f"prior_mean must be one of {[k.value for k in PriorMean]} or {E} finite numbers, "
+                                 f"got {prior_mean!r}")
+        x_mean, x_std, y_mean, y_std = cls._normalisation(X, Y, prior)
+        theta = log_hyp.copy()
+        theta[:, :D] -= np.log(x_std)
+        theta[:, D:] -= np.log(y_std)[:, None]
+        Z = None
+        if inducing_inputs is not None:
+            Zr = np.asarray(inducing_inputs, dtype=float)
+            if Zr.ndim != 2 or Zr.shape[1] != D or not np.all(np.isfinite(Zr)):
+                raise ValueError(f"inducing_inputs must be finite with shape (M, {D}), got {Zr.shape}")
+            Z = (Zr - x_mean) / x_std
+        model._install((X - x_mean) / x_std, (Y - y_mean) / y_std, theta, Z, (x_mean, x_std, y_mean, y_std))
+        model.n_iter_ = 0
+        return model
+
+    def _install(self, Xn, Yn, theta, Z, normalisation):
+        """Build the predictor and set every fitted attribute; nothing is replaced if a step fails."""
+        N, D = Xn.shape
+        E = Yn.shape[1]
+        sparse = Z is not None
+        x_mean, x_std, y_mean, y_std = normalisation
         summary, chol = self._build_predictor(Xn, Yn, theta, Z)
         lml = np.empty(E)
         for a in range(E):
@@ -465,9 +559,10 @@ class GPDynamicsModel:
         # everything succeeded: only now replace the fitted state (a failed refit keeps the old model)
         self._summary, self._chol = summary, chol
         self._x_mean, self._x_std, self._y_mean, self._y_std = x_mean, x_std, y_mean, y_std
+        self.prior_mean_ = np.asarray(y_mean, dtype=float).copy()
         self._theta = theta
         self.log_marginal_likelihood_ = lml
-        self.n_iter_ = self._iterations
+        self.n_psd_repairs_ = 0
         self.kind_ = ModelKind.FITC if sparse else ModelKind.FULL
         self.is_sparse_ = sparse
         self.n_features_in_ = D
@@ -479,7 +574,6 @@ class GPDynamicsModel:
                                   noise_std=float(np.exp(theta[a, D + 1]) * y_std[a]))
             for a in range(E)
         ]
-        return self
 
     def _bounds(self, D):
         # Hard bounds are wide safety rails; the curb penalty does the real work. The noise floor is hard.
@@ -577,7 +671,8 @@ class GPDynamicsModel:
             W[a] = 0.5 * (W[a] + W[a].T)
         lengthscales, signal_var = np.exp(theta[:, :D]), np.exp(2 * theta[:, D])
         summary = SEGPSummary(support=support, beta=beta, W=W, lengthscales=lengthscales, signal_var=signal_var,
-                              pair_weights=pair_weights(support, beta, W, lengthscales, signal_var))
+                              pair_weights=pair_weights(support, beta, W, lengthscales, signal_var),
+                              W_factors=tuple(chol))
         return summary, chol
 
     # ----------------------------------------------------------------------------- prediction
@@ -635,4 +730,12 @@ class GPDynamicsModel:
         mu = (m - self._x_mean) / self._x_std
         Sigma = s / np.outer(self._x_std, self._x_std)
         r = gaussian_moments(self._summary, mu, Sigma, grad=grad)
+        # The variances are computed in a stable form (moment_matching), so S is PSD up to round-off
+        # of its off-diagonal covariances; any negative eigenvalue left is clipped to 0 and counted
+        # (n_psd_repairs_, reported per policy update), the derivatives are those of the formula.
+        lam, V = np.linalg.eigh(r.S)
+        if lam[0] < 0.0:
+            self.n_psd_repairs_ += 1
+            S = (V * np.maximum(lam, 0.0)) @ V.T
+            r = dataclasses.replace(r, S=0.5 * (S + S.T))
         return to_original_units(r, self._x_std, self._y_std, self._y_mean)

@@ -57,7 +57,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
+from scipy.linalg import solve_triangular
 
 __all__ = ["MomentResult", "SEGPSummary", "gaussian_moments", "check_gaussian_input"]
 
@@ -93,9 +93,13 @@ class SEGPSummary:
     """What moment matching needs from E SE-ARD GPs sharing support points (normalised units).
 
     support (n, D); beta (E, n); W (E, n, n) with v_a(x) = sf_a^2 - k_a W_a k_a^T;
-    lengthscales (E, D); signal_var (E,) = sf_a^2; pair_weights: None, or the input-independent
-    matrices of every output pair a <= b from `pair_weights(...)`, precomputed once per fit because
-    they are the same at every call (saves about half of the n x n work per call).
+    lengthscales (E, D); signal_var (E,) = sf_a^2.
+    pair_weights: None, or the input-independent matrices of every output pair from
+    `pair_weights(...)`, precomputed once per fit because they are the same at every call.
+    W_factors: None, or per output a tuple of lower-triangular factors (L1,) or (L1, L2) with
+    k^T W_a k = |L1^-1 k|^2 - |L2^-1 L1^-1 k|^2 (full GP: L1 = chol(K + sn^2 I); FITC: chol(K_MM)
+    and the Cholesky factor of I + V Lambda^-1 V^T). With them the expected variance is computed in
+    the stable form of the module docstring; without, k^T W k is formed with W itself.
     """
 
     support: np.ndarray
@@ -104,6 +108,7 @@ class SEGPSummary:
     lengthscales: np.ndarray
     signal_var: np.ndarray
     pair_weights: np.ndarray | None = None
+    W_factors: tuple | None = None
 
 
 def output_pairs(E: int) -> list[tuple[int, int]]:
@@ -111,22 +116,38 @@ def output_pairs(E: int) -> list[tuple[int, int]]:
     return [(a, b) for a in range(E) for b in range(a, E)]
 
 
-def pair_weights(support, beta, W, lengthscales, signal_var) -> np.ndarray:
-    """(beta_a beta_b^T - delta_ab W_a) o e^ab for every pair a <= b, shape (n_pairs, n, n).
+def scaled_sqdist(A: np.ndarray, B: np.ndarray, lengthscales: np.ndarray) -> np.ndarray:
+    """sum_d (a_d - b_d)^2 / l_d^2 for all row pairs, from the differences themselves.
 
-    e^ab_ij = sf_a^2 sf_b^2 exp(-1/2 (x_i - x_j)^T (Lam_a + Lam_b)^-1 (x_i - x_j)) is the part of
-    Q^ab_ij = E[k_a(x, x_i) k_b(x, x_j)] that does not depend on the input distribution (module docstring).
+    Accumulated one input dimension at a time, so the result keeps full relative precision however
+    far the inputs are from zero (the expanded |a|^2 + |b|^2 - 2 a.b loses it: issue 12 item 8).
+    """
+    As, Bs = A / lengthscales, B / lengthscales
+    out = np.zeros((A.shape[0], B.shape[0]))
+    for d in range(A.shape[1]):
+        diff = As[:, d][:, None] - Bs[:, d][None, :]
+        diff *= diff
+        out += diff
+    return out
+
+
+def pair_weights(support, beta, W, lengthscales, signal_var) -> np.ndarray:
+    """The input-independent matrix of every output pair a <= b, shape (n_pairs, n, n).
+
+    a < b:  beta_a beta_b^T o e^ab, e^ab_ij = sf_a^2 sf_b^2 exp(-1/2 (x_i - x_j)^T (Lam_a + Lam_b)^-1 (x_i - x_j)),
+            the part of Q^ab_ij = E[k_a(x, x_i) k_b(x, x_j)] that does not depend on the input distribution;
+    a = b:  beta_a beta_a^T - W_a (the diagonal uses the ratio form Q^aa_ij = q_i q_j exp(z_ij), module docstring).
     """
     X = support
     sq_len = lengthscales**2
     out = np.empty((len(output_pairs(beta.shape[0])),) + (X.shape[0],) * 2)
     for k, (a, b) in enumerate(output_pairs(beta.shape[0])):
-        xs = X / np.sqrt(sq_len[a] + sq_len[b])
-        sq = np.maximum(np.sum(xs**2, 1)[:, None] + np.sum(xs**2, 1)[None, :] - 2.0 * xs @ xs.T, 0.0)
         weight = np.outer(beta[a], beta[b])
         if a == b:
-            weight -= W[a]
-        out[k] = weight * (signal_var[a] * signal_var[b]) * np.exp(-0.5 * sq)
+            out[k] = weight - W[a]
+        else:
+            out[k] = weight * (signal_var[a] * signal_var[b]) * np.exp(
+                -0.5 * scaled_sqdist(X, X, np.sqrt(sq_len[a] + sq_len[b])))
     return out
 
 
@@ -164,104 +185,156 @@ def check_gaussian_input(m, s, dim: int) -> tuple[np.ndarray, np.ndarray]:
     return m, s
 
 
-def _bump_expectation(p_inv_diag: np.ndarray, sigma: np.ndarray):
-    """Shared pieces of E_x[exp(-1/2 (x-c)^T P (x-c))] for x ~ N(mu, sigma), P diagonal.
+# The ratio form of the diagonal pairs may use expm1 only while exp(z) cannot overflow: z_ij <= c0 +
+# max(kappa) max_i |v_i|^2 (rho <= 0); above this bound the bounded-exponent form is used instead.
+_RATIO_FORM_MAX_EXPONENT = 300.0
 
-    Returns (log_prefactor, B_cho) with B = sigma + P^-1; the expectation is
-    exp(log_prefactor - 1/2 u^T B^-1 u), u = c - mu, log_prefactor = -1/2 (log|P| + log|B|)
-    (the identity in the module docstring, using |I + Sigma P| = |P| |Sigma + P^-1|).
-    """
-    B = sigma + np.diag(p_inv_diag)
-    B_cho = cho_factor(B, lower=True)
-    logdet_B = 2.0 * np.sum(np.log(np.diag(B_cho[0])))
-    logdet_P = -np.sum(np.log(p_inv_diag))
-    return -0.5 * (logdet_P + logdet_B), B_cho
+
+def _quadratic_w(gp: SEGPSummary, a: int, q: np.ndarray) -> float:
+    """q^T W_a q, from the triangular factors when the summary has them (no cancellation against sf^2)."""
+    if gp.W_factors is None:
+        return float(q @ gp.W[a] @ q)
+    factors = gp.W_factors[a]
+    v = solve_triangular(factors[0], q, lower=True, check_finite=False)
+    out = float(v @ v)
+    if len(factors) > 1:
+        w = solve_triangular(factors[1], v, lower=True, check_finite=False)
+        out -= float(w @ w)
+    return out
 
 
 def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: bool = True) -> MomentResult:
     """Exact moments of the E GPs at x ~ N(mu, Sigma), all in the GPs' own (normalised) units.
 
-    See the module docstring for the formulas and the derivative convention. Cost: O(E^2 n^2 D)
-    (the n x n matrices Q^ab dominate), plus O(E n D^3) for dC/dSigma.
+    See the module docstring for the formulas, the stable form of the variances and the derivative
+    convention. Cost: O(E^2 n^2 D) (the n x n matrices of the E(E+1)/2 output pairs: one rank-(D+2)
+    matrix product, one exp (expm1 on the diagonal pairs), one product with the precomputed pair
+    matrix and, with grad, one rank-(D+1) product each); everything of size D x D is batched over
+    the outputs and pairs.
     """
     X = gp.support
     n, D = X.shape
     E = gp.beta.shape[0]
-    nu = X - mu  # nu_i = x_i - mu, (n, D)
-
-    M = np.empty(E)
-    g = np.empty((E, D))  # g_a = dM_a/dmu
-    H = np.empty((E, D, D))  # H_a = d^2 M_a / dmu^2 = 2 dM_a/dSigma
-    T3 = np.empty((E, D, D, D)) if grad else None
-    B_inv = np.empty((E, D, D))
-    eye = np.eye(D)
-
-    # ---- mean: M_a = beta_a^T q_a ([T] mean prediction) ------------------------------------------
-    for a in range(E):
-        lam = gp.lengthscales[a] ** 2  # diagonal of Lam_a
-        log_c, B_cho = _bump_expectation(lam, Sigma)  # B_a = Sigma + Lam_a
-        Binv_nu = cho_solve(B_cho, nu.T).T  # w_i = B_a^-1 nu_i, (n, D)
-        # q_ai = sf_a^2 |Sigma Lam_a^-1 + I|^-1/2 exp(-1/2 nu_i^T B_a^-1 nu_i)
-        q = gp.signal_var[a] * np.exp(log_c - 0.5 * np.sum(nu * Binv_nu, axis=1))
-        bq = gp.beta[a] * q
-        M[a] = np.sum(bq)
-        # dq_ai/dmu = q_ai w_i  =>  g_a = sum_i beta_ai q_ai w_i ; C_a = Sigma g_a is [T]'s cross-covariance
-        g[a] = Binv_nu.T @ bq
-        # B_a^-1 itself appears in the derivatives (D x D, from the factor); symmetrised against round-off
-        B_inv[a] = cho_solve(B_cho, eye)
-        B_inv[a] = 0.5 * (B_inv[a] + B_inv[a].T)
-        # d^2/dmu^2: H_a = sum_i beta q (w_i w_i^T - B_a^-1); heat equation: dM_a/dSigma = H_a / 2
-        H[a] = Binv_nu.T @ (bq[:, None] * Binv_nu) - M[a] * B_inv[a]
-        if grad:
-            T3[a] = np.einsum("i,il,ij,ik->ljk", bq, Binv_nu, Binv_nu, Binv_nu, optimize=True)
-
-    # ---- input-output covariance: C = cov[x, f] = Sigma dM/dmu (Stein; equals [T]'s formula) -------
-    C = Sigma @ g.T  # (D, E)
-
-    # ---- covariance: S_ab = beta_a^T Q^ab beta_b - M_a M_b + delta_ab (sf_a^2 - tr(W_a Q^aa)) ------
-    # Written as S_ab = sum_ij G^ab_ij - M_a M_b + delta_ab sf_a^2 with G = (beta_a beta_b^T - delta_ab W_a) o Q^ab,
-    # so the E[var] term of the diagonal ([T]: E_x[var_f[Delta_a|x]]) shares the work of the first.
-    S = np.empty((E, E))
-    dS_dm = np.empty((E, E, D)) if grad else None
-    dS_ds = np.empty((E, E, D, D)) if grad else None
+    nu = X - mu                                                  # nu_i = x_i - mu, (n, D)
+    sf2 = gp.signal_var
+    inv_l = 1.0 / gp.lengthscales                                # (E, D)
     sq_len = gp.lengthscales**2
+
+    # ---- per output: whitened input covariance S~_a = Lam_a^-1/2 Sigma Lam_a^-1/2 = V diag(lam) V^T ----
+    lam, V = np.linalg.eigh(Sigma[None] * inv_l[:, :, None] * inv_l[:, None, :])
+    # eigh of a PSD matrix may return -1e-17; the formulas need 1 + 2 lam > 0 (check_gaussian_input)
+    v = (nu[None] * inv_l[:, None, :]) @ V                       # v_ai = V_a^T Lam_a^-1/2 nu_i, (E, n, D)
+    VL = V * inv_l[:, :, None]                                   # Lam^-1/2 V, (E, D, D)
+    # B_a = Sigma + Lam_a:  B_a^-1 = Lam^-1/2 V diag(1/(1+lam)) V^T Lam^-1/2,  log|I + Sigma Lam^-1| = sum log1p(lam)
+    inv1 = 1.0 / (1.0 + lam)
+    B_inv = (VL * inv1[:, None, :]) @ VL.transpose(0, 2, 1)
+    Binv_nu = (v * inv1[:, None, :]) @ VL.transpose(0, 2, 1)    # w_ai = B_a^-1 nu_i, (E, n, D)
+    log1p_lam = np.log1p(lam)
+    # ---- mean: M_a = beta_a^T q_a, q_ai = sf_a^2 |I + S~|^-1/2 exp(-1/2 nu_i^T B_a^-1 nu_i) ([T] mean) ----
+    log_q = (np.log(sf2) - 0.5 * log1p_lam.sum(1))[:, None] - 0.5 * np.einsum("aid,ad->ai", v * v, inv1)
+    q = np.exp(log_q)                                            # (E, n)
+    bq = gp.beta * q
+    M = bq.sum(1)
+    g = np.einsum("aid,ai->ad", Binv_nu, bq)                     # g_a = dM_a/dmu = sum_i beta q w_i
+    # H_a = d^2 M_a / dmu^2 = sum_i beta q (w_i w_i^T - B_a^-1) = 2 dM_a/dSigma (heat equation)
+    H = np.einsum("aid,aie->ade", Binv_nu * bq[:, :, None], Binv_nu) - M[:, None, None] * B_inv
+    C = Sigma @ g.T                                              # cov[x, f] = Sigma dM/dmu (Stein)
+
+    # ---- covariance of every output pair (module docstring, "Pairs") ----------------------------------
+    pairs = output_pairs(E)
     weights = gp.pair_weights
     if weights is None:
         weights = pair_weights(X, gp.beta, gp.W, gp.lengthscales, gp.signal_var)
-    for k, (a, b) in enumerate(output_pairs(E)):
-        p_inv = 1.0 / (1.0 / sq_len[a] + 1.0 / sq_len[b])  # P^-1, P = Lam_a^-1 + Lam_b^-1
-        # centres relative to mu: u_ij = c_ij - mu = P^-1 (Lam_a^-1 nu_i + Lam_b^-1 nu_j) = A_i + Bm_j
-        A = nu * (p_inv / sq_len[a])
-        Bm = nu * (p_inv / sq_len[b])
-        log_c, B_cho = _bump_expectation(p_inv, Sigma)  # B_ab = Sigma + P^-1
-        A_w = cho_solve(B_cho, A.T).T
-        Bm_w = cho_solve(B_cho, Bm.T).T
-        # G = (beta_a beta_b^T - delta_ab W_a) o Q^ab with Q^ab_ij = e_ij exp(log_c - 1/2 u_ij^T B^-1 u_ij);
-        # e_ij is already inside weights[k]. The quadratic form is expanded so that the (n, n) work is
-        # one matrix product and a few in-place passes.
-        G = A_w @ Bm.T
-        G *= -1.0
-        G += (log_c - 0.5 * np.sum(A * A_w, 1))[:, None]
-        G += (-0.5 * np.sum(Bm * Bm_w, 1))[None, :]
-        np.exp(G, out=G)
-        G *= weights[k]
-        sum_G = np.sum(G)
-        S[a, b] = sum_G - M[a] * M[b] + (gp.signal_var[a] if a == b else 0.0)
-        S[b, a] = S[a, b]
+    S = np.empty((E, E))
+    dS_dm = np.empty((E, E, D)) if grad else None
+    dS_ds = np.empty((E, E, D, D)) if grad else None
+    off = [(a, b) for a, b in pairs if a != b]
+    if off:
+        ia, ib = np.array(off).T
+        p_inv = 1.0 / (1.0 / sq_len[ia] + 1.0 / sq_len[ib])      # P^-1, P = Lam_a^-1 + Lam_b^-1, (K, D)
+        B_off = Sigma[None] + p_inv[:, :, None] * np.eye(D)[None]
+        L_off = np.linalg.cholesky(B_off)
+        logdet_off = 2.0 * np.log(np.diagonal(L_off, axis1=1, axis2=2)).sum(1)
+        log_c_off = -0.5 * (logdet_off - np.log(p_inv).sum(1))
+        Binv_off = np.linalg.inv(B_off)
+        Binv_off = 0.5 * (Binv_off + Binv_off.transpose(0, 2, 1))
+    # the diagonal pairs, B_aa = Sigma + Lam_a/2: B_aa^-1 = Lam^-1/2 V diag(1/(lam + 1/2)) V^T Lam^-1/2
+    Binv_diag = (VL / (lam + 0.5)[:, None, :]) @ VL.transpose(0, 2, 1)
+    kappa = lam / (1.0 + 2.0 * lam)
+    rho = -lam**2 / (2.0 * (1.0 + 2.0 * lam) * (1.0 + lam))
+    c0 = log1p_lam.sum(1) - 0.5 * np.log1p(2.0 * lam).sum(1)
+    work = np.empty((n, n))
+    left = np.empty((n, D + 2))
+    right = np.empty((n, D + 2))
+    ones = np.ones(n)
+    k_off = 0
+    for k, (a, b) in enumerate(pairs):
+        if a == b:
+            # Q^aa_ij = q_i q_j exp(z_ij), z_ij = c0 + r_i + r_j + sum_k kappa_k v_ik v_jk, r_i = sum_k rho_k v_ik^2
+            r = (v[a] * v[a]) @ rho[a]
+            np.multiply(v[a], kappa[a], out=left[:, :D])
+            right[:, :D] = v[a]
+            left[:, D], left[:, D + 1] = r + c0[a], 1.0
+            right[:, D], right[:, D + 1] = 1.0, r
+            ratio_form = c0[a] + kappa[a].max(initial=0.0) * float(np.max(np.sum(v[a] * v[a], 1))) \
+                < _RATIO_FORM_MAX_EXPONENT
+            if not ratio_form:
+                left[:, D] += log_q[a]                           # exponent of Q itself (<= log sf^4)
+                right[:, D + 1] += log_q[a]
+            np.matmul(left, right.T, out=work)
+            if ratio_form:
+                np.expm1(work, out=work)                          # Q/(q q^T) - 1, no cancellation
+                work *= weights[k]                                # Y = (beta beta^T - W) o (Q/(q q^T) - 1)
+                # S_aa = q^T Y q + sf^2 - q^T W q: each term a variance-sized number (module docstring)
+                S[a, a] = float(q[a] @ (work @ q[a])) + sf2[a] - _quadratic_w(gp, a, q[a])
+                if grad:
+                    work += weights[k]                            # (beta beta^T - W) o Q/(q q^T)
+                sa = sb = q[a]
+            else:
+                np.exp(work, out=work)
+                work *= weights[k]
+                S[a, a] = float(np.sum(work)) - M[a] ** 2 + sf2[a]
+                sa = sb = ones
+            A = Bm = 0.5 * nu                                     # u_ij = c_ij - mu = (nu_i + nu_j)/2
+            B_ab_inv = Binv_diag[a]
+        else:
+            # bounded exponent: log_c - 1/2 u_ij^T B^-1 u_ij <= 0, u_ij = A_i + Bm_j (module docstring)
+            A = nu * (p_inv[k_off] / sq_len[a])
+            Bm = nu * (p_inv[k_off] / sq_len[b])
+            B_ab_inv = Binv_off[k_off]
+            A_w = A @ B_ab_inv
+            np.multiply(A_w, -1.0, out=left[:, :D])
+            right[:, :D] = Bm
+            left[:, D] = log_c_off[k_off] - 0.5 * np.sum(A * A_w, 1)
+            left[:, D + 1] = 1.0
+            right[:, D] = 1.0
+            right[:, D + 1] = -0.5 * np.sum(Bm * (Bm @ B_ab_inv), 1)
+            np.matmul(left, right.T, out=work)
+            np.exp(work, out=work)
+            k_off += 1
+            if not grad:
+                # sum_ij w_ij Q_ij in one pass (BLAS dot over the contiguous arrays)
+                S[a, b] = S[b, a] = float(np.vdot(work, weights[k])) - M[a] * M[b]
+                continue
+            work *= weights[k]
+            S[a, b] = S[b, a] = float(np.sum(work)) - M[a] * M[b]
+            sa = sb = ones
         if not grad:
             continue
-        row = G.sum(1)
-        col = G.sum(0)
-        # d/dmu sum G = B^-1 sum_ij G_ij u_ij (same shape as dq/dmu), minus d(M_a M_b)/dmu
+        # G = diag(sa) work diag(sb) = (pair matrix) o Q^ab; its row and column sums and A^T G Bm
+        right[:, :D] = Bm * sb[:, None]
+        right[:, D] = sb
+        GB = work @ right[:, :D + 1]                               # (n, D+1)
+        row = sa * GB[:, D]
+        col = row if a == b else sb * (sa @ work)
+        sum_G = float(np.sum(row))
+        cross = (A * sa[:, None]).T @ GB[:, :D]                    # A^T G Bm
+        # d/dmu sum G = B^-1 sum_ij G_ij u_ij, minus d(M_a M_b)/dmu
         sum_u = A.T @ row + Bm.T @ col
-        B_ab_inv = cho_solve(B_cho, eye)
-        B_ab_inv = 0.5 * (B_ab_inv + B_ab_inv.T)
         d_mu = B_ab_inv @ sum_u - (g[a] * M[b] + M[a] * g[b])
         # d/dSigma sum G = 1/2 (B^-1 [sum_ij G_ij u_ij u_ij^T] B^-1 - sum_G B^-1)
-        cross = A.T @ G @ Bm
         U2 = A.T @ (row[:, None] * A) + Bm.T @ (col[:, None] * Bm) + cross + cross.T
-        d_sig = 0.5 * (B_ab_inv @ U2 @ B_ab_inv - sum_G * B_ab_inv)
-        d_sig -= 0.5 * (H[a] * M[b] + M[a] * H[b])
+        d_sig = 0.5 * (B_ab_inv @ U2 @ B_ab_inv - sum_G * B_ab_inv) - 0.5 * (H[a] * M[b] + M[a] * H[b])
         d_sig = 0.5 * (d_sig + d_sig.T)
         dS_dm[a, b] = dS_dm[b, a] = d_mu
         dS_ds[a, b] = dS_ds[b, a] = d_sig
@@ -269,25 +342,20 @@ def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: b
     if not grad:
         return MomentResult(M=M, S=S, C=C)
 
-    dM_dm = g.copy()
-    dM_ds = 0.5 * H
-    # dg_a/dSigma [l, j, k] = 1/2 (T3 - g_l Binv_jk - Binv_lj g_k - Binv_lk g_j)  (symmetrised in j, k),
-    # from differentiating g_a = sum_i beta q_i w_i: dq_i/dSigma = q_i (w_i w_i^T - B^-1)/2, dw_i/dSigma = -B^-1 . w_i
-    dg_ds = np.empty((E, D, D, D))
-    for a in range(E):
-        Bi, ga = B_inv[a], g[a]
-        dg_ds[a] = 0.5 * (
-            T3[a]
-            - ga[:, None, None] * Bi[None, :, :]
-            - Bi[:, :, None] * ga[None, None, :]
-            - Bi[:, None, :] * ga[None, :, None]
-        )
+    eye = np.eye(D)
+    # T3_a[l, j, k] = sum_i beta q w_il w_ij w_ik, batched: (E, D, n) @ (E, n, D*D)
+    T3 = ((Binv_nu * bq[:, :, None]).transpose(0, 2, 1)
+          @ (Binv_nu[:, :, :, None] * Binv_nu[:, :, None, :]).reshape(E, n, D * D)).reshape(E, D, D, D)
+    # dg_a/dSigma [l, j, k] = 1/2 (T3 - g_l Binv_jk - Binv_lj g_k - Binv_lk g_j)  (symmetric in j, k),
+    # from g_a = sum_i beta q_i w_i: dq_i/dSigma = q_i (w_i w_i^T - B^-1)/2, dw_i/dSigma = -B^-1 . w_i
+    dg_ds = 0.5 * (T3 - g[:, :, None, None] * B_inv[:, None, :, :] - B_inv[:, :, :, None] * g[:, None, None, :]
+                   - B_inv[:, :, None, :] * g[:, None, :, None])
     # C_ka = sum_l Sigma_kl g_al
     dC_dm = np.einsum("kl,alj->kaj", Sigma, H)  # dC_ka/dmu_j = (Sigma H_a)_kj
     dC_ds = np.einsum("kl,alij->kaij", Sigma, dg_ds)
     # + d Sigma_kl / d Sigma_ij g_al, symmetrised: 1/2 (delta_ki g_aj + delta_kj g_ai)
     dC_ds += 0.5 * (eye[:, None, :, None] * g[None, :, None, :] + eye[:, None, None, :] * g[None, :, :, None])
-    return MomentResult(M=M, S=S, C=C, dM_dm=dM_dm, dM_ds=dM_ds, dS_dm=dS_dm, dS_ds=dS_ds,
+    return MomentResult(M=M, S=S, C=C, dM_dm=g.copy(), dM_ds=0.5 * H, dS_dm=dS_dm, dS_ds=dS_ds,
                         dC_dm=dC_dm, dC_ds=dC_ds, dMdm_ds=dg_ds)
 
 

@@ -27,11 +27,25 @@ from tic_pilco.trig import TrigAugmentation
 
 @dataclass(frozen=True)
 class UpdateReport:
+    """What one policy update did; summary() is the learner's one-line log of it."""
+
     n_data: int
     fit_seconds: float
     optimise_seconds: float
     optimisation: PolicyOptimResult
     prediction: PredictedTrajectory     # predicted trajectory of the improved policy
+    gp_kind: str = ""                    # "full" or "fitc" (GPDynamicsModel.kind_)
+    gp_iterations: int = -1              # L-BFGS-B iterations of the GP fit, all outputs and starts
+    gp_nlml: tuple = ()                  # per output: -log p(Y_a | X), original units
+    psd_repairs: int = 0                 # predictive covariances clipped to PSD during the update
+
+    def summary(self) -> str:
+        opt = self.optimisation
+        nlml = ", ".join(f"{v:.1f}" for v in self.gp_nlml)
+        return (f"PILCO update: N = {self.n_data}; GP fit {self.fit_seconds:.2f} s ({self.gp_kind or '?'}, "
+                f"{self.gp_iterations} iterations, NLML [{nlml}]); policy {self.optimise_seconds:.2f} s "
+                f"({opt.n_iterations} iterations, {opt.n_evaluations} evaluations, {opt.status.value}, "
+                f"J {opt.J_initial:.4g} -> {opt.J:.4g}); PSD repairs {self.psd_repairs}")
 
 
 class PilcoLearner:
@@ -46,7 +60,8 @@ class PilcoLearner:
     horizon : prediction steps T.
     initial_mean, initial_cov : the distribution of x_0 for the long-term prediction.
     max_policy_iter : L-BFGS-B iteration budget per update.
-    add_noise : include the GP's observation-noise variance in each predicted step (as PILCO's gp0).
+    add_observation_noise_to_predictions : add the GP's observation-noise variances to every predicted
+        state covariance. Off by default, as in PILCO (propagation.predict_trajectory).
     angle_indices : None (no augmentation), or the indices of angles in the raw state, augmented by
         their sine and cosine (module docstring); policy_inputs, model_inputs select the entries of
         the augmented state (x, sin, cos) the policy and the GP see (default: non-angle entries of x,
@@ -55,7 +70,7 @@ class PilcoLearner:
     """
 
     def __init__(self, policy, cost, model_factory, horizon: int, initial_mean, initial_cov,
-                 max_policy_iter: int = 50, add_noise: bool = True, angle_indices=None,
+                 max_policy_iter: int = 50, add_observation_noise_to_predictions: bool = False, angle_indices=None,
                  policy_inputs=None, model_inputs=None):
         self.policy = policy
         self.cost = cost
@@ -89,7 +104,7 @@ class PilcoLearner:
         if int(max_policy_iter) < 1:
             raise ValueError(f"max_policy_iter must be >= 1, got {max_policy_iter}")
         self.max_policy_iter = int(max_policy_iter)
-        self.add_noise = bool(add_noise)
+        self.add_observation_noise_to_predictions = bool(add_observation_noise_to_predictions)
         self._inputs: list[np.ndarray] = []
         self._targets: list[np.ndarray] = []
         self.model_ = None
@@ -154,14 +169,17 @@ class PilcoLearner:
         if self.model_ is None:
             raise RuntimeError("no dynamics model yet: call fit_model() (or update()) first")
         return predict_trajectory(self.policy, self.model_, self.cost, self.initial_mean, self.initial_cov,
-                                  self.horizon, grad=grad, add_noise=self.add_noise,
+                                  self.horizon, grad=grad,
+                                  add_observation_noise_to_predictions=self.add_observation_noise_to_predictions,
                                   augmentation=self.augmentation)
 
     def improve_policy(self) -> PolicyOptimResult:
         if self.model_ is None:
             raise RuntimeError("no dynamics model yet: call fit_model() first")
         objective = PolicyObjective(self.policy, self.model_, self.cost, self.initial_mean, self.initial_cov,
-                                    self.horizon, add_noise=self.add_noise, augmentation=self.augmentation)
+                                    self.horizon,
+                                    add_observation_noise_to_predictions=self.add_observation_noise_to_predictions,
+                                    augmentation=self.augmentation)
         result = optimize_policy(objective, self.policy.get_theta(), max_iter=self.max_policy_iter)
         self.policy.set_theta(result.theta)
         return result
@@ -173,5 +191,13 @@ class PilcoLearner:
         t1 = time.perf_counter()
         result = self.improve_policy()
         t2 = time.perf_counter()
+        prediction = self.predict()
+        model = self.model_
+        kind = getattr(model, "kind_", None)
+        lml = getattr(model, "log_marginal_likelihood_", None)
         return UpdateReport(n_data=self.training_data()[0].shape[0], fit_seconds=t1 - t0,
-                            optimise_seconds=t2 - t1, optimisation=result, prediction=self.predict())
+                            optimise_seconds=t2 - t1, optimisation=result, prediction=prediction,
+                            gp_kind="" if kind is None else kind.value,
+                            gp_iterations=int(getattr(model, "n_iter_", -1)),
+                            gp_nlml=() if lml is None else tuple(float(-v) for v in lml),
+                            psd_repairs=int(getattr(model, "n_psd_repairs_", 0)))

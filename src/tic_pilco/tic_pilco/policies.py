@@ -6,10 +6,17 @@ Two parameterisations of the pre-squash output u~ (F values):
     "more complex policy" the paper leaves for future work; it is the RBF network of PILCO
     (Deisenroth & Rasmussen 2011, sec. 3; TPAMI 2015 sec. 5.3.2 "nonlinear controller"),
     parameterised here directly by the weights beta instead of pseudo-targets.
-Both see the normalised state x_n = (x - state_offset) / state_scale and are squashed by PILCO's
-sine saturation (TPAMI 2015 eq. (27)):
+Both see the normalised state x_n = (x - state_offset) / state_scale and are squashed to the
+bounds, mid = (upper + lower) / 2, half = (upper - lower) / 2, by one of (`Squashing`):
 
-    u = mid + half * sin(u~),    mid = (upper + lower) / 2,  half = (upper - lower) / 2.
+    GSAT (default): u = mid + half * (9 sin(u~) + sin(3 u~)) / 8     PILCO's gSat (util/gSat.m, TPAMI
+                    2015 sec. 5.3.3: the third-order Fourier approximation of a hard saturation);
+    SINE:           u = mid + half * sin(u~)                          the plain sine, PILCO's gSin
+                    (TPAMI 2015 eq. (27)) applied directly, which this package used before issue 12.
+
+gSat is computed as PILCO does it: the pre-squash output is stacked with three times itself,
+(u~, 3 u~) (a linear map, exact), the sine of that Gaussian vector is moment-matched exactly
+(gSin), and the result is mixed with the weights (9/8, 1/8) (linear again).
 
 Moment matching for x ~ N(m, s) returns E[u], cov[u] and the plain covariance cov[x, u] (the same
 convention as tic_pilco.gp: C is a covariance, not PILCO's s^-1 cov), with all derivatives with
@@ -40,6 +47,13 @@ import numpy as np
 from scipy.linalg import cho_solve
 
 from tic_pilco.gaussian_block import GaussianBlock, cholesky
+
+
+class Squashing(enum.StrEnum):
+    """How a policy maps its pre-squash output u~ into the action bounds (module docstring)."""
+
+    GSAT = "gsat"    # PILCO's gSat: mid + half (9 sin u~ + sin 3u~) / 8
+    SINE = "sine"    # mid + half sin u~
 
 
 class PolicyKind(enum.StrEnum):
@@ -96,7 +110,11 @@ class Policy(ABC):
     kind: PolicyKind
 
     def __init__(self, state_dim: int, action_dim: int, action_lower, action_upper,
-                 state_offset=0.0, state_scale=1.0):
+                 state_offset=0.0, state_scale=1.0, squashing=Squashing.GSAT):
+        try:
+            self.squashing = Squashing(squashing)
+        except ValueError:
+            raise ValueError(f"squashing must be one of {[k.value for k in Squashing]}, got {squashing!r}") from None
         if int(state_dim) < 1 or int(action_dim) < 1:
             raise ValueError(f"state_dim and action_dim must be >= 1, got {state_dim}, {action_dim}")
         self.state_dim = int(state_dim)
@@ -153,6 +171,8 @@ class Policy(ABC):
         u_tilde = self._pre_squash_point(self._normalise(x))
         mid = 0.5 * (self.action_upper + self.action_lower)
         half = 0.5 * (self.action_upper - self.action_lower)
+        if self.squashing is Squashing.GSAT:
+            return mid + half * (9.0 * np.sin(u_tilde) + np.sin(3.0 * u_tilde)) / 8.0
         return mid + half * np.sin(u_tilde)
 
     def moments(self, m, s) -> PolicyMoments:
@@ -164,7 +184,10 @@ class Policy(ABC):
             raise ValueError(f"policy input must be m ({D},), s ({D},{D}); got {m.shape}, {s.shape}")
         sc = self.state_scale
         pre = self._pre_squash_moments((m - self.state_offset) / sc, s / np.outer(sc, sc))
-        out = _squash(pre, self.action_lower, self.action_upper)
+        if self.squashing is Squashing.GSAT:
+            out = _gsat(pre, self.action_lower, self.action_upper)
+        else:
+            out = _squash(pre, self.action_lower, self.action_upper)
         # Back from the normalised input x_n = (x - o) / sc: d/dm = d/dm_n / sc,
         # d/ds_kl = d/ds_n_kl / (sc_k sc_l), and cov[x, u] = sc * cov[x_n, u] row-wise.
         inv_m = 1.0 / sc
@@ -180,7 +203,14 @@ class Policy(ABC):
 
     # --- messages ----------------------------------------------------------------------------
     def to_fields(self) -> dict:
-        """The fields of tic_msgs/PolicyParameters (plain Python types) for this policy."""
+        """The fields of tic_msgs/PolicyParameters (plain Python types) for this policy.
+
+        The message has no squashing field and policy_from_fields builds gSat policies, so a policy
+        with another squashing is refused here rather than executed with the wrong one.
+        """
+        if self.squashing is not Squashing.GSAT:
+            raise ValueError(f"a {self.squashing.value}-squashed policy cannot be sent as tic_msgs/PolicyParameters "
+                             "(no squashing field; executors rebuild gSat policies); use squashing='gsat'")
         return {"policy_type": self.kind.value, "state_dim": self.state_dim, "action_dim": self.action_dim,
                 "theta": self.get_theta().tolist(), "action_lower": self.action_lower.tolist(),
                 "action_upper": self.action_upper.tolist(), "state_offset": self.state_offset.tolist(),
@@ -264,14 +294,57 @@ def _squash(pre: _PreSquash, lower: np.ndarray, upper: np.ndarray) -> dict:
     return out
 
 
+def _linear_map_pre(pre: _PreSquash, T: np.ndarray) -> _PreSquash:
+    """Moments of T u~ (T (K, F)) from those of u~: exact, as the map is linear."""
+    def first(d):
+        return np.tensordot(T, d, axes=(1, 0))
+
+    def second(d):
+        return np.tensordot(T, np.tensordot(T, d, axes=(1, 1)), axes=(1, 1))
+
+    def cross(d):
+        return np.moveaxis(np.tensordot(T, d, axes=(1, 1)), 0, 1)
+
+    keys = pre.dM.keys()
+    return _PreSquash(T @ pre.M, T @ pre.S @ T.T, pre.V @ T.T, {k: first(pre.dM[k]) for k in keys},
+                      {k: second(pre.dS[k]) for k in keys}, {k: cross(pre.dV[k]) for k in keys})
+
+
+def _gsat(pre: _PreSquash, lower: np.ndarray, upper: np.ndarray) -> dict:
+    """u = mid + half (9 sin u~ + sin 3u~) / 8 (PILCO's gSat) for u~ ~ N(M, S), with the chain rule.
+
+    As gSat.m: a = (u~, 3 u~) is Gaussian (linear map), E/cov of sin(a) are exact (_squash with
+    mid 0, half 1), and u = mid + half K sin(a), K = [9/8 I, 1/8 I], is linear in sin(a).
+    """
+    F = pre.M.shape[0]
+    eye = np.eye(F)
+    s = _squash(_linear_map_pre(pre, np.vstack([eye, 3.0 * eye])), -np.ones(2 * F), np.ones(2 * F))
+    K = np.hstack([9.0 / 8.0 * eye, 1.0 / 8.0 * eye]) * (0.5 * (upper - lower))[:, None]
+    mid = 0.5 * (upper + lower)
+
+    def first(d):
+        return np.tensordot(K, d, axes=(1, 0))
+
+    def second(d):
+        return np.tensordot(K, np.tensordot(K, d, axes=(1, 1)), axes=(1, 1))
+
+    def cross(d):
+        return np.moveaxis(np.tensordot(K, d, axes=(1, 1)), 0, 1)
+
+    keys = s["dM"].keys()
+    return {"M": mid + K @ s["M"], "S": K @ s["S"] @ K.T, "C": s["C"] @ K.T,
+            "dM": {k: first(s["dM"][k]) for k in keys}, "dS": {k: second(s["dS"][k]) for k in keys},
+            "dC": {k: cross(s["dC"][k]) for k in keys}}
+
+
 class LinearPolicy(Policy):
-    """u = mid + half sin(A x_n + b): the paper's linear policy eq. (4), squashed to the bounds."""
+    """u = squash(A x_n + b): the paper's linear policy eq. (4), squashed to the bounds (gSat by default)."""
 
     kind = PolicyKind.LINEAR
 
     def __init__(self, state_dim, action_dim, action_lower, action_upper, A=None, b=None,
-                 state_offset=0.0, state_scale=1.0):
-        super().__init__(state_dim, action_dim, action_lower, action_upper, state_offset, state_scale)
+                 state_offset=0.0, state_scale=1.0, squashing=Squashing.GSAT):
+        super().__init__(state_dim, action_dim, action_lower, action_upper, state_offset, state_scale, squashing)
         self.A = np.zeros((self.action_dim, self.state_dim)) if A is None else np.array(A, dtype=float)
         self.b = np.zeros(self.action_dim) if b is None else np.array(b, dtype=float).reshape(-1)
         self.set_theta(np.concatenate([self.A.reshape(-1), self.b]))
@@ -316,13 +389,14 @@ class LinearPolicy(Policy):
 
 
 class RBFPolicy(Policy):
-    """u = mid + half sin(sum_i beta_i k(x_n, c_i)): PILCO's RBF network with shared lengthscales."""
+    """u = squash(sum_i beta_i k(x_n, c_i)): PILCO's RBF network with shared lengthscales (gSat by default)."""
 
     kind = PolicyKind.RBF
 
     def __init__(self, state_dim, action_dim, action_lower, action_upper, n_basis: int = 10,
-                 centres=None, log_lengthscales=None, weights=None, state_offset=0.0, state_scale=1.0):
-        super().__init__(state_dim, action_dim, action_lower, action_upper, state_offset, state_scale)
+                 centres=None, log_lengthscales=None, weights=None, state_offset=0.0, state_scale=1.0,
+                 squashing=Squashing.GSAT):
+        super().__init__(state_dim, action_dim, action_lower, action_upper, state_offset, state_scale, squashing)
         if int(n_basis) < 1:
             raise ValueError(f"n_basis must be >= 1, got {n_basis}")
         self.n_basis = int(n_basis)

@@ -4,8 +4,8 @@ One step (PILCO, Deisenroth & Rasmussen 2011 sec. 2.2; TPAMI 2015 sec. 4 and eqs
 
  1. x_t ~ N(m, s).  The policy gives u_t: E[u] = M_u, cov[u] = S_u, cov[x, u] = C_xu     (policies)
  2. the joint z = (x_t, u_t) ~ N(m_z, s_z),  m_z = [m; M_u],  s_z = [[s, C_xu], [C_xu^T, S_u]]
- 3. the GP gives Delta_t: E = M_d, cov = S_d (+ the observation-noise variance, as PILCO's gp0
-    does), cov[z, Delta] = C_zd                                                         (gp)
+ 3. the GP gives Delta_t: E = M_d, cov = S_d (the latent f's, no observation noise, as PILCO's gp0;
+    add_observation_noise_to_predictions adds diag(sn^2)), cov[z, Delta] = C_zd         (gp)
  4. x_{t+1} = x_t + Delta_t:  m' = m + M_d,  s' = s + S_d + C_xd + C_xd^T,
     C_xd = cov[x_t, Delta_t] = the first D rows of C_zd                        (TPAMI eqs. (10)-(12))
 
@@ -28,7 +28,7 @@ intermediate quantities, appended one block at a time:
  A1. v = (x, t), t = (sin x_a, cos x_a): exact moments of t and T_t = E[dt/dx]            (trig)
  A2. u = pi(v_P) on the policy inputs P: moments of u, T_u = s_PP^-1 cov[v_P, u]          (policies)
  A3. Delta = f(z), z = (v_G, u) on the model inputs G: moments of Delta, T_d = E[df/dz] = dM/dm
-     (Stein's lemma), plus the noise variance                                          (gp)
+     (Stein's lemma), plus the noise variance if asked for                             (gp)
  A4. x_{t+1} = x_t + Delta: m' = m + M_d, s' = s + S_d + C_xd + C_xd^T, C_xd = cov[x, Delta].
 
 In every block, the covariance of the new quantity with anything already in the joint, y, is
@@ -252,8 +252,14 @@ def propagate_step_augmented(m, s, policy, model, augmentation, dm=None, ds=None
 
 
 def predict_trajectory(policy, model, cost, m0, s0, horizon: int, grad: bool = True,
-                       add_noise: bool = True, augmentation=None) -> PredictedTrajectory:
+                       add_observation_noise_to_predictions: bool = False,
+                       augmentation=None) -> PredictedTrajectory:
     """J(theta) = sum_{t=0}^{T} E[c(x_t)] (eq. (5)) for the policy's current theta, with dJ/dtheta.
+
+    add_observation_noise_to_predictions: add the GP's observation-noise variances diag(sn^2) to every
+    predicted state covariance. Off by default, as in PILCO: gp0's predictive variances are those of
+    the latent f, and propagated.m (pilco-matlab, newest commit) adds no noise; with it on, J moved by
+    5e-4 and dJ by 2e-2 relative on the issue-12 workload.
 
     augmentation: None (the policy and the model see x itself), or a tic_pilco.trig.TrigAugmentation
     (the policy sees v[policy_inputs], the model (v[model_inputs], u); module docstring A1-A4). The
@@ -277,7 +283,7 @@ def predict_trajectory(policy, model, cost, m0, s0, horizon: int, grad: bool = T
             raise ValueError(f"the policy takes {policy.state_dim} inputs but the augmentation gives it "
                              f"{augmentation.policy_inputs.size} (policy_inputs {augmentation.policy_inputs.tolist()})")
     P = policy.n_params
-    noise = observation_noise_variance(model, D) if add_noise else None
+    noise = observation_noise_variance(model, D) if add_observation_noise_to_predictions else None
     dm = np.zeros((D, P)) if grad else None
     ds = np.zeros((D, D, P)) if grad else None
     means, covs, costs = [m], [s], []
@@ -305,9 +311,11 @@ class PolicyObjective:
     Installs theta into the policy on every call (the policy object is the single owner of theta).
     """
 
-    def __init__(self, policy, model, cost, m0, s0, horizon: int, add_noise: bool = True, augmentation=None):
+    def __init__(self, policy, model, cost, m0, s0, horizon: int, add_observation_noise_to_predictions: bool = False,
+                 augmentation=None):
         self.policy, self.model, self.cost = policy, model, cost
-        self.m0, self.s0, self.horizon, self.add_noise = m0, s0, int(horizon), add_noise
+        self.m0, self.s0, self.horizon = m0, s0, int(horizon)
+        self.add_observation_noise_to_predictions = bool(add_observation_noise_to_predictions)
         self.augmentation = augmentation
         self.n_evaluations = 0
 
@@ -315,5 +323,7 @@ class PolicyObjective:
         self.policy.set_theta(theta)
         self.n_evaluations += 1
         traj = predict_trajectory(self.policy, self.model, self.cost, self.m0, self.s0, self.horizon,
-                                  grad=True, add_noise=self.add_noise, augmentation=self.augmentation)
+                                  grad=True,
+                                  add_observation_noise_to_predictions=self.add_observation_noise_to_predictions,
+                                  augmentation=self.augmentation)
         return traj.J, traj.grad
