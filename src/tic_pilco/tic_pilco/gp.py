@@ -421,7 +421,9 @@ class GPDynamicsModel:
 
     @staticmethod
     def _normalisation(X, Y, prior_mean):
-        """Input mean/std, target offset (the prior mean) and scale (RMS about it); a constant column keeps unit scale."""
+        """Input mean/std, target offset (the prior mean) and scale (RMS about it).
+
+        A constant column keeps unit scale (nothing to learn from it)."""
         x_mean, x_std = X.mean(0), X.std(0)
         y_mean = np.asarray(prior_mean, dtype=float)
         y_std = np.sqrt(np.mean((Y - y_mean) ** 2, axis=0))

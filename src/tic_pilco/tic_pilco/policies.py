@@ -294,20 +294,18 @@ def _squash(pre: _PreSquash, lower: np.ndarray, upper: np.ndarray) -> dict:
     return out
 
 
-def _linear_map_pre(pre: _PreSquash, T: np.ndarray) -> _PreSquash:
-    """Moments of T u~ (T (K, F)) from those of u~: exact, as the map is linear."""
-    def first(d):
-        return np.tensordot(T, d, axes=(1, 0))
-
+def _linear_map(T: np.ndarray, M, S, C, dM: dict, dS: dict, dC: dict) -> dict:
+    """Moments of y = T a (T (K, F)) from those of a: mean, covariance, cross-covariance (D, F) and their
+    derivative dicts (same keys); exact, as the map is linear."""
     def second(d):
         return np.tensordot(T, np.tensordot(T, d, axes=(1, 1)), axes=(1, 1))
 
     def cross(d):
         return np.moveaxis(np.tensordot(T, d, axes=(1, 1)), 0, 1)
 
-    keys = pre.dM.keys()
-    return _PreSquash(T @ pre.M, T @ pre.S @ T.T, pre.V @ T.T, {k: first(pre.dM[k]) for k in keys},
-                      {k: second(pre.dS[k]) for k in keys}, {k: cross(pre.dV[k]) for k in keys})
+    return {"M": T @ M, "S": T @ S @ T.T, "C": C @ T.T,
+            "dM": {k: np.tensordot(T, d, axes=(1, 0)) for k, d in dM.items()},
+            "dS": {k: second(d) for k, d in dS.items()}, "dC": {k: cross(d) for k, d in dC.items()}}
 
 
 def _gsat(pre: _PreSquash, lower: np.ndarray, upper: np.ndarray) -> dict:
@@ -318,23 +316,12 @@ def _gsat(pre: _PreSquash, lower: np.ndarray, upper: np.ndarray) -> dict:
     """
     F = pre.M.shape[0]
     eye = np.eye(F)
-    s = _squash(_linear_map_pre(pre, np.vstack([eye, 3.0 * eye])), -np.ones(2 * F), np.ones(2 * F))
+    a = _linear_map(np.vstack([eye, 3.0 * eye]), pre.M, pre.S, pre.V, pre.dM, pre.dS, pre.dV)
+    s = _squash(_PreSquash(a["M"], a["S"], a["C"], a["dM"], a["dS"], a["dC"]), -np.ones(2 * F), np.ones(2 * F))
     K = np.hstack([9.0 / 8.0 * eye, 1.0 / 8.0 * eye]) * (0.5 * (upper - lower))[:, None]
-    mid = 0.5 * (upper + lower)
-
-    def first(d):
-        return np.tensordot(K, d, axes=(1, 0))
-
-    def second(d):
-        return np.tensordot(K, np.tensordot(K, d, axes=(1, 1)), axes=(1, 1))
-
-    def cross(d):
-        return np.moveaxis(np.tensordot(K, d, axes=(1, 1)), 0, 1)
-
-    keys = s["dM"].keys()
-    return {"M": mid + K @ s["M"], "S": K @ s["S"] @ K.T, "C": s["C"] @ K.T,
-            "dM": {k: first(s["dM"][k]) for k in keys}, "dS": {k: second(s["dS"][k]) for k in keys},
-            "dC": {k: cross(s["dC"][k]) for k in keys}}
+    out = _linear_map(K, s["M"], s["S"], s["C"], s["dM"], s["dS"], s["dC"])
+    out["M"] = out["M"] + 0.5 * (upper + lower)
+    return out
 
 
 class LinearPolicy(Policy):

@@ -18,7 +18,7 @@ As in the original:
     moment-matched (sin, cos) (costs.AngleSaturatingCost);
   * the policy is congp's mean of a GP on nc = 20 pseudo-inputs (policies.PseudoTargetRBFPolicy:
     signal variance 1, noise std 0.01 fixed; pseudo-inputs, pseudo-targets and lengthscales are
-    optimised), sine-squashed to +-2.5 N m (gSat); pseudo-inputs drawn from the Gaussian
+    optimised), squashed to +-2.5 N m by PILCO's gSat (the policy's default); pseudo-inputs drawn from the Gaussian
     approximation of the augmented initial state on the policy inputs, lengthscales (1, 0.7, 0.7)
     (policy.p.hyp = log([1 0.7 0.7 1 0.01])), pseudo-targets 0.1 N(0, 1);
   * measurement noise std (0.1 rad/s, 0.01 rad) on every recorded state (the policy acts on and the
