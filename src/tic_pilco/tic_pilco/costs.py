@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtr
 
-from tic_pilco.gaussian_block import GaussianBlock
+from tic_pilco.gaussian_block import GaussianBlock, weight_root
 from tic_pilco.trig import check_angle_indices, trig_moments
 
 PAPER_WIDTH = 1.0 / math.sqrt(2.0)     # exp(-||e||^2) = exp(-1/2 ||e / w||^2) with w = 1/sqrt(2)
@@ -105,19 +105,30 @@ class Cost(ABC):
 
 
 class _GaussianBump:
-    """E[exp(-1/2 (x_I - z)^T L^-1 (x_I - z))] on the sub-vector x_I, embedded in the full state."""
+    """E[exp(-1/2 (x_I - z)^T L^-1 (x_I - z))] on the sub-vector x_I, embedded in the full state.
 
-    def __init__(self, state_dim: int, indices: np.ndarray, target: np.ndarray, widths_sq: np.ndarray):
+    L = diag(widths_sq); or, with weight_matrix W (PSD, |I| x |I|), exp(-1/2 (x_I - z)^T W (x_I - z)).
+    """
+
+    def __init__(self, state_dim: int, indices: np.ndarray, target: np.ndarray, widths_sq: np.ndarray | None,
+                 weight_matrix: np.ndarray | None = None):
         self.state_dim, self.indices, self.target, self.widths_sq = state_dim, indices, target, widths_sq
+        self.weight_matrix = None if weight_matrix is None else np.asarray(weight_matrix, dtype=float)
+        self._root = None if weight_matrix is None else weight_root(weight_matrix)
 
     def point(self, x):
         x = np.asarray(x, dtype=float)
-        e = (x[..., self.indices] - self.target) ** 2 / self.widths_sq
-        return np.exp(-0.5 * np.sum(e, axis=-1))
+        d = x[..., self.indices] - self.target
+        if self.weight_matrix is not None:
+            return np.exp(-0.5 * np.einsum("...i,ij,...j->...", d, self.weight_matrix, d))
+        return np.exp(-0.5 * np.sum(d ** 2 / self.widths_sq, axis=-1))
 
     def expected(self, m, s):
         I = self.indices
-        block = GaussianBlock.evaluate(m[I], s[np.ix_(I, I)], self.target[None, :], self.widths_sq)
+        if self._root is not None:
+            block = GaussianBlock.evaluate_weighted(m[I], s[np.ix_(I, I)], self.target[None, :], self._root)
+        else:
+            block = GaussianBlock.evaluate(m[I], s[np.ix_(I, I)], self.target[None, :], self.widths_sq)
         d_m = np.zeros(self.state_dim)
         d_s = np.zeros((self.state_dim, self.state_dim))
         d_m[I] = block.d_m()[0]
@@ -126,9 +137,15 @@ class _GaussianBump:
 
 
 class SaturatingCost(Cost):
-    """c(x) = 1 - exp(-1/2 sum_d ((x_d - z_d) / w_d)^2) over the state indices I: E_p, eq. (3)."""
+    """c(x) = 1 - exp(-1/2 sum_d ((x_d - z_d) / w_d)^2) over the state indices I: E_p, eq. (3).
 
-    def __init__(self, state_dim: int, indices, target, width=PAPER_WIDTH):
+    With weight_matrix W (|I| x |I|, symmetric positive semi-definite; then no width):
+    c(x) = 1 - exp(-1/2 (x_I - z)^T W (x_I - z)), PILCO's lossSat in full, e.g. W = C^T C / w^2 for a
+    distance |C (x_I - z)| mixing several states. Exact moments and derivatives for Gaussian x
+    (gaussian_block eq. (GW)).
+    """
+
+    def __init__(self, state_dim: int, indices, target, width=PAPER_WIDTH, weight_matrix=None):
         super().__init__(state_dim)
         idx = _as_indices(indices, self.state_dim, "indices")
         target = np.asarray(target, dtype=float).reshape(-1)
@@ -136,6 +153,14 @@ class SaturatingCost(Cost):
             target = np.full(idx.size, float(target[0]))
         if target.shape != idx.shape or not np.all(np.isfinite(target)):
             raise ValueError(f"target must be {idx.size} finite numbers, got {target!r}")
+        if weight_matrix is not None:
+            W = np.asarray(weight_matrix, dtype=float)
+            if W.shape != (idx.size, idx.size):
+                raise ValueError(f"weight_matrix must be ({idx.size}, {idx.size}) for {idx.size} indices, "
+                                 f"got {W.shape}")
+            self.width = None
+            self._bump = _GaussianBump(self.state_dim, idx, target, None, W)
+            return
         self.width = _positive_vector(width, idx.size, "width")
         self._bump = _GaussianBump(self.state_dim, idx, target, self.width ** 2)
 
@@ -200,6 +225,61 @@ class AngleSaturatingCost(Cost):
         # chain rule through the trigonometric moments: dG/dm = dG/dM_t dM_t/dm + dG/dS_t : dS_t/dm
         d_m = g_M @ t.dM_dm + np.tensordot(g_S, t.dS_dm, axes=([0, 1], [0, 1]))
         d_s = np.tensordot(g_M, t.dM_ds, axes=(0, 0)) + np.tensordot(g_S, t.dS_ds, axes=([0, 1], [0, 1]))
+        return ExpectedCost(1.0 - float(block.value[0]), -d_m, -d_s)
+
+
+class TrigSaturatingCost(Cost):
+    """PILCO's saturating cost on the augmented state v = (x, sin x_a1, cos x_a1, sin x_a2, ...):
+
+    c(x) = 1 - exp(-1/2 (v - z)^T W (v - z)),  W symmetric positive semi-definite over v,
+
+    e.g. a cart-pole's tip distance: tip = (x_c - l sin theta, l cos theta), W = C^T C / w^2 with
+    C = [[1, -l, 0], [0, 0, l]] on (x_c, sin theta, cos theta) (PILCO's loss_cp.m). As in PILCO (and
+    AngleSaturatingCost), E[c] integrates the cost against the Gaussian N(M_v, S_v) with the exact
+    moments of v (tic_pilco.trig: cov[x, t] = s T), in closed form (gaussian_block eq. (GW)); the
+    derivatives are exact for that expression.
+    """
+
+    def __init__(self, state_dim: int, angle_indices, target, weight_matrix):
+        super().__init__(state_dim)
+        self.angle_indices = check_angle_indices(angle_indices, self.state_dim)
+        n_v = self.state_dim + 2 * self.angle_indices.size
+        target = np.asarray(target, dtype=float).reshape(-1)
+        if target.shape != (n_v,) or not np.all(np.isfinite(target)):
+            raise ValueError(f"target must be {n_v} finite numbers on v = (x, sin, cos of each angle), got {target!r}")
+        W = np.asarray(weight_matrix, dtype=float)
+        if W.shape != (n_v, n_v):
+            raise ValueError(f"weight_matrix must be ({n_v}, {n_v}) over v = (x, sin, cos of each angle), "
+                             f"got {W.shape}")
+        self.target, self.weight_matrix = target, W
+        self._root = weight_root(W)
+
+    def augment(self, x):
+        x = np.asarray(x, dtype=float)
+        t = np.stack([np.sin(x[..., self.angle_indices]), np.cos(x[..., self.angle_indices])], axis=-1)
+        return np.concatenate([x, t.reshape(x.shape[:-1] + (-1,))], axis=-1)
+
+    def __call__(self, x):
+        d = self.augment(x) - self.target
+        return 1.0 - np.exp(-0.5 * np.einsum("...i,ij,...j->...", d, self.weight_matrix, d))
+
+    def expected(self, m, s) -> ExpectedCost:
+        m, s = _check_gaussian(m, s, self.state_dim)
+        D = self.state_dim
+        t = trig_moments(m, s, self.angle_indices, grad=True)
+        C = s @ t.T                                                    # cov[x, t]
+        M_v = np.concatenate([m, t.M])
+        S_v = np.block([[s, C], [C.T, t.S]])
+        block = GaussianBlock.evaluate_weighted(M_v, 0.5 * (S_v + S_v.T), self.target[None, :], self._root)
+        g_M, g_S = block.d_m()[0], block.d_s()[0]
+        Gc = g_S[:D, D:]                                               # the C block enters twice (C and C^T)
+        d_m = (g_M[:D] + g_M[D:] @ t.dM_dm + np.tensordot(g_S[D:, D:], t.dS_dm, axes=([0, 1], [0, 1]))
+               + 2.0 * np.einsum("kj,kl,ljp->p", Gc, s, t.dT_dm))
+        # dC = ds T + s dT: the first part contributes 2 Gc T^T (symmetrised), the second via dT/ds
+        ds_direct = Gc @ t.T.T
+        d_s = (g_S[:D, :D] + ds_direct + ds_direct.T + np.tensordot(g_M[D:], t.dM_ds, axes=(0, 0))
+               + np.tensordot(g_S[D:, D:], t.dS_ds, axes=([0, 1], [0, 1]))
+               + 2.0 * np.einsum("kj,kl,ljpq->pq", Gc, s, t.dT_ds))
         return ExpectedCost(1.0 - float(block.value[0]), -d_m, -d_s)
 
 

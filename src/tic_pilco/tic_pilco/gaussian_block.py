@@ -11,6 +11,15 @@ With Q = L + s and a = Q^-1 nu, log G = 1/2 log|L| - 1/2 log|Q| - 1/2 nu^T a, so
     dG/dm = -G a,        dG/dc = G a,        dG/ds = 1/2 G (a a^T - Q^-1),
     dG/dL_dd = 1/2 G (1 / L_dd - Q^-1_dd + a_d^2).
 
+With a full positive semi-definite weight matrix W in place of L^-1 (PILCO's lossSat.m: the cost
+on any linear combination of the inputs, W = C^T C / w^2, possibly singular), write W = R R
+(R = W^1/2, symmetric PSD) and Q = I + R s R (positive definite even for a singular W):
+
+    G = E[exp(-1/2 (x - c)^T W (x - c))] = |Q|^(-1/2) exp(-1/2 nu^T a),  a = R Q^-1 R nu,       (GW)
+    dG/dm = -G a,        dG/ds = 1/2 G (a a^T - R Q^-1 R),
+
+which is (G) with (L + s)^-1 = R Q^-1 R when W = L^-1 (`evaluate_weighted`).
+
 All derivatives with respect to the matrix s are full partial derivatives of the formula with s
 treated as a general matrix: contracted with any symmetric perturbation they give the exact
 directional derivative, which is the convention used throughout tic_pilco.
@@ -44,7 +53,8 @@ class GaussianBlock:
     """G (eq. (G)) for one covariance s and many centres c_i sharing the width matrix L = diag(widths_sq).
 
     Attributes: value (n,), a (n, D) = Q^-1 (m - c_i), q_inv (D, D) = Q^-1 (needed explicitly as a
-    term of dG/ds; obtained by a Cholesky solve, never by an inverse).
+    term of dG/ds; obtained by a Cholesky solve, never by an inverse). From `evaluate_weighted`
+    (eq. (GW)): a = R Q^-1 R (m - c_i), q_inv = R Q^-1 R, widths_sq None.
     """
 
     value: np.ndarray
@@ -64,6 +74,21 @@ class GaussianBlock:
         q_inv = cho_solve(factor, np.eye(dim))
         return cls(value=np.exp(log_value), a=a, q_inv=0.5 * (q_inv + q_inv.T), widths_sq=widths_sq)
 
+    @classmethod
+    def evaluate_weighted(cls, m: np.ndarray, s: np.ndarray, centres: np.ndarray,
+                          weight_root: np.ndarray) -> GaussianBlock:
+        """Eq. (GW) with W = weight_root @ weight_root (R symmetric PSD, e.g. from `weight_root`)."""
+        R = weight_root
+        dim = m.shape[0]
+        factor = cholesky(np.eye(dim) + R @ s @ R, "I + W^1/2 s W^1/2 (weight matrix and input covariance)")
+        nu = m[None, :] - centres
+        Rnu = nu @ R
+        a = cho_solve(factor, Rnu.T).T @ R                         # R Q^-1 R nu_i (R symmetric)
+        log_det_q = 2.0 * np.sum(np.log(np.diag(factor[0])))
+        log_value = -0.5 * log_det_q - 0.5 * np.sum(nu * a, axis=1)
+        q_inv = R @ cho_solve(factor, R)
+        return cls(value=np.exp(log_value), a=a, q_inv=0.5 * (q_inv + q_inv.T), widths_sq=None)
+
     def d_m(self) -> np.ndarray:
         """dG_i/dm, (n, D)."""
         return -self.value[:, None] * self.a
@@ -75,5 +100,22 @@ class GaussianBlock:
 
     def d_log_width(self) -> np.ndarray:
         """dG_i/d log(l_d) where L_dd = l_d^2 (so d/dlog l = 2 L_dd d/dL_dd), (n, D)."""
+        if self.widths_sq is None:
+            raise ValueError("d_log_width needs diagonal widths; this block was built from a full weight matrix")
         lam = self.widths_sq
         return self.value[:, None] * (1.0 - lam * np.diag(self.q_inv)[None, :] + lam[None, :] * self.a ** 2)
+
+
+def weight_root(W, what: str = "weight matrix W") -> np.ndarray:
+    """R = W^1/2 of a symmetric positive semi-definite W (eigen-decomposition), with a clear error otherwise."""
+    W = np.asarray(W, dtype=float)
+    if W.ndim != 2 or W.shape[0] != W.shape[1] or not np.all(np.isfinite(W)):
+        raise ValueError(f"{what} must be a finite square matrix, got shape {W.shape}")
+    scale = max(float(np.max(np.abs(W))), np.finfo(float).tiny)
+    if np.max(np.abs(W - W.T)) > 1e-12 * scale:
+        raise ValueError(f"{what} must be symmetric (max |W - W^T| = {np.max(np.abs(W - W.T)):.3g})")
+    lam, V = np.linalg.eigh(0.5 * (W + W.T))
+    if lam[0] < -1e-12 * scale:
+        raise ValueError(f"{what} must be positive semi-definite (smallest eigenvalue {lam[0]:.3g})")
+    R = (V * np.sqrt(np.maximum(lam, 0.0))) @ V.T
+    return 0.5 * (R + R.T)
