@@ -15,9 +15,11 @@ from scipy.integrate import quad
 
 from tic_pilco.costs import (
     PAPER_PHI_DES_RAD,
+    AngleSaturatingCost,
     CostKind,
     ReactiveEnergyCost,
     SaturatingCost,
+    TrigSaturatingCost,
     make_cost,
     tic_cost,
     visual_cost,
@@ -135,3 +137,67 @@ def test_bad_parameters_are_rejected():
         tic_cost(lambda1=2.0)
     with pytest.raises(ValueError, match=r"m \(4,\)"):
         tic_cost().expected(np.zeros(3), np.eye(3))
+
+
+# --------------------------------------------------------------------------- issue 12: full weight matrices
+
+def test_saturating_cost_with_a_full_weight_matrix_is_exact():
+    # c = 1 - exp(-1/2 (x_I - z)^T W (x_I - z)) with a correlated W: exact for Gaussian x, checked by
+    # Monte Carlo (4e5 samples, 5 standard errors) and central differences (1e-6 relative); a
+    # diagonal W equals the width form; a singular W (a cost on x_0 - 2 x_2 only) works too.
+    rng = np.random.default_rng(8)
+    m = np.array([0.1, 0.4, -0.3])
+    B = 0.4 * rng.normal(size=(3, 3))
+    s = B @ B.T
+    for W in (np.array([[2.0, 0.7], [0.7, 0.5]]), np.outer([1.0, -2.0], [1.0, -2.0]) / 0.3):
+        cost = SaturatingCost(3, [0, 2], [0.3, -0.1], weight_matrix=W)
+        r = cost.expected(m, s)
+        x = rng.multivariate_normal(m, s, size=400_000)
+        c = cost(x)
+        assert abs(r.value - c.mean()) <= 5 * c.std() / math.sqrt(len(c))
+        _check_gradients(cost, m, s, r)
+    diag = SaturatingCost(3, [0, 2], [0.3, -0.1], width=[0.5, 2.0])
+    full = SaturatingCost(3, [0, 2], [0.3, -0.1], weight_matrix=np.diag([4.0, 0.25]))
+    assert full.expected(m, s).value == pytest.approx(diag.expected(m, s).value, rel=1e-13)
+    np.testing.assert_allclose(full.expected(m, s).d_s, diag.expected(m, s).d_s, atol=1e-14)
+    with pytest.raises(ValueError, match="positive semi-definite"):
+        SaturatingCost(3, [0, 2], [0, 0], weight_matrix=np.diag([1.0, -1.0]))
+    with pytest.raises(ValueError, match=r"weight_matrix must be \(2, 2\)"):
+        SaturatingCost(3, [0, 2], [0, 0], weight_matrix=np.eye(3))
+
+
+def _check_gradients(cost, m, s, r, h=1e-6):
+    fd = np.array([(cost.expected(m + h * e, s).value - cost.expected(m - h * e, s).value) / (2 * h)
+                   for e in np.eye(len(m))])
+    np.testing.assert_allclose(r.d_m, fd, atol=1e-6 * max(np.abs(fd).max(), 1e-3))
+    for V in (np.eye(len(m)), np.array([[0.0, 1.0, 0.3], [1.0, 0.5, 0.0], [0.3, 0.0, -0.2]])):
+        fd = (cost.expected(m, s + h * V).value - cost.expected(m, s - h * V).value) / (2 * h)
+        assert np.sum(r.d_s * V) == pytest.approx(fd, rel=1e-6, abs=1e-9)
+
+
+def test_tip_distance_mixing_a_position_with_the_sine_of_an_angle():
+    # A cart-pole tip, x = (x_cart, theta, v): tip = (x_cart - l sin theta, l cos theta), W = C^T C / w^2
+    # on v = (x, sin theta, cos theta) (PILCO's loss_cp.m). The expectation is PILCO's (the exact
+    # moments of v, then the Gaussian integral): Monte Carlo within 1e-3 at a small angle spread
+    # (measured 3e-4), derivatives by central differences; with W on (sin, cos) only it equals
+    # AngleSaturatingCost (an independent implementation) to round-off.
+    rng = np.random.default_rng(9)
+    l, w = 0.6, 0.25
+    C = np.array([[1.0, 0, 0, -l, 0], [0, 0, 0, 0, l]])
+    cost = TrigSaturatingCost(3, [1], target=[0, 0, 0, 0, 1.0], weight_matrix=C.T @ C / w**2)
+    m = np.array([0.1, 0.2, -0.3])
+    B = 0.05 * rng.normal(size=(3, 3))
+    s = B @ B.T
+    r = cost.expected(m, s)
+    x = rng.multivariate_normal(m, s, size=400_000)
+    tip = np.c_[x[:, 0] - l * np.sin(x[:, 1]), l * np.cos(x[:, 1])]
+    direct = 1 - np.exp(-0.5 * np.sum((tip - [0, l]) ** 2, 1) / w**2)
+    np.testing.assert_allclose(cost(x), direct, atol=1e-12)
+    assert abs(r.value - direct.mean()) <= 1e-3
+    _check_gradients(cost, m, s, r)
+    angle = AngleSaturatingCost(3, [1], target=[math.pi], width=0.5, radius=1.0)
+    same = TrigSaturatingCost(3, [1], target=[0, 0, 0, 0, -1.0], weight_matrix=np.diag([0, 0, 0, 4.0, 4.0]))
+    s2 = 20 * s
+    assert same.expected(m, s2).value == pytest.approx(angle.expected(m, s2).value, rel=1e-12)
+    np.testing.assert_allclose(same.expected(m, s2).d_m, angle.expected(m, s2).d_m, atol=1e-13)
+    np.testing.assert_allclose(same.expected(m, s2).d_s, angle.expected(m, s2).d_s, atol=1e-13)

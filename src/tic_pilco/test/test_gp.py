@@ -326,3 +326,77 @@ def test_a_failed_refit_keeps_the_previous_model(monkeypatch):
     np.testing.assert_array_equal(after[0], before[0])
     np.testing.assert_array_equal(after[1], before[1])
     np.testing.assert_array_equal(model.log_marginal_likelihood_, lml_before)
+
+
+# --------------------------------------------------------------------------- issue 12: given hyperparameters, offsets
+
+def _numpy_posterior(X, y, Xs, ell, sf, sn, prior):
+    """The GP posterior written out directly (dense solves, differences by broadcasting)."""
+    def k(A, B):
+        d = (A[:, None, :] - B[None, :, :]) / ell
+        return sf**2 * np.exp(-0.5 * np.sum(d**2, -1))
+    K = k(X, X) + sn**2 * np.eye(len(X))
+    ks = k(Xs, X)
+    mean = prior + ks @ np.linalg.solve(K, y - prior)
+    var = sf**2 - np.einsum("ij,ji->i", ks, np.linalg.solve(K, ks.T))
+    return mean, var
+
+
+@pytest.mark.parametrize("prior_mean", ["zero", "data_mean", [0.7, -2.0]])
+def test_from_hyperparameters_gives_the_gp_posterior_of_those_hyperparameters(prior_mean):
+    X, _, Y = _smooth_problem(50, 0.05, seed=11)
+    # pilco-matlab's layout per output: [log l_1, log l_2, log sf, log sn]
+    log_hyp = np.array([[np.log(0.8), np.log(1.7), np.log(1.2), np.log(0.06)],
+                        [np.log(2.5), np.log(0.9), np.log(0.4), np.log(0.03)]])
+    model = GPDynamicsModel.from_hyperparameters(X, Y, log_hyp, prior_mean=prior_mean)
+    assert model.n_iter_ == 0 and model.kind_ is ModelKind.FULL
+    prior = {"zero": np.zeros(2), "data_mean": Y.mean(0)}.get(prior_mean) if isinstance(prior_mean, str) \
+        else np.asarray(prior_mean)
+    np.testing.assert_allclose(model.prior_mean_, prior)
+    Xs = _smooth_problem(7, 0.0, seed=12)[0] * 1.5
+    mean, var = model.predict(Xs)
+    for a in range(2):
+        ell, sf, sn = np.exp(log_hyp[a, :2]), np.exp(log_hyp[a, 2]), np.exp(log_hyp[a, 3])
+        ref_mean, ref_var = _numpy_posterior(X, Y[:, a], Xs, ell, sf, sn, prior[a])
+        np.testing.assert_allclose(mean[:, a], ref_mean, rtol=1e-9, atol=1e-11)
+        np.testing.assert_allclose(var[:, a], ref_var, rtol=1e-7, atol=1e-11)
+        h = model.hyperparameters_[a]
+        np.testing.assert_allclose(h.lengthscales, ell, rtol=1e-12)
+        assert (h.signal_std, h.noise_std) == (pytest.approx(sf, rel=1e-12), pytest.approx(sn, rel=1e-12))
+        # the marginal likelihood of those hyperparameters, from the same dense formulas
+        d = (X[:, None, :] - X[None, :, :]) / ell
+        K = sf**2 * np.exp(-0.5 * np.sum(d**2, -1)) + sn**2 * np.eye(len(X))
+        r = Y[:, a] - prior[a]
+        nlml = 0.5 * r @ np.linalg.solve(K, r) + 0.5 * np.linalg.slogdet(K)[1] + 0.5 * len(X) * np.log(2 * np.pi)
+        assert -model.log_marginal_likelihood_[a] == pytest.approx(nlml, rel=1e-9)
+
+
+def test_from_hyperparameters_rejects_bad_input_clearly():
+    X, _, Y = _smooth_problem(20, 0.05, seed=1)
+    with pytest.raises(ValueError, match=r"log_hyp must be finite with shape \(2, 4\).*pass \.T"):
+        GPDynamicsModel.from_hyperparameters(X, Y, np.zeros((4, 2)))
+    with pytest.raises(ValueError, match="prior_mean must be one of"):
+        GPDynamicsModel.from_hyperparameters(X, Y, np.zeros((2, 4)), prior_mean="median")
+    with pytest.raises(ValueError, match="prior_mean must be one of"):
+        GPDynamicsModel.from_hyperparameters(X, Y, np.zeros((2, 4)), prior_mean=[1.0, 2.0, 3.0])
+
+
+def test_kernel_and_nlml_gradient_do_not_lose_precision_far_from_zero():
+    # A translation of the inputs by 1e4 leaves the kernel and the NLML unchanged in exact arithmetic;
+    # the expanded |a|^2 + |b|^2 - 2 a.b form moved the NLML gradient by 5.6e-5 (issue 12, item 8).
+    X, _, Y = _smooth_problem(60, 0.05, seed=4)
+    theta = np.array([np.log(0.7), np.log(1.3), np.log(1.1), np.log(0.05)])
+    offset = np.array([1e4, -1e4])
+    ell = np.exp(theta[:2])
+    np.testing.assert_allclose(se_kernel(X + offset, X + offset, ell, 1.2), se_kernel(X, X, ell, 1.2),
+                               rtol=1e-10, atol=1e-14)
+    nl0, g0 = full_nlml(theta, X, Y[:, 0])
+    nl1, g1 = full_nlml(theta, X + offset, Y[:, 0])
+    assert nl1 == pytest.approx(nl0, rel=1e-9)
+    np.testing.assert_allclose(g1, g0, rtol=1e-8, atol=1e-8)
+    Z = X[::6]
+    nl0, g0, dz0 = fitc_nlml(theta, Z, X, Y[:, 0])
+    nl1, g1, dz1 = fitc_nlml(theta, Z + offset, X + offset, Y[:, 0])
+    assert nl1 == pytest.approx(nl0, rel=1e-8)
+    np.testing.assert_allclose(g1, g0, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(dz1, dz0, rtol=1e-6, atol=1e-7)

@@ -9,7 +9,7 @@ tolerance of 5 standard errors of the estimate (computed from the samples themse
 import numpy as np
 import pytest
 
-from tic_pilco.policies import LinearPolicy, PolicyKind, RandomActionPolicy, RBFPolicy, policy_from_fields
+from tic_pilco.policies import LinearPolicy, PolicyKind, RandomActionPolicy, RBFPolicy, Squashing, policy_from_fields
 
 D, F = 4, 3
 LOWER, UPPER = [0.3, 0.3, 0.3], [0.9, 0.9, 0.9]
@@ -198,3 +198,67 @@ def test_fields_fill_a_policy_parameters_message():
     fields = {name: getattr(msg, name) for name in policy.to_fields()}
     x = OFFSET + np.random.default_rng(13).standard_normal((4, D))
     np.testing.assert_array_equal(policy_from_fields(fields)(x), policy(x))
+
+
+# --------------------------------------------------------------------------- issue 12: PILCO's gSat
+
+def test_gsat_is_pilcos_saturation_and_the_default():
+    # gSat.m: maxU * (9 sin u + sin 3u) / 8; at u = 1 with maxU = 2: 1.929 (the plain sine: 1.683)
+    gsat = LinearPolicy(1, 1, -2.0, 2.0, b=[1.0])
+    sine = LinearPolicy(1, 1, -2.0, 2.0, b=[1.0], squashing="sine")
+    assert gsat.squashing is Squashing.GSAT
+    assert gsat(np.zeros(1))[0] == pytest.approx(2.0 * (9 * np.sin(1.0) + np.sin(3.0)) / 8, rel=1e-15)
+    assert gsat(np.zeros(1))[0] == pytest.approx(1.929, abs=5e-4)
+    assert sine(np.zeros(1))[0] == pytest.approx(2.0 * np.sin(1.0), rel=1e-15)
+    u = np.linspace(-10, 10, 2001)
+    assert np.all(np.abs(LinearPolicy(1, 1, -2.0, 2.0, A=[[1.0]])(u[:, None])) <= 2.0)   # never beyond the bound
+    with pytest.raises(ValueError, match="squashing must be one of"):
+        LinearPolicy(1, 1, -2.0, 2.0, squashing="tanh")
+    with pytest.raises(ValueError, match="cannot be sent"):
+        sine.to_fields()
+
+
+@pytest.mark.parametrize("kind", ["linear", "rbf"])
+def test_gsat_moments_match_monte_carlo_and_finite_differences(kind):
+    # Linear: u~ Gaussian, so the moments are exact (Monte Carlo 4e5 samples, 5 standard errors).
+    # RBF: PILCO's Gaussian approximation of u~ (1 % of the action range allowed, as for the sine;
+    # measured 0.3 %). Derivatives:
+    # central differences, step 1e-6, 1e-6 of the largest entry.
+    rng = np.random.default_rng(5)
+    if kind == "linear":
+        policy = LinearPolicy(3, 2, [-2, 0], [2, 1]).set_theta(rng.normal(size=8))
+    else:
+        policy = RBFPolicy(3, 2, [-2, 0], [2, 1], n_basis=4).randomize(rng, weight_scale=2.0)
+    m = np.array([0.3, -0.2, 0.5])
+    B = 0.3 * rng.normal(size=(3, 3))
+    s = B @ B.T
+    r = policy.moments(m, s)
+    x = rng.multivariate_normal(m, s, size=400_000)
+    u = policy(x)
+    se = u.std(0) / np.sqrt(len(u))
+    tol_m = 5 * se if kind == "linear" else 0.01 * (policy.action_upper - policy.action_lower)
+    assert np.all(np.abs(r.M - u.mean(0)) <= tol_m)
+    c = u - u.mean(0)
+    if kind == "linear":
+        prod = c[:, :, None] * c[:, None, :]
+        assert np.all(np.abs(r.S - prod.mean(0)) <= 5 * prod.std(0) / np.sqrt(len(u)) + 1e-12)
+        cross = (x - m)[:, :, None] * c[:, None, :]
+        assert np.all(np.abs(r.C - cross.mean(0)) <= 5 * cross.std(0) / np.sqrt(len(u)) + 1e-12)
+    h = 1e-6
+    theta = policy.get_theta()
+    for p in range(0, theta.size, 3):
+        e = np.zeros_like(theta)
+        e[p] = h
+        up, down = policy.set_theta(theta + e).moments(m, s), policy.set_theta(theta - e).moments(m, s)
+        policy.set_theta(theta)
+        for name in ("M", "S", "C"):
+            fd = (getattr(up, name) - getattr(down, name)) / (2 * h)
+            np.testing.assert_allclose(getattr(r, f"d{name}_dp")[..., p], fd, atol=1e-6 * max(np.abs(fd).max(), 1e-3))
+    V = np.array([[0.0, 1.0, 0.3], [1.0, 0.5, 0.0], [0.3, 0.0, -0.2]])
+    for name in ("M", "S", "C"):
+        fd = (getattr(policy.moments(m, s + h * V), name) - getattr(policy.moments(m, s - h * V), name)) / (2 * h)
+        an = np.tensordot(getattr(r, f"d{name}_ds"), V, axes=([-2, -1], [0, 1]))
+        np.testing.assert_allclose(an, fd, atol=1e-6 * max(np.abs(fd).max(), 1e-3))
+        fd = np.stack([(getattr(policy.moments(m + h * e, s), name) - getattr(policy.moments(m - h * e, s), name))
+                       / (2 * h) for e in np.eye(3)], axis=-1)
+        np.testing.assert_allclose(getattr(r, f"d{name}_dm"), fd, atol=1e-6 * max(np.abs(fd).max(), 1e-3))
