@@ -1,11 +1,18 @@
-"""Benchmark: one PILCO policy update at the hand problem's size, and the cost of J(theta) + dJ/dtheta.
+"""Benchmark of tic_pilco's prediction: J and J + dJ/dtheta against data size and horizon, a hand update.
 
-Standalone: python bench/bench_pilco.py [--repeats N] [--quick]
-Sizes: state 4 (yaw, three forces), action 3 (strokes in [0.3, 0.9]), 11 rollouts of 15 steps
-(the paper's 11 rollouts; 15 steps of 0.3 s = 4.5 s per rollout), TIC cost (eq. (2)), data from
-the toy hand stand-in (tic_pilco.benchmarks.toy_hand), GPDynamicsModel with its defaults.
-Prints medians over repeats (different seeds) and ratios measured side by side in this run.
-Goal from issue 6: one update (GP training + policy optimisation) <= 10 s median.
+Standalone: python bench/bench_pilco.py [--repeats N] [--quick] [--profile]
+1. The issue-12 workload (tic_pilco.benchmarks.workload): n = 440 transitions, 4 states + 3 actions
+   (D = 7), 4 output GPs, horizon 40, linear policy with gSat, saturating cost on the yaw, m0 = 0,
+   S0 = 0.01 I; the GP built from fixed hyperparameters (no fit). Goals (issue 12): J <= 0.05 s,
+   J + dJ <= 0.15 s on one core.
+2. J and J + dJ at n in {110, 220, 440, 880} x H in {10, 20, 40}, and the exponents of a
+   least-squares fit t ~ n^a (at each H) and t ~ H^b (at each n).
+3. One policy update at the hand's size, as tic_bringup.learning.TicLearner makes it: 11 rollouts x
+   16 steps of the toy hand (N = 176), TIC cost, linear policy, GPDynamicsModel(n_restarts=1), at
+   most 40 L-BFGS-B iterations (LearnerSettings' defaults). Goal (issue 12): <= 2 s median.
+4. Peak memory (tracemalloc) of one J + dJ at n = 880, H = 40, and of building that GP.
+Times are process CPU seconds (time.process_time, one BLAS thread), medians over repeats; the
+machine is shared, so quote medians and the load printed at the start.
 """
 # ruff: noqa: E402  (the BLAS thread settings below must precede the numpy import)
 
@@ -14,124 +21,136 @@ from __future__ import annotations
 import os
 
 # Small matrices (7 x 7 covariances, N <= a few hundred): OpenBLAS threads only contend on this
-# 2-core machine. Measured with one update here: 105 s threaded vs 11.6 s single-threaded under
-# load. Must be set before numpy is imported; an explicit setting in the environment wins.
+# 2-core machine. Must be set before numpy is imported; an explicit setting in the environment wins.
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse
+import cProfile
+import io
+import pstats
 import statistics
 import time
+import tracemalloc
 
 import numpy as np
 
 from tic_pilco.benchmarks.toy_hand import ToyHand, hand_initial_state
+from tic_pilco.benchmarks.workload import LOG_HYP, M0, S0, workload_cost, workload_data, workload_policy
 from tic_pilco.costs import tic_cost
 from tic_pilco.gp import GPDynamicsModel
 from tic_pilco.pilco import PilcoLearner
-from tic_pilco.policies import LinearPolicy, RandomActionPolicy, RBFPolicy
+from tic_pilco.policies import LinearPolicy, RandomActionPolicy
 from tic_pilco.propagation import predict_trajectory
 
-OFFSET = np.array([0.5, 3.0, 3.0, 3.0])
-SCALE = np.array([0.5, 3.0, 3.0, 3.0])
-LOWER, UPPER = 0.3, 0.9
+SIZES = (110, 220, 440, 880)
+HORIZONS = (10, 20, 40)
 
 
-def hand_data(n_rollouts: int, horizon: int, seed: int):
+def workload_model(n: int) -> GPDynamicsModel:
+    X, Y = workload_data(n_rollouts=int(np.ceil(n / 40)))
+    return GPDynamicsModel.from_hyperparameters(X[:n], Y[:n], LOG_HYP, prior_mean="zero")
+
+
+def cpu_median(fn, repeats: int) -> float:
+    fn()                                                          # warm-up (imports, caches)
+    times = []
+    for _ in range(repeats):
+        t0 = time.process_time()
+        fn()
+        times.append(time.process_time() - t0)
+    return statistics.median(times)
+
+
+def predict(model, policy, cost, horizon: int, grad: bool):
+    return lambda: predict_trajectory(policy, model, cost, M0, S0, horizon, grad=grad)
+
+
+def fitted_exponent(xs, ts) -> float:
+    return float(np.polyfit(np.log(xs), np.log(ts), 1)[0])
+
+
+def hand_update(seed: int, n_rollouts: int = 11, horizon: int = 16, max_iter: int = 40):
+    """One update as TicLearner makes it (LearnerSettings' defaults) on toy-hand data."""
     rng = np.random.default_rng(seed)
     hand = ToyHand()
     m0, s0 = hand_initial_state()
-    rollouts = []
+    policy = LinearPolicy(4, 3, 0.3, 0.9, state_offset=0.0, state_scale=[1.0, 5.0, 5.0, 5.0]).randomize(rng)
+    learner = PilcoLearner(policy, tic_cost(), lambda: GPDynamicsModel(n_restarts=1, random_state=0), horizon,
+                           m0, s0, max_policy_iter=max_iter)
     for k in range(n_rollouts):
-        xs, us = hand.rollout(RandomActionPolicy(4, 3, LOWER, UPPER, seed=seed * 100 + k),
-                              rng.multivariate_normal(m0, s0), horizon, rng)
-        rollouts.append((xs, us))
-    return rollouts
-
-
-def make_policy(kind: str, rng):
-    if kind == "linear":
-        return LinearPolicy(4, 3, LOWER, UPPER, state_offset=OFFSET, state_scale=SCALE).randomize(rng, 0.2)
-    return RBFPolicy(4, 3, LOWER, UPPER, n_basis=10, state_offset=OFFSET, state_scale=SCALE).randomize(
-        rng, weight_scale=0.2)
-
-
-def one_update(kind: str, seed: int, horizon: int, n_rollouts: int, max_iter: int):
-    rng = np.random.default_rng(seed)
-    m0, s0 = hand_initial_state()
-    learner = PilcoLearner(make_policy(kind, rng), tic_cost(phi_des=0.5), lambda: GPDynamicsModel(random_state=seed),
-                           horizon, m0, s0, max_policy_iter=max_iter)
-    for xs, us in hand_data(n_rollouts, horizon, seed):
+        actions = RandomActionPolicy(4, 3, 0.45, 0.75, seed=seed * 100 + k)   # the middle half, as TicLearner
+        xs, us = hand.rollout(actions, rng.multivariate_normal(m0, s0), horizon, rng)
         learner.add_rollout(xs, us)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     report = learner.update()
-    total = time.perf_counter() - t0
-    return total, report
-
-
-def time_objective(model, policy, horizon: int, repeats: int) -> float:
-    m0, s0 = hand_initial_state()
-    cost = tic_cost(phi_des=0.5)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        predict_trajectory(policy, model, cost, m0, s0, horizon, grad=True)
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    return time.process_time() - t0, report, learner
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repeats", type=int, default=5, help="seeds per configuration (default 5)")
-    parser.add_argument("--max-iter", type=int, default=50, help="L-BFGS-B iterations per update (default 50)")
-    parser.add_argument("--quick", action="store_true", help="fewer repeats and sizes (a smoke run)")
+    parser.add_argument("--repeats", type=int, default=5, help="timed calls per configuration (default 5)")
+    parser.add_argument("--quick", action="store_true", help="2 repeats, n <= 440, 2 hand updates (a smoke run)")
+    parser.add_argument("--profile", action="store_true", help="print a cProfile of one J + dJ on the workload")
     args = parser.parse_args()
     repeats = 2 if args.quick else args.repeats
-    horizon, n_rollouts = 15, 11
+    print(f"load average {os.getloadavg()[0]:.1f} (2 cores); BLAS threads {os.environ['OPENBLAS_NUM_THREADS']}; "
+          "process CPU seconds, medians")
 
-    print(f"== one policy update: state 4, action 3, {n_rollouts} rollouts x {horizon} steps "
-          f"(N = {n_rollouts * horizon}), TIC cost, max {args.max_iter} L-BFGS-B iterations ==")
-    medians = {}
-    for kind in ("linear", "rbf"):
-        totals, fits, opts, iters, evals = [], [], [], [], []
-        for seed in range(repeats):
-            total, report = one_update(kind, seed, horizon, n_rollouts, args.max_iter)
-            totals.append(total)
-            fits.append(report.fit_seconds)
-            opts.append(report.optimise_seconds)
-            iters.append(report.optimisation.n_iterations)
-            evals.append(report.optimisation.n_evaluations)
-        medians[kind] = statistics.median(totals)
-        print(f"{kind:6s} policy: update median {medians[kind]:6.2f} s  (GP fit {statistics.median(fits):5.2f} s, "
-              f"optimise {statistics.median(opts):5.2f} s, {statistics.median(iters):.0f} iterations, "
-              f"{statistics.median(evals):.0f} J evaluations; min {min(totals):.2f}, max {max(totals):.2f}; "
-              f"goal <= 10 s: {'met' if medians[kind] <= 10 else 'NOT met'})")
-    print(f"ratio rbf(10 basis) / linear: {medians['rbf'] / medians['linear']:.2f}")
+    policy, cost = workload_policy(), workload_cost()
+    model = workload_model(440)
+    print("\n== 1. the issue-12 workload: n = 440, D = 7, E = 4, H = 40 ==")
+    t_j = cpu_median(predict(model, policy, cost, 40, False), repeats)
+    t_jd = cpu_median(predict(model, policy, cost, 40, True), repeats)
+    print(f"J       {t_j:6.3f} s  (goal <= 0.05 s: {'met' if t_j <= 0.05 else 'NOT met'})")
+    print(f"J + dJ  {t_jd:6.3f} s  (goal <= 0.15 s: {'met' if t_jd <= 0.15 else 'NOT met'})")
+    if args.profile:
+        prof = cProfile.Profile()
+        prof.enable()
+        predict(model, policy, cost, 40, True)()
+        prof.disable()
+        out = io.StringIO()
+        pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(12)
+        print(out.getvalue())
 
-    print("\n== one J(theta) with dJ/dtheta (linear policy, full GP), median of repeated calls ==")
-    rng = np.random.default_rng(0)
-    policy = make_policy("linear", rng)
-    sizes = (55, 110, 220) if args.quick else (55, 110, 165, 220, 330)
-    base = None
-    print("data size N (horizon 15):")
-    for n_data in sizes:
-        rollouts = hand_data(int(np.ceil(n_data / horizon)), horizon, seed=1)
-        X = np.vstack([np.hstack([xs[:-1], us]) for xs, us in rollouts])[:n_data]
-        Y = np.vstack([np.diff(xs, axis=0) for xs, _ in rollouts])[:n_data]
-        model = GPDynamicsModel(n_restarts=0, sparse_threshold=10_000).fit(X, Y)
-        t = time_objective(model, policy, horizon, repeats=5)
-        base = base or t
-        print(f"  N = {n_data:4d}: {t * 1e3:7.1f} ms   ({t / base:4.1f} x N = {sizes[0]})")
-    rollouts = hand_data(n_rollouts, horizon, seed=1)
-    X = np.vstack([np.hstack([xs[:-1], us]) for xs, us in rollouts])
-    Y = np.vstack([np.diff(xs, axis=0) for xs, _ in rollouts])
-    model = GPDynamicsModel(n_restarts=0).fit(X, Y)
-    print(f"horizon T (N = {X.shape[0]}):")
-    base = None
-    for T in ((5, 10, 20) if args.quick else (5, 10, 15, 20, 40)):
-        t = time_objective(model, policy, T, repeats=5)
-        base = base or t
-        print(f"  T = {T:3d}: {t * 1e3:7.1f} ms   ({t / base:4.1f} x T = 5; per step {t / T * 1e3:5.2f} ms)")
+    print("\n== 2. scaling: J and J + dJ [s] ==")
+    sizes = SIZES[:3] if args.quick else SIZES
+    table = {}
+    for n in sizes:
+        m = model if n == 440 else workload_model(n)
+        for H in HORIZONS:
+            table[n, H] = (cpu_median(predict(m, policy, cost, H, False), repeats),
+                           cpu_median(predict(m, policy, cost, H, True), repeats))
+    print("    n " + "".join(f"   H={H:<2d} J   J+dJ" for H in HORIZONS))
+    for n in sizes:
+        print(f"{n:5d} " + "".join(f"  {table[n, H][0]:6.3f} {table[n, H][1]:6.3f}" for H in HORIZONS))
+    for k, name in ((0, "J"), (1, "J + dJ")):
+        a = [fitted_exponent(sizes, [table[n, H][k] for n in sizes]) for H in HORIZONS]
+        b = [fitted_exponent(HORIZONS, [table[n, H][k] for H in HORIZONS]) for n in sizes]
+        print(f"{name:7s} exponent in n (H = {', '.join(map(str, HORIZONS))}): {', '.join(f'{v:.2f}' for v in a)};  "
+              f"in H (n = {', '.join(map(str, sizes))}): {', '.join(f'{v:.2f}' for v in b)}")
+
+    print("\n== 3. one policy update at the hand's size (N = 176, H = 16, 40 iterations, TIC cost) ==")
+    totals, fits, opts = [], [], []
+    for seed in range(2 if args.quick else repeats):
+        total, report, _ = hand_update(seed)
+        totals.append(total)
+        fits.append(report.fit_seconds)
+        opts.append(report.optimise_seconds)
+        print(f"  seed {seed}: {total:5.2f} s CPU  {report.summary()}")
+    med = statistics.median(totals)
+    print(f"update median {med:.2f} s CPU (GP fit {statistics.median(fits):.2f} s, optimise "
+          f"{statistics.median(opts):.2f} s wall; goal <= 2 s: {'met' if med <= 2 else 'NOT met'})")
+
+    print("\n== 4. peak memory at n = 880 (tracemalloc) ==")
+    tracemalloc.start()
+    big = workload_model(880)
+    held, build_peak = tracemalloc.get_traced_memory()
+    tracemalloc.reset_peak()
+    predict(big, policy, cost, 40, True)()
+    print(f"building the GP: peak {build_peak / 2**20:.1f} MiB, the model holds {held / 2**20:.1f} MiB; one J + dJ "
+          f"(H = 40): peak {(tracemalloc.get_traced_memory()[1] - held) / 2**20:.1f} MiB above that")
+    tracemalloc.stop()
 
 
 if __name__ == "__main__":

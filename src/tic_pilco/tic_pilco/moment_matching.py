@@ -112,8 +112,8 @@ class SEGPSummary:
 
 
 def output_pairs(E: int) -> list[tuple[int, int]]:
-    """The output pairs (a, b), a <= b, in the order pair_weights stores them."""
-    return [(a, b) for a in range(E) for b in range(a, E)]
+    """The output pairs (a, b), a <= b, in the order pair_weights stores them: (a, a) first, then a < b."""
+    return [(a, a) for a in range(E)] + [(a, b) for a in range(E) for b in range(a + 1, E)]
 
 
 def scaled_sqdist(A: np.ndarray, B: np.ndarray, lengthscales: np.ndarray) -> np.ndarray:
@@ -188,6 +188,8 @@ def check_gaussian_input(m, s, dim: int) -> tuple[np.ndarray, np.ndarray]:
 # The ratio form of the diagonal pairs may use expm1 only while exp(z) cannot overflow: z_ij <= c0 +
 # max(kappa) max_i |v_i|^2 (rho <= 0); above this bound the bounded-exponent form is used instead.
 _RATIO_FORM_MAX_EXPONENT = 300.0
+# n x n entries processed per chunk of output pairs (1.6 MB of float64: the chunk stays in cache)
+_CHUNK_ENTRIES = 200_000
 
 
 def _quadratic_w(gp: SEGPSummary, a: int, q: np.ndarray) -> float:
@@ -241,106 +243,124 @@ def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: b
     C = Sigma @ g.T                                              # cov[x, f] = Sigma dM/dmu (Stein)
 
     # ---- covariance of every output pair (module docstring, "Pairs") ----------------------------------
+    # Every pair k is one n x n matrix G_k = diag(sa_k) T_k diag(sb_k) with T_k = pair matrix o
+    # f(left_k right_k^T), f = expm1 (ratio form of the diagonal pairs) or exp (bounded exponent); the
+    # pairs are processed in chunks of equal f whose n x n blocks together stay cache-sized.
     pairs = output_pairs(E)
+    n_pairs = len(pairs)
+    ia, ib = np.array(pairs).T
     weights = gp.pair_weights
     if weights is None:
         weights = pair_weights(X, gp.beta, gp.W, gp.lengthscales, gp.signal_var)
-    S = np.empty((E, E))
-    dS_dm = np.empty((E, E, D)) if grad else None
-    dS_ds = np.empty((E, E, D, D)) if grad else None
-    off = [(a, b) for a, b in pairs if a != b]
-    if off:
-        ia, ib = np.array(off).T
-        p_inv = 1.0 / (1.0 / sq_len[ia] + 1.0 / sq_len[ib])      # P^-1, P = Lam_a^-1 + Lam_b^-1, (K, D)
-        B_off = Sigma[None] + p_inv[:, :, None] * np.eye(D)[None]
-        L_off = np.linalg.cholesky(B_off)
-        logdet_off = 2.0 * np.log(np.diagonal(L_off, axis1=1, axis2=2)).sum(1)
-        log_c_off = -0.5 * (logdet_off - np.log(p_inv).sum(1))
-        Binv_off = np.linalg.inv(B_off)
-        Binv_off = 0.5 * (Binv_off + Binv_off.transpose(0, 2, 1))
-    # the diagonal pairs, B_aa = Sigma + Lam_a/2: B_aa^-1 = Lam^-1/2 V diag(1/(lam + 1/2)) V^T Lam^-1/2
-    Binv_diag = (VL / (lam + 0.5)[:, None, :]) @ VL.transpose(0, 2, 1)
+    left = np.empty((n_pairs, n, D + 2))
+    right = np.empty((n_pairs, n, D + 2))
+    sa = np.ones((n_pairs, n))
+    A_all = np.empty((n_pairs, n, D))
+    Bm_all = np.empty((n_pairs, n, D))
+    B_ab_inv = np.empty((n_pairs, D, D))
+    extra = np.empty(n_pairs)                                    # added to the chunk's sum
+    ratio = np.zeros(n_pairs, dtype=bool)
+    # diagonal pairs (the first E), B_aa = Sigma + Lam_a/2: B_aa^-1 = Lam^-1/2 V diag(1/(lam + 1/2)) V^T Lam^-1/2;
+    # Q^aa_ij = q_i q_j exp(z_ij), z_ij = c0 + r_i + r_j + sum_k kappa_k v_ik v_jk, r_i = sum_k rho_k v_ik^2
+    B_ab_inv[:E] = (VL / (lam + 0.5)[:, None, :]) @ VL.transpose(0, 2, 1)
     kappa = lam / (1.0 + 2.0 * lam)
     rho = -lam**2 / (2.0 * (1.0 + 2.0 * lam) * (1.0 + lam))
     c0 = log1p_lam.sum(1) - 0.5 * np.log1p(2.0 * lam).sum(1)
-    work = np.empty((n, n))
-    left = np.empty((n, D + 2))
-    right = np.empty((n, D + 2))
-    ones = np.ones(n)
-    k_off = 0
-    for k, (a, b) in enumerate(pairs):
-        if a == b:
-            # Q^aa_ij = q_i q_j exp(z_ij), z_ij = c0 + r_i + r_j + sum_k kappa_k v_ik v_jk, r_i = sum_k rho_k v_ik^2
-            r = (v[a] * v[a]) @ rho[a]
-            np.multiply(v[a], kappa[a], out=left[:, :D])
-            right[:, :D] = v[a]
-            left[:, D], left[:, D + 1] = r + c0[a], 1.0
-            right[:, D], right[:, D + 1] = 1.0, r
-            ratio_form = c0[a] + kappa[a].max(initial=0.0) * float(np.max(np.sum(v[a] * v[a], 1))) \
-                < _RATIO_FORM_MAX_EXPONENT
-            if not ratio_form:
-                left[:, D] += log_q[a]                           # exponent of Q itself (<= log sf^4)
-                right[:, D + 1] += log_q[a]
-            np.matmul(left, right.T, out=work)
-            if ratio_form:
-                np.expm1(work, out=work)                          # Q/(q q^T) - 1, no cancellation
-                work *= weights[k]                                # Y = (beta beta^T - W) o (Q/(q q^T) - 1)
-                # S_aa = q^T Y q + sf^2 - q^T W q: each term a variance-sized number (module docstring)
-                S[a, a] = float(q[a] @ (work @ q[a])) + sf2[a] - _quadratic_w(gp, a, q[a])
-                if grad:
-                    work += weights[k]                            # (beta beta^T - W) o Q/(q q^T)
-                sa = sb = q[a]
-            else:
-                np.exp(work, out=work)
-                work *= weights[k]
-                S[a, a] = float(np.sum(work)) - M[a] ** 2 + sf2[a]
-                sa = sb = ones
-            A = Bm = 0.5 * nu                                     # u_ij = c_ij - mu = (nu_i + nu_j)/2
-            B_ab_inv = Binv_diag[a]
+    r = np.einsum("aid,ad->ai", v * v, rho)
+    left[:E, :, :D] = v * kappa[:, None, :]
+    left[:E, :, D] = r + c0[:, None]
+    left[:E, :, D + 1] = 1.0
+    right[:E, :, :D] = v
+    right[:E, :, D] = 1.0
+    right[:E, :, D + 1] = r
+    ratio[:E] = c0 + kappa.max(1, initial=0.0) * np.max(np.sum(v * v, 2), 1) < _RATIO_FORM_MAX_EXPONENT
+    for a in np.flatnonzero(~ratio[:E]):
+        left[a, :, D] += log_q[a]                                 # exponent of Q itself (<= log sf^4)
+        right[a, :, D + 1] += log_q[a]
+        extra[a] = sf2[a] - M[a] ** 2                             # S_aa = sum G - M^2 + sf^2
+    for a in np.flatnonzero(ratio[:E]):
+        sa[a] = q[a]                                              # S_aa = q^T Y q + sf^2 - q^T W q
+        extra[a] = sf2[a] - _quadratic_w(gp, a, q[a])
+    A_all[:E] = Bm_all[:E] = 0.5 * nu                             # u_ij = c_ij - mu = (nu_i + nu_j)/2
+    if n_pairs > E:
+        # off-diagonal pairs: bounded exponent log_c - 1/2 u_ij^T B^-1 u_ij <= 0, u_ij = A_i + Bm_j
+        oa, ob = ia[E:], ib[E:]
+        p_inv = 1.0 / (1.0 / sq_len[oa] + 1.0 / sq_len[ob])      # P^-1, P = Lam_a^-1 + Lam_b^-1, (K, D)
+        B_off = Sigma[None] + p_inv[:, :, None] * np.eye(D)[None]
+        logdet_off = 2.0 * np.log(np.diagonal(np.linalg.cholesky(B_off), axis1=1, axis2=2)).sum(1)
+        log_c_off = -0.5 * (logdet_off - np.log(p_inv).sum(1))
+        Binv_off = np.linalg.inv(B_off)
+        B_ab_inv[E:] = 0.5 * (Binv_off + Binv_off.transpose(0, 2, 1))
+        A_all[E:] = nu[None] * (p_inv / sq_len[oa])[:, None, :]
+        Bm_all[E:] = nu[None] * (p_inv / sq_len[ob])[:, None, :]
+        A_w = A_all[E:] @ B_ab_inv[E:]
+        left[E:, :, :D] = -A_w
+        left[E:, :, D] = log_c_off[:, None] - 0.5 * np.sum(A_all[E:] * A_w, 2)
+        left[E:, :, D + 1] = 1.0
+        right[E:, :, :D] = Bm_all[E:]
+        right[E:, :, D] = 1.0
+        right[E:, :, D + 1] = -0.5 * np.sum(Bm_all[E:] * (Bm_all[E:] @ B_ab_inv[E:]), 2)
+        extra[E:] = -M[oa] * M[ob]
+    sb = sa                                                       # sa = sb for every pair (q or ones)
+    chunk = max(1, _CHUNK_ENTRIES // (n * n))
+    work = np.empty((min(chunk, n_pairs), n, n))
+    S_pairs = np.empty(n_pairs)
+    if grad:
+        row_all = np.empty((n_pairs, n))
+        col_all = np.empty((n_pairs, n))
+        cross_all = np.empty((n_pairs, D, D))
+        right_g = np.empty((n_pairs, n, D + 1))
+        right_g[:, :, :D] = Bm_all * sb[:, :, None]
+        right_g[:, :, D] = sb
+    start = 0
+    while start < n_pairs:
+        stop = start + 1
+        while stop < n_pairs and stop - start < chunk and ratio[stop] == ratio[start] and (stop < E) == (start < E):
+            stop += 1
+        k = slice(start, stop)
+        w = work[: stop - start]
+        np.matmul(left[k], right[k].transpose(0, 2, 1), out=w)
+        if ratio[start]:
+            np.expm1(w, out=w)                                    # Q/(q q^T) - 1, no cancellation
+            w *= weights[k]                                       # Y = (beta beta^T - W) o (Q/(q q^T) - 1)
+            S_pairs[k] = np.einsum("pi,pi->p", sa[k], (w @ sb[k][:, :, None])[:, :, 0])
+            if grad:
+                w += weights[k]                                   # (beta beta^T - W) o Q/(q q^T)
+        elif grad:
+            np.exp(w, out=w)
+            w *= weights[k]
+            S_pairs[k] = w.sum((1, 2))
         else:
-            # bounded exponent: log_c - 1/2 u_ij^T B^-1 u_ij <= 0, u_ij = A_i + Bm_j (module docstring)
-            A = nu * (p_inv[k_off] / sq_len[a])
-            Bm = nu * (p_inv[k_off] / sq_len[b])
-            B_ab_inv = Binv_off[k_off]
-            A_w = A @ B_ab_inv
-            np.multiply(A_w, -1.0, out=left[:, :D])
-            right[:, :D] = Bm
-            left[:, D] = log_c_off[k_off] - 0.5 * np.sum(A * A_w, 1)
-            left[:, D + 1] = 1.0
-            right[:, D] = 1.0
-            right[:, D + 1] = -0.5 * np.sum(Bm * (Bm @ B_ab_inv), 1)
-            np.matmul(left, right.T, out=work)
-            np.exp(work, out=work)
-            k_off += 1
-            if not grad:
-                # sum_ij w_ij Q_ij in one pass (BLAS dot over the contiguous arrays)
-                S[a, b] = S[b, a] = float(np.vdot(work, weights[k])) - M[a] * M[b]
-                continue
-            work *= weights[k]
-            S[a, b] = S[b, a] = float(np.sum(work)) - M[a] * M[b]
-            sa = sb = ones
-        if not grad:
-            continue
-        # G = diag(sa) work diag(sb) = (pair matrix) o Q^ab; its row and column sums and A^T G Bm
-        right[:, :D] = Bm * sb[:, None]
-        right[:, D] = sb
-        GB = work @ right[:, :D + 1]                               # (n, D+1)
-        row = sa * GB[:, D]
-        col = row if a == b else sb * (sa @ work)
-        sum_G = float(np.sum(row))
-        cross = (A * sa[:, None]).T @ GB[:, :D]                    # A^T G Bm
-        # d/dmu sum G = B^-1 sum_ij G_ij u_ij, minus d(M_a M_b)/dmu
-        sum_u = A.T @ row + Bm.T @ col
-        d_mu = B_ab_inv @ sum_u - (g[a] * M[b] + M[a] * g[b])
-        # d/dSigma sum G = 1/2 (B^-1 [sum_ij G_ij u_ij u_ij^T] B^-1 - sum_G B^-1)
-        U2 = A.T @ (row[:, None] * A) + Bm.T @ (col[:, None] * Bm) + cross + cross.T
-        d_sig = 0.5 * (B_ab_inv @ U2 @ B_ab_inv - sum_G * B_ab_inv) - 0.5 * (H[a] * M[b] + M[a] * H[b])
-        d_sig = 0.5 * (d_sig + d_sig.T)
-        dS_dm[a, b] = dS_dm[b, a] = d_mu
-        dS_ds[a, b] = dS_ds[b, a] = d_sig
+            np.exp(w, out=w)
+            S_pairs[k] = np.einsum("pij,pij->p", w, weights[k])   # one pass, no product array
+        if grad:
+            # G = diag(sa) w diag(sb): row and column sums and A^T G Bm
+            GB = w @ right_g[k]                                   # (c, n, D+1)
+            row_all[k] = sa[k] * GB[:, :, D]
+            col_all[k] = sb[k] * (sa[k][:, None, :] @ w)[:, 0, :]
+            cross_all[k] = (A_all[k] * sa[k][:, :, None]).transpose(0, 2, 1) @ GB[:, :, :D]
+        start = stop
+    S = np.empty((E, E))
+    S[ia, ib] = S[ib, ia] = S_pairs + extra
 
     if not grad:
         return MomentResult(M=M, S=S, C=C)
+
+    # derivatives of every pair at once: d/dmu sum G = B^-1 sum_ij G_ij u_ij, d/dSigma sum G =
+    # 1/2 (B^-1 [sum_ij G_ij u_ij u_ij^T] B^-1 - sum_G B^-1), minus those of M_a M_b
+    At, Bt = A_all.transpose(0, 2, 1), Bm_all.transpose(0, 2, 1)
+    sum_G = row_all.sum(1)
+    sum_u = (At @ row_all[:, :, None])[:, :, 0] + (Bt @ col_all[:, :, None])[:, :, 0]
+    d_mu = (B_ab_inv @ sum_u[:, :, None])[:, :, 0] - (g[ia] * M[ib][:, None] + M[ia][:, None] * g[ib])
+    U2 = At @ (row_all[:, :, None] * A_all) + Bt @ (col_all[:, :, None] * Bm_all) + cross_all \
+        + cross_all.transpose(0, 2, 1)
+    d_sig = 0.5 * (B_ab_inv @ U2 @ B_ab_inv - sum_G[:, None, None] * B_ab_inv) \
+        - 0.5 * (H[ia] * M[ib][:, None, None] + M[ia][:, None, None] * H[ib])
+    d_sig = 0.5 * (d_sig + d_sig.transpose(0, 2, 1))
+    dS_dm = np.empty((E, E, D))
+    dS_ds = np.empty((E, E, D, D))
+    dS_dm[ia, ib] = dS_dm[ib, ia] = d_mu
+    dS_ds[ia, ib] = dS_ds[ib, ia] = d_sig
 
     eye = np.eye(D)
     # T3_a[l, j, k] = sum_i beta q w_il w_ij w_ik, batched: (E, D, n) @ (E, n, D*D)

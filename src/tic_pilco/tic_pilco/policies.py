@@ -259,13 +259,13 @@ def _squash(pre: _PreSquash, lower: np.ndarray, upper: np.ndarray) -> dict:
     dmean_sin_dvar = -0.5 * mean_sin
     dSu_dM = np.zeros((F, F, F))
     dSu_dS = np.zeros((F, F, F, F))
-    for a in range(F):
-        for b in range(F):
-            dSu_dM[a, b, a] += d_second_dMa[a, b] - dmean_sin_dM[a] * mean_sin[b]
-            dSu_dM[a, b, b] += d_second_dMb[a, b] - mean_sin[a] * dmean_sin_dM[b]
-            dSu_dS[a, b, a, a] += d_second_dvar[a, b] - dmean_sin_dvar[a] * mean_sin[b]
-            dSu_dS[a, b, b, b] += d_second_dvar[a, b] - mean_sin[a] * dmean_sin_dvar[b]
-            dSu_dS[a, b, a, b] += d_second_dSab[a, b]
+    # entry (a, b) depends on M_a, M_b, S_aa, S_bb, S_ab; add.at accumulates the a = b duplicates
+    ai, bi = (idx.ravel() for idx in np.meshgrid(np.arange(F), np.arange(F), indexing="ij"))
+    np.add.at(dSu_dM, (ai, bi, ai), (d_second_dMa - np.outer(dmean_sin_dM, mean_sin)).ravel())
+    np.add.at(dSu_dM, (ai, bi, bi), (d_second_dMb - np.outer(mean_sin, dmean_sin_dM)).ravel())
+    np.add.at(dSu_dS, (ai, bi, ai, ai), (d_second_dvar - np.outer(dmean_sin_dvar, mean_sin)).ravel())
+    np.add.at(dSu_dS, (ai, bi, bi, bi), (d_second_dvar - np.outer(mean_sin, dmean_sin_dvar)).ravel())
+    np.add.at(dSu_dS, (ai, bi, ai, bi), d_second_dSab.ravel())
     dSu_dM *= hh[:, :, None]
     dSu_dS *= hh[:, :, None, None]
 
