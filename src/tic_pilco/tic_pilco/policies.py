@@ -277,8 +277,9 @@ def _squash(pre: _PreSquash, lower: np.ndarray, upper: np.ndarray) -> dict:
     def chain(d_dM, d_dS, key):
         """Total derivative of an output with partials d_dM (..., F) and d_dS (..., F, F)."""
         dm_key, ds_key = pre.dM[key], pre.dS[key]
-        return (np.tensordot(d_dM, dm_key, axes=([-1], [0]))
-                + np.tensordot(d_dS, ds_key, axes=([-2, -1], [0, 1])))
+        F2 = F * F
+        return ((d_dM.reshape(-1, F) @ dm_key.reshape(F, -1)).reshape(d_dM.shape[:-1] + dm_key.shape[1:])
+                + (d_dS.reshape(-1, F2) @ ds_key.reshape(F2, -1)).reshape(d_dS.shape[:-2] + ds_key.shape[2:]))
 
     out = {"M": Mu, "S": Su, "C": Cu, "dM": {}, "dS": {}, "dC": {}}
     for key in ("m", "s", "p"):
@@ -297,14 +298,20 @@ def _squash(pre: _PreSquash, lower: np.ndarray, upper: np.ndarray) -> dict:
 def _linear_map(T: np.ndarray, M, S, C, dM: dict, dS: dict, dC: dict) -> dict:
     """Moments of y = T a (T (K, F)) from those of a: mean, covariance, cross-covariance (D, F) and their
     derivative dicts (same keys); exact, as the map is linear."""
-    def second(d):
-        return np.tensordot(T, np.tensordot(T, d, axes=(1, 1)), axes=(1, 1))
+    K, F = T.shape
 
-    def cross(d):
-        return np.moveaxis(np.tensordot(T, d, axes=(1, 1)), 0, 1)
+    def first(d):
+        return (T @ d.reshape(F, -1)).reshape((K,) + d.shape[1:])
+
+    def second(d):                                   # T d T^T over the first two axes
+        inner = (T @ d.reshape(F, -1)).reshape(K, F, -1)
+        return (T @ inner).reshape((K, K) + d.shape[2:])
+
+    def cross(d):                                    # d (D, F, ...) -> (D, K, ...)
+        return (T @ d.reshape(d.shape[0], F, -1)).reshape((d.shape[0], K) + d.shape[2:])
 
     return {"M": T @ M, "S": T @ S @ T.T, "C": C @ T.T,
-            "dM": {k: np.tensordot(T, d, axes=(1, 0)) for k, d in dM.items()},
+            "dM": {k: first(d) for k, d in dM.items()},
             "dS": {k: second(d) for k, d in dS.items()}, "dC": {k: cross(d) for k, d in dC.items()}}
 
 

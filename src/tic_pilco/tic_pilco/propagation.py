@@ -78,7 +78,14 @@ def observation_noise_variance(model, n_outputs: int) -> np.ndarray:
 
 def _contract_s(d_ds: np.ndarray, ds: np.ndarray) -> np.ndarray:
     """sum_ij d_ds[..., i, j] ds[i, j, p] -> (..., P)."""
-    return np.tensordot(d_ds, ds, axes=([-2, -1], [0, 1]))
+    # as a matrix product on reshaped views: the same sum, without tensordot's per-call overhead
+    D2 = ds.shape[0] * ds.shape[1]
+    return (d_ds.reshape(-1, D2) @ ds.reshape(D2, -1)).reshape(d_ds.shape[:-2] + ds.shape[2:])
+
+
+def _contract_m(d_dm: np.ndarray, dm: np.ndarray) -> np.ndarray:
+    """sum_k d_dm[..., k] dm[k, p] -> (..., P)."""
+    return (d_dm.reshape(-1, dm.shape[0]) @ dm).reshape(d_dm.shape[:-1] + dm.shape[1:])
 
 
 def propagate_step(m, s, policy, model, dm=None, ds=None, noise_var=None):
@@ -112,8 +119,8 @@ def propagate_step(m, s, policy, model, dm=None, ds=None, noise_var=None):
     P = policy.n_params
     # Step 1 chain rule: total derivatives of the policy moments w.r.t. theta.
     dMu = pol.dM_dm @ dm + _contract_s(pol.dM_ds, ds) + pol.dM_dp                  # (F, P)
-    dSu = np.tensordot(pol.dS_dm, dm, axes=([-1], [0])) + _contract_s(pol.dS_ds, ds) + pol.dS_dp
-    dCu = np.tensordot(pol.dC_dm, dm, axes=([-1], [0])) + _contract_s(pol.dC_ds, ds) + pol.dC_dp
+    dSu = _contract_m(pol.dS_dm, dm) + _contract_s(pol.dS_ds, ds) + pol.dS_dp
+    dCu = _contract_m(pol.dC_dm, dm) + _contract_s(pol.dC_ds, ds) + pol.dC_dp
     dSu = 0.5 * (dSu + dSu.transpose(1, 0, 2))
     # Step 2: sensitivities of the joint moments.
     dm_z = np.concatenate([dm, dMu], axis=0)                                         # (D+F, P)
@@ -124,8 +131,8 @@ def propagate_step(m, s, policy, model, dm=None, ds=None, noise_var=None):
     ds_z[D:, D:] = dSu
     # Step 3: the GP moments' sensitivities.
     dMd = gp.dM_dm @ dm_z + _contract_s(gp.dM_ds, ds_z)                               # (E, P)
-    dSd = np.tensordot(gp.dS_dm, dm_z, axes=([-1], [0])) + _contract_s(gp.dS_ds, ds_z)
-    dCd = np.tensordot(gp.dC_dm, dm_z, axes=([-1], [0])) + _contract_s(gp.dC_ds, ds_z)  # (D+F, E, P)
+    dSd = _contract_m(gp.dS_dm, dm_z) + _contract_s(gp.dS_ds, ds_z)
+    dCd = _contract_m(gp.dC_dm, dm_z) + _contract_s(gp.dC_ds, ds_z)  # (D+F, E, P)
     dCxd = dCd[:D]
     # Step 4.
     dm_next = dm + dMd
@@ -157,7 +164,7 @@ class _JointGaussian:
     def total(self, d_dm, d_ds, idx, d_dp=None):
         """Total theta-derivative of a block output with partials d_dm (..., k), d_ds (..., k, k)."""
         _, _, dm_i, ds_i = self.inputs(idx)
-        out = np.tensordot(d_dm, dm_i, axes=([-1], [0])) + _contract_s(d_ds, ds_i)
+        out = _contract_m(d_dm, dm_i) + _contract_s(d_ds, ds_i)
         return out if d_dp is None else out + d_dp
 
     def append(self, idx, M, S, T, dM=None, dS=None, dT=None):
