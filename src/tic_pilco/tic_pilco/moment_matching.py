@@ -36,6 +36,29 @@ with P a positive diagonal matrix and c a centre,
          z = Lam_a^-1 nu_i + Lam_b^-1 nu_j  ([T] covariance matrix), but every exponent here is <= 0,
          so nothing overflows, and the dependence on (mu, Sigma) has the same shape as for q.
 
+Pairs and the stable form of the variances (issue 12). Every output pair is one n x n matrix,
+G^ab = (pair matrix) o Q^ab, built from one matrix product of rank D+2 (the quadratic form's cross
+term plus its row and column terms appended as columns), one exp and one product; all pairs share
+the per-output factors (eigen-decomposition of S~_a = Lam_a^-1/2 Sigma Lam_a^-1/2, B_a^-1 and the
+log-determinants from it) and are processed in cache-sized chunks, their D x D derivative algebra
+batched. Off-diagonal pairs use the bounded exponent above. The diagonal pairs use the ratio form
+
+    Q^aa_ij = q_i q_j exp(z_ij),  z_ij = c0 + r_i + r_j + sum_k kappa_k v_ik v_jk,
+    v_i = V^T Lam^-1/2 nu_i, kappa = lam/(1+2 lam), rho = -lam^2/(2 (1+2 lam)(1+lam)), r_i = sum_k rho_k v_ik^2,
+    c0 = sum_k log(1+lam_k) - 1/2 log(1+2 lam_k)            (S~ = V diag(lam) V^T)
+
+every term of which is computed with full relative precision however small Sigma is, so that
+
+    S_aa = q^T [(beta beta^T - W) o expm1(Z)] q + (sf^2 - q^T W q),
+
+with q^T W q = |L^-1 q|^2 from the Cholesky factor L of K + sn^2 I (FITC: |Lm^-1 q|^2 - |LA^-1 Lm^-1 q|^2).
+The first term is the variance of the mean plus the input-spread part of E[var], the second the
+point variance at the "mean kernel vector" q, the stable form predict() uses: nothing of order
+|K^-1| or |beta|^2 cancels any more when the input is nearly deterministic, so a tiny variance
+stays a tiny positive number (the former sf^2 - tr(K^-1 Q) went to -3.8e-7 for a true 1.1e-7).
+When exp(z) could overflow (c0 + max kappa |v|^2 >= 300: an input spread far beyond the
+lengthscales, where no cancellation threatens) the bounded-exponent form is used for that pair.
+
 Because each entry is E_x[g(x)] for a fixed g, two identities give all derivatives and are used
 (and tested) throughout:
 
