@@ -400,3 +400,21 @@ def test_kernel_and_nlml_gradient_do_not_lose_precision_far_from_zero():
     assert nl1 == pytest.approx(nl0, rel=1e-8)
     np.testing.assert_allclose(g1, g0, rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(dz1, dz0, rtol=1e-6, atol=1e-7)
+
+
+def test_from_hyperparameters_with_inducing_inputs_at_the_data_is_the_full_gp():
+    # FITC with Z = X is the full GP up to the fixed 1e-6 sf^2 jitter of K_MM ([S&G]), which the
+    # ill-conditioned K_MM of 40 close points amplifies to 8e-4 relative (measured); tolerance 3e-3.
+    X, _, Y = _smooth_problem(40, 0.05, seed=13)
+    log_hyp = np.array([[0.0, 0.3, 0.1, np.log(0.05)], [0.4, -0.2, -0.3, np.log(0.05)]])
+    full = GPDynamicsModel.from_hyperparameters(X, Y, log_hyp)
+    fitc = GPDynamicsModel.from_hyperparameters(X, Y, log_hyp, inducing_inputs=X)
+    assert fitc.kind_ is ModelKind.FITC and full.kind_ is ModelKind.FULL
+    Xs = _smooth_problem(6, 0.0, seed=14)[0]
+    for a, b in zip(full.predict(Xs), fitc.predict(Xs), strict=True):
+        np.testing.assert_allclose(b, a, rtol=3e-3, atol=1e-5)
+    m, s = np.array([0.2, -0.4]), np.array([[0.1, 0.02], [0.02, 0.05]])
+    rf, rs = full.predict_moments(m, s, grad=False), fitc.predict_moments(m, s, grad=False)
+    np.testing.assert_allclose(rs.S, rf.S, rtol=3e-3, atol=1e-6)
+    with pytest.raises(ValueError, match=r"inducing_inputs must be finite with shape \(M, 2\)"):
+        GPDynamicsModel.from_hyperparameters(X, Y, log_hyp, inducing_inputs=X[:, :1])
