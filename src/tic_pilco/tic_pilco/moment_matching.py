@@ -360,7 +360,10 @@ def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: b
             # G = diag(sa) w diag(sb): row and column sums and A^T G Bm
             GB = w @ right_g[k]                                   # (c, n, D+1)
             row_all[k] = sa[k] * GB[:, :, D]
-            col_all[k] = sb[k] * (sa[k][:, None, :] @ w)[:, 0, :]
+            if start < E:
+                col_all[k] = row_all[k]                           # a diagonal pair's G is symmetric
+            else:
+                col_all[k] = sb[k] * (sa[k][:, None, :] @ w)[:, 0, :]
             cross_all[k] = (A_all[k] * sa[k][:, :, None]).transpose(0, 2, 1) @ GB[:, :, :D]
         start = stop
     S = np.empty((E, E))
