@@ -4,8 +4,8 @@ Choices the paper leaves open (docs/experiment.md):
   - the GP learns x_{t+1} - x_t from (x_t, u_p,t): the reactive correction is part of the closed
     loop the policy acts on, so the model predicts what happens when the policy asks for u_p;
   - the policy is the paper's linear u_p = A x + b (eq. 4), saturated to the grasp bounds with
-    PILCO's sine squashing; its input is normalised (yaw / 1 rad, forces / force scale) so that one
-    weight scale suits every input;
+    PILCO's gSat squashing (tic_pilco's default since issue 12); its input is normalised (yaw / 1 rad,
+    forces / force scale) so that one weight scale suits every input;
   - cost widths: the paper's literal exp(-||e||^2) (width 1/sqrt(2) in rad and N);
   - x_0 ~ N(mean of the observed initial states, their covariance + a floor), as PILCO does.
 """
