@@ -4,14 +4,15 @@ Choices the paper leaves open (docs/experiment.md):
   - the GP learns x_{t+1} - x_t from (x_t, u_p,t): the reactive correction is part of the closed
     loop the policy acts on, so the model predicts what happens when the policy asks for u_p;
   - the policy is the paper's linear u_p = A x + b (eq. 4), saturated to the grasp bounds with
-    PILCO's sine squashing; its input is normalised (yaw / 1 rad, forces / force scale) so that one
-    weight scale suits every input;
+    PILCO's gSat squashing (tic_pilco's default since issue 12); its input is normalised (yaw / 1 rad,
+    forces / force scale) so that one weight scale suits every input;
   - cost widths: the paper's literal exp(-||e||^2) (width 1/sqrt(2) in rad and N);
   - x_0 ~ N(mean of the observed initial states, their covariance + a floor), as PILCO does.
 """
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,6 +58,7 @@ class TicLearner:
         self._pilco: PilcoLearner | None = None
         self._seen = 0
         self.last_report = None
+        self.last_update_line = ""  # tic_pilco's one-line summary of the last update (also logged)
 
     def _state_scale(self) -> np.ndarray:
         return np.array([1.0] + [self.settings.force_scale] * (self._dim - 1))
@@ -109,6 +111,9 @@ class TicLearner:
         self._seen = len(records)
         self._pilco.initial_mean, self._pilco.initial_cov = mean, cov
         self.last_report = self._pilco.update()
+        # GP fit (iterations, NLML), optimiser (iterations, status, J) and PSD repairs of this update
+        self.last_update_line = self.last_report.summary()
+        logging.getLogger(__name__).info(self.last_update_line)
         return self._pilco.policy
 
     def rollout_cost(self, record: RolloutRecord) -> float:
