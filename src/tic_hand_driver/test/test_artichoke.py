@@ -42,6 +42,7 @@ def test_position_sample_parsed():
     ("50,973,5.5,0,1", LineFault.NOT_A_NUMBER),
     ("50,973,-1,0,1", LineFault.NOT_A_NUMBER),
     ("50,973,1024,0,1", LineFault.OUT_OF_RANGE),
+    ("50,973," + "9" * 20 + ",0,1", LineFault.OUT_OF_RANGE),    # beyond int64: no OverflowError
 ])
 def test_bad_position_lines_rejected(line, fault):
     with pytest.raises(LineRejected) as info:

@@ -263,3 +263,33 @@ def test_emergency_stop_is_spaced_from_the_last_finger_line():
     assert len(rig.core.send_due(rig.t)) == 1
     delay, lines = rig.core.shutdown_lines(rig.t + 0.005)
     assert lines == [ak.EMERGENCY_STOP] and delay == pytest.approx(0.015)
+
+
+def test_failed_handshake_recovers_once_the_firmware_answers_and_a_confirmed_reset_clears_it():
+    # a firmware that does not answer (a demo cycle longer than reply_timeout, the hand unpowered):
+    # the hand-shake fails, A5 goes out and FAULT is latched ...
+    logs = []
+    core = HandDriverCore(CoreConfig(banner_timeout=0.5, reply_timeout=1.0, stale_timeout=0.25),
+                          ak.StrokeMap(), FsrCalibration.default(), lambda level, msg: logs.append(msg))
+    core.on_hand_link(True, "open", 0.0)
+    core.on_fsr_link(True, "open", 0.0)
+    written, t = [], 0.0
+    while t < 3.0:
+        t = round(t + 0.01, 9)
+        written += core.tick(t)
+    assert core.session.state is ak.SessionState.FAILED
+    assert core.status(t).status is HandStatus.FAULT and ak.EMERGENCY_STOP in written
+    assert written.count(ak.HELP) >= 2               # asked at the banner timeout, and asked again since
+    # ... then the firmware speaks again: it boots (banner) with research mode persisted in EEPROM
+    core.on_hand_line("Open Bionics - Artichoke V1.10", t)
+    for _ in range(5):
+        t = round(t + 0.01, 9)
+        core.on_hand_line(RAW, t)
+        core.on_fsr_line(fsr_board.format_sample(int(t * 1000), [600, 600, 600]), t)
+        core.tick(t)
+    assert core.session.streaming, core.session.state
+    assert core.status(t).status is HandStatus.FAULT  # still latched: the operator must confirm
+    assert core.reset_grasp(False, t)[0] is ResetOutcome.REFUSED_FAULT
+    outcome, message = core.reset_grasp(True, t)
+    assert outcome is ResetOutcome.REGISTERED, message
+    assert core.status(t).status is HandStatus.OK

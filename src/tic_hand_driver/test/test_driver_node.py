@@ -306,6 +306,81 @@ def test_bad_parameters_name_the_value(ros_context, name, value, match):
                        parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
 
 
+def test_fixed_rig_grasp_stroke_publishes_bounds_at_start(ros_context, tmp_path):
+    # the documented fixed-rig setting: the node starts, and the latched bounds come from the
+    # hold stroke through the same rule as a registered grasp (lower = hold - hold_margin)
+    hold = [0.6, 0.5, 0.7]
+    node = ros_context.add(HandDriverNode(context=ros_context.context, parameter_overrides=[
+        Parameter("hand_port", value=str(tmp_path / "none1")), Parameter("fsr_port", value=str(tmp_path / "none2")),
+        Parameter("grasp_stroke", value=hold), Parameter("hold_margin", value=0.2),
+        Parameter("stroke_span", value=0.5)]))
+    probe = ros_context.add(Probe(ros_context.context))
+    deadline = time.monotonic() + 5.0
+    while not probe.bounds and time.monotonic() < deadline:
+        time.sleep(0.02)
+    node.close()
+    assert probe.bounds, "no latched hand/grasp_bounds"
+    b = probe.last(probe.bounds)
+    np.testing.assert_allclose(b.hold, hold)
+    np.testing.assert_allclose(b.lower, np.array(hold) - 0.2, atol=1e-9)
+    np.testing.assert_allclose(b.upper, np.minimum(np.array(hold) - 0.2 + 0.5, 1.0), atol=1e-9)
+    assert b.header.stamp.sec > 0
+
+
+class _SlowPort:
+    """Stands in for the hand's SerialLink: every other write blocks 15 ms before its bytes leave
+    (a full tty buffer, a GIL stall), and the time each write completed is kept."""
+
+    connected = True
+
+    def __init__(self):
+        self.times, self.lines = [], []
+
+    def write_line(self, text):
+        if len(self.lines) % 2 == 0:
+            time.sleep(0.015)
+        self.times.append(time.monotonic())
+        self.lines.append(text)
+        return True
+
+    def stop(self):
+        pass
+
+
+def test_command_spacing_is_kept_between_the_writes_not_the_decisions(ros_context, tmp_path):
+    from tic_hand_driver import fsr_board
+
+    node = ros_context.add(HandDriverNode(context=ros_context.context, parameter_overrides=[
+        Parameter("hand_port", value=str(tmp_path / "none1")), Parameter("fsr_port", value=str(tmp_path / "none2")),
+        Parameter("command_period", value=0.02)]))
+    node.hand_link.stop()
+    node.fsr_link.stop()
+    port = node.hand_link = _SlowPort()
+    core = node.core
+    core.on_hand_link(True, "test", time.monotonic())
+    core.on_fsr_link(True, "test", time.monotonic())
+    for line in ["Open Bionics - Artichoke V1.10"] + ["300,400,500,600,700"] * 3:
+        node._on_hand_line(line, time.monotonic())
+    node._on_tick()
+    assert core.session.streaming
+    board_ms, k = 1000, 0
+    end = time.monotonic() + 0.8
+    while time.monotonic() < end:
+        node._on_hand_line("300,400,500,600,700", time.monotonic())
+        board_ms += 5
+        node._on_fsr_line(fsr_board.format_sample(board_ms, [300, 300, 300]), time.monotonic())
+        k += 1
+        node._on_command(HandCommand(stroke=[0.2 + 0.1 * (k % 5)] * 3))   # always a finger due
+        node._on_tick()
+        time.sleep(0.002)
+    node.close()
+    finger = [t for t, line in zip(port.times, port.lines, strict=True) if line.startswith("F")]
+    assert len(finger) >= 10, port.lines
+    gaps = np.diff(port.times)
+    # the spacing holds between the moments lines left, whatever the delay between deciding and writing
+    assert gaps.min() >= 0.02 - 1e-6, np.round(np.sort(gaps)[:5] * 1e3, 2)
+
+
 def test_bad_calibration_file_is_reported(ros_context, tmp_path):
     path = tmp_path / "fsr.yaml"
     path.write_text("fsr_calibration: {vcc: 5.0}\n")

@@ -140,3 +140,30 @@ def test_joining_a_running_stream_drops_the_cut_line(tmp_path):
     for line in c.samples():
         fsr_board.parse_line(line)
     assert c.faults.count(LineFault.PARTIAL) <= 1
+
+
+def test_a_handler_that_keeps_raising_is_logged_throttled(tmp_path, caplog):
+    # a bug hit by every line (200 lines/s) must not flood the log with a traceback per line;
+    # reading continues and every failure is still counted
+    import logging
+
+    em = load_emulators()
+    path = tmp_path / "ttyFSR"
+    calls = []
+
+    def broken(line, now):
+        calls.append(line)
+        raise RuntimeError("handler bug")
+
+    caplog.set_level(logging.ERROR, logger="tic_hand_driver.serial_link")
+    with em.FsrBoardEmulator(path):
+        link = SerialLink(LinkConfig(str(path), fsr_board.DEFAULT_BAUD), broken).start()
+        try:
+            assert wait_until(lambda: len(calls) > 60, 5.0)
+        finally:
+            link.stop()
+    records = [r for r in caplog.records if "raised" in r.getMessage()]
+    assert link.handler_errors >= 60
+    # one report per HANDLER_LOG_PERIOD (2 s) at most, however many lines failed
+    assert 1 <= len(records) <= 3, len(records)
+    assert records[0].exc_info is not None                  # the first report keeps its traceback

@@ -112,10 +112,11 @@ def parse_line(line: str) -> PositionSample | TextLine:
                                f"{len(fields)} positions, expected {N_FIRMWARE_FINGERS}")
         if not all(f.isdigit() for f in fields):
             raise LineRejected(LineFault.NOT_A_NUMBER, line)
-        raw = np.array([int(f) for f in fields], dtype=np.int64)
-        if np.any(raw > RAW_POSITION_MAX):
+        values = [int(f) for f in fields]
+        # checked on Python ints, before numpy: a 20-digit field would overflow int64 (OverflowError)
+        if any(v > RAW_POSITION_MAX for v in values):
             raise LineRejected(LineFault.OUT_OF_RANGE, line, f"positions must be 0..{RAW_POSITION_MAX}")
-        return PositionSample(raw)
+        return PositionSample(np.array(values, dtype=np.int64))
     for pattern, kind in _TEXT_RULES:
         m = pattern.match(text)
         if m:
@@ -285,6 +286,11 @@ class ArtichokeSession:
         self._last_line_at = now
         is_sample = isinstance(item, PositionSample)
         kind = None if is_sample else item.kind
+        if self.state is SessionState.FAILED:
+            # the firmware answers again (it was busy in a demo cycle, rebooting, unpowered): start
+            # the hand-shake over from this line; the driver's fault stays latched until an operator
+            # confirms (ArtichokeSession only says the link is usable again)
+            self.start(now)
         if self.state is SessionState.STREAMING:
             if kind is Reply.BANNER:
                 events.append(SessionEvent.FIRMWARE_RESTARTED)
@@ -339,9 +345,13 @@ class ArtichokeSession:
                 out += self._decide(now, events)
             elif now >= self._deadline:
                 self._fail(f"no reply to '?' within {self.reply_timeout:.1f} s: is this the Artichoke "
-                           f"firmware at {DEFAULT_BAUD} baud?", events)
+                           f"firmware at {DEFAULT_BAUD} baud?", events, now)
         elif self.state in (SessionState.LEAVE_DEMO, SessionState.ENTER_RESEARCH) and now >= self._deadline:
-            self._fail(f"no reply while {self.state.value} within {self.reply_timeout:.1f} s", events)
+            self._fail(f"no reply while {self.state.value} within {self.reply_timeout:.1f} s", events, now)
+        elif self.state is SessionState.FAILED and now >= self._deadline:
+            # keep asking: a silent firmware only speaks when spoken to, and '?' toggles nothing
+            self._deadline = now + self.reply_timeout
+            out.append(HELP)
         return out, events
 
     def _decide(self, now, events):
@@ -361,7 +371,8 @@ class ArtichokeSession:
         self._deadline = now + self.reply_timeout
         return [RESEARCH_TOGGLE]
 
-    def _fail(self, reason, events):
+    def _fail(self, reason, events, now):
         self.state = SessionState.FAILED
         self.reason = reason
+        self._deadline = now + self.reply_timeout   # when to ask again ('?')
         events.append(SessionEvent.HANDSHAKE_FAILED)

@@ -179,7 +179,9 @@ class HandDriverCore:
         self._needs_activation = True
         self._estop_pending = False
         self._fsr_protocol_ok = True
-        self._last_line_at = -math.inf         # when the last finger line was written
+        # when the last line was written to the hand: the decision's time here, then the write's own
+        # time through line_written (a line that left late must not let the next one follow closely)
+        self._last_line_at = -math.inf
 
     # -- logging -------------------------------------------------------------------------------
     def _log(self, level: Level, msg: str):
@@ -373,6 +375,12 @@ class HandDriverCore:
         self._last_line_at = now
         i, p = nxt
         return [artichoke.encode_finger_command(self.map.finger_index[i], p, self.config.finger_speed)]
+
+    def line_written(self, at: float) -> None:
+        """A line left for the hand at ``at`` (host monotonic, read after the write): the next
+        finger line or emergency stop is spaced from this, not from when it was decided."""
+        with self._lock:
+            self._last_line_at = max(self._last_line_at, at)
 
     def send_due(self, now: float) -> list[str]:
         """A finger line right away if one is due and the line spacing allows (called on a new

@@ -13,6 +13,7 @@ Thin adapter: serial lines go to HandDriverCore (driver_core.py), its results go
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from dataclasses import dataclass
 
@@ -189,16 +190,18 @@ class HandDriverNode(Node):
             drop_confirm_time=p.drop_confirm_time, hold_margin=p.hold_margin, stroke_span=p.stroke_span,
             banner_timeout=p.banner_timeout, reply_timeout=p.reply_timeout), stroke_map, calibration, self._log)
 
+        self._write_lock = threading.RLock()    # one writer at a time, spacing read at the write
         self.tactile_pub = self.create_publisher(Tactile, "tactile", STREAM_QOS)
         self.state_pub = self.create_publisher(HandState, "hand/state", STREAM_QOS)
         self.bounds_pub = self.create_publisher(GraspBounds, "hand/grasp_bounds", BOUNDS_QOS)
         self.create_subscription(HandCommand, "hand/command", self._on_command, STREAM_QOS)
         self.create_service(ResetGrasp, "hand/reset_grasp", self._on_reset)
+        # offset between the monotonic clock (serial arrival times) and ROS time, for stamps; set
+        # before anything is stamped (the fixed-rig bounds below are)
+        self._mono_to_ros = self.get_clock().now().nanoseconds * 1e-9 - time.monotonic()
         if p.grasp_stroke[0] >= 0.0:
             self.core.configure_grasp(np.asarray(p.grasp_stroke))
             self._publish_bounds(time.monotonic())
-        # offset between the monotonic clock (serial arrival times) and ROS time, for stamps
-        self._mono_to_ros = self.get_clock().now().nanoseconds * 1e-9 - time.monotonic()
 
         self.hand_link = SerialLink(
             LinkConfig(p.hand_port, p.hand_baud, p.max_line_length, p.reconnect_backoff_min, p.reconnect_backoff_max),
@@ -253,14 +256,23 @@ class HandDriverNode(Node):
         if state in (LinkState.CONNECTED, LinkState.DISCONNECTED):
             core_fn(state is LinkState.CONNECTED, why, time.monotonic())
 
-    def _write_hand(self, lines):
-        for line in lines:
-            if not self.hand_link.write_line(line):
-                self.get_logger().warning(f"could not write {line!r} to the hand (port not open)")
+    def _send(self, produce):
+        """Write the lines ``produce(now)`` returns, with ``now`` read under the write lock, and
+        tell the core when each line actually left: the 20 ms spacing the firmware needs is then
+        kept between writes, even when a callback ran late or a write blocked (the tick timer,
+        commands and the serial reader all write)."""
+        with self._write_lock:
+            for line in produce(time.monotonic()):
+                written = self.hand_link.write_line(line)
+                self.core.line_written(time.monotonic())
+                if not written:
+                    self.get_logger().warning(f"could not write {line!r} to the hand (port not open)",
+                                              throttle_duration_sec=2.0)
 
     def _on_hand_line(self, line: str, now: float):
         out, sample = self.core.on_hand_line(line, now)
-        self._write_hand(out)
+        if out:
+            self._send(lambda _now: out)
         if sample is not None:
             self._publish(self.state_pub, self._state_msg(sample, now))
 
@@ -285,10 +297,10 @@ class HandDriverNode(Node):
     def _on_command(self, msg: HandCommand):
         now = time.monotonic()
         if self.core.on_command(np.asarray(msg.stroke, dtype=float), now) is CommandVerdict.FORWARDED:
-            self._write_hand(self.core.send_due(now))
+            self._send(self.core.send_due)
 
     def _on_tick(self):
-        self._write_hand(self.core.tick(time.monotonic()))
+        self._send(self.core.tick)
 
     def _on_status_timer(self):
         now = time.monotonic()
@@ -323,9 +335,10 @@ class HandDriverNode(Node):
             return
         self._closed = True
         if self.hand_link.connected:
-            delay, lines = self.core.shutdown_lines(time.monotonic())
-            time.sleep(delay)        # the firmware would merge an A5 sent right after a finger line
-            self._write_hand(lines)
+            with self._write_lock:
+                delay, lines = self.core.shutdown_lines(time.monotonic())
+                time.sleep(delay)    # the firmware would merge an A5 sent right after a finger line
+                self._send(lambda _now: lines)
             time.sleep(0.05)         # let the line leave before the port closes
         self.hand_link.stop()
         self.fsr_link.stop()

@@ -21,6 +21,7 @@ import serial
 from .protocol import LineFault
 
 _LOG = logging.getLogger(__name__)
+HANDLER_LOG_PERIOD = 2.0   # [s] a handler that keeps raising is logged (with its traceback) at most this often
 
 
 @dataclass(frozen=True)
@@ -133,6 +134,7 @@ class SerialLink:
         self.connections = 0           # successful opens so far
         self.bytes_in = 0
         self.handler_errors = 0        # exceptions raised by on_line / on_fault (logged, survived)
+        self._handler_logged_at = -float("inf")
         self._opened_at = 0.0
         self._awaiting_first_byte = False
 
@@ -242,5 +244,9 @@ class SerialLink:
                 for line in lines:
                     self._on_line(line, now)
             except Exception:  # noqa: BLE001 - a bug in a handler must not kill the port's only reader
-                _LOG.exception("handler for %s raised; the line was dropped, reading continues", self.config.port)
                 self.handler_errors += 1
+                # throttled: a bug hit by every line would otherwise log a traceback 200 times a second
+                if now - self._handler_logged_at >= HANDLER_LOG_PERIOD:
+                    _LOG.exception("handler for %s raised (%d times so far); the line was dropped, reading "
+                                   "continues", self.config.port, self.handler_errors)
+                    self._handler_logged_at = now

@@ -170,6 +170,37 @@ def test_non_finite_or_invalid_sample_rejected_and_held():
     assert c.last_safe_command == safe                       # the bad samples changed nothing
 
 
+@pytest.mark.parametrize("force", [(-50.0, 4.0, 4.0), (4.0, 1e300, 4.0), (4.0, 4.0, 100.5), (-0.6, 4.0, 4.0)])
+def test_physically_impossible_forces_rejected_like_nan(force):
+    # taken at face value these give alpha ~ 0 ("firmly held"), e_r < 0 and a command at the lower
+    # bound: the hand would open on a broken sensor. They must be held like NaN.
+    c = make_controller()
+    c.set_bounds(LOWER, UPPER)
+    c.set_policy((0.5, 0.5, 0.5), now=0.0)
+    safe = c.step(WEAK, 0.0, 0.001).command
+    assert safe[0] > 0.5                                     # a weak grip: the reflex closes
+    out = c.step(force, 0.01, 0.011)
+    assert out.status is ReactiveStatus.REJECTED, out
+    assert out.command == safe and "physically possible" in out.reason
+    assert math.isnan(out.energy)
+    assert c.step((0.2, -0.4, 99.0), 0.02, 0.021).status is ReactiveStatus.OK   # noise and range edge pass
+
+
+def test_duplicate_and_out_of_order_stamps_are_not_fresh():
+    c = make_controller()
+    c.set_bounds(LOWER, UPPER)
+    c.set_policy((0.5, 0.5, 0.5), now=0.0)
+    first = c.step(WEAK, 0.010, 0.011)
+    assert first.status is ReactiveStatus.OK
+    strong = (4.0, 4.0, 4.0)                                  # would open the fingers if it were used
+    for stamp in (0.010, 0.005):                              # the same stamp again, then an older one
+        out = c.step(strong, stamp, 0.015)
+        assert out.status is ReactiveStatus.STALE_TACTILE, out
+        assert out.command == first.command and "duplicate or out of order" in out.reason
+    nxt = c.step(strong, 0.020, 0.021)                        # a newer sample is used again
+    assert nxt.status is ReactiveStatus.OK and nxt.command != first.command
+
+
 def test_switching_off_gives_clipped_policy():
     c = make_controller()
     c.set_bounds(LOWER, UPPER)

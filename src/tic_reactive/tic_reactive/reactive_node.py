@@ -33,6 +33,8 @@ from std_srvs.srv import SetBool
 from tic_msgs.msg import GraspBounds, HandCommand, PolicyCommand, ReactiveState, Tactile
 from tic_reactive.calibration import CalibrationError, SlipCalibration
 from tic_reactive.slip_law import (
+    FORCE_NOISE_FLOOR_N,
+    FSR_406_RATED_FORCE_N,
     PAPER_ALPHA_DES,
     PAPER_REACTION_THRESHOLD,
     ControllerConfig,
@@ -68,6 +70,8 @@ class ReactiveParams:
     policy_slew_rate: float
     calibration_file: str
     enabled: bool
+    force_min: float
+    force_max: float
 
 
 # name: (default, description, (low, high) or None)
@@ -87,6 +91,10 @@ PARAMETERS = {
     "calibration_file": ("", "slip calibration YAML (tic_reactive.calibration); empty: the installed default",
                          None),
     "enabled": (True, "reactive loop on at start (switch at run time with the reactive/enable service)", None),
+    "force_min": (FORCE_NOISE_FLOOR_N, "[N] a tactile force below this is rejected like NaN (a normal force is "
+                  "not negative beyond the noise of a zeroed reading)", (-100.0, 0.0)),
+    "force_max": (FSR_406_RATED_FORCE_N, "[N] a tactile force above this is rejected like NaN (FSR 406 rated "
+                  "range: about 100 N)", (0.1, 10000.0)),
 }
 
 
@@ -102,7 +110,7 @@ class ReactiveNode(Node):
         self.controller = ReactiveController(ControllerConfig(
             law=law, tactile_timeout=self.params.tactile_timeout,
             policy_timeout=self.params.policy_timeout, policy_slew_rate=self.params.policy_slew_rate,
-            enabled=self.params.enabled))
+            enabled=self.params.enabled, force_min=self.params.force_min, force_max=self.params.force_max))
 
         self._command_pub = self.create_publisher(HandCommand, "hand/command", RELIABLE_10)
         self._state_pub = self.create_publisher(ReactiveState, "reactive/state", RELIABLE_10)
@@ -158,13 +166,12 @@ class ReactiveNode(Node):
             self.get_logger().warning("tactile arrives but no hand/grasp_bounds yet: no command is sent")
         elif out.status is ReactiveStatus.REJECTED:
             self.get_logger().warning(
-                f"tactile sample rejected (force={list(msg.force)}, valid={list(msg.valid)}): holding "
-                f"the last safe command", throttle_duration_sec=1.0)
+                f"tactile sample rejected, {out.reason} (force={list(msg.force)}, valid={list(msg.valid)}): "
+                f"holding the last safe command", throttle_duration_sec=1.0)
         elif out.status is ReactiveStatus.STALE_TACTILE:
             self.get_logger().warning(
-                f"tactile sample {self._now() - stamp:.3f} s old (timeout {self.params.tactile_timeout} s; "
-                f"do the driver and this node share a clock?): holding the last safe command",
-                throttle_duration_sec=1.0)
+                f"tactile sample not fresh: {out.reason} (do the driver and this node share a clock?): "
+                f"holding the last safe command", throttle_duration_sec=1.0)
 
     def _on_policy(self, msg: PolicyCommand) -> None:
         try:
@@ -232,7 +239,8 @@ def validate_parameters(values: dict) -> ReactiveParams:
                           tactile_timeout=float(values["tactile_timeout"]),
                           policy_timeout=float(values["policy_timeout"]),
                           policy_slew_rate=float(values["policy_slew_rate"]),
-                          calibration_file=str(values["calibration_file"]), enabled=bool(values["enabled"]))
+                          calibration_file=str(values["calibration_file"]), enabled=bool(values["enabled"]),
+                          force_min=float(values["force_min"]), force_max=float(values["force_max"]))
 
 
 def main(args=None) -> int:

@@ -36,6 +36,12 @@ from tic_reactive.calibration import N_FINGERS, SlipCalibration
 
 PAPER_ALPHA_DES = 0.25            # sec. IV-C: "enough to hold the object without squeezing it"
 PAPER_REACTION_THRESHOLD = 0.25   # sec. V-C: a reaction is counted when E_r > 0.25
+# Physically possible fingertip forces. An FSR 406 is rated to about 10 kg (100 N; its driver flags a
+# reading on the rail invalid); a normal force cannot be negative beyond the noise of a zeroed reading.
+# A force outside these is a broken sensor or a bad message: taken as "firmly held" it would drive
+# alpha to 0 and the command to the lower bound, i.e. open the hand.
+FSR_406_RATED_FORCE_N = 100.0
+FORCE_NOISE_FLOOR_N = -0.5
 
 
 class GraspClass(IntEnum):
@@ -140,8 +146,14 @@ class ControllerConfig:
     # sensing), so fast policy steps can slip the object under a grip the reflex judges firm.
     policy_slew_rate: float = 0.0
     enabled: bool = True
+    force_min: float = FORCE_NOISE_FLOOR_N   # [N] a force below this is rejected (not noise around 0)
+    force_max: float = FSR_406_RATED_FORCE_N  # [N] a force above this is rejected (beyond the sensor)
 
     def __post_init__(self):
+        if not (math.isfinite(self.force_min) and math.isfinite(self.force_max)
+                and self.force_min <= 0.0 < self.force_max):
+            raise ValueError(f"force_min must be <= 0 N < force_max, both finite, got {self.force_min}, "
+                             f"{self.force_max}")
         if not (math.isfinite(self.tactile_timeout) and self.tactile_timeout > 0):
             raise ValueError(f"tactile_timeout must be > 0 s, got {self.tactile_timeout}")
         if not (math.isfinite(self.policy_timeout) and self.policy_timeout > 0):
@@ -168,6 +180,7 @@ class ControllerOutput:
     reaction: bool
     grasp_class: GraspClass
     active: bool
+    reason: str = ""             # why a sample was REJECTED or STALE_TACTILE (for the log)
 
 
 class ReactiveController:
@@ -175,10 +188,12 @@ class ReactiveController:
 
     Times are seconds on one clock chosen by the caller (a node passes its ROS clock). Rules:
     - no bounds yet: NO_BOUNDS, no command;
-    - forces non-finite or a channel marked invalid: REJECTED, the sample is not used, the last
-      safe command is held (with the loop off u = clip(u_p), which does not use forces);
+    - forces non-finite, physically impossible (below force_min or above force_max) or a channel
+      marked invalid: REJECTED, the sample is not used, the last safe command is held (with the
+      loop off u = clip(u_p), which does not use forces);
     - sample older than tactile_timeout (or stamped more than that in the future: clocks
-      disagree): STALE_TACTILE, last safe command held; the sample's alpha is still reported;
+      disagree), or not newer than the last fresh sample (a duplicate or out of order):
+      STALE_TACTILE, last safe command held; the sample's alpha is still reported;
     - policy command older than policy_timeout, or none yet: STALE_POLICY, the last u_p is held
       (none yet: the hold stroke of the grasp, see new_grasp; without one the lower bound) and the
       reflex keeps acting on it;
@@ -196,6 +211,7 @@ class ReactiveController:
         self.policy_time: float | None = None
         self.last_safe_command: tuple | None = None
         self.last_tactile_time: float | None = None   # arrival time of the last sample of any kind
+        self.last_fresh_stamp: float | None = None    # stamp of the last sample used (order check)
         self._slewed: tuple | None = None      # u_p after the slew limit, and when it was last advanced
         self._slew_time: float | None = None
 
@@ -251,17 +267,26 @@ class ReactiveController:
         policy_stale = (self.policy_time is None
                         or now - self.policy_time > self.config.policy_timeout)
         f = tuple(float(v) for v in force)
-        if len(f) != N_FINGERS or not all(math.isfinite(v) for v in f) or not all(valid):
+        why = self._unusable(f, valid)
+        if why:
             # The forces are unusable: report with NaN, hold (loop off: u_p does not need forces).
             held = self._clip(u_p) if not self.enabled else self._held_command(u_p)
             return ControllerOutput(ReactiveStatus.REJECTED, held, u_p, (0.0,) * 3, nan, nan, nan,
-                                    False, GraspClass.SLIPPED, self.enabled)
+                                    False, GraspClass.SLIPPED, self.enabled, why)
         result = law.evaluate(f, u_p, self.lower, self.upper, active=self.enabled)
         age = now - stamp
+        stale = ""
         if abs(age) > self.config.tactile_timeout:
+            stale = f"{age:.3f} s old (timeout {self.config.tactile_timeout} s)"
+        elif self.last_fresh_stamp is not None and stamp <= self.last_fresh_stamp:
+            # a duplicate or a sample overtaken by a newer one carries nothing newer than what was used
+            stale = (f"stamp {stamp:.6f} not after the last fresh sample's {self.last_fresh_stamp:.6f} "
+                     "(duplicate or out of order)")
+        if stale:
             return ControllerOutput(ReactiveStatus.STALE_TACTILE, self._held_command(u_p), u_p,
                                     (0.0,) * 3, result.alpha_slip, result.error, result.energy,
-                                    result.reaction, result.grasp_class, self.enabled)
+                                    result.reaction, result.grasp_class, self.enabled, stale)
+        self.last_fresh_stamp = stamp
         self.last_safe_command = result.command
         status = ReactiveStatus.STALE_POLICY if policy_stale else ReactiveStatus.OK
         return ControllerOutput(status, result.command, u_p, result.u_reactive, result.alpha_slip,
@@ -284,6 +309,19 @@ class ReactiveController:
                                 (0.0,) * 3, nan, nan, nan, False, GraspClass.SLIPPED, self.enabled)
 
     # ---- helpers --------------------------------------------------------------------------
+    def _unusable(self, f: tuple, valid) -> str:
+        """Why a force sample cannot be used ("" when it can)."""
+        if len(f) != N_FINGERS:
+            return f"{len(f)} forces, expected {N_FINGERS}"
+        if not all(math.isfinite(v) for v in f):
+            return "NaN or infinite force"
+        lo, hi = self.config.force_min, self.config.force_max
+        if not all(lo <= v <= hi for v in f):
+            return f"force outside the physically possible [{lo}, {hi}] N"
+        if not all(valid):
+            return "a channel is marked invalid"
+        return ""
+
     def _slewed_policy(self, now: float):
         """u_p moved towards the latest policy command by at most policy_slew_rate * elapsed time."""
         target = self._policy_or_default()
