@@ -33,6 +33,7 @@ class Rig:
                                    lambda level, msg: self.logs.append((level, msg)))
         self.t = 0.0
         self.board_ms = 0
+        self.board_rate = 1.0
         self.core.on_hand_link(True, "open", self.t)
         self.core.on_fsr_link(True, "open", self.t)
         self.hand(["Open Bionics - Artichoke V1.10"])
@@ -51,7 +52,8 @@ class Rig:
         return out, samples
 
     def fsr(self, force, raw_line=None):
-        self.board_ms += 5
+        # the board's millis() runs with the host clock (board_rate 1), or slow/fast
+        self.board_ms = int(round(self.t * 1000 * self.board_rate)) + 5000
         if raw_line is None:
             counts = np.rint(self.cal.newtons_to_counts(np.asarray(force, dtype=float))).astype(int)
             raw_line = fsr_board.format_sample(self.board_ms, counts)
@@ -293,3 +295,19 @@ def test_failed_handshake_recovers_once_the_firmware_answers_and_a_confirmed_res
     outcome, message = core.reset_grasp(True, t)
     assert outcome is ResetOutcome.REGISTERED, message
     assert core.status(t).status is HandStatus.OK
+
+
+def test_a_board_clock_fault_shows_on_the_status_and_does_not_blind_the_reflex():
+    rig = Rig()
+    rig.advance(1.0)
+    assert rig.core.status(rig.t).status is HandStatus.OK
+    rig.board_rate = 0.97                    # 3 % slow: far beyond a ceramic resonator's 0.5 %
+    rig.advance(3.0)
+    sample = rig.core.status(rig.t)
+    assert sample.status is HandStatus.CLOCK_FAULT and "FSR board clock" in sample.message, sample
+    assert any("FSR board clock" in m for m in rig.messages(Level.WARN))
+    # the stamps follow the fitted rate (fresh for the reactive loop) and commands still go out
+    tactile, _ = rig.fsr((1.0, 1.0, 1.0))
+    assert rig.t - 0.025 < tactile.stamp <= rig.t
+    assert rig.core.on_command([0.7, 0.7, 0.7], rig.t) is CommandVerdict.FORWARDED
+    assert any(o.startswith("F") for o in rig.advance(0.1))

@@ -1,6 +1,7 @@
 """FSR calibration and FSR board protocol: plain pytest, no ROS."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -301,6 +302,71 @@ def test_board_clock_unwraps_millis_and_detects_reset():
     clock.stamp(100, 10.030)                         # jumped back 10 min: a reboot, not a wrap
     assert clock.resets == 1
     assert math.isclose(clock.stamp(110, 10.040), 10.040, abs_tol=0.011)
+
+
+def _clock_run(clock, seconds, rate_error=0.0, rng=None, tamper=None, delay=(0.001, 0.020)):
+    """Feed `clock` 200 Hz samples of a board whose millis() runs (1 - rate_error) times the host's,
+    arriving after a random transport delay; tamper(k, board_ms) may change a line's time.
+    Returns (true times, stamps, arrivals)."""
+    rng = rng or np.random.default_rng(3)
+    true_t = 100.0 + np.arange(int(seconds * 200)) / 200.0
+    stamps, arrivals = [], []
+    for k, t in enumerate(true_t):
+        board_ms = int((t - 100.0) * 1000 * (1 - rate_error)) + 5000
+        if tamper is not None:
+            board_ms = tamper(k, board_ms)
+        arrival = t + rng.uniform(*delay)
+        stamps.append(clock.stamp(board_ms, arrival))
+        arrivals.append(arrival)
+    return true_t, np.array(stamps), np.array(arrivals)
+
+
+def test_one_future_stamped_line_does_not_make_later_samples_stale():
+    # one checksum-valid line 0.6 s ahead (a corrupted but valid time): before, the minimum offset
+    # took it and every later sample was stamped 0.6 s early, i.e. stale for the reactive loop
+    clock = fsr_board.BoardClock()
+    true_t, stamps, arrivals = _clock_run(clock, 10.0, tamper=lambda k, ms: ms + 600 if k == 1000 else ms)
+    assert np.all(stamps <= arrivals)
+    errors = np.delete(stamps - true_t, 1000)[200:]
+    assert errors.min() > -0.003 and errors.max() < 0.021, (errors.min(), errors.max())
+    assert clock.outliers == 1 and clock.health(true_t[-1]) == ""   # rejected, and a one-off is no fault
+
+
+@pytest.mark.parametrize("rate_error", [0.015, -0.015, 0.003, -0.003])
+def test_board_clock_rate_is_tracked_slow_or_fast(rate_error):
+    # a board clock 1.5 % slow: before, the offset could creep up at only 1 %/s and the stamps fell
+    # behind by 0.5 % of the run (stale after 10 s, forever); now the fitted rate follows it
+    clock = fsr_board.BoardClock()
+    true_t, stamps, arrivals = _clock_run(clock, 30.0, rate_error)
+    assert np.all(stamps <= arrivals)
+    errors = (stamps - true_t)[200:]
+    assert errors.min() > -0.003 and errors.max() < 0.021, (errors.min(), errors.max())
+    assert np.median(np.abs(errors)) < 0.004
+    assert clock.rate_error == pytest.approx(rate_error, abs=0.001)
+    health = clock.health(true_t[-1])
+    if abs(rate_error) > clock.max_rate_error:
+        assert f"runs {clock.rate_error * 100:+.2f} % off the host's" in health   # a clock fault, with its size
+    else:
+        assert health == ""
+
+
+def test_board_clock_step_is_resynchronised_and_reported():
+    # the board's time jumps 0.6 s ahead for good (not a reboot): after resync_after lines the
+    # estimate starts over instead of calling every later sample an outlier
+    clock = fsr_board.BoardClock()
+    true_t, stamps, arrivals = _clock_run(clock, 6.0, tamper=lambda k, ms: ms + 600 if k >= 600 else ms)
+    assert clock.resyncs == 1
+    errors = (stamps - true_t)[600 + clock.resync_after + 200:]
+    assert errors.min() > -0.003 and errors.max() < 0.021
+    assert re.search(r"stepped by 0\.(59|60)", clock.health(true_t[600 + clock.resync_after + 10]))
+    assert clock.health(true_t[-1]) == ""                          # over once the window has passed
+
+
+def test_repeated_future_lines_are_a_clock_fault():
+    clock = fsr_board.BoardClock()
+    true_t, _, _ = _clock_run(clock, 3.0, tamper=lambda k, ms: ms + 300 if k in (400, 450, 500) else ms)
+    assert clock.outliers == 3
+    assert "3 lines" in clock.health(true_t[510])
 
 
 # -- the calibration command ----------------------------------------------------------------------------

@@ -31,6 +31,12 @@ class HandStatus(enum.IntEnum):
     STALE = 1
     DISCONNECTED = 2
     FAULT = 3
+    CLOCK_FAULT = 4     # the FSR board's clock cannot be trusted; commands still forwarded (see _status)
+
+
+# Statuses in which commands go to the hand. A clock fault does not hold them: the stamps are still
+# the best estimate (never later than arrival) and holding would blind the reflex, not protect it.
+_FORWARDING = (HandStatus.OK, HandStatus.CLOCK_FAULT)
 
 
 class CommandVerdict(enum.Enum):
@@ -317,7 +323,13 @@ class HandDriverCore:
             if dropped_now:
                 self._log(Level.ERROR, f"DROP detected: every fingertip below {self.config.drop_force_threshold} N "
                           f"for {self.config.drop_confirm_time} s; reset_grasp refused until an operator confirms")
-            return TactileSample(self.clock.stamp(item.board_ms, now), force, item.counts.copy(), valid), dropped_now
+            outliers = self.clock.outliers
+            stamp = self.clock.stamp(item.board_ms, now)
+            if self.clock.outliers != outliers:
+                self._log_throttled(("fsr", "clock outlier"), Level.WARN,
+                                    f"FSR board: a line's time {item.board_ms} ms is ahead of the board clock's "
+                                    f"estimate by more than {self.clock.gate_s} s; stamped from the estimate", now)
+            return TactileSample(stamp, force, item.counts.copy(), valid), dropped_now
 
     # -- commands --------------------------------------------------------------------------------
     def on_command(self, stroke, now: float) -> CommandVerdict:
@@ -329,7 +341,7 @@ class HandDriverCore:
                 verdict = CommandVerdict.REJECTED_NOT_FINITE
             elif np.any((s < 0.0) | (s > 1.0)):
                 verdict = CommandVerdict.REJECTED_OUT_OF_RANGE
-            elif self._status(now)[0] is not HandStatus.OK or not self.scheduler.active:
+            elif self._status(now)[0] not in _FORWARDING or not self.scheduler.active:
                 verdict = CommandVerdict.HELD
             else:
                 self.scheduler.set_target(self.map.to_position(s))
@@ -355,8 +367,10 @@ class HandDriverCore:
             if self.fault is not None:
                 return out + self._estop_once(now)
             status, message = self._status(now)
-            if status is HandStatus.OK:
+            if status in _FORWARDING:
                 out += self._next_finger_line(now)
+            if status is HandStatus.CLOCK_FAULT:
+                self._log_throttled(("status", status), Level.WARN, message, now)
             elif status is HandStatus.STALE:
                 self._log_throttled(("status", status), Level.WARN, f"commands held: {message}", now)
                 # positions resuming later re-activate from the measured state, not the old target
@@ -386,7 +400,7 @@ class HandDriverCore:
         """A finger line right away if one is due and the line spacing allows (called on a new
         command, so that it does not wait for the next tick)."""
         with self._lock:
-            if self.fault is None and self._status(now)[0] is HandStatus.OK:
+            if self.fault is None and self._status(now)[0] in _FORWARDING:
                 return self._next_finger_line(now)
             return []
 
@@ -434,6 +448,9 @@ class HandDriverCore:
             fage = math.inf if self.fsr.last_line_at is None else now - self.fsr.last_line_at
             if fage >= self.config.stale_timeout:
                 return HandStatus.STALE, f"FSR board: no readings for {fage:.2f} s"
+        clock = self.clock.health(now) if self.fsr.connected else ""
+        if clock:
+            return HandStatus.CLOCK_FAULT, f"FSR board clock: {clock}"
         if self.drop.dropped:
             return HandStatus.OK, "object dropped: reset_grasp needs operator_confirmed"
         return HandStatus.OK, ""

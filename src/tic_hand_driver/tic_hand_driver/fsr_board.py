@@ -92,28 +92,102 @@ def parse_line(line: str) -> FsrSample | FsrBanner | FsrInfo:
 
 
 class BoardClock:
-    """Maps the board's millis() to host time [s] for sample stamps.
+    """Maps the board's millis() to host time [s] for sample stamps, robustly.
 
-    offset = host_receive_time - board_time is the transport delay plus a constant; its smallest
-    value over recent samples is the least-delayed sample, so stamps use board_time + min offset.
-    The minimum is allowed to creep upwards at ``drift_allowance`` [s/s] so that a board clock
-    running slow (the Uno's ceramic resonator is good to about 0.5 %) does not leave the
-    estimate stuck in the past. The millis() wrap is unwrapped; a jump backwards that is not a
-    wrap means the board was reset, and the mapping starts over.
+    offset = host_receive_time - board_time is the clock difference plus the transport delay; the
+    least-delayed samples lie on a lower envelope, a line offset(board) = a + rate * board whose
+    slope is the board clock's rate error (the Uno's ceramic resonator is good to about 0.5 %).
+    The envelope is estimated from the minimum offset in each ``bin_s`` of board time over the
+    last ``window_s`` (minima remove the transport delay), with a Theil-Sen line through those
+    minima (the median of pairwise slopes: one bad bin cannot move it). Stamps are board_time +
+    envelope, and never after the sample's arrival.
+
+    Outliers: a sample whose offset lies more than ``gate_s`` below the envelope claims to have
+    been taken in the future (a corrupted but checksum-valid time, a glitch): it is stamped from
+    the envelope and not used to estimate it. ``resync_after`` outliers in a row mean the board
+    clock stepped: the estimate starts over. A jump backwards that is not a millis() wrap means the
+    board was reset: the estimate starts over too.
+
+    ``health(now)`` says whether the clock can be trusted: a rate error beyond ``max_rate_error``,
+    a step (resync) or repeated outliers within the window are a clock fault (stamps are still
+    the best estimate, never later than arrival).
     """
 
-    def __init__(self, drift_allowance: float = 0.01, reset_jump_s: float = 1.0):
-        self.drift_allowance = drift_allowance
+    def __init__(self, window_s: float = 2.0, bin_s: float = 0.1, gate_s: float = 0.03,
+                 max_rate_error: float = 0.01, resync_after: int = 20, reset_jump_s: float = 1.0,
+                 min_bins_for_rate: int = 5, max_outliers: int = 2):
+        self.window_s = window_s
+        self.bin_s = bin_s
+        self.gate_s = gate_s
+        self.max_rate_error = max_rate_error
+        self.resync_after = resync_after
         self.reset_jump_s = reset_jump_s
-        self._offset = None
-        self._last_board_ms = None
+        self.min_bins_for_rate = min_bins_for_rate
+        self.max_outliers = max_outliers
+        self.resets = 0            # board reboots seen
+        self.resyncs = 0           # clock steps (the estimate started over)
+        self.outliers = 0          # samples rejected by the gate, in total
         self._wraps = 0
-        self._last_host = None
-        self.resets = 0
+        self._last_board_ms = None
+        self._events: list[tuple[float, str]] = []     # (host time, what) of recent clock problems
+        self._clear_estimate()
+
+    def _clear_estimate(self):
+        self._bins: list[tuple[float, float]] = []     # closed bins: (board_s of the minimum, min offset)
+        self._bin_start = None                         # board_s where the open bin began
+        self._bin_min: tuple[float, float] | None = None
+        self._model: tuple[float, float, float] | None = None    # (x_ref, a, rate)
+        self._run_min = None                           # before the first closed bin: running minimum
+        self._consecutive_outliers = 0
 
     def reset(self):
-        self._offset = self._last_board_ms = self._last_host = None
+        self._last_board_ms = None
         self._wraps = 0
+        self._clear_estimate()
+
+    @property
+    def rate_error(self) -> float:
+        """Fitted board clock rate error [s/s] (positive: the board clock runs slow); 0 before a fit."""
+        return self._model[2] if self._model is not None else 0.0
+
+    def _predict(self, board_s: float) -> float | None:
+        if self._model is not None:
+            x_ref, a, rate = self._model
+            return a + rate * (board_s - x_ref)
+        return self._run_min
+
+    def _fit(self):
+        xs = np.array([b[0] for b in self._bins])
+        ys = np.array([b[1] for b in self._bins])
+        if len(xs) >= self.min_bins_for_rate:
+            i, j = np.triu_indices(len(xs), 1)
+            dx = xs[j] - xs[i]
+            keep = dx > 0.5 * self.bin_s
+            rate = float(np.median((ys[j] - ys[i])[keep] / dx[keep])) if np.any(keep) else 0.0
+        else:
+            rate = 0.0                                 # too short a history to see a rate: level only
+        x_ref = float(xs[-1])
+        self._model = (x_ref, float(np.median(ys - rate * (xs - x_ref))), rate)
+
+    def _add(self, board_s: float, offset: float):
+        if self._bin_start is None:
+            self._bin_start = board_s
+        if board_s - self._bin_start >= self.bin_s:
+            self._bins.append(self._bin_min)
+            self._bins = [b for b in self._bins if board_s - b[0] <= self.window_s]
+            self._bin_start, self._bin_min = board_s, None
+            if self._bins:
+                self._fit()
+            else:                                      # a gap longer than the window: start over
+                self._model = self._run_min = None
+        if self._bin_min is None or offset < self._bin_min[1]:
+            self._bin_min = (board_s, offset)
+        if self._model is None:
+            self._run_min = offset if self._run_min is None else min(self._run_min, offset)
+
+    def _event(self, host_time: float, what: str):
+        self._events.append((host_time, what))
+        self._events = [e for e in self._events if host_time - e[0] <= self.window_s]
 
     def stamp(self, board_ms: int, host_time: float) -> float:
         if self._last_board_ms is not None and board_ms < self._last_board_ms:
@@ -126,10 +200,32 @@ class BoardClock:
         self._last_board_ms = board_ms
         board_s = (board_ms + self._wraps * BOARD_CLOCK_WRAP_MS) / 1000.0
         offset = host_time - board_s
-        if self._offset is None:
-            self._offset = offset
-        else:
-            self._offset += self.drift_allowance * max(0.0, host_time - self._last_host)
-            self._offset = min(self._offset, offset)
-        self._last_host = host_time
-        return min(board_s + self._offset, host_time)   # a sample is never stamped after its arrival
+        predicted = self._predict(board_s)
+        if predicted is not None and self._model is not None and offset < predicted - self.gate_s:
+            self.outliers += 1
+            self._consecutive_outliers += 1
+            if self._consecutive_outliers < self.resync_after:
+                self._event(host_time, f"a line stamped {predicted - offset:.3f} s in the future")
+                return min(board_s + predicted, host_time)
+            # not a glitch: the board clock stepped; start over from these samples
+            self.resyncs += 1
+            self._event(host_time, f"the board clock stepped by {predicted - offset:.3f} s")
+            self._clear_estimate()
+            predicted = None
+        self._consecutive_outliers = 0
+        self._add(board_s, offset)
+        predicted = self._predict(board_s)
+        return min(board_s + predicted, host_time)   # a sample is never stamped after its arrival
+
+    def health(self, now: float) -> str:
+        """"" when the clock is trusted, else what is wrong with it (one line)."""
+        if self._model is not None and abs(self._model[2]) > self.max_rate_error:
+            return (f"board clock runs {self._model[2] * 100:+.2f} % off the host's (allowed "
+                    f"{self.max_rate_error * 100:.1f} %); stamps follow the fitted rate")
+        recent = [what for t, what in self._events if now - t <= self.window_s]
+        steps = [w for w in recent if "stepped" in w]
+        if steps:
+            return f"{steps[-1]} (estimate restarted)"
+        if len(recent) > self.max_outliers:
+            return f"{len(recent)} lines in {self.window_s:.0f} s with a time in the future, e.g. {recent[-1]}"
+        return ""
