@@ -302,7 +302,7 @@ def test_a_board_clock_fault_shows_on_the_status_and_does_not_blind_the_reflex()
     rig.advance(1.0)
     assert rig.core.status(rig.t).status is HandStatus.OK
     rig.board_rate = 0.97                    # 3 % slow: far beyond a ceramic resonator's 0.5 %
-    rig.advance(3.0)
+    rig.advance(6.0)                         # a rate is judged over at least 5 s of history
     sample = rig.core.status(rig.t)
     assert sample.status is HandStatus.CLOCK_FAULT and "FSR board clock" in sample.message, sample
     assert any("FSR board clock" in m for m in rig.messages(Level.WARN))

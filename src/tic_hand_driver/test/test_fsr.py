@@ -339,7 +339,7 @@ def test_board_clock_rate_is_tracked_slow_or_fast(rate_error):
     clock = fsr_board.BoardClock()
     true_t, stamps, arrivals = _clock_run(clock, 30.0, rate_error)
     assert np.all(stamps <= arrivals)
-    errors = (stamps - true_t)[200:]
+    errors = (stamps - true_t)[400:]                            # after 2 s: the rate needs 1 s of history
     assert errors.min() > -0.003 and errors.max() < 0.021, (errors.min(), errors.max())
     assert np.median(np.abs(errors)) < 0.004
     assert clock.rate_error == pytest.approx(rate_error, abs=0.001)
@@ -358,8 +358,23 @@ def test_board_clock_step_is_resynchronised_and_reported():
     assert clock.resyncs == 1
     errors = (stamps - true_t)[600 + clock.resync_after + 200:]
     assert errors.min() > -0.003 and errors.max() < 0.021
-    assert re.search(r"stepped by 0\.(59|60)", clock.health(true_t[600 + clock.resync_after + 10]))
+    assert re.search(r"stepped by 0\.(5[7-9]|60)", clock.health(true_t[600 + clock.resync_after + 10]))
     assert clock.health(true_t[-1]) == ""                          # over once the window has passed
+
+
+def test_late_arrivals_under_load_are_no_clock_fault():
+    # a loaded host reads the port late for a second at a time (every sample 40-60 ms late): that
+    # is delay, not a clock fault, and the samples after it are stamped as before
+    rng = np.random.default_rng(5)
+    clock = fsr_board.BoardClock()
+    faults = 0
+    for k in range(200 * 12):
+        t = 100.0 + k / 200.0
+        late = 0.040 if (k // 200) % 3 == 1 else 0.0
+        clock.stamp(5000 + k * 5, t + late + rng.uniform(0.001, 0.020))
+        faults += clock.health(t) != ""
+    assert faults == 0 and clock.outliers == 0 and clock.resyncs == 0
+    assert abs(clock.rate_error) < 0.002
 
 
 def test_repeated_future_lines_are_a_clock_fault():

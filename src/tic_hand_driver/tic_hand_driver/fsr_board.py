@@ -97,9 +97,11 @@ class BoardClock:
     offset = host_receive_time - board_time is the clock difference plus the transport delay; the
     least-delayed samples lie on a lower envelope, a line offset(board) = a + rate * board whose
     slope is the board clock's rate error (the Uno's ceramic resonator is good to about 0.5 %).
-    The envelope is estimated from the minimum offset in each ``bin_s`` of board time over the
-    last ``window_s`` (minima remove the transport delay), with a Theil-Sen line through those
-    minima (the median of pairwise slopes: one bad bin cannot move it). Stamps are board_time +
+    The envelope is estimated from the minimum offset in each ``bin_s`` of board time (minima
+    remove the transport delay): its slope by a Theil-Sen fit through the minima of the last
+    ``window_s`` (the median of pairwise slopes: a few bad bins cannot move it), its level at a
+    low quantile of the last ``level_window_s`` (whole bins delayed under load do not lift it).
+    Stamps are board_time +
     envelope, and never after the sample's arrival.
 
     Outliers: a sample whose offset lies more than ``gate_s`` below the envelope claims to have
@@ -113,16 +115,17 @@ class BoardClock:
     the best estimate, never later than arrival).
     """
 
-    def __init__(self, window_s: float = 2.0, bin_s: float = 0.1, gate_s: float = 0.03,
-                 max_rate_error: float = 0.01, resync_after: int = 20, reset_jump_s: float = 1.0,
-                 min_bins_for_rate: int = 5, max_outliers: int = 2):
+    def __init__(self, window_s: float = 10.0, level_window_s: float = 2.0, bin_s: float = 0.1,
+                 gate_s: float = 0.05, max_rate_error: float = 0.01, resync_after: int = 20,
+                 reset_jump_s: float = 1.0, min_rate_span_s: float = 1.0, max_outliers: int = 2):
         self.window_s = window_s
+        self.level_window_s = level_window_s
         self.bin_s = bin_s
         self.gate_s = gate_s
         self.max_rate_error = max_rate_error
         self.resync_after = resync_after
         self.reset_jump_s = reset_jump_s
-        self.min_bins_for_rate = min_bins_for_rate
+        self.min_rate_span_s = min_rate_span_s
         self.max_outliers = max_outliers
         self.resets = 0            # board reboots seen
         self.resyncs = 0           # clock steps (the estimate started over)
@@ -159,15 +162,17 @@ class BoardClock:
     def _fit(self):
         xs = np.array([b[0] for b in self._bins])
         ys = np.array([b[1] for b in self._bins])
-        if len(xs) >= self.min_bins_for_rate:
-            i, j = np.triu_indices(len(xs), 1)
-            dx = xs[j] - xs[i]
-            keep = dx > 0.5 * self.bin_s
-            rate = float(np.median((ys[j] - ys[i])[keep] / dx[keep])) if np.any(keep) else 0.0
-        else:
-            rate = 0.0                                 # too short a history to see a rate: level only
+        # rate: pairs of bins at least min_rate_span_s apart, so that a delay step under load (a
+        # second of late reads) tilts few pairs; the median of their slopes ignores those
+        i, j = np.triu_indices(len(xs), 1)
+        dx = xs[j] - xs[i]
+        keep = dx >= self.min_rate_span_s
+        rate = float(np.median((ys[j] - ys[i])[keep] / dx[keep])) if np.any(keep) else 0.0
         x_ref = float(xs[-1])
-        self._model = (x_ref, float(np.median(ys - rate * (xs - x_ref))), rate)
+        # level: over the recent bins only, at a low quantile, not the median: under load whole bins
+        # arrive late (their minima rise), never early, and the envelope is the least-delayed samples
+        recent = xs >= x_ref - self.level_window_s
+        self._model = (x_ref, float(np.percentile((ys - rate * (xs - x_ref))[recent], 20)), rate)
 
     def _add(self, board_s: float, offset: float):
         if self._bin_start is None:
@@ -187,7 +192,7 @@ class BoardClock:
 
     def _event(self, host_time: float, what: str):
         self._events.append((host_time, what))
-        self._events = [e for e in self._events if host_time - e[0] <= self.window_s]
+        self._events = [e for e in self._events if host_time - e[0] <= self.level_window_s]
 
     def stamp(self, board_ms: int, host_time: float) -> float:
         if self._last_board_ms is not None and board_ms < self._last_board_ms:
@@ -219,13 +224,15 @@ class BoardClock:
 
     def health(self, now: float) -> str:
         """"" when the clock is trusted, else what is wrong with it (one line)."""
-        if self._model is not None and abs(self._model[2]) > self.max_rate_error:
+        # a rate is only judged over half the window: a short history with a delay step looks tilted
+        span = self._bins[-1][0] - self._bins[0][0] if len(self._bins) > 1 else 0.0
+        if self._model is not None and span >= 0.5 * self.window_s and abs(self._model[2]) > self.max_rate_error:
             return (f"board clock runs {self._model[2] * 100:+.2f} % off the host's (allowed "
                     f"{self.max_rate_error * 100:.1f} %); stamps follow the fitted rate")
-        recent = [what for t, what in self._events if now - t <= self.window_s]
+        recent = [what for t, what in self._events if now - t <= self.level_window_s]
         steps = [w for w in recent if "stepped" in w]
         if steps:
             return f"{steps[-1]} (estimate restarted)"
         if len(recent) > self.max_outliers:
-            return f"{len(recent)} lines in {self.window_s:.0f} s with a time in the future, e.g. {recent[-1]}"
+            return f"{len(recent)} lines in {self.level_window_s:.0f} s with a time in the future, e.g. {recent[-1]}"
         return ""
