@@ -16,18 +16,19 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import rclpy
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 from std_srvs.srv import SetBool
+from tic_common.node_main import run_node
 
 from tic_bringup.mcap_writer import RecordingError
 from tic_bringup.outcome import GoalSpec, RolloutOutcome, SlipRule, judge_rollout
@@ -329,22 +330,17 @@ class RolloutExecutor(Node):
         result.outcome.message = error or outcome.name.lower()
 
 
-def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = RolloutExecutor()
-        executor = MultiThreadedExecutor(num_threads=4)
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+def _spin(node) -> int:
+    executor = MultiThreadedExecutor(num_threads=4)
+    executor.add_node(node)
+    executor.spin()
+    return 0
+
+
+def main(args=None) -> int:
+    # a start error (bad parameter, a recording that cannot be set up): one line, exit 1
+    return run_node("rollout_executor", RolloutExecutor, _spin, args=args, errors=(RecordingError,))
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -21,9 +21,9 @@ import time
 
 import rclpy
 from rclpy.action import ActionClient, ActionServer
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.utilities import remove_ros_args
+from tic_common.node_main import run_node
 
 from tic_msgs.action import ExecuteRollout
 from tic_msgs.msg import ReactiveState, Tactile
@@ -129,27 +129,12 @@ class InterfaceProbe(Node):
         return report
 
 
-def _run(node_factory, body) -> int:
-    rclpy.init()
-    node = None
-    try:
-        node = node_factory()
-        return body(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-
-
 def echo_main() -> int:
     def body(node):
         rclpy.spin(node)
         return 0
 
-    return _run(InterfaceEcho, body)
+    return run_node("interface_echo", InterfaceEcho, body)
 
 
 def probe_main() -> int:
@@ -163,7 +148,7 @@ def probe_main() -> int:
         print(json.dumps(report), flush=True)
         return 0
 
-    return _run(InterfaceProbe, body)
+    return run_node("interface_probe", InterfaceProbe, body)
 
 
 if __name__ == "__main__":

@@ -16,9 +16,9 @@ import sys
 import threading
 from pathlib import Path
 
-import rclpy
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
+from tic_common.node_main import run_node
 
 from tic_bringup.graph_env import GraphEnvironment, GraphError
 from tic_bringup.learning import LearnerSettings, TicLearner
@@ -86,30 +86,19 @@ class LearnerNode(Node):
         log.info(f"trial {self.trial} ({self.strategy.label}, {self.object_name}): {self.result.status}")
 
 
+def _run(node) -> int:
+    executor = MultiThreadedExecutor(num_threads=3)
+    executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    node.run()       # the main thread learns; SIGTERM interrupts it there (tic_common.node_main)
+    executor.shutdown(timeout_sec=2.0)
+    return 1 if node.failed else 0
+
+
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    code = 1
-    try:
-        node = LearnerNode()
-        executor = MultiThreadedExecutor(num_threads=3)
-        executor.add_node(node)
-        spinner = threading.Thread(target=executor.spin, daemon=True)
-        spinner.start()
-        node.run()
-        code = 1 if node.failed else 0
-        executor.shutdown(timeout_sec=2.0)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = 130
-    except ValueError as error:  # a bad parameter: say which, no traceback
-        print(f"learner: {error}", file=sys.stderr)
-        code = 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return code
+    # a bad parameter: one line, exit 1; SIGINT/SIGTERM: exit 130, within a second even mid-optimisation
+    return run_node("learner", LearnerNode, _run, args=args, interrupted_code=130)
 
 
 if __name__ == "__main__":

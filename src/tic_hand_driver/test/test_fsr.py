@@ -438,3 +438,22 @@ def test_fsr_calibrate_bad_csv_is_a_clear_error(tmp_path, capsys):
     assert fsr_calibrate.main(["--from-csv", str(bad), "--out", str(tmp_path / "x.yaml")]) == 1
     assert "expected a header with the columns f0_n,f1_n,f2_n,c0,c1,c2" in capsys.readouterr().err
     assert not (tmp_path / "x.yaml").exists()
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("format_version", [1], r"'format_version' = \[1\] is not supported \(allowed: 1\)"),
+    ("format_version", 2, r"'format_version' = 2 is not supported"),
+    ("vcc", "five", r"'vcc' = 'five' is not a number"),
+    ("a", ["x", 1, 1], r"'a' = \['x', 1, 1\] is not 3 numbers"),
+    ("adc_max", 10.5, r"'adc_max' = 10.5 is not an integer"),
+    ("force_limit_n", True, r"'force_limit_n' = True is not a number"),
+])
+def test_a_wrongly_typed_field_is_named_in_one_line(tmp_path, field, value, match):
+    path = tmp_path / "cal.yaml"
+    FsrCalibration.default().to_yaml(path)
+    doc = yaml.safe_load(path.read_text())
+    doc["fsr_calibration"][field] = value
+    path.write_text(yaml.safe_dump(doc))
+    with pytest.raises(CalibrationError, match=match) as info:
+        FsrCalibration.from_yaml(path)
+    assert "cal.yaml" in str(info.value) and "\n" not in str(info.value)

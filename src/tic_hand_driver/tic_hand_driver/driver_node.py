@@ -18,12 +18,10 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from tic_common.node_main import run_node
 
 from tic_msgs.msg import GraspBounds, HandCommand, HandState, Tactile
 from tic_msgs.srv import ResetGrasp
@@ -349,23 +347,9 @@ class HandDriverNode(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = HandDriverNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, ParameterException) as error:
-        # a bad parameter or calibration file: say what is wrong and what is allowed, no traceback
-        print(f"[hand_driver] error: {error}", file=sys.stderr)
-        return 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+    # a bad parameter or calibration file: one line saying what is wrong and what is allowed, exit 1;
+    # SIGINT/SIGTERM: A5 and a clean exit (destroy_node -> close)
+    return run_node("hand_driver", HandDriverNode, args=args)
 
 
 if __name__ == "__main__":

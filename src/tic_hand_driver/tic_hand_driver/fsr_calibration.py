@@ -242,15 +242,38 @@ class FsrCalibration:
         missing = [k for k in ("vcc", "r_fixed_ohm", "a", "b") if k not in d]
         if missing:
             raise CalibrationError(f"FSR calibration {path}: missing keys {missing}")
-        if int(d.get("format_version", FORMAT_VERSION)) != FORMAT_VERSION:
-            raise CalibrationError(f"FSR calibration {path}: format_version {d['format_version']} "
-                                   f"is not supported (expected {FORMAT_VERSION})")
+        version = d.get("format_version", FORMAT_VERSION)
+        if isinstance(version, bool) or version != FORMAT_VERSION:
+            raise CalibrationError(f"FSR calibration {path}: 'format_version' = {version!r} is not supported "
+                                   f"(allowed: {FORMAT_VERSION})")
+
+        def field_(key, convert, allowed, default=None):
+            # each field converted on its own, so that the error names the field and what it may be
+            value = d.get(key, default)
+            try:
+                if isinstance(value, bool):
+                    raise TypeError("a boolean")
+                return convert(value)
+            except (TypeError, ValueError):
+                raise CalibrationError(f"FSR calibration {path}: '{key}' = {value!r} is not {allowed}") from None
+
+        def numbers(v):
+            return np.asarray(v, dtype=float)      # the count is checked with the values below
+
+        def integer(v):
+            if float(v) != int(v):
+                raise ValueError(v)
+            return int(v)
+
+        values = dict(vcc=field_("vcc", float, "a number [V]"),
+                      r_fixed_ohm=field_("r_fixed_ohm", float, "a number [Ohm]"),
+                      a=field_("a", numbers, f"{N_SENSORS} numbers"), b=field_("b", numbers, f"{N_SENSORS} numbers"),
+                      actuation_threshold_n=field_("actuation_threshold_n", float, "a number [N]",
+                                                   ACTUATION_THRESHOLD_N),
+                      adc_max=field_("adc_max", integer, "an integer (1023 for 10 bits)", ADC_MAX_COUNTS),
+                      force_limit_n=field_("force_limit_n", float, "a number [N]", FORCE_LIMIT_N),
+                      source=str(d.get("source", "")), created=str(d.get("created", "")))
         try:
-            return cls(vcc=float(d["vcc"]), r_fixed_ohm=float(d["r_fixed_ohm"]),
-                       a=np.asarray(d["a"], dtype=float), b=np.asarray(d["b"], dtype=float),
-                       actuation_threshold_n=float(d.get("actuation_threshold_n", ACTUATION_THRESHOLD_N)),
-                       adc_max=int(d.get("adc_max", ADC_MAX_COUNTS)),
-                       force_limit_n=float(d.get("force_limit_n", FORCE_LIMIT_N)),
-                       source=str(d.get("source", "")), created=str(d.get("created", "")))
-        except (TypeError, ValueError) as exc:
+            return cls(**values)
+        except CalibrationError as exc:
             raise CalibrationError(f"FSR calibration {path}: {exc}") from None

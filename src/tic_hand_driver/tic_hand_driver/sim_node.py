@@ -20,7 +20,6 @@ import sys
 from dataclasses import dataclass
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
@@ -28,8 +27,7 @@ from rcl_interfaces.msg import (
     SetParametersResult,
 )
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (
     DurabilityPolicy,
@@ -40,6 +38,7 @@ from rclpy.qos import (
 )
 from rclpy.time import Time
 from sensor_msgs.msg import CameraInfo, Image
+from tic_common.node_main import run_node
 
 from tic_hand_driver.hand_model import PRESETS, HandModel, ResetOutcome, randomized_params
 from tic_msgs.msg import GraspBounds, HandCommand, HandState, SimTruth, Tactile
@@ -302,32 +301,22 @@ class SimHandNode(Node):
         self._bounds_pub.publish(msg)
 
 
-def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SimHandNode()
-        # Single-threaded on purpose. With a MultiThreadedExecutor(2), sim_hand stopped publishing for
-        # 0.7-2.9 s in every rollout of a whole-graph run on this 2-vCPU VM, and it fell 10 s behind
-        # real time in 4 rollouts. The physics tick and the camera render then competed for the GIL
-        # across two threads. Single-threaded, the longest tactile gap was 0.08-0.22 s and the lag
-        # was 0.1 s (tests/test_learning_graph.py checks the gap). A camera frame (about 12 ms)
-        # delays the tick behind it, and the tick then catches up.
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, ParameterException, OSError) as error:
-        # Bad parameters or an unreadable calibration file: say what is wrong, no traceback.
-        print(f"[sim_hand] error: {error}", file=sys.stderr)
-        return 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+def _spin(node) -> int:
+    # Single-threaded on purpose. With a MultiThreadedExecutor(2), sim_hand stopped publishing for
+    # 0.7-2.9 s in every rollout of a whole-graph run on this 2-vCPU VM, and it fell 10 s behind
+    # real time in 4 rollouts. The physics tick and the camera render then competed for the GIL
+    # across two threads. Single-threaded, the longest tactile gap was 0.08-0.22 s and the lag
+    # was 0.1 s (tests/test_learning_graph.py checks the gap). A camera frame (about 12 ms)
+    # delays the tick behind it, and the tick then catches up.
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    executor.spin()
     return 0
+
+
+def main(args=None) -> int:
+    # bad parameters or an unreadable calibration file: one line, exit 1; SIGTERM stops it like Ctrl-C
+    return run_node("sim_hand", SimHandNode, _spin, args=args)
 
 
 if __name__ == "__main__":

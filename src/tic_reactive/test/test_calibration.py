@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from tic_reactive.calibration import (
     STANDARD_GRAVITY,
@@ -86,3 +87,19 @@ def test_load_errors_name_the_file_and_problem(tmp_path):
     not_map.write_text("- 1\n- 2\n")
     with pytest.raises(CalibrationError, match="mapping"):
         SlipCalibration.load(not_map)
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("force_scale", "abc", r"'force_scale' = 'abc' is not 3 numbers in N"),
+    ("force_scale", [1.0, "x", 2.0], r"'force_scale' = \[1.0, 'x', 2.0\] is not 3 numbers"),
+    ("firmly_held_below", "low", r"'firmly_held_below' = 'low' is not a number"),
+    ("slipped_above", [0.7], r"'slipped_above' = \[0.7\] is not a number"),
+])
+def test_a_wrongly_typed_field_is_named(tmp_path, field, value, match):
+    path = SlipCalibration.default().save(tmp_path / "cal.yaml")
+    data = yaml.safe_load(path.read_text())
+    data[field] = value
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(CalibrationError, match=match) as info:
+        SlipCalibration.load(path)
+    assert "cal.yaml" in str(info.value)

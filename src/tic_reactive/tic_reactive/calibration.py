@@ -162,6 +162,18 @@ class SlipCalibration:
             raise CalibrationError(f"{origin}: missing key 'force_scale' ({N_FINGERS} values in N)")
         kwargs = {k: data[k] for k in ("force_scale", "firmly_held_below", "slipped_above",
                                        "object_name", "source", "created") if k in data}
+        # numbers converted field by field, so that an error names the field and what it may be
+        for key, convert, allowed in (("force_scale", lambda v: np.asarray(v, dtype=float),
+                                       f"{N_FINGERS} numbers in N (thumb, index, middle)"),
+                                      ("firmly_held_below", float, "a number in (0, 1)"),
+                                      ("slipped_above", float, "a number in (0, 1]")):
+            if key in kwargs:
+                try:
+                    if isinstance(kwargs[key], (bool, str)):
+                        raise TypeError(key)
+                    kwargs[key] = convert(kwargs[key])
+                except (TypeError, ValueError):
+                    raise CalibrationError(f"{origin}: '{key}' = {kwargs[key]!r} is not {allowed}") from None
         try:
             return cls(**kwargs)
         except CalibrationError as exc:

@@ -22,13 +22,11 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-import rclpy
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import SetBool
+from tic_common.node_main import run_node
 
 from tic_msgs.msg import GraspBounds, HandCommand, PolicyCommand, ReactiveState, Tactile
 from tic_reactive.calibration import CalibrationError, SlipCalibration
@@ -244,23 +242,8 @@ def validate_parameters(values: dict) -> ReactiveParams:
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ReactiveNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, CalibrationError, ParameterException) as error:
-        # Bad parameters or calibration file: say what is wrong, no traceback.
-        print(f"[reactive_node] error: {error}", file=sys.stderr)
-        return 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+    # bad parameters or calibration file: one line, exit 1; SIGTERM stops it like Ctrl-C
+    return run_node("reactive_node", ReactiveNode, args=args, errors=(CalibrationError,))
 
 
 if __name__ == "__main__":

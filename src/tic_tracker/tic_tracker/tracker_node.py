@@ -16,16 +16,14 @@ import math
 import sys
 from dataclasses import dataclass
 
-import rclpy
 from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
+from tic_common.node_main import run_node
 
 from tic_msgs.msg import ObjectState
 from tic_tracker.image_conversion import ImageConversionError, image_to_numpy, to_grey8
@@ -168,23 +166,8 @@ class TrackerNode(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = TrackerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, ParameterException) as error:
-        # Bad parameters: say which and why, no traceback.
-        print(f"[tracker] error: {error}", file=sys.stderr)
-        return 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+    # bad parameters: one line saying which and why, exit 1; SIGTERM stops it like Ctrl-C
+    return run_node("tracker", TrackerNode, args=args)
 
 
 if __name__ == "__main__":

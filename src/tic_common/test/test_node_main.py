@@ -1,0 +1,77 @@
+"""run_node at the edges of a node process: bad ROS arguments and SIGTERM (whole-process tier).
+
+Each test starts a small node process through tic_common.node_main.run_node, as every project
+node's main does, and checks what a user or a supervisor sees: one line and exit 1 for bad input,
+a prompt and clean exit on SIGTERM even while the main thread is busy computing.
+"""
+
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+pytestmark = pytest.mark.graph
+
+_NODE = """
+import sys
+from rclpy.node import Node
+from tic_common.node_main import run_node
+
+def make():
+    node = Node("probe_node")
+    node.declare_parameter("rate", 1.0)
+    print("ready", flush=True)
+    return node
+
+def busy(node):
+    # a learner optimising in its main thread: no spin, no chance for rclpy to stop it
+    while True:
+        sum(range(100000))
+
+body = busy if sys.argv[1] == "busy" else None
+sys.exit(run_node("probe_node", make, body))
+"""
+
+
+def _start(mode, *ros_args):
+    return subprocess.Popen([sys.executable, "-c", _NODE, mode, "--ros-args", *ros_args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+@pytest.mark.parametrize("ros_args, names", [
+    (["--params-file", "{bad}"], "bad.yaml"),                 # malformed YAML: rcl refuses it in rclpy.init
+    (["--params-file", "{missing}"], "missing.yaml"),         # no such file
+    (["-p", "rate"], "-p rate"),                              # a -p rule without :=value
+    (["-p", "rate:=fast"], "rate"),                           # wrong type for a declared parameter
+])
+def test_bad_ros_arguments_are_one_line_and_exit_1(tmp_path, ros_args, names):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("probe_node:\n  ros__parameters:\n    rate: [1.0, 2.0\n")
+    args = [a.format(bad=bad, missing=tmp_path / "missing.yaml") for a in ros_args]
+    proc = _start("spin", *args)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 1, (out, err)
+    assert "Traceback" not in err, err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("[probe_node] error: ") and names in lines[0], err
+
+
+@pytest.mark.parametrize("mode", ["spin", "busy"])
+def test_sigterm_stops_the_node_cleanly_even_when_its_main_thread_is_busy(mode):
+    proc = _start(mode)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        time.sleep(0.3)
+        proc.send_signal(signal.SIGTERM)
+        # bounded wait, not a speed figure: before, a busy main thread outlived SIGTERM indefinitely
+        out, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, err
+    assert "Traceback" not in err, err
