@@ -20,7 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-from tic_bringup.launch import Graph, NodeDied
+from tic_bringup.launch import Graph, NodeDied, stops_cleanly
 from tic_bringup.outcome import TrialStatus
 from tic_bringup.report import load_results, write_report
 from tic_bringup.rollout import RolloutSettings, Strategy
@@ -120,6 +120,7 @@ def parse_args(argv):
     return p.parse_args(argv)
 
 
+@stops_cleanly("experiment")   # Ctrl-C / SIGTERM: the nodes are stopped, one line says what was kept
 def main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     args.out.mkdir(parents=True, exist_ok=True)

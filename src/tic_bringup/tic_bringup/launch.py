@@ -3,18 +3,46 @@
 Starts nodes as separate processes, resolved like `ros2 run` (cli.resolve_executable), each with
 its own log file; notices a node that dies and names it with the tail of its log; stops all of
 them with SIGINT, then SIGTERM, then SIGKILL, each with a bounded wait.
+
+The children never outlive the supervisor: each runs in its own process group (a terminal's Ctrl-C
+reaches only the supervisor, which stops them in order) and asks the kernel for SIGTERM when the
+supervisor dies (PR_SET_PDEATHSIG), so even a SIGKILL of the supervisor stops them; every node
+exits on SIGTERM within a second (tic_common.node_main). While a Graph is open, SIGTERM to the
+supervisor raises like Ctrl-C, so the `with` block stops the nodes. ``stops_cleanly`` wraps a
+command's main: an interrupt ends with one line saying what was stopped and what was kept.
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import functools
 import os
 import signal
 import subprocess
+import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tic_common.node_main import Terminated, install_sigterm_handler
+
 from tic_bringup.cli import resolve_executable
+
+_PR_SET_PDEATHSIG = 1                     # linux/prctl.h
+_LIBC = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)   # loaded before any fork
+# what the last Graph.stop stopped, for the one line of stops_cleanly: (names, log folder)
+_last_stop: dict = {}
+
+
+def _die_with(parent_pid: int):
+    """preexec_fn: SIGTERM this child when the supervisor dies, even by SIGKILL (Linux)."""
+    def preexec():
+        _LIBC.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        if os.getppid() != parent_pid:        # the supervisor died before prctl took effect
+            os.kill(os.getpid(), signal.SIGTERM)
+    return preexec
 
 
 class NodeDied(RuntimeError):
@@ -63,8 +91,10 @@ class Graph:
         path = resolve_executable(package, executable)
         log_path = self.log_dir / f"{name}.log"
         log = open(log_path, "w")  # noqa: SIM115 - owned by the child process until it exits
+        # own session: a terminal's Ctrl-C reaches the supervisor only, which stops the nodes in order
         process = subprocess.Popen([str(path), *ros_args(parameters, remappings)], stdout=log,
-                                   stderr=subprocess.STDOUT, env=self.env, start_new_session=True)
+                                   stderr=subprocess.STDOUT, env=self.env, start_new_session=True,
+                                   preexec_fn=_die_with(os.getpid()))
         log.close()
         node = NodeProcess(name, process, log_path)
         self.nodes.append(node)
@@ -127,11 +157,48 @@ class Graph:
                     pass
         for node in self.nodes:
             codes[node.name] = node.process.poll()
+        if codes:
+            _last_stop.update(names=list(codes), log_dir=self.log_dir)
         self.nodes.clear()
         return codes
 
     def __enter__(self) -> Graph:
+        # SIGTERM (timeout, CI, a service manager) must end the with-block like Ctrl-C, so that the
+        # nodes are stopped here rather than orphaned; the previous handler is restored on exit
+        self._previous_sigterm = None
+        if threading.current_thread() is threading.main_thread():
+            self._previous_sigterm = signal.getsignal(signal.SIGTERM)
+            install_sigterm_handler()
         return self
 
     def __exit__(self, *exc) -> None:
-        self.stop()
+        try:
+            self.stop()
+        finally:
+            if self._previous_sigterm is not None:
+                signal.signal(signal.SIGTERM, self._previous_sigterm)
+
+
+def stops_cleanly(command: str):
+    """Decorator for a supervising command's main: Ctrl-C or SIGTERM end it with one line saying
+    what was stopped and what was kept (no traceback), exit code 130 / 143."""
+    def wrap(main):
+        @functools.wraps(main)
+        def wrapper(*args, **kwargs):
+            previous = signal.getsignal(signal.SIGTERM)
+            install_sigterm_handler()
+            try:
+                return main(*args, **kwargs)
+            except KeyboardInterrupt as stop:
+                how = "SIGTERM" if isinstance(stop, Terminated) else "Ctrl-C (SIGINT)"
+                if _last_stop:
+                    stopped = (f"stopped the node processes {', '.join(_last_stop['names'])}; kept their "
+                               f"logs in {_last_stop['log_dir']} and every result and recording written so far")
+                else:
+                    stopped = "no node processes were running; kept every result written so far"
+                print(f"{command}: interrupted by {how}: {stopped} (a rerun resumes)", file=sys.stderr, flush=True)
+                return 143 if isinstance(stop, Terminated) else 130
+            finally:
+                signal.signal(signal.SIGTERM, previous)
+        return wrapper
+    return wrap
