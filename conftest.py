@@ -13,7 +13,10 @@ import pytest
 
 _DOMAIN = str(int(os.environ.get("TIC_TEST_DOMAIN_ID", 1 + os.getpid() % 100)))
 os.environ["ROS_DOMAIN_ID"] = _DOMAIN
-os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+# With the project's loopback Fast DDS profile (scripts/env.sh) the profile keeps DDS on 127.0.0.1 and
+# the range must be SYSTEM_DEFAULT (LOCALHOST makes rmw_fastrtps add its built-in transport back).
+_LOOPBACK_PROFILE = os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE", "").endswith("/fastdds_large_data.xml")
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT" if _LOOPBACK_PROFILE else "LOCALHOST"
 os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
 # One BLAS thread: on this shared 2-core machine OpenBLAS's threads fight each other over the small
 # matrix operations of the GP code (measured: tic_pilco's GP tests 15 s single-threaded vs 53 s with

@@ -11,13 +11,29 @@ case ":$PATH:" in *":$_tic_venv/bin:"*) ;; *) export PATH="$_tic_venv/bin:$PATH"
 case ":${AMENT_PREFIX_PATH:-}:" in *":$_tic_venv:"*) ;; *) export AMENT_PREFIX_PATH="$_tic_venv${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}" ;; esac
 case ":${CMAKE_PREFIX_PATH:-}:" in *":$_tic_venv:"*) ;; *) export CMAKE_PREFIX_PATH="$_tic_venv${CMAKE_PREFIX_PATH:+:$CMAKE_PREFIX_PATH}" ;; esac
 export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
-export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
 # One BLAS thread per process: the graph runs several processes on few cores, and the small matrix
 # work of the GP and the nodes is slower with threads competing (measured 15 s vs 53 s for the GP tests).
 export OPENBLAS_NUM_THREADS="${OPENBLAS_NUM_THREADS:-1}"
 # Larger shared-memory segments and socket buffers for 0.9 MB camera frames at 30 Hz: with Fast DDS's
 # built-in transports frames (and messages next to them) are lost under load (bench/bench_recording.py).
-export FASTRTPS_DEFAULT_PROFILES_FILE="${FASTRTPS_DEFAULT_PROFILES_FILE:-$_tic_root/src/tic_bringup/config/fastdds_large_data.xml}"
+# DDS scope: TIC_DDS_SCOPE=loopback (default) keeps every socket on 127.0.0.1 (the profile's interface
+# allow-list and unicast discovery); ROS_AUTOMATIC_DISCOVERY_RANGE is then SYSTEM_DEFAULT because with
+# LOCALHOST rmw_fastrtps puts its built-in UDP transport back, which binds 0.0.0.0 and the external
+# interface (measured, tests/test_dds_loopback.py). TIC_DDS_SCOPE=network: two machines on one LAN
+# (docs/hardware.md). A FASTRTPS_DEFAULT_PROFILES_FILE of your own is kept.
+_tic_config="$_tic_root/src/tic_bringup/config"
+case "${TIC_DDS_SCOPE:-loopback}" in
+    loopback) _tic_profile="$_tic_config/fastdds_large_data.xml"; _tic_range=SYSTEM_DEFAULT ;;
+    network) _tic_profile="$_tic_config/fastdds_large_data_network.xml"; _tic_range=SUBNET ;;
+    *) echo "env.sh: TIC_DDS_SCOPE='${TIC_DDS_SCOPE}' is not allowed: loopback (default) or network" >&2
+       _tic_profile="$_tic_config/fastdds_large_data.xml"; _tic_range=SYSTEM_DEFAULT ;;
+esac
+case "${FASTRTPS_DEFAULT_PROFILES_FILE:-}" in
+    ""|*/tic_bringup/config/fastdds_large_data*.xml)
+        export FASTRTPS_DEFAULT_PROFILES_FILE="$_tic_profile"
+        export ROS_AUTOMATIC_DISCOVERY_RANGE="$_tic_range" ;;
+    *) export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}" ;;
+esac
 if [[ "${1:-}" != "--no-workspace" && -f "$_tic_root/ros2_ws/install/setup.bash" ]]; then
     # colcon's setup scripts are not written for 'set -u'
     _tic_nounset=0; [[ $- == *u* ]] && _tic_nounset=1 && set +u
@@ -25,4 +41,4 @@ if [[ "${1:-}" != "--no-workspace" && -f "$_tic_root/ros2_ws/install/setup.bash"
     COLCON_CURRENT_PREFIX="$_tic_root/ros2_ws/install" source "$_tic_root/ros2_ws/install/setup.bash"
     [[ $_tic_nounset == 1 ]] && set -u
 fi
-unset _tic_root _tic_venv _tic_nounset
+unset _tic_root _tic_venv _tic_nounset _tic_config _tic_profile _tic_range

@@ -9,7 +9,8 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', ['config/fastdds_large_data.xml']),
+        ('share/' + package_name + '/config', ['config/fastdds_large_data.xml',
+                                               'config/fastdds_large_data_network.xml']),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
