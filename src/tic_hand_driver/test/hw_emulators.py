@@ -49,6 +49,7 @@ class _PtyDevice:
         self.running = False                     # the sketch is running (not powered off or in the bootloader)
         self.opens = 0
         self.received: list[bytes] = []          # every command chunk as the firmware saw it
+        self.received_at: list[float] = []       # when each chunk was processed (monotonic)
 
     # -- pty plumbing --------------------------------------------------------------------------
     def _open_pty(self):
@@ -214,6 +215,7 @@ class ArtichokeEmulator(_PtyDevice):
 
     def _process(self, chunk: bytes):
         self.received.append(chunk)
+        self.received_at.append(time.monotonic())
         buf = chunk.decode("ascii", "replace")
         self.write(b"\n")
         self.println(buf)                        # the echo (cmdBuff still holds the sender's newline)
@@ -311,19 +313,32 @@ class FsrBoardEmulator(_PtyDevice):
         self.noise_counts = noise_counts
         self.rng = np.random.default_rng(seed)
         self.force = np.zeros(3)                 # [N] true fingertip forces, set by the test
+        self.clock_rate = 1.0                    # board millis() per host millisecond (set_clock_rate)
         self.paused = False
         self.sent = 0
         self._boot_time = time.monotonic()
+        self._clock_base_ms, self._clock_since = 0.0, self._boot_time
 
     def counts(self) -> np.ndarray:
         ideal = self.calibration.newtons_to_counts(self.force)
         noisy = ideal + self.noise_counts * self.rng.standard_normal(3)
         return np.clip(np.rint(noisy), 0, 1023).astype(int)
 
+    def set_clock_rate(self, rate: float):
+        """From now on millis() runs `rate` times the host clock (a slow or fast resonator), continuously."""
+        with self._lock:
+            now = time.monotonic()
+            self._clock_base_ms, self._clock_since = self._board_ms(now), now
+            self.clock_rate = rate
+
+    def _board_ms(self, now: float) -> float:
+        return self._clock_base_ms + (now - self._clock_since) * 1000.0 * self.clock_rate
+
     def _boot(self):
         self.boots += 1
         self.running = True
         self._boot_time = time.monotonic()
+        self._clock_base_ms, self._clock_since = 0.0, self._boot_time
         self.println(f"# tic_fsr_board v{fsr_board.PROTOCOL_VERSION} channels=3 "
                      f"rate_hz={int(self.rate_hz)} adc_bits=10")
 
@@ -341,6 +356,6 @@ class FsrBoardEmulator(_PtyDevice):
             with self._lock:
                 self._poll_open()
                 if not self.paused and self.running:
-                    board_ms = int((now - self._boot_time) * 1000)
+                    board_ms = int(self._board_ms(now))
                     self.println(fsr_board.format_sample(board_ms, self.counts()))
                     self.sent += 1

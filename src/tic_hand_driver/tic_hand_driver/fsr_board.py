@@ -172,7 +172,9 @@ class BoardClock:
         # level: over the recent bins only, at a low quantile, not the median: under load whole bins
         # arrive late (their minima rise), never early, and the envelope is the least-delayed samples
         recent = xs >= x_ref - self.level_window_s
-        self._model = (x_ref, float(np.percentile((ys - rate * (xs - x_ref))[recent], 20)), rate)
+        # ("higher": with 2-4 bins a single bin below the others, e.g. a future line that came
+        # before the gate had a reference, is passed over)
+        self._model = (x_ref, float(np.percentile((ys - rate * (xs - x_ref))[recent], 20, method="higher")), rate)
 
     def _add(self, board_s: float, offset: float):
         if self._bin_start is None:

@@ -1,0 +1,569 @@
+#!/usr/bin/env python3
+"""Fault campaign: hand_driver and the reactive law against faults and bad input, on emulated hardware.
+
+    source scripts/env.sh
+    python scripts/fault_campaign.py                  # every case, a table at the end (about 2-3 min)
+    python scripts/fault_campaign.py --cases fsr_unplug,bad_commands --markdown
+
+The driver runs in this process (a private rclpy context on its own ROS domain) against the emulated
+Artichoke firmware and FSR board of src/tic_hand_driver/test/hw_emulators.py on pseudo-terminals; a
+probe node subscribes like any downstream node. Each case injects one kind of fault `count` times
+and checks, against what the emulators sent and received:
+
+* nothing malformed is published as a force (tactile count <= valid lines the board sent);
+* every chunk the firmware received is one well-formed line with every value in its range (a
+  merged chunk would be two lines the firmware reads as one);
+* no handler traceback (the serial readers' handler_errors stay 0);
+* after the fault, hand/state is OK again within 1 s of valid data (where the case ends in OK).
+
+The reactive cases run tic_reactive's ReactiveController directly. Exit code 1 if any case fails.
+tests/test_fault_campaign.py runs a fast subset of the same cases.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import math
+import os
+import random
+import re
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+OK_WITHIN = 1.0          # [s] of valid data after a serial fault, back to STATUS_OK
+FRESH = 0.05             # [s] the reactive node's default tactile_timeout
+# the driver's parameters here: the shipped defaults, with the hand-shake waits shortened so that a
+# case does not wait out the 15 s demo-mode reply timeout
+DRIVER_PARAMS = {"banner_timeout": 1.0, "reply_timeout": 3.0, "reconnect_backoff_min": 0.05,
+                 "reconnect_backoff_max": 0.2}
+_FIRMWARE_LINE = re.compile(r"^(F(?P<f>\d+) P(?P<p>\d+) S(?P<s>\d+)|A0|A5|A10|\?)\n$")
+
+
+@dataclass
+class Outcome:
+    case: str
+    count: int
+    behaviour: str
+    ok: bool
+
+
+def load_emulators():
+    path = ROOT / "src" / "tic_hand_driver" / "test" / "hw_emulators.py"
+    spec = importlib.util.spec_from_file_location("tic_hw_emulators", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def wait_for(predicate, timeout, period=0.01):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(period)
+    return bool(predicate())
+
+
+class Rig:
+    """Emulated firmware and FSR board on ptys, hand_driver and a probe on a private context."""
+
+    def __init__(self, workdir: Path, domain: int, **params):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from rclpy.parameter import Parameter
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        from tic_hand_driver.driver_node import HandDriverNode
+        from tic_msgs.msg import HandCommand, HandState, Tactile
+        from tic_msgs.srv import ResetGrasp
+
+        self.HandCommand, self.ResetGrasp = HandCommand, ResetGrasp
+        em = load_emulators()
+        workdir.mkdir(parents=True, exist_ok=True)
+        self.firmware = em.ArtichokeEmulator(workdir / "ttyHAND", demo_on=False, research_on=True,
+                                             demo_moves=False).start()
+        self.board = em.FsrBoardEmulator(workdir / "ttyFSR").start()
+        self.board.force[:] = [1.0, 1.5, 0.8]
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        overrides = {"hand_port": str(workdir / "ttyHAND"), "fsr_port": str(workdir / "ttyFSR"),
+                     **DRIVER_PARAMS, **params}
+        self.driver = HandDriverNode(context=self.context,
+                                     parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
+        # every line the driver writes, with the time its write returned: the spacing is judged here,
+        # at the driver (the emulator shares this process's GIL and can read two lines late as one)
+        self.writes: list[tuple[float, str]] = []
+        link_write = self.driver.hand_link.write_line
+
+        def logged_write(text):
+            ok = link_write(text)
+            self.writes.append((time.monotonic(), text))
+            return ok
+
+        self.driver.hand_link.write_line = logged_write
+        # (arrival at the driver, age of the stamp then) per tactile sample: the board clock's
+        # quality, without the delivery delays of this loaded process
+        self.stamp_ages: list[tuple[float, float]] = []
+        on_fsr_line = self.driver.core.on_fsr_line
+
+        def logged_fsr_line(line, now):
+            sample, dropped = on_fsr_line(line, now)
+            if sample is not None:
+                self.stamp_ages.append((now, now - sample.stamp))
+            return sample, dropped
+
+        self.driver.core.on_fsr_line = logged_fsr_line
+        self.probe = Node("fault_probe", context=self.context)
+        qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=100,
+                         durability=DurabilityPolicy.VOLATILE)
+        self.lock = threading.Lock()
+        self.states: list[tuple[float, int, str]] = []
+        self.tactile: list[tuple[float, float]] = []          # (monotonic arrival, age = arrival - stamp)
+        self.probe.create_subscription(HandState, "hand/state", self._on_state, qos)
+        self.probe.create_subscription(Tactile, "tactile", self._on_tactile, qos)
+        self.command_pub = self.probe.create_publisher(HandCommand, "hand/command", qos)
+        self.reset_client = self.probe.create_client(ResetGrasp, "hand/reset_grasp")
+        for node in (self.driver, self.probe):
+            self.executor.add_node(node)
+        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.thread.start()
+
+    def _on_state(self, msg):
+        with self.lock:
+            self.states.append((time.monotonic(), int(msg.status), msg.message))
+
+    def _on_tactile(self, msg):
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        age = self.probe.get_clock().now().nanoseconds * 1e-9 - stamp    # both on the ROS (system) clock
+        with self.lock:
+            self.tactile.append((time.monotonic(), age))
+
+    # -- observations -----------------------------------------------------------------------------
+    def status(self):
+        with self.lock:
+            return self.states[-1][1] if self.states else None
+
+    def ok_since(self, t0):
+        """First time >= t0 at which hand/state said OK, or None."""
+        with self.lock:
+            return next((t for t, s, _ in self.states if t >= t0 and s == 0), None)
+
+    def statuses_since(self, t0):
+        with self.lock:
+            return {s for t, s, _ in self.states if t >= t0}
+
+    def tactile_since(self, t0):
+        """(arrival, age) of the tactile messages that arrived since t0 (monotonic)."""
+        with self.lock:
+            return [(t, age) for t, age in self.tactile if t >= t0]
+
+    def wait_ok(self, timeout=15.0):
+        return wait_for(lambda: self.status() == 0, timeout)
+
+    def reset(self, confirmed):
+        if not self.reset_client.wait_for_service(timeout_sec=3.0):
+            return None
+        request = self.ResetGrasp.Request()
+        request.operator_confirmed = confirmed
+        future = self.reset_client.call_async(request)
+        wait_for(future.done, 5.0)
+        return future.result() if future.done() else None
+
+    def command(self, stroke):
+        msg = self.HandCommand()
+        msg.stroke = [float(x) for x in stroke]
+        self.command_pub.publish(msg)
+
+    def firmware_violations(self):
+        """Lines the firmware got that are not well formed with every value in range, and finger
+        lines or stops the driver wrote closer together than its 20 ms command period."""
+        bad = []
+        for chunk in list(self.firmware.received):
+            for line in chunk.decode("ascii", "replace").splitlines(keepends=True):
+                m = _FIRMWARE_LINE.match(line)
+                if not m or (m["f"] is not None and not (int(m["f"]) <= 4 and int(m["p"]) <= 100
+                                                         and int(m["s"]) <= 255)):
+                    bad.append(line)
+        period = self.driver.params.command_period
+        spaced = [(t, text) for t, text in list(self.writes) if text.startswith(("F", "A5"))]
+        bad += [f"{b} {(tb - ta) * 1e3:.1f} ms after {a}" for (ta, a), (tb, b) in zip(spaced, spaced[1:], strict=False)
+                if tb - ta < period]
+        return bad
+
+    def merged_chunks(self):
+        """Chunks in which the emulator read more than one line (see self.writes)."""
+        return sum(chunk.count(b"\n") > 1 for chunk in list(self.firmware.received))
+
+    def handler_errors(self):
+        return self.driver.hand_link.handler_errors + self.driver.fsr_link.handler_errors
+
+    def close(self):
+        import rclpy
+
+        self.driver.close()
+        self.executor.shutdown(timeout_sec=2.0)
+        self.thread.join(timeout=5.0)
+        self.driver.destroy_node()
+        self.probe.destroy_node()
+        rclpy.shutdown(context=self.context)
+        self.firmware.stop()
+        self.board.stop()
+
+
+def _serial_checks(rig, extra_ok=True):
+    """(ok, text) for the checks every serial case shares."""
+    bad = rig.firmware_violations()
+    errors = rig.handler_errors()
+    text = []
+    if bad:
+        text.append(f"{len(bad)} malformed or closely spaced lines e.g. {bad[0]!r}")
+    if errors:
+        text.append(f"{errors} handler tracebacks")
+    return extra_ok and not bad and not errors, "; ".join(text)
+
+
+# -- serial cases ---------------------------------------------------------------------------------
+def _inject_then_recover(rig, device, lines, name):
+    """Write `lines` into a device's stream among its valid lines, then time the recovery."""
+    t0 = time.monotonic()
+    sent_before = rig.board.sent
+    n_tactile_before = len(rig.tactile_since(0))
+    for line in lines:
+        device.write(line + b"\r\n")
+        time.sleep(0.004)
+    t_end = time.monotonic()
+    wait_for(lambda: rig.ok_since(t_end) is not None, 5.0)
+    back = rig.ok_since(t_end)
+    published = len(rig.tactile_since(0)) - n_tactile_before
+    valid_sent = rig.board.sent - sent_before + 5            # lines in flight when counting began
+    recovered = back is not None and back - t_end <= OK_WITHIN
+    ok, problems = _serial_checks(rig, recovered and (device is not rig.board or published <= valid_sent))
+    behaviour = (f"{published} tactile for {valid_sent - 5} valid board lines; OK again "
+                 f"{f'{back - t_end:.2f} s' if back else 'never'} after; statuses {sorted(rig.statuses_since(t0))}")
+    return ok, behaviour + (f"; {problems}" if problems else "")
+
+
+def case_fsr_garbage(rig, count):
+    rng = random.Random(1)
+    lines = [bytes(rng.randrange(128, 256) for _ in range(rng.randrange(1, 30))) for _ in range(count)]
+    return _inject_then_recover(rig, rig.board, lines, "garbage")
+
+
+def case_fsr_bad_checksum(rig, count):
+    from tic_hand_driver import fsr_board
+
+    lines = []
+    for k in range(count):
+        line = fsr_board.format_sample(10_000 + k, [500, 600, 700])
+        payload, cs = line.split("*")
+        lines.append(f"{payload.replace('5', '4', 1)}*{cs}".encode())   # one digit changed, old checksum
+    return _inject_then_recover(rig, rig.board, lines, "checksum")
+
+
+def case_fsr_fuzz(rig, count):
+    rng = random.Random(2)
+    alphabet = "0123456789,*#ABCDEF -."
+    lines = [("".join(rng.choice(alphabet) for _ in range(rng.randrange(0, 40)))).encode() for _ in range(count)]
+    return _inject_then_recover(rig, rig.board, lines, "fuzz")
+
+
+def case_fsr_oversized(rig, count):
+    return _inject_then_recover(rig, rig.board, [b"1" * 1000 for _ in range(count)], "oversized")
+
+
+def case_hand_long_field(rig, count):
+    return _inject_then_recover(rig, rig.firmware, [b"300," + b"9" * 20 + b",500,600,700"] * count, "long")
+
+
+def case_hand_garbage(rig, count):
+    rng = random.Random(3)
+    alphabet = "0123456789,. -+x"
+    lines = [("".join(rng.choice(alphabet) for _ in range(rng.randrange(1, 40)))).encode() for _ in range(count)]
+    return _inject_then_recover(rig, rig.firmware, lines, "garbage")
+
+
+def _unplug(rig, device, count):
+    worst, ok_all = 0.0, True
+    for _ in range(count):
+        device.unplug()
+        wait_for(lambda: rig.status() == 2 or rig.status() == 1, 3.0)
+        lost = rig.status()
+        time.sleep(0.3)
+        device.replug()
+        t_back = time.monotonic()
+        # valid data again: the first position line / FSR line after the replug
+        wait_for(lambda t=t_back: rig.ok_since(t) is not None, 10.0)
+        back = rig.ok_since(t_back)
+        took = (back - t_back) if back else math.inf
+        worst = max(worst, took)
+        ok_all &= lost in (1, 2) and back is not None
+    # from the replug: includes the DTR reboot (0.1 s) and, for the hand, the hand-shake's quiet time
+    # after the banner (0.3 s); the 1 s rule counts from valid data, which comes after both
+    ok, problems = _serial_checks(rig, ok_all and worst <= OK_WITHIN + 0.5)
+    return ok, (f"status {lost} while unplugged; OK again at most {worst:.2f} s after the replug "
+                f"(DTR reboot and hand-shake included)" + (f"; {problems}" if problems else ""))
+
+
+def case_hand_unplug(rig, count):
+    return _unplug(rig, rig.firmware, count)
+
+
+def case_fsr_unplug(rig, count):
+    return _unplug(rig, rig.board, count)
+
+
+def case_firmware_reboot(rig, count):
+    worst = 0.0
+    for _ in range(count):
+        t0 = time.monotonic()
+        rig.firmware.reboot()
+        wait_for(lambda t=t0: rig.statuses_since(t) - {0}, 3.0)     # the driver saw the banner
+        with rig.lock:
+            t_bad = next((t for t, st, _ in rig.states if t >= t0 and st != 0), t0)
+        wait_for(lambda t=t_bad: rig.ok_since(t) is not None, 10.0)
+        back = rig.ok_since(t_bad)
+        worst = max(worst, (back - t0) if back else math.inf)
+    ok, problems = _serial_checks(rig, worst <= OK_WITHIN + 0.5)
+    return ok, f"OK again at most {worst:.2f} s after the banner (hand-shake quiet time 0.3 s)" + \
+        (f"; {problems}" if problems else "")
+
+
+def case_fsr_future_line(rig, count):
+    from tic_hand_driver import fsr_board
+
+    ages = []
+    time.sleep(1.0)                                    # a stream that has been running for a while
+    for _ in range(count):
+        board_ms = int(rig.board._board_ms(time.monotonic())) + 600     # 0.6 s ahead
+        rig.board.println(fsr_board.format_sample(board_ms, rig.board.counts()))
+        t0 = time.monotonic()
+        time.sleep(0.5)
+        ages += [age for t, age in list(rig.stamp_ages) if t >= t0 + 0.01]
+    ages = np.array(ages)
+    stale = int(np.sum(ages > FRESH))
+    statuses = rig.statuses_since(0)
+    ok, problems = _serial_checks(rig, stale <= len(ages) * 0.01 and 0 in statuses)
+    return ok, (f"after each: {stale}/{len(ages)} samples stamped more than {FRESH} s before they arrived "
+                f"(median age {np.median(ages) * 1e3:.1f} ms); outliers rejected "
+                f"{rig.driver.core.clock.outliers}") + (f"; {problems}" if problems else "")
+
+
+def case_fsr_clock_slow(rig, count):
+    rig.board.set_clock_rate(0.97)                     # 3 % slow: far beyond a resonator's 0.5 %
+    t0 = time.monotonic()
+    seen = wait_for(lambda: 4 in rig.statuses_since(t0), 12.0)
+    ages = np.array([age for t, age in list(rig.stamp_ages) if t >= t0 + 2.0])
+    forwarded_before = len(rig.firmware.finger_commands())
+    rig.command([0.4, 0.4, 0.4])
+    moved = wait_for(lambda: len(rig.firmware.finger_commands()) > forwarded_before, 2.0)
+    rig.board.set_clock_rate(1.0)
+    stale = int(np.sum(ages > FRESH)) if ages.size else -1
+    ok, problems = _serial_checks(rig, seen and moved and ages.size > 0 and stale <= ages.size * 0.01)
+    return ok, (f"STATUS_CLOCK_FAULT {'shown' if seen else 'NOT shown'} within {time.monotonic() - t0:.1f} s; "
+                f"{stale}/{ages.size} samples stamped more than {FRESH} s before they arrived; commands "
+                f"{'still forwarded' if moved else 'HELD'}") + \
+        (f"; {problems}" if problems else "")
+
+
+def case_bad_commands(rig, count):
+    before = len(rig.firmware.finger_commands())
+    rng = np.random.default_rng(4)
+    bad = [[math.nan, 0.5, 0.5], [0.5, math.inf, 0.5], [-0.1, 0.5, 0.5], [0.5, 1.5, 0.5], [1e300, 0, 0],
+           [0.5, 0.5], [0.5, 0.5, 0.5, 0.5]]
+    for k in range(count):
+        rig.command(bad[k % len(bad)] if k % 2 else list(rng.uniform(0, 1, 3)))
+        time.sleep(0.003)
+    time.sleep(0.5)
+    after = len(rig.firmware.finger_commands())
+    ok, problems = _serial_checks(rig, rig.status() == 0)
+    return ok, (f"{count // 2} bad commands rejected, {after - before} finger lines written for "
+                f"{count - count // 2} valid ones, none out of range") + (f"; {problems}" if problems else "")
+
+
+def case_command_burst(rig, count):
+    t0 = time.monotonic()
+    for k in range(count):
+        rig.command([0.2 + 0.6 * ((k * 7) % 10) / 10.0] * 3)   # every command moves every finger
+        time.sleep(0.002)
+    time.sleep(1.0)
+    times = [t for t, text in rig.writes if t >= t0 and text.startswith("F")]
+    gaps = np.diff(times) if len(times) > 1 else np.array([1.0])
+    # judged on the driver's write times; the emulator's reads, in this process, can lag behind
+    ok, problems = _serial_checks(rig, len(times) > 10 and gaps.min() >= rig.driver.params.command_period)
+    return ok, (f"{len(times)} finger lines written, smallest gap between writes {gaps.min() * 1e3:.1f} ms; "
+                f"the emulator read {rig.merged_chunks()} chunks holding two lines (its thread was late)") + \
+        (f"; {problems}" if problems else "")
+
+
+def case_silent_hand(rig, count):
+    rig.firmware.streaming_paused = True
+    faulted = wait_for(lambda: rig.status() == 3, 5.0)
+    estops = rig.firmware.estops
+    rig.firmware.streaming_paused = False
+    time.sleep(0.5)
+    latched = rig.status() == 3
+    refused = rig.reset(False)
+    confirmed = rig.reset(True)
+    back = wait_for(lambda: rig.status() == 0, 3.0)
+    ok, problems = _serial_checks(rig, faulted and estops == 1 and latched and refused is not None
+                                  and not refused.success and confirmed is not None and confirmed.success and back)
+    return ok, (f"FAULT {'latched' if latched else 'NOT latched'}, {estops} A5, unconfirmed reset "
+                f"{'refused' if refused is not None and not refused.success else 'accepted'}, confirmed reset "
+                f"{'clears it' if back else 'does NOT clear it'}") + (f"; {problems}" if problems else "")
+
+
+def case_handshake_failed(rig, count):
+    # the firmware stops answering (powered down with USB still up) and the link is reopened: no banner,
+    # no reply to '?': the hand-shake fails (FAULT); then the firmware comes back
+    rig.firmware._process = lambda chunk: None          # reads and ignores every command
+    rig.firmware.research_on = False
+    rig.firmware.banner = False
+    rig.firmware.unplug()
+    rig.firmware.replug()
+    failed = wait_for(lambda: rig.driver.core.session.state.name == "FAILED", 10.0)
+    del rig.firmware._process                            # it answers again, and boots with research on
+    rig.firmware.banner = True
+    rig.firmware.research_on = True
+    rig.firmware.reboot()
+    streaming = wait_for(lambda: rig.driver.core.session.streaming, 10.0)
+    response = rig.reset(True)
+    back = wait_for(lambda: rig.status() == 0, 3.0)
+    ok, problems = _serial_checks(rig, failed and streaming and response is not None and response.success and back)
+    return ok, (f"hand-shake {'FAILED (FAULT)' if failed else 'did not fail'}, "
+                f"{'recovered' if streaming else 'did NOT recover'} when the firmware answered, confirmed reset "
+                f"{'-> OK' if back else 'refused'}") + (f"; {problems}" if problems else "")
+
+
+# -- reactive cases (pure) ------------------------------------------------------------------------
+def _controller():
+    from tic_reactive.slip_law import ControllerConfig, ReactiveController, SlipLaw
+
+    c = ReactiveController(ControllerConfig(law=SlipLaw(gain=(2.0, 2.0, 2.0)), tactile_timeout=0.05))
+    c.set_bounds((0.3, 0.3, 0.3), (0.9, 0.9, 0.9))
+    c.set_policy((0.5, 0.5, 0.5), 0.0)
+    return c
+
+
+def case_impossible_forces(rig, count):
+    from tic_reactive.slip_law import ReactiveStatus
+
+    c, rng, wrong = _controller(), np.random.default_rng(5), 0
+    safe = c.step((1.0, 1.0, 1.0), 0.0, 0.001).command
+    choices = [-50.0, -1.0, 1e300, 150.0, math.nan, math.inf, -math.inf]
+    for k in range(count):
+        f = [1.0, 1.0, 1.0]
+        f[k % 3] = choices[k % len(choices)] * (1 + rng.random() if math.isfinite(choices[k % len(choices)]) else 1)
+        out = c.step(f, 0.01 + k * 0.01, 0.011 + k * 0.01)
+        wrong += out.status is not ReactiveStatus.REJECTED or out.command != safe
+    return wrong == 0, f"{count - wrong}/{count} rejected like NaN, last safe command held"
+
+
+def case_stale_stamps(rig, count):
+    from tic_reactive.slip_law import ReactiveStatus
+
+    c, wrong = _controller(), 0
+    first = c.step((1.0, 1.0, 1.0), 1.0, 1.001)
+    for k in range(count):
+        stamp = 1.0 - (k % 2) * 0.004                   # duplicates and older samples
+        out = c.step((4.0, 4.0, 4.0), stamp, 1.002)
+        wrong += out.status is not ReactiveStatus.STALE_TACTILE or out.command != first.command
+    return wrong == 0, f"{count - wrong}/{count} duplicate or out-of-order stamps not used"
+
+
+CASES = {   # name: (function, count, needs the serial rig, in the fast subset)
+    "fsr_garbage": (case_fsr_garbage, 50, True, False),
+    "fsr_bad_checksum": (case_fsr_bad_checksum, 100, True, True),
+    "fsr_fuzz": (case_fsr_fuzz, 500, True, False),
+    "fsr_oversized": (case_fsr_oversized, 20, True, False),
+    "hand_long_field": (case_hand_long_field, 100, True, True),
+    "hand_garbage": (case_hand_garbage, 200, True, False),
+    "hand_unplug": (case_hand_unplug, 3, True, False),
+    "fsr_unplug": (case_fsr_unplug, 3, True, True),
+    "firmware_reboot": (case_firmware_reboot, 3, True, False),
+    "fsr_future_line": (case_fsr_future_line, 3, True, True),
+    "fsr_clock_slow": (case_fsr_clock_slow, 1, True, False),
+    "bad_commands": (case_bad_commands, 200, True, True),
+    "command_burst": (case_command_burst, 200, True, False),
+    "silent_hand": (case_silent_hand, 1, True, False),
+    "handshake_failed": (case_handshake_failed, 1, True, False),
+    "impossible_forces": (case_impossible_forces, 1000, False, True),
+    "stale_stamps": (case_stale_stamps, 1000, False, True),
+}
+
+
+def run(names, workdir: Path, domain: int, out=print) -> list[Outcome]:
+    results = []
+    for name in names:
+        fn, count, serial, _ = CASES[name]
+        rig = None
+        try:
+            if serial:
+                rig = Rig(workdir / name, domain)
+                if not rig.wait_ok(15.0):
+                    results.append(Outcome(name, count, f"never OK before the fault (status {rig.status()})", False))
+                    continue
+            ok, behaviour = fn(rig, count)
+            results.append(Outcome(name, count, behaviour, ok))
+        except Exception as error:  # noqa: BLE001 - a case that breaks is reported as a failure, not a crash
+            results.append(Outcome(name, count, f"case raised {type(error).__name__}: {error}", False))
+        finally:
+            if rig is not None:
+                rig.close()
+        out(f"  {name}: {'PASS' if results[-1].ok else 'FAIL'}")
+    return results
+
+
+def table(results, markdown=False) -> str:
+    rows = [(r.case, str(r.count), r.behaviour, "PASS" if r.ok else "FAIL") for r in results]
+    if markdown:
+        return "\n".join(["| case | count | behaviour | verdict |", "|---|---|---|---|"] +
+                         [f"| {' | '.join(row)} |" for row in rows])
+    width = [max(len(row[i]) for row in rows + [("case", "count", "behaviour", "verdict")]) for i in range(4)]
+    width[2] = min(width[2], 110)
+    fmt = f"{{:<{width[0]}}}  {{:>{width[1]}}}  {{:<{width[2]}}}  {{}}"
+    return "\n".join([fmt.format("case", "count", "behaviour", "verdict")] + [fmt.format(*row) for row in rows])
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--cases", default="all", help=f"comma-separated, 'all' or 'fast'; of: {', '.join(CASES)}")
+    p.add_argument("--domain", type=int, default=None, help="ROS domain for the driver (default: 150 + pid %% 50)")
+    p.add_argument("--workdir", type=Path, default=None, help="where the ptys live (default: a temp folder)")
+    p.add_argument("--markdown", action="store_true", help="print the table as Markdown")
+    p.add_argument("--verbose", action="store_true", help="show the driver's INFO log lines too")
+    args = p.parse_args(argv)
+    if not args.verbose:
+        from rclpy.logging import LoggingSeverity, set_logger_level
+
+        set_logger_level("hand_driver", LoggingSeverity.WARN)
+    if args.cases == "all":
+        names = list(CASES)
+    elif args.cases == "fast":
+        names = [n for n, c in CASES.items() if c[3]]
+    else:
+        names = [n.strip() for n in args.cases.split(",") if n.strip()]
+        unknown = [n for n in names if n not in CASES]
+        if unknown:
+            print(f"fault_campaign: unknown case(s) {unknown}; allowed: {', '.join(CASES)}", file=sys.stderr)
+            return 2
+    import tempfile
+
+    domain = args.domain if args.domain is not None else 150 + os.getpid() % 50
+    with tempfile.TemporaryDirectory(prefix="tic_faults_") as tmp:
+        results = run(names, args.workdir or Path(tmp), domain)
+    print(table(results, args.markdown))
+    return 0 if all(r.ok for r in results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
