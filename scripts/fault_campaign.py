@@ -39,6 +39,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 OK_WITHIN = 1.0          # [s] of valid data after a serial fault, back to STATUS_OK
 FRESH = 0.05             # [s] the reactive node's default tactile_timeout
+# a clock fault makes (nearly) every later sample stale; on a loaded machine the serial reader itself
+# is sometimes more than 50 ms late (seen: 0.6-1.4 % of samples at load 17 on 2 cores), so the
+# verdict allows a few
+STALE_ALLOWED = 0.05
 # the driver's parameters here: the shipped defaults, with the hand-shake waits shortened so that a
 # case does not wait out the 15 s demo-mode reply timeout
 DRIVER_PARAMS = {"banner_timeout": 1.0, "reply_timeout": 3.0, "reconnect_backoff_min": 0.05,
@@ -352,7 +356,7 @@ def case_fsr_future_line(rig, count):
     ages = np.array(ages)
     stale = int(np.sum(ages > FRESH))
     statuses = rig.statuses_since(0)
-    ok, problems = _serial_checks(rig, stale <= len(ages) * 0.01 and 0 in statuses)
+    ok, problems = _serial_checks(rig, len(ages) > 0 and stale <= len(ages) * STALE_ALLOWED and 0 in statuses)
     return ok, (f"after each: {stale}/{len(ages)} samples stamped more than {FRESH} s before they arrived "
                 f"(median age {np.median(ages) * 1e3:.1f} ms); outliers rejected "
                 f"{rig.driver.core.clock.outliers}") + (f"; {problems}" if problems else "")
@@ -368,7 +372,7 @@ def case_fsr_clock_slow(rig, count):
     moved = wait_for(lambda: len(rig.firmware.finger_commands()) > forwarded_before, 2.0)
     rig.board.set_clock_rate(1.0)
     stale = int(np.sum(ages > FRESH)) if ages.size else -1
-    ok, problems = _serial_checks(rig, seen and moved and ages.size > 0 and stale <= ages.size * 0.01)
+    ok, problems = _serial_checks(rig, seen and moved and ages.size > 0 and stale <= ages.size * STALE_ALLOWED)
     return ok, (f"STATUS_CLOCK_FAULT {'shown' if seen else 'NOT shown'} within {time.monotonic() - t0:.1f} s; "
                 f"{stale}/{ages.size} samples stamped more than {FRESH} s before they arrived; commands "
                 f"{'still forwarded' if moved else 'HELD'}") + \

@@ -110,14 +110,16 @@ class BoardClock:
     clock stepped: the estimate starts over. A jump backwards that is not a millis() wrap means the
     board was reset: the estimate starts over too.
 
-    ``health(now)`` says whether the clock can be trusted: a rate error beyond ``max_rate_error``,
-    a step (resync) or repeated outliers within the window are a clock fault (stamps are still
-    the best estimate, never later than arrival).
+    ``health(now)`` says whether the clock can be trusted: a rate error beyond ``max_rate_error``
+    (judged once the fit spans half the window), a step (resync) or more than ``max_outliers``
+    future lines within ``fault_hold_s`` are a clock fault (stamps are still the best estimate,
+    never later than arrival).
     """
 
     def __init__(self, window_s: float = 10.0, level_window_s: float = 2.0, bin_s: float = 0.1,
                  gate_s: float = 0.05, max_rate_error: float = 0.01, resync_after: int = 20,
-                 reset_jump_s: float = 1.0, min_rate_span_s: float = 1.0, max_outliers: int = 2):
+                 reset_jump_s: float = 1.0, min_rate_span_s: float = 1.0, max_outliers: int = 2,
+                 fault_hold_s: float = 0.9):
         self.window_s = window_s
         self.level_window_s = level_window_s
         self.bin_s = bin_s
@@ -127,6 +129,9 @@ class BoardClock:
         self.reset_jump_s = reset_jump_s
         self.min_rate_span_s = min_rate_span_s
         self.max_outliers = max_outliers
+        # a step or a run of future lines is a fault for this long after the last one: back to OK
+        # within 1 s of valid data, like every other serial fault
+        self.fault_hold_s = fault_hold_s
         self.resets = 0            # board reboots seen
         self.resyncs = 0           # clock steps (the estimate started over)
         self.outliers = 0          # samples rejected by the gate, in total
@@ -194,7 +199,7 @@ class BoardClock:
 
     def _event(self, host_time: float, what: str):
         self._events.append((host_time, what))
-        self._events = [e for e in self._events if host_time - e[0] <= self.level_window_s]
+        self._events = [e for e in self._events if host_time - e[0] <= self.fault_hold_s]
 
     def stamp(self, board_ms: int, host_time: float) -> float:
         if self._last_board_ms is not None and board_ms < self._last_board_ms:
@@ -231,10 +236,10 @@ class BoardClock:
         if self._model is not None and span >= 0.5 * self.window_s and abs(self._model[2]) > self.max_rate_error:
             return (f"board clock runs {self._model[2] * 100:+.2f} % off the host's (allowed "
                     f"{self.max_rate_error * 100:.1f} %); stamps follow the fitted rate")
-        recent = [what for t, what in self._events if now - t <= self.level_window_s]
+        recent = [what for t, what in self._events if now - t <= self.fault_hold_s]
         steps = [w for w in recent if "stepped" in w]
         if steps:
             return f"{steps[-1]} (estimate restarted)"
         if len(recent) > self.max_outliers:
-            return f"{len(recent)} lines in {self.level_window_s:.0f} s with a time in the future, e.g. {recent[-1]}"
+            return f"{len(recent)} lines in {self.fault_hold_s:.1f} s with a time in the future, e.g. {recent[-1]}"
         return ""
