@@ -338,7 +338,7 @@ def case_firmware_reboot(rig, count):
         back = rig.ok_since(t_bad)
         worst = max(worst, (back - t0) if back else math.inf)
     ok, problems = _serial_checks(rig, worst <= OK_WITHIN + 0.5)
-    return ok, f"OK again at most {worst:.2f} s after the banner (hand-shake quiet time 0.3 s)" + \
+    return ok, f"OK again at most {worst:.2f} s after the banner (a new hand-shake)" + \
         (f"; {problems}" if problems else "")
 
 
