@@ -99,3 +99,44 @@ def test_the_nodes_do_not_outlive_a_killed_supervisor(tmp_path):
     assert left == [], "node processes outlived their SIGKILLed supervisor"
     for name in ("echo", "reactive"):             # they stopped through their SIGTERM path, cleanly
         assert "Traceback" not in (tmp_path / "logs" / f"{name}.log").read_text()
+
+
+NODES = {"sim_hand": "tic_hand_driver", "hand_driver": "tic_hand_driver", "tracker": "tic_tracker",
+         "reactive_node": "tic_reactive", "rollout_executor": "tic_bringup", "learner": "tic_bringup"}
+
+
+@pytest.mark.slow   # six node start-ups side by side: 20-60 s on a loaded 2-core machine
+def test_every_node_exits_on_sigterm_without_a_traceback(tmp_path):
+    # the learner is the hard one: its main thread waits for the graph (here: forever, no graph),
+    # and its executor spins in a second thread; before, it outlived SIGTERM, and once interrupted
+    # it aborted at exit ("terminate called without an active exception", 134)
+    from tic_bringup.cli import resolve_executable
+
+    args = {"hand_driver": ["-p", f"hand_port:={tmp_path / 'h'}", "-p", f"fsr_port:={tmp_path / 'f'}"],
+            "rollout_executor": ["-p", "record:=false"],
+            "learner": ["-r", "__ns:=/alone", "-p", "timeout:=600.0"]}   # no graph: it keeps waiting
+    procs = {}
+    for name, package in NODES.items():
+        log = open(tmp_path / f"{name}.log", "w")  # noqa: SIM115 - the child owns it
+        procs[name] = subprocess.Popen([str(resolve_executable(package, name)), "--ros-args", *args.get(name, [])],
+                                       stdout=log, stderr=subprocess.STDOUT)
+        log.close()
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not all((tmp_path / f"{n}.log").stat().st_size for n in NODES):
+            time.sleep(0.1)
+        time.sleep(1.0)
+        alive = {n for n, p in procs.items() if p.poll() is None}
+        assert alive == set(NODES), {n: (tmp_path / f"{n}.log").read_text()[-500:] for n in set(NODES) - alive}
+        for proc in procs.values():
+            proc.send_signal(signal.SIGTERM)
+        for proc in procs.values():
+            proc.wait(timeout=20)
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+    for name, proc in procs.items():
+        text = (tmp_path / f"{name}.log").read_text()
+        assert proc.returncode in (0, 130), f"{name}: exit {proc.returncode}\n{text[-1500:]}"
+        assert "Traceback" not in text and "terminate called" not in text, f"{name}:\n{text[-1500:]}"

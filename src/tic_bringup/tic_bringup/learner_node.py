@@ -91,8 +91,13 @@ def _run(node) -> int:
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
-    node.run()       # the main thread learns; SIGTERM interrupts it there (tic_common.node_main)
-    executor.shutdown(timeout_sec=2.0)
+    try:
+        node.run()   # the main thread learns; SIGTERM interrupts it there (tic_common.node_main)
+    finally:
+        # also when interrupted: a spinner left inside rclpy's wait at exit aborts the process
+        # ("terminate called without an active exception", exit 134)
+        executor.shutdown(timeout_sec=2.0)
+        spinner.join(timeout=2.0)
     return 1 if node.failed else 0
 
 
