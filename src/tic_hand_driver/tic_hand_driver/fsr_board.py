@@ -101,8 +101,7 @@ class BoardClock:
     remove the transport delay): its slope by a Theil-Sen fit through the minima of the last
     ``window_s`` (the median of pairwise slopes: a few bad bins cannot move it), its level at a
     low quantile of the last ``level_window_s`` (whole bins delayed under load do not lift it).
-    Stamps are board_time +
-    envelope, and never after the sample's arrival.
+    Stamps are board_time + envelope, and never after the sample's arrival.
 
     Outliers: a sample whose offset lies more than ``gate_s`` below the envelope claims to have
     been taken in the future (a corrupted but checksum-valid time, a glitch): it is stamped from
