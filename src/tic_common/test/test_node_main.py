@@ -75,3 +75,20 @@ def test_sigterm_stops_the_node_cleanly_even_when_its_main_thread_is_busy(mode):
             proc.communicate()
     assert proc.returncode == 0, err
     assert "Traceback" not in err, err
+
+
+def test_a_parameter_the_node_does_not_have_is_named_in_a_warning():
+    # ROS ignores it silently: a typo such as -p rtae:=2.0 would leave the default in force unseen
+    proc = _start("spin", "-p", "rtae:=2.0", "-p", "rate:=3.0")
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    warnings = [line for line in err.splitlines() if "ignored parameter" in line]
+    assert len(warnings) == 1 and "['rtae']" in warnings[0] and "rate" in warnings[0], err
+    assert proc.returncode == 0

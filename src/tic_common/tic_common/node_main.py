@@ -89,6 +89,20 @@ def _init_quietly(args) -> None:
         os.write(2, text)
 
 
+def _warn_unknown_parameters(node) -> None:
+    """One warning for parameters given on the command line or in a parameter file that the node
+    does not have (a typo such as -p gian:=3, or a nested key): ROS ignores them silently. Not an
+    error: a graph started by another branch's launcher may pass a parameter a node gains later."""
+    overrides = getattr(node, "_parameter_overrides", None)
+    declared = getattr(node, "_parameters", None)
+    if not isinstance(overrides, dict) or not isinstance(declared, dict):
+        return
+    unknown = sorted(set(overrides) - set(declared))
+    if unknown:
+        node.get_logger().warning(f"ignored parameter(s) {unknown}: {node.get_name()} has no such parameter; "
+                                  f"its parameters: {', '.join(sorted(declared))}")
+
+
 def _stopping() -> bool:
     """The default context was shut down (by rclpy's SIGINT/SIGTERM handler) while work was running."""
     try:
@@ -112,6 +126,7 @@ def run_node(name: str, make_node: Callable[[], object], body: Callable[[object]
             print(f"[{name}] error: {describe(error)}", file=sys.stderr, flush=True)
             return 1
         node = make_node()
+        _warn_unknown_parameters(node)
         if body is None:
             rclpy.spin(node)
             return 0
