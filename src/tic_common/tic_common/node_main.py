@@ -45,13 +45,32 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM arrived: stop like Ctrl-C (a KeyboardInterrupt, so every handler of it applies)."""
 
 
+# Set by our handlers: a signal arrived. An interrupt raised while rclpy was inside C++ (taking a
+# message, building its Python object) can surface as another exception, e.g. pybind11's
+# "RuntimeError: Unable to convert call argument '0' to Python object", before the context is shut
+# down; after a signal every exception is treated as the interrupt it is.
+_signalled = threading.Event()
+
+
 def _raise_terminated(signum, frame):
+    _signalled.set()
     raise Terminated()
+
+
+def _raise_interrupt(signum, frame):
+    _signalled.set()
+    raise KeyboardInterrupt()
 
 
 def install_sigterm_handler() -> None:
     """SIGTERM raises Terminated in the main thread. Call before rclpy.init (rclpy chains to it)."""
     signal.signal(signal.SIGTERM, _raise_terminated)
+
+
+def install_signal_handlers() -> None:
+    """SIGTERM raises Terminated, SIGINT KeyboardInterrupt, and both are remembered (_stopping)."""
+    install_sigterm_handler()
+    signal.signal(signal.SIGINT, _raise_interrupt)
 
 
 def one_line(error: BaseException) -> str:
@@ -104,7 +123,9 @@ def _warn_unknown_parameters(node) -> None:
 
 
 def _stopping() -> bool:
-    """The default context was shut down (by rclpy's SIGINT/SIGTERM handler) while work was running."""
+    """A signal arrived, or the default context was shut down, while work was running."""
+    if _signalled.is_set():
+        return True
     try:
         return not rclpy.ok()
     except Exception:  # noqa: BLE001 - no context at all: nothing is running either
@@ -117,7 +138,7 @@ def run_node(name: str, make_node: Callable[[], object], body: Callable[[object]
     main_thread = threading.current_thread() is threading.main_thread()   # signals: main thread only
     previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)} if main_thread else {}
     if main_thread:
-        install_sigterm_handler()
+        install_signal_handlers()
     node = None
     try:
         try:
@@ -134,12 +155,14 @@ def run_node(name: str, make_node: Callable[[], object], body: Callable[[object]
     except (KeyboardInterrupt, ExternalShutdownException):
         return interrupted_code
     except (ValueError, ParameterException, OSError, *errors) as error:
+        # (a ValueError after a signal is the interrupt surfacing from inside rclpy, see _signalled)
         if _stopping():
             return interrupted_code
         print(f"[{name}] error: {describe(error)}", file=sys.stderr, flush=True)
         return 1
     except Exception:
-        # a callback that ran into the context a signal had just shut down (e.g. publishing on it)
+        # a callback that ran into the context a signal had just shut down (e.g. publishing on it), or
+        # the interrupt itself surfacing from inside rclpy as another exception (see _signalled)
         if _stopping():
             return interrupted_code
         raise
