@@ -60,19 +60,23 @@ def test_bad_ros_arguments_are_one_line_and_exit_1(tmp_path, ros_args, names):
     assert len(lines) == 1 and lines[0].startswith("[probe_node] error: ") and names in lines[0], err
 
 
-@pytest.mark.parametrize("mode", ["spin", "busy"])
-def test_sigterm_stops_the_node_cleanly_even_when_its_main_thread_is_busy(mode):
-    proc = _start(mode)
+def _sigterm_when_ready(proc, settle):
+    """SIGTERM once the node is up; its stderr. A bounded wait, not a speed figure."""
     try:
         assert proc.stdout.readline().strip() == "ready"
-        time.sleep(0.3)
+        time.sleep(settle)
         proc.send_signal(signal.SIGTERM)
-        # bounded wait, not a speed figure: before, a busy main thread outlived SIGTERM indefinitely
-        out, err = proc.communicate(timeout=10)
+        return proc.communicate(timeout=10)[1]
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
+
+
+@pytest.mark.parametrize("mode", ["spin", "busy"])
+def test_sigterm_stops_the_node_cleanly_even_when_its_main_thread_is_busy(mode):
+    proc = _start(mode)
+    err = _sigterm_when_ready(proc, 0.3)      # before, a busy main thread outlived SIGTERM indefinitely
     assert proc.returncode == 0, err
     assert "Traceback" not in err, err
 
@@ -80,15 +84,7 @@ def test_sigterm_stops_the_node_cleanly_even_when_its_main_thread_is_busy(mode):
 def test_a_parameter_the_node_does_not_have_is_named_in_a_warning():
     # ROS ignores it silently: a typo such as -p rtae:=2.0 would leave the default in force unseen
     proc = _start("spin", "-p", "rtae:=2.0", "-p", "rate:=3.0")
-    try:
-        assert proc.stdout.readline().strip() == "ready"
-        time.sleep(0.5)
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=10)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+    err = _sigterm_when_ready(proc, 0.5)
     warnings = [line for line in err.splitlines() if "ignored parameter" in line]
     assert len(warnings) == 1 and "['rtae']" in warnings[0] and "rate" in warnings[0], err
     assert proc.returncode == 0
