@@ -28,7 +28,7 @@ import sys
 import time
 from pathlib import Path
 
-from tic_bringup.launch import Graph, NodeDied
+from tic_bringup.launch import Graph, NodeDied, stops_cleanly
 from tic_bringup.outcome import TrialStatus
 from tic_bringup.plan import OBJECTS, SEED_SETS, Row, TrialSpec, result_path, seed_set_name
 from tic_bringup.plan import trial_seed as plan_trial_seed
@@ -278,6 +278,7 @@ def _run_graph(args, specs):
         yield spec, asdict(stamp(result, spec))
 
 
+@stops_cleanly("experiment")   # Ctrl-C / SIGTERM: the nodes are stopped, one line says what was kept
 def main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     args.out.mkdir(parents=True, exist_ok=True)

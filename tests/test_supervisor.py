@@ -1,0 +1,142 @@
+"""Whatever starts node processes stops them: on SIGINT, on SIGTERM and on its own death (issue 14).
+
+A small supervisor (tic_bringup.launch.Graph inside a main wrapped by stops_cleanly, as the
+experiment runner is) starts two real nodes. Before, SIGTERM ended the supervisor and left the
+nodes running as orphans on the same ROS domain, and Ctrl-C ended with a KeyboardInterrupt
+traceback. Every wait here is a bound, not a speed figure.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+pytestmark = pytest.mark.graph
+
+_SUPERVISOR = """
+import sys, time
+from pathlib import Path
+from tic_bringup.launch import Graph, stops_cleanly
+
+@stops_cleanly("supervisor")
+def main():
+    with Graph(Path(sys.argv[1])) as graph:
+        nodes = [graph.start("tic_bringup", "interface_echo", "echo"),
+                 graph.start("tic_reactive", "reactive_node", "reactive")]
+        print(" ".join(str(n.process.pid) for n in nodes), flush=True)
+        while True:
+            graph.check()
+            time.sleep(0.1)
+
+sys.exit(main())
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state != "Z"            # a zombie has exited (its new parent may not have reaped it yet)
+
+
+def _wait_gone(pids, timeout):
+    deadline = time.monotonic() + timeout
+    while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return [p for p in pids if _alive(p)]
+
+
+def _start(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-c", _SUPERVISOR, str(tmp_path / "logs")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    pids = [int(p) for p in proc.stdout.readline().split()]
+    assert len(pids) == 2, proc.communicate(timeout=10)
+    # both nodes up (their logs say so) before the signal, so that they have handlers installed
+    deadline = time.monotonic() + 30
+    logs = [tmp_path / "logs" / "echo.log", tmp_path / "logs" / "reactive.log"]
+    while not all(p.exists() and p.stat().st_size > 0 for p in logs) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return proc, pids
+
+
+@pytest.mark.parametrize("sig, code, how", [(signal.SIGTERM, 143, "SIGTERM"), (signal.SIGINT, 130, "SIGINT")])
+def test_a_signal_to_the_supervisor_stops_every_node_and_says_so(tmp_path, sig, code, how):
+    proc, pids = _start(tmp_path)
+    try:
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for pid in pids:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+    assert proc.returncode == code, err
+    assert "Traceback" not in err, err
+    lines = [line for line in err.splitlines() if line.startswith("supervisor:")]
+    assert len(lines) == 1 and how in lines[0], err
+    assert "stopped the node processes echo, reactive" in lines[0] and "logs" in lines[0], lines
+    assert _wait_gone(pids, 5.0) == [], "node processes outlived their supervisor"
+
+
+def test_the_nodes_do_not_outlive_a_killed_supervisor(tmp_path):
+    proc, pids = _start(tmp_path)
+    try:
+        proc.send_signal(signal.SIGKILL)          # no handler can run: the kernel's PDEATHSIG does
+        proc.communicate(timeout=10)
+        left = _wait_gone(pids, 10.0)
+    finally:
+        for pid in pids:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+    assert left == [], "node processes outlived their SIGKILLed supervisor"
+    for name in ("echo", "reactive"):             # they stopped through their SIGTERM path, cleanly
+        assert "Traceback" not in (tmp_path / "logs" / f"{name}.log").read_text()
+
+
+NODES = {"sim_hand": "tic_hand_driver", "hand_driver": "tic_hand_driver", "tracker": "tic_tracker",
+         "reactive_node": "tic_reactive", "rollout_executor": "tic_bringup", "learner": "tic_bringup"}
+
+
+@pytest.mark.slow   # six node start-ups side by side: 20-60 s on a loaded 2-core machine
+def test_every_node_exits_on_sigterm_without_a_traceback(tmp_path):
+    # the learner is the hard one: its main thread waits for the graph (here: forever, no graph),
+    # and its executor spins in a second thread; before, it outlived SIGTERM, and once interrupted
+    # it aborted at exit ("terminate called without an active exception", 134)
+    from tic_bringup.cli import resolve_executable
+
+    args = {"hand_driver": ["-p", f"hand_port:={tmp_path / 'h'}", "-p", f"fsr_port:={tmp_path / 'f'}"],
+            "rollout_executor": ["-p", "record:=false"],
+            "learner": ["-r", "__ns:=/alone", "-p", "timeout:=600.0"]}   # no graph: it keeps waiting
+    procs = {}
+    for name, package in NODES.items():
+        log = open(tmp_path / f"{name}.log", "w")  # noqa: SIM115 - the child owns it
+        procs[name] = subprocess.Popen([str(resolve_executable(package, name)), "--ros-args", *args.get(name, [])],
+                                       stdout=log, stderr=subprocess.STDOUT)
+        log.close()
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not all((tmp_path / f"{n}.log").stat().st_size for n in NODES):
+            time.sleep(0.1)
+        time.sleep(1.0)
+        alive = {n for n, p in procs.items() if p.poll() is None}
+        assert alive == set(NODES), {n: (tmp_path / f"{n}.log").read_text()[-500:] for n in set(NODES) - alive}
+        for proc in procs.values():
+            proc.send_signal(signal.SIGTERM)
+        for proc in procs.values():
+            proc.wait(timeout=20)
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+    for name, proc in procs.items():
+        text = (tmp_path / f"{name}.log").read_text()
+        assert proc.returncode in (0, 130), f"{name}: exit {proc.returncode}\n{text[-1500:]}"
+        assert "Traceback" not in text and "terminate called" not in text, f"{name}:\n{text[-1500:]}"
