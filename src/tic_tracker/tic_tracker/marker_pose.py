@@ -1,31 +1,37 @@
-"""Object yaw and height from one ArUco marker glued on the side of a cylindrical object.
+"""Object yaw and height from ArUco markers glued on the side of a cylindrical object.
 
 Pure module (no rclpy): the tracker node feeds it grey images and CameraInfo intrinsics.
 
-Pipeline of ``MarkerTracker.process``:
+The object carries one marker or a bundle of several (``tic_tracker.marker_layout``: ids, sides,
+azimuths and heights on a cylinder of known radius). Everything is estimated as ONE rigid pose of the
+object's body frame B (origin on the axis, z up the axis) in the camera frame. Pipeline of
+``MarkerTracker.process``:
 
-1. ``cv2.aruco.ArucoDetector`` finds the configured marker id (sub-pixel corner refinement).
-2. ``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)`` returns the two poses that a planar square
-   admits (the IPPE two-fold ambiguity: a mirror of the tilt about the line of sight).
-3. Cylinder correction. A marker printed on a cylinder of radius R is bent: its four corners lie on two
-   rulings of the cylinder, i.e. they still form a planar *rectangle*, but of width 2 R sin(s / 2R)
-   (the chord) instead of s, set back by R (1 - cos(s / 2R)) behind the tangent plane at the centre.
-   Fitting a square to that rectangle trades the missing width for a false foreshortening, i.e. a yaw
-   bias. Each IPPE candidate is therefore refined (``solvePnPRefineLM``) against the true corner
-   positions, in a frame whose origin is the marker centre on the surface and whose z is the surface
-   normal there; that normal turns with the object, so its yaw IS the object yaw.
-4. Disambiguation: the candidate with the clearly smaller reprojection error wins; when the two are
-   close (ratio below ``ambiguity_ratio``), the one whose normal is nearer to the normal predicted from
-   the previous detections (constant yaw rate) wins, so the choice is consistent over time.
-5. Yaw: the angle, about the cylinder axis seen at the reference, from the reference normal to the
-   current normal (both projected on the plane normal to the axis), plus ``yaw_at_reference``, unwrapped
-   against the previous output so that it is continuous across +-180 deg.
-6. Height: displacement along the axis of the cylinder-axis point under the marker, p = t - R n, which,
-   unlike the marker centre t, does not move when the object turns.
-7. Uncertainty: first-order propagation of corner noise, Sigma_theta = sigma^2 (J^T J)^-1 with J the
-   Jacobian of the projected corners with respect to (rvec, tvec) (Gauss-Newton covariance), solved
-   with a Cholesky factorisation; var(yaw) = g^T Sigma g with g = d yaw / d(rvec, tvec). The
-   reference's own variance is added: an error in the reference offsets every later yaw.
+1. ``cv2.aruco.ArucoDetector`` finds the layout's ids (sub-pixel corners). An id seen more than once
+   (a reflection, a spare print) is rejected: none of its copies is used, the frame says so
+   (``duplicate_ids``), never one copy picked at random.
+2. Starts: ``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)`` gives the two poses (the IPPE two-fold
+   ambiguity, a mirror of the tilt about the line of sight) of every visible marker, each turned into a
+   body pose through the marker's known place on the cylinder.
+3. Joint fit: each distinct start is refined (``solvePnPRefineLM``, Levenberg-Marquardt) over ALL visible
+   corners with their true 3-D positions on the bent surface. Corners of different markers are not
+   coplanar, so with two markers in view the mirror pose no longer fits. The fit's Gauss-Newton
+   covariance sigma^2 (J^T J)^-1 gives yaw_std.
+4. Disambiguation, in units of the corner noise: every surviving pose is scored
+   S = SSR / sigma^2 (the residual's chi^2) plus the chi^2 of its axis against the reference's (a held
+   object keeps its axis: direction and lateral position; the mirror of a single marker puts the axis
+   2 R sin(alpha) to the side, alpha the marker's angle off the line of sight) plus a plausibility gate
+   on the turn rate (a bounded-rate predictor from the last confident frames). A pose wins when every
+   pose with a different yaw scores at least ``decision_chi2`` worse. Otherwise the frame is flagged
+   ``ambiguous`` and its yaw_std is widened to cover every pose still in the running: never a confident
+   wrong sign.
+5. Reference: the first detection after start or ``rezero``. If its poses cannot be told apart, all of
+   them are kept as reference branches and the yaw is reported relative to each pairing until a frame
+   decides which branch is the true one (the mirror branch's axis moves as the object turns). A mirror
+   pose is never adopted as the reference.
+6. Yaw: rotation about the reference's axis from the reference body x axis to the current one, plus
+   ``yaw_at_reference``, unwrapped against the previous output. Height: the body origin's displacement
+   along the reference axis (the origin is on the axis, so turning does not move it).
 """
 
 from __future__ import annotations
@@ -39,26 +45,33 @@ import cv2
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
+from tic_tracker.marker_layout import MarkerLayout
+
 
 class DetectionStatus(enum.Enum):
     """Outcome of processing one frame."""
 
     DETECTED = "detected"
-    NOT_FOUND = "not_found"                    # the configured id is not in view (occluded, grazing, absent)
+    NOT_FOUND = "not_found"                    # no id of the layout in view (occluded, grazing, absent)
     NO_CAMERA_INFO = "no_camera_info"          # intrinsics not received yet: no pose from zero intrinsics
     SIZE_MISMATCH = "size_mismatch"            # image size differs from the CameraInfo's
     POSE_REJECTED = "pose_rejected"            # found, but no pose fits the corners within tolerance
+    DUPLICATE_ID = "duplicate_id"              # only ids seen more than once were in view: all rejected
 
 
 @dataclass(frozen=True)
 class TrackerConfig:
-    marker_dictionary: str = "DICT_4X4_50"     # OpenCV predefined dictionary name
-    marker_id: int = 7                         # id of the object's marker
-    marker_side: float = 0.015                 # [m] black square incl. border, along the surface
-    cylinder_radius: float = 0.035             # [m] radius of the surface the marker is glued on (sim cup); 0 = flat
-    corner_noise_px: float = 0.15              # [px] floor of the corner noise sigma used for yaw_std
-    ambiguity_ratio: float = 1.5               # [1] error ratio above which the better IPPE pose wins outright
-    history_timeout: float = 1.0               # [s] previous detections guide disambiguation this long
+    marker_dictionary: str = "DICT_4X4_50"     # OpenCV predefined dictionary name (single marker)
+    marker_id: int = 7                         # id of the object's marker (single marker)
+    marker_side: float = 0.015                 # [m] black square incl. border, along the surface (single)
+    cylinder_radius: float = 0.035             # [m] radius of the surface the marker is glued on; 0 = flat
+    layout: MarkerLayout | None = None         # a bundle; when given it replaces the four fields above
+    corner_noise_px: float = 0.15              # [px] floor of the corner noise sigma (yaw_std, decisions)
+    decision_chi2: float = 9.0                 # [1] score gap (chi^2, corner-noise units) for a pose to win
+    history_timeout: float = 1.0               # [s] past confident frames feed the turn-rate predictor
+    max_turn_rate: float = 3.0                 # [rad/s] fastest plausible object turn (predictor's limit)
+    axis_motion_m: float = 0.002               # [m] lateral axis motion allowed vs the reference (hand give)
+    axis_motion_rad: float = 0.05              # [rad] axis tilt allowed vs the reference
     yaw_at_reference: float = 0.0              # [rad] yaw reported at the reference detection
     max_reprojection_error_px: float = 2.5     # [px] RMS corner error above which a pose is rejected
 
@@ -73,14 +86,27 @@ class TrackerConfig:
             ("cylinder_radius", self.cylinder_radius == 0.0 or
              self.cylinder_radius >= self.marker_side / math.pi, ">= marker_side/pi m, or 0 for a flat marker"),
             ("corner_noise_px", 0.01 <= self.corner_noise_px <= 10.0, "0.01..10 px"),
-            ("ambiguity_ratio", 1.0 <= self.ambiguity_ratio <= 100.0, "1..100"),
+            ("decision_chi2", 1.0 <= self.decision_chi2 <= 1000.0, "1..1000"),
             ("history_timeout", 0.0 <= self.history_timeout <= 60.0, "0..60 s"),
+            ("max_turn_rate", 0.1 <= self.max_turn_rate <= 100.0, "0.1..100 rad/s"),
+            ("axis_motion_m", 0.0001 <= self.axis_motion_m <= 0.1, "0.0001..0.1 m"),
+            ("axis_motion_rad", 0.001 <= self.axis_motion_rad <= 1.0, "0.001..1 rad"),
             ("yaw_at_reference", -math.pi <= self.yaw_at_reference <= math.pi, "-pi..pi rad"),
             ("max_reprojection_error_px", 0.1 <= self.max_reprojection_error_px <= 50.0, "0.1..50 px"),
         ]
         for name, ok, allowed in checks:
             if not ok:
                 raise ValueError(f"{name} = {getattr(self, name)!r} is out of range; allowed: {allowed}")
+        if self.layout is not None and not isinstance(self.layout, MarkerLayout):
+            raise ValueError(f"layout must be a MarkerLayout, got {type(self.layout).__name__}")
+
+    @property
+    def marker_layout(self) -> MarkerLayout:
+        """The layout in use: ``layout``, or the single marker of the four single-marker fields."""
+        if self.layout is not None:
+            return self.layout
+        return MarkerLayout.single(self.marker_dictionary, self.marker_id, self.marker_side,
+                                   self.cylinder_radius)
 
     def replace(self, **changes) -> TrackerConfig:
         return dataclasses.replace(self, **changes)
@@ -126,17 +152,22 @@ class MarkerObservation:
 
     status: DetectionStatus
     stamp: float
-    marker_id: int
+    marker_id: int                         # the layout's first id (the object's primary marker)
     yaw: float = math.nan                  # [rad] relative to the reference, plus yaw_at_reference, unwrapped
-    yaw_std: float = math.nan              # [rad] one sigma
+    yaw_std: float = math.nan              # [rad] one sigma; covers every pose still possible when ambiguous
     height: float = math.nan               # [m] along the cylinder axis relative to the reference (up > 0)
-    quality: float = 0.0                   # [1] in [0, 1]
-    rotation: np.ndarray | None = field(default=None, repr=False)   # 3x3 marker frame in camera frame
-    translation: np.ndarray | None = field(default=None, repr=False)  # [m] marker centre, camera frame
-    reprojection_error_px: float = math.nan
-    ambiguous: bool = False                # both IPPE poses fitted equally well and no history decided
+    quality: float = 0.0                   # [1] in [0, 1]; halved when ambiguous
+    rotation: np.ndarray | None = field(default=None, repr=False)   # 3x3 primary marker frame, camera frame
+    translation: np.ndarray | None = field(default=None, repr=False)  # [m] primary marker centre, camera frame
+    reprojection_error_px: float = math.nan  # RMS over all corners used
+    ambiguous: bool = False                # poses with different yaws explain the frame within decision_chi2
     is_reference: bool = False             # this detection became the yaw / height reference
-    corners: np.ndarray | None = field(default=None, repr=False)  # (4, 2) detected corners [px]
+    reference_resolved: bool = False       # the reference's pose is decided (no mirror branch left)
+    corners: np.ndarray | None = field(default=None, repr=False)  # (4, 2) corners of the first marker used [px]
+    marker_ids: tuple[int, ...] = ()       # ids whose corners entered the fit
+    duplicate_ids: tuple[int, ...] = ()    # layout ids seen more than once: rejected
+    body_rotation: np.ndarray | None = field(default=None, repr=False)     # 3x3 body frame in camera frame
+    body_translation: np.ndarray | None = field(default=None, repr=False)  # [m] body origin (on the axis)
 
     @property
     def detected(self) -> bool:
@@ -144,29 +175,40 @@ class MarkerObservation:
 
 
 @dataclass
-class _PoseCandidate:
+class _Pose:
+    """One refined body pose with its fit statistics and the covariances the decisions need."""
+
     rvec: np.ndarray
     tvec: np.ndarray
-    error_px: float          # RMS corner reprojection error
+    ssr: float                 # [px^2] sum of squared corner residuals
+    n_corners: int
     rotation: np.ndarray = field(init=False)
+    cov: np.ndarray | None = None        # 6x6 covariance of (rvec, tvec), sigma^2 (J^T J)^-1
+    axis_cov: np.ndarray | None = None   # 3x3 covariance of the axis direction
+    score: float = 0.0                   # SSR / sigma^2
 
     def __post_init__(self):
         self.rotation = cv2.Rodrigues(self.rvec)[0]
 
     @property
-    def normal(self) -> np.ndarray:
+    def axis(self) -> np.ndarray:
         return self.rotation[:, 2]
+
+    @property
+    def rms(self) -> float:
+        return math.sqrt(self.ssr / self.n_corners)
 
 
 @dataclass
-class _Reference:
-    normal: np.ndarray       # surface normal at the marker centre, camera frame
-    axis: np.ndarray         # cylinder axis ("up") seen at the reference, camera frame
-    axis_point: np.ndarray   # point of the axis under the marker centre [m]
-    yaw_var: float           # [rad^2]
+class _Branch:
+    """A reference hypothesis: the pose at the reference frame, and its own yaw variance."""
+
+    pose: _Pose
+    score: float               # its chi^2 excess over the best pose of the reference frame
+    yaw_var: float
 
 
-_REFINE_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 10, 1e-10)
+_REFINE_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-10)
 
 
 def _dictionary(name: str):
@@ -187,31 +229,47 @@ def _wrap(angle: float) -> float:
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
+def _rotation_angle(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle [rad] of the rotation a^T b."""
+    c = (float(np.trace(a.T @ b)) - 1.0) / 2.0
+    return math.acos(min(max(c, -1.0), 1.0))
+
+
+def _relative_yaw(ref_rotation: np.ndarray, rotation: np.ndarray) -> float:
+    """Turn about the reference body's z from its x axis to the current body x axis (projected)."""
+    v = ref_rotation.T @ rotation[:, 0]
+    return math.atan2(float(v[1]), float(v[0]))
+
+
 class MarkerTracker:
-    """Stateful yaw / height tracker of one marker. Not thread-safe: one caller at a time."""
+    """Stateful yaw / height tracker of one object (one marker or a bundle). Not thread-safe."""
 
     def __init__(self, config: TrackerConfig | None = None):
         self.config = config or TrackerConfig()
-        c = self.config
+        self.layout = self.config.marker_layout
         params = cv2.aruco.DetectorParameters()
         # Sub-pixel corners: the yaw comes from the corners' foreshortening, a fraction of a pixel matters.
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
         params.cornerRefinementWinSize = 4
-        self._detector = cv2.aruco.ArucoDetector(_dictionary(c.marker_dictionary), params)
-        half = c.marker_side / 2.0
+        self._detector = cv2.aruco.ArucoDetector(_dictionary(self.layout.dictionary), params)
+        self._index = {m.marker_id: i for i, m in enumerate(self.layout.markers)}
+        self._corners_body = [self.layout.corners_body(i) for i in range(len(self.layout.markers))]
+        self._frames = [self.layout.marker_frame(i) for i in range(len(self.layout.markers))]
         # IPPE_SQUARE's required corner layout: top-left, top-right, bottom-right, bottom-left, z = 0.
-        self._square = np.array([[-half, half, 0.0], [half, half, 0.0],
-                                 [half, -half, 0.0], [-half, -half, 0.0]])
-        self._corners_3d = self.bent_corners(c.marker_side, c.cylinder_radius)
+        self._squares = []
+        for m in self.layout.markers:
+            half = m.side / 2.0
+            self._squares.append(np.array([[-half, half, 0.0], [half, half, 0.0],
+                                           [half, -half, 0.0], [-half, -half, 0.0]]))
         self._intrinsics: CameraIntrinsics | None = None
-        self._reference: _Reference | None = None
-        self._last_yaw: float | None = None          # last output yaw, for unwrapping
-        self._history: list[tuple[float, np.ndarray]] = []  # (stamp, normal) of the last detections
+        self._branches: list[_Branch] = []            # reference hypotheses; one when resolved
+        self._last_yaw: float | None = None           # last output yaw, for unwrapping
+        self._history: list[tuple[float, float]] = []  # (stamp, yaw) of the last confident frames
 
     # ------------------------------------------------------------------ configuration
     @staticmethod
     def bent_corners(side: float, radius: float) -> np.ndarray:
-        """Corner coordinates of a square marker wrapped on a cylinder, in the marker-centre frame.
+        """Corners TL, TR, BR, BL of a square wrapped on a cylinder, in the marker-centre frame.
 
         Arc length side/2 from the centre is the angle beta = side / (2R); the corner lies at
         x = R sin(beta) along the tangent and z = -R (1 - cos beta) behind the tangent plane.
@@ -234,19 +292,22 @@ class MarkerTracker:
 
     @property
     def has_reference(self) -> bool:
-        return self._reference is not None
+        return bool(self._branches)
+
+    @property
+    def reference_resolved(self) -> bool:
+        return len(self._branches) == 1
 
     def rezero(self) -> None:
         """Forget the reference: the next detection becomes yaw_at_reference and height 0."""
-        self._reference = None
+        self._branches = []
         self._last_yaw = None
         self._history.clear()
 
     # ------------------------------------------------------------------ per frame
     def process(self, grey: np.ndarray, stamp: float) -> MarkerObservation:
         """Detect and estimate from one 8-bit grey image taken at ``stamp`` [s]."""
-        c = self.config
-        miss = dict(stamp=stamp, marker_id=c.marker_id)
+        miss = dict(stamp=stamp, marker_id=self.layout.markers[0].marker_id)
         if self._intrinsics is None:
             return MarkerObservation(DetectionStatus.NO_CAMERA_INFO, **miss)
         if grey.ndim != 2 or grey.dtype != np.uint8:
@@ -254,188 +315,286 @@ class MarkerTracker:
         intr = self._intrinsics
         if intr.width and intr.height and grey.shape != (intr.height, intr.width):
             return MarkerObservation(DetectionStatus.SIZE_MISMATCH, **miss)
-
-        corners = self._find_marker(grey)
-        if corners is None:
-            return MarkerObservation(DetectionStatus.NOT_FOUND, **miss)
-        return self.process_corners(corners, stamp)
+        detections, duplicates = self._find_markers(grey)
+        if not detections:
+            status = DetectionStatus.DUPLICATE_ID if duplicates else DetectionStatus.NOT_FOUND
+            return MarkerObservation(status, duplicate_ids=duplicates, **miss)
+        return self.process_detections(detections, stamp, duplicates)
 
     def process_corners(self, corners: np.ndarray, stamp: float) -> MarkerObservation:
-        """Pose, yaw and height from the marker's four image corners (TL, TR, BR, BL) [px].
+        """Pose, yaw and height from the first layout marker's four image corners (TL, TR, BR, BL) [px].
 
-        ``process`` calls this after detection; tests call it with projected corners to check the
-        geometry independently of the detector.
+        Tests call this with projected corners to check the geometry independently of the detector.
         """
+        return self.process_detections({self.layout.markers[0].marker_id: corners}, stamp)
+
+    def process_detections(self, detections: dict[int, np.ndarray], stamp: float,
+                           duplicates: tuple[int, ...] = ()) -> MarkerObservation:
+        """Pose, yaw and height from {marker id: (4, 2) corners} of layout markers seen once each."""
         c = self.config
-        miss = dict(stamp=stamp, marker_id=c.marker_id)
+        miss = dict(stamp=stamp, marker_id=self.layout.markers[0].marker_id, duplicate_ids=duplicates)
         if self._intrinsics is None:
             return MarkerObservation(DetectionStatus.NO_CAMERA_INFO, **miss)
-        corners = np.asarray(corners, dtype=np.float64).reshape(4, 2)
-        candidates = self._pose_candidates(corners)
-        if not candidates:
-            return MarkerObservation(DetectionStatus.POSE_REJECTED, corners=corners, **miss)
-        chosen, rival, ambiguous = self._disambiguate(candidates, stamp)
-        if chosen.error_px > c.max_reprojection_error_px:
-            return MarkerObservation(DetectionStatus.POSE_REJECTED, corners=corners,
-                                     reprojection_error_px=chosen.error_px, **miss)
-
-        info_chol, sigma2 = self._pose_information(chosen, corners)
-        is_reference = self._reference is None
+        used = sorted((self._index[i], np.asarray(q, dtype=np.float64).reshape(4, 2))
+                      for i, q in detections.items() if i in self._index)
+        if not used:
+            return MarkerObservation(DetectionStatus.NOT_FOUND, **miss)
+        first_corners = used[0][1]
+        poses = self._fit(used)
+        # A bundle with one bad marker (a finger over it, a wrong corner): drop the worst-fitting marker.
+        while poses and poses[0].rms > c.max_reprojection_error_px and len(used) > 1:
+            used = self._without_worst(used, poses[0])
+            poses = self._fit(used)
+        if not poses or poses[0].rms > c.max_reprojection_error_px:
+            return MarkerObservation(DetectionStatus.POSE_REJECTED, corners=first_corners,
+                                     reprojection_error_px=poses[0].rms if poses else math.nan, **miss)
+        is_reference = not self._branches
         if is_reference:
-            # The reference yaw is yaw_at_reference by definition; its error is that of this pose's yaw
-            # about the axis, which offsets every later measurement.
-            axis = chosen.rotation[:, 1]
-            ref_grad = self._yaw_gradient(chosen, axis, chosen.normal)
-            ref_var = sigma2 * float(ref_grad @ cho_solve(info_chol, ref_grad, check_finite=False))
-            self._reference = _Reference(normal=chosen.normal.copy(), axis=axis.copy(),
-                                         axis_point=self._axis_point(chosen), yaw_var=ref_var)
-        ref = self._reference
-        relative = self._relative_yaw(chosen.normal, ref)
-        raw = c.yaw_at_reference + relative
+            best = poses[0].score
+            self._branches = [_Branch(p, p.score - best, self._own_yaw_var(p)) for p in poses
+                              if p.score - best < c.decision_chi2]
+        if is_reference:
+            # Every branch reads yaw_at_reference at its own frame by definition.
+            chosen_branch, chosen = self._branches[0], poses[0]
+            yaw_rel, yaw_var, gap, ambiguous = 0.0, chosen_branch.yaw_var, 0.0, False
+        else:
+            chosen_branch, chosen, yaw_rel, yaw_var, gap, ambiguous = self._decide(poses, stamp)
+        ref = chosen_branch.pose
+        raw = c.yaw_at_reference + yaw_rel
         yaw = raw if self._last_yaw is None else self._last_yaw + _wrap(raw - self._last_yaw)
         self._last_yaw = yaw
-        if is_reference:
-            yaw_var = ref.yaw_var
-        else:
-            grad = self._yaw_gradient(chosen, ref.axis, ref.normal)
-            yaw_var = sigma2 * float(grad @ cho_solve(info_chol, grad, check_finite=False)) + ref.yaw_var
-        if rival is not None:
-            # Two-component mixture of the IPPE poses weighted by their likelihoods
-            # exp(-SSR / 2 sigma^2) (SSR = 4 RMS^2 over the four corners): the variance about the
-            # chosen pose gains w_rival * (yaw_rival - yaw_chosen)^2, the price of a possible flip.
-            log_ratio = 4.0 * (rival.error_px ** 2 - chosen.error_px ** 2) / (2.0 * sigma2)
-            w_rival = 1.0 / (1.0 + math.exp(min(log_ratio, 700.0)))
-            gap = _wrap(self._relative_yaw(rival.normal, ref) - relative)
-            yaw_var += w_rival * gap * gap
-        height = float((self._axis_point(chosen) - ref.axis_point) @ ref.axis)
+        if not ambiguous:
+            self._history.append((stamp, yaw))
+            del self._history[:-2]
+        yaw_var += gap * gap
+        height = float((chosen.tvec - ref.tvec) @ ref.axis)
 
-        self._history.append((stamp, chosen.normal.copy()))
-        del self._history[:-2]
-        # Quality: corner fit (1 at a perfect fit, 0.61 at 1 px RMS) times the cosine of the viewing
-        # angle (foreshortening: 1 facing the camera, 0 at grazing), halved when the IPPE mirror pose
-        # could not be ruled out.
-        view = -chosen.tvec / np.linalg.norm(chosen.tvec)
-        quality = math.exp(-0.5 * chosen.error_px ** 2) * max(float(chosen.normal @ view), 0.0)
-        if ambiguous:
-            quality *= 0.5
+        r_bm, c_b = self._frames[0]
+        rotation = chosen.rotation @ r_bm
+        translation = chosen.tvec + chosen.rotation @ c_b
+        # Quality: corner fit (1 at a perfect fit, 0.61 at 1 px RMS) times the cosine of the best viewing
+        # angle of a used marker (foreshortening), halved when the mirror pose could not be ruled out.
+        view = 0.0
+        for index, _ in used:
+            r_m, c_m = self._frames[index]
+            centre = chosen.tvec + chosen.rotation @ c_m
+            view = max(view, float(-(chosen.rotation @ r_m[:, 2]) @ centre) / float(np.linalg.norm(centre)))
+        quality = math.exp(-0.5 * chosen.rms ** 2) * max(view, 0.0) * (0.5 if ambiguous else 1.0)
         return MarkerObservation(
-            DetectionStatus.DETECTED, stamp=stamp, marker_id=c.marker_id, yaw=yaw,
+            DetectionStatus.DETECTED, stamp=stamp, marker_id=self.layout.markers[0].marker_id, yaw=yaw,
             yaw_std=math.sqrt(max(yaw_var, 0.0)), height=height, quality=min(max(quality, 0.0), 1.0),
-            rotation=chosen.rotation, translation=chosen.tvec.copy(), reprojection_error_px=chosen.error_px,
-            ambiguous=ambiguous, is_reference=is_reference, corners=corners)
+            rotation=rotation, translation=translation, reprojection_error_px=chosen.rms,
+            ambiguous=ambiguous, is_reference=is_reference, reference_resolved=len(self._branches) == 1,
+            corners=first_corners, marker_ids=tuple(self.layout.markers[i].marker_id for i, _ in used),
+            duplicate_ids=duplicates, body_rotation=chosen.rotation, body_translation=chosen.tvec.copy())
 
-    # ------------------------------------------------------------------ steps
-    def _find_marker(self, grey: np.ndarray) -> np.ndarray | None:
+    # ------------------------------------------------------------------ detection
+    def _find_markers(self, grey: np.ndarray) -> tuple[dict[int, np.ndarray], tuple[int, ...]]:
         corners, ids, _rejected = self._detector.detectMarkers(grey)
         if ids is None:
-            return None
-        mine = [q.reshape(4, 2).astype(np.float64) for q, i in zip(corners, ids.ravel(), strict=True)
-                if i == self.config.marker_id]
-        if not mine:
-            return None  # other markers in view, or the wrong id: not ours
-        # The same id twice (a reflection, a spare print): take the largest, nearest to the camera.
-        return max(mine, key=lambda q: cv2.arcLength(q.astype(np.float32), True))
+            return {}, ()
+        found: dict[int, list[np.ndarray]] = {}
+        for q, i in zip(corners, ids.ravel().tolist(), strict=True):
+            if i in self._index:   # other ids in view are not ours
+                found.setdefault(i, []).append(q.reshape(4, 2).astype(np.float64))
+        # The same id twice: which copy is on the object cannot be told from one frame; use neither.
+        duplicates = tuple(sorted(i for i, copies in found.items() if len(copies) > 1))
+        return {i: copies[0] for i, copies in found.items() if len(copies) == 1}, duplicates
 
-    def _pose_candidates(self, corners: np.ndarray) -> list[_PoseCandidate]:
+    # ------------------------------------------------------------------ joint fit
+    def _starts(self, used) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Body poses (R_CB, t_CB) from both IPPE poses of every visible marker."""
         intr = self._intrinsics
-        ok, rvecs, tvecs, _ = cv2.solvePnPGeneric(self._square, corners, intr.k, intr.d,
-                                                  flags=cv2.SOLVEPNP_IPPE_SQUARE)
-        if not ok or not _finite(*rvecs, *tvecs):
-            # IPPE_SQUARE hits a 0/0 on exactly symmetric corners (seen on noise-free synthetic
-            # corners, never on camera pixels); a 1e-4 px nudge, far below any corner noise, avoids it.
-            nudge = 1e-4 * np.array([[1.0, -1.0], [-1.0, 1.0], [1.0, 1.0], [-1.0, -1.0]])
-            ok, rvecs, tvecs, _ = cv2.solvePnPGeneric(self._square, corners + nudge, intr.k, intr.d,
+        starts = []
+        for index, corners in used:
+            ok, rvecs, tvecs, _ = cv2.solvePnPGeneric(self._squares[index], corners, intr.k, intr.d,
                                                       flags=cv2.SOLVEPNP_IPPE_SQUARE)
-        candidates = []
-        for rvec, tvec in zip(rvecs if ok else [], tvecs if ok else [], strict=True):
-            rvec, tvec = rvec.reshape(3, 1).copy(), tvec.reshape(3, 1).copy()
-            if self.config.cylinder_radius > 0 and _finite(rvec, tvec):
-                # From the IPPE start LM converges in a few iterations; 10 caps the cost.
-                rvec, tvec = cv2.solvePnPRefineLM(self._corners_3d, corners, intr.k, intr.d, rvec, tvec,
-                                                  _REFINE_CRITERIA)
-            if not _finite(rvec, tvec) or tvec[2, 0] <= 0:
-                continue  # degenerate, or behind the camera: not a physical solution
-            projected, _ = cv2.projectPoints(self._corners_3d, rvec, tvec, intr.k, intr.d)
-            residual = (projected.reshape(4, 2) - corners).ravel()
-            error = math.sqrt(float(residual @ residual) / 4.0)  # RMS corner distance [px]
-            candidates.append(_PoseCandidate(rvec.ravel(), tvec.ravel(), error))
-        return sorted(candidates, key=lambda cand: cand.error_px)
+            if not ok or not _finite(*rvecs, *tvecs):
+                # IPPE_SQUARE hits a 0/0 on exactly symmetric corners (seen on noise-free synthetic
+                # corners, never on camera pixels); a 1e-4 px nudge, far below any corner noise, avoids it.
+                nudge = 1e-4 * np.array([[1.0, -1.0], [-1.0, 1.0], [1.0, 1.0], [-1.0, -1.0]])
+                ok, rvecs, tvecs, _ = cv2.solvePnPGeneric(self._squares[index], corners + nudge, intr.k,
+                                                          intr.d, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+            r_bm, c_b = self._frames[index]
+            for rvec, tvec in zip(rvecs if ok else [], tvecs if ok else [], strict=True):
+                if not _finite(rvec, tvec):
+                    continue
+                r_cm = cv2.Rodrigues(rvec)[0]
+                r_cb = r_cm @ r_bm.T
+                t_cb = tvec.reshape(3) - r_cb @ c_b
+                # The same body pose from another marker's IPPE: refine it once.
+                if not any(_rotation_angle(r_cb, r) < math.radians(3.0) for r, _ in starts):
+                    starts.append((r_cb, t_cb))
+        return starts
 
-    def _disambiguate(self, candidates: list[_PoseCandidate],
-                      stamp: float) -> tuple[_PoseCandidate, _PoseCandidate | None, bool]:
-        """(chosen, rival, ambiguous): rival is the other IPPE pose when the corners cannot tell them apart.
+    def _fit(self, used) -> list[_Pose]:
+        """Distinct refined body poses over all corners of ``used``, best first, with covariances."""
+        intr = self._intrinsics
+        obj = np.vstack([self._corners_body[i] for i, _ in used])
+        img = np.vstack([q for _, q in used])
+        poses: list[_Pose] = []
+        for r_cb, t_cb in self._starts(used):
+            rvec = cv2.Rodrigues(r_cb)[0]
+            tvec = t_cb.reshape(3, 1).copy()
+            rvec, tvec = cv2.solvePnPRefineLM(obj, img, intr.k, intr.d, rvec, tvec, _REFINE_CRITERIA)
+            if not _finite(rvec, tvec):
+                continue
+            pose = _Pose(rvec.ravel().copy(), tvec.ravel().copy(), 0.0, len(obj))
+            if not self._physical(pose, used):
+                continue   # behind the camera, or a used marker facing away: not a physical solution
+            if any(_rotation_angle(pose.rotation, p.rotation) < math.radians(0.5) and
+                   float(np.linalg.norm(pose.tvec - p.tvec)) < 1e-3 for p in poses):
+                continue   # two starts converged to the same pose
+            self._covariance(pose, obj, img)
+            poses.append(pose)
+        if not poses:
+            return []
+        # Corner noise in pixels: the floor, or the best fit's residual per degree of freedom if larger
+        # (blur, JPEG): both the scores and yaw_std are in these units.
+        dof = max(2 * len(obj) - 6, 1)
+        sigma2 = max(self.config.corner_noise_px ** 2, min(p.ssr for p in poses) / dof)
+        for p in poses:
+            p.score = p.ssr / sigma2
+            p.cov *= sigma2
+            p.axis_cov *= sigma2
+        return sorted(poses, key=lambda p: p.score)
 
-        ambiguous is True when neither the fit nor the history decided (the first detection of a
-        near-frontal marker): the lower error is then taken, and quality halved.
-        """
-        best = candidates[0]
-        if len(candidates) == 1:
-            return best, None, False
-        other = candidates[1]
-        # 0.02 px floor: two near-perfect fits are a tie, not an infinite ratio.
-        if other.error_px > self.config.ambiguity_ratio * max(best.error_px, 0.02):
-            return best, None, False
-        predicted = self._predicted_normal(stamp)
-        if predicted is None:
-            return best, other, True
-        chosen = max(best, other, key=lambda cand: float(cand.normal @ predicted))
-        return chosen, (other if chosen is best else best), False
+    def _physical(self, pose: _Pose, used) -> bool:
+        for index, _ in used:
+            r_m, c_m = self._frames[index]
+            centre = pose.tvec + pose.rotation @ c_m
+            if centre[2] <= 0:
+                return False
+            if self.layout.cylinder_radius > 0 and float((pose.rotation @ r_m[:, 2]) @ centre) >= 0:
+                return False
+        return True
 
-    def _predicted_normal(self, stamp: float) -> np.ndarray | None:
-        """Normal expected at ``stamp`` from the last two detections (constant yaw rate), if recent."""
-        recent = [(t, n) for t, n in self._history if 0.0 <= stamp - t <= self.config.history_timeout]
-        if not recent:
-            return None
-        t1, n1 = recent[-1]
-        if len(recent) < 2 or self._reference is None or recent[-1][0] <= recent[-2][0]:
-            return n1
-        t0, n0 = recent[-2]
-        axis = self._reference.axis
-        rate = math.atan2(float(axis @ _cross(n0, n1)), float(n0 @ n1)) / (t1 - t0)
-        angle = rate * (stamp - t1)
-        # Rodrigues rotation of n1 about the axis by the predicted yaw increment.
-        return (n1 * math.cos(angle) + _cross(axis, n1) * math.sin(angle)
-                + axis * float(axis @ n1) * (1.0 - math.cos(angle)))
-
-    def _axis_point(self, cand: _PoseCandidate) -> np.ndarray:
-        """Point of the cylinder axis behind the marker centre, p = t - R n (invariant under yaw)."""
-        return cand.tvec - self.config.cylinder_radius * cand.normal
-
-    @staticmethod
-    def _yaw_about(normal: np.ndarray, axis: np.ndarray, ref_normal: np.ndarray) -> float:
-        """Signed angle from ref_normal to normal about axis, both projected on the plane normal to axis.
-
-        atan2(a . (n_ref x n), n_ref . n): for n = R_a(theta) n_ref this is exactly theta.
-        """
-        n = normal - (normal @ axis) * axis
-        r = ref_normal - (ref_normal @ axis) * axis
-        return math.atan2(float(axis @ _cross(r, n)), float(r @ n))
-
-    def _relative_yaw(self, normal: np.ndarray, ref: _Reference) -> float:
-        return self._yaw_about(normal, ref.axis, ref.normal)
-
-    def _yaw_gradient(self, cand: _PoseCandidate, axis: np.ndarray, ref_normal: np.ndarray) -> np.ndarray:
-        """d yaw / d(rvec, tvec) by central differences in rvec (yaw does not depend on tvec)."""
+    def _covariance(self, pose: _Pose, obj: np.ndarray, img: np.ndarray) -> None:
+        """SSR, (J^T J)^-1 of (rvec, tvec) and of the axis direction (unit corner noise)."""
+        intr = self._intrinsics
+        projected, jac = cv2.projectPoints(obj, pose.rvec, pose.tvec, intr.k, intr.d)
+        residual = projected.reshape(-1) - img.reshape(-1)
+        pose.ssr = float(residual @ residual)
+        j = jac[:, :6]  # columns: d(u, v) / d(rvec, tvec); the rest are intrinsics
+        info = j.T @ j
+        # A tiny ridge keeps the factorisation defined for a degenerate (edge-on) view.
+        chol = cho_factor(info + 1e-12 * np.trace(info) * np.eye(6), check_finite=False)
+        pose.cov = cho_solve(chol, np.eye(6), check_finite=False)
+        ja = np.zeros((3, 3))
         step = 1e-6
-        grad = np.zeros(6)
         for i in range(3):
             dr = np.zeros(3)
             dr[i] = step
-            plus = cv2.Rodrigues(cand.rvec + dr)[0][:, 2]
-            minus = cv2.Rodrigues(cand.rvec - dr)[0][:, 2]
-            grad[i] = _wrap(self._yaw_about(plus, axis, ref_normal)
-                            - self._yaw_about(minus, axis, ref_normal)) / (2 * step)
-        return grad
+            ja[:, i] = (cv2.Rodrigues(pose.rvec + dr)[0][:, 2] - cv2.Rodrigues(pose.rvec - dr)[0][:, 2]) / (2 * step)
+        pose.axis_cov = ja @ pose.cov[:3, :3] @ ja.T
 
-    def _pose_information(self, cand: _PoseCandidate, corners: np.ndarray):
-        """Cholesky factor of J^T J and the corner noise variance sigma^2 for Sigma = sigma^2 (J^T J)^-1."""
+    def _without_worst(self, used, pose: _Pose):
         intr = self._intrinsics
-        projected, jac = cv2.projectPoints(self._corners_3d, cand.rvec, cand.tvec, intr.k, intr.d)
-        j = jac[:, :6]  # columns: d(u, v) / d(rvec, tvec); the rest are intrinsics
-        residual = projected.reshape(-1) - corners.reshape(-1)
-        dof = j.shape[0] - j.shape[1]  # 8 residuals - 6 pose parameters
-        sigma2 = max(self.config.corner_noise_px ** 2, float(residual @ residual) / dof)
-        info = j.T @ j
-        # A tiny ridge keeps the factorisation defined for a degenerate (edge-on) view.
-        info_chol = cho_factor(info + 1e-12 * np.trace(info) * np.eye(6), check_finite=False)
-        return info_chol, sigma2
+        worst, worst_err = 0, -1.0
+        for k, (index, corners) in enumerate(used):
+            projected, _ = cv2.projectPoints(self._corners_body[index], pose.rvec, pose.tvec, intr.k, intr.d)
+            err = float(np.sum((projected.reshape(4, 2) - corners) ** 2))
+            if err > worst_err:
+                worst, worst_err = k, err
+        return used[:worst] + used[worst + 1:]
+
+    # ------------------------------------------------------------------ decisions
+    def _yaw_var(self, pose: _Pose, ref_rotation: np.ndarray) -> float:
+        """var(yaw) = g^T Sigma g with g = d yaw / d rvec by central differences (yaw ignores tvec)."""
+        step = 1e-6
+        grad = np.zeros(3)
+        for i in range(3):
+            dr = np.zeros(3)
+            dr[i] = step
+            grad[i] = _wrap(_relative_yaw(ref_rotation, cv2.Rodrigues(pose.rvec + dr)[0])
+                            - _relative_yaw(ref_rotation, cv2.Rodrigues(pose.rvec - dr)[0])) / (2 * step)
+        return float(grad @ pose.cov[:3, :3] @ grad)
+
+    def _own_yaw_var(self, pose: _Pose) -> float:
+        """The reference's error about its own axis: it offsets every later yaw."""
+        return self._yaw_var(pose, pose.rotation)
+
+    def _axis_chi2(self, ref: _Pose, pose: _Pose) -> float:
+        """chi^2 of the axis of ``pose`` against the reference's: direction (2 dof) and lateral place (1).
+
+        A held object keeps its axis. Depth along the line of sight is poorly measured and slip moves
+        the object along its axis, so only the place across both is compared.
+        """
+        c = self.config
+        a = ref.axis
+        u1 = _cross(a, np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0]))
+        u1 /= np.linalg.norm(u1)
+        u2 = _cross(a, u1)
+        basis = np.stack([u1, u2])
+        e = basis @ (pose.axis - a)
+        cov = basis @ (pose.axis_cov + ref.axis_cov) @ basis.T + c.axis_motion_rad ** 2 * np.eye(2)
+        chi2 = float(e @ np.linalg.solve(cov, e))
+        h = _cross(a, ref.tvec)
+        norm = float(np.linalg.norm(h))
+        if norm > 1e-9:
+            h /= norm
+            d = float(h @ (pose.tvec - ref.tvec))
+            var = float(h @ (pose.cov[3:, 3:] + ref.cov[3:, 3:]) @ h) + c.axis_motion_m ** 2
+            chi2 += d * d / var
+        return chi2
+
+    def _predicted_yaw(self, stamp: float) -> tuple[float, float] | None:
+        """(yaw, allowed deviation) from the last confident frames, turn rate clamped to max_turn_rate."""
+        c = self.config
+        recent = [(t, y) for t, y in self._history if 0.0 <= stamp - t <= c.history_timeout]
+        if not recent:
+            return None
+        t1, y1 = recent[-1]
+        rate = 0.0
+        if len(recent) == 2 and recent[1][0] > recent[0][0]:
+            t0, y0 = recent[0]
+            rate = min(max((y1 - y0) / (t1 - t0), -c.max_turn_rate), c.max_turn_rate)
+        dt = stamp - t1
+        # Anything within what the fastest plausible turn could add since the last frame is plausible.
+        return y1 + rate * dt, c.max_turn_rate * dt + math.radians(2.0)
+
+    def _decide(self, poses: list[_Pose], stamp: float):
+        """Best (branch, pose) pairing, its yaw, variance, the yaw gap still possible, and ambiguity."""
+        c = self.config
+        prediction = self._predicted_yaw(stamp)
+        pairs = []   # (score, branch, pose, yaw_rel, yaw_var)
+        for branch in self._branches:
+            for pose in poses:
+                rel = _relative_yaw(branch.pose.rotation, pose.rotation)
+                var = self._yaw_var(pose, branch.pose.rotation) + branch.yaw_var
+                score = branch.score + pose.score + self._axis_chi2(branch.pose, pose)
+                pairs.append([score, branch, pose, rel, var])
+        all_pairs = list(pairs)
+        # Only poses that the corners and the axis cannot tell apart compete; the turn-rate gate then
+        # prunes among them. It never overrides a decisive fit (a real jump, a re-grasp, a long gap).
+        floor = min(p[0] for p in pairs)
+        pairs = [p for p in pairs if p[0] - floor < c.decision_chi2]
+        if prediction is not None and self._last_yaw is not None:
+            predicted, allowed = prediction
+            plausible = []
+            for pair in pairs:
+                out = c.yaw_at_reference + pair[3]
+                out = self._last_yaw + _wrap(out - self._last_yaw)
+                plausible.append(abs(out - predicted) <= allowed + 3.0 * math.sqrt(pair[4]))
+            # The gate only prunes: it never leaves a frame without a pose (a re-grasp, a long gap).
+            if any(plausible):
+                pairs = [p for p, ok in zip(pairs, plausible, strict=True) if ok]
+        pairs.sort(key=lambda p: p[0])
+        best_score, branch, pose, rel, var = pairs[0]
+        std = math.sqrt(var)
+        gap = 0.0
+        for score, _b, _p, other_rel, _v in pairs[1:]:
+            if score - best_score < c.decision_chi2:
+                gap = max(gap, abs(_wrap(other_rel - rel)))
+        # Poses that agree on the yaw within its noise are not an ambiguity of the yaw.
+        ambiguous = gap > max(3.0 * std, math.radians(1.0))
+        if not ambiguous:
+            gap = 0.0
+        if len(self._branches) > 1:
+            # Decided on the corners and the axis alone (all_pairs): the rate gate never picks a branch.
+            rivals = [p[0] for p in all_pairs if p[1] is not branch]
+            if not rivals or min(rivals) - best_score >= c.decision_chi2:
+                # This frame decides which reference branch was the true pose: keep it alone.
+                self._branches = [branch]
+                branch.score = 0.0
+        return branch, pose, rel, var, gap, ambiguous
