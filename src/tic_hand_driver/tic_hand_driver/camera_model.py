@@ -1,4 +1,4 @@
-"""Simulated camera: renders the ArUco marker on the object's curved side into a 640x480 image.
+"""Simulated camera: renders the ArUco marker(s) on the object's curved side into a 640x480 image.
 
 Pure module (no rclpy). The sim_hand node calls ``CameraModel.render`` at 30 Hz with the simulator's
 true yaw and vertical displacement and publishes the image with ``camera_info()``.
@@ -23,6 +23,13 @@ exactly (ray-cylinder intersection, nearest root), so the marker bends with the 
 
 ``height`` moves the object along "up": negative = slipped down = marker lower in the image (+y).
 
+Marker bundles: ``CameraParams.markers`` (or ``CameraParams.with_layout(section)`` with the
+``marker_layout`` section of an object file, docs/tracker.md) places several markers; marker i's centre
+is then at azimuth ``marker_azimuth_at_zero_yaw + azimuth_i + yaw`` and ``height_i`` above the object
+origin, i.e. ``marker_azimuth_at_zero_yaw`` is where the body's reference direction points at yaw 0.
+Without ``markers`` the single marker (``marker_id``, ``marker_side``, azimuth 0, height 0) is rendered
+exactly as before.
+
 Image formation, in order: ideal pinhole rendering (marker region supersampled 3x3 for
 anti-aliasing) -> plumb_bob lens distortion (a precomputed remap from each distorted pixel to
 its ideal position) -> Gaussian optical blur (sigma drawn per frame) -> lighting gain and offset per
@@ -45,6 +52,17 @@ import cv2
 import numpy as np
 
 _UP = np.array([0.0, -1.0, 0.0])  # cylinder axis direction in the camera frame
+
+
+@dataclass(frozen=True)
+class LayoutMarker:
+    """One printed marker of a bundle: id, side [m] (arc length), azimuth [rad] from the body's
+    reference direction (counter-clockwise seen from above), height [m] of its centre on the axis."""
+
+    marker_id: int
+    side: float
+    azimuth: float
+    height: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -100,6 +118,8 @@ class CameraParams:
     occlusion_probability: float = 0.0              # [1] chance per frame that a finger hides part of the marker
 
     supersampling: int = 3             # [1] rays per pixel side inside the marker's bounding box
+    # A bundle of markers (see LayoutMarker, with_layout); None = the single marker above.
+    markers: tuple[LayoutMarker, ...] | None = None
 
     def __post_init__(self):
         checks = [
@@ -122,6 +142,38 @@ class CameraParams:
         if not hasattr(cv2.aruco, self.marker_dictionary):
             raise ValueError(f"CameraParams.marker_dictionary = {self.marker_dictionary!r} is not an "
                              "OpenCV ArUco dictionary (e.g. 'DICT_4X4_50')")
+        if self.markers is not None:
+            if not self.markers or len({m.marker_id for m in self.markers}) != len(self.markers):
+                raise ValueError("CameraParams.markers must list at least one marker, each id once")
+            for m in self.markers:
+                if not (0 < m.side < math.pi * self.cylinder_radius and
+                        abs(m.height) + m.side / 2 <= self.cylinder_height / 2 and math.isfinite(m.azimuth)):
+                    raise ValueError(f"CameraParams.markers id {m.marker_id}: side {m.side} m / height "
+                                     f"{m.height} m do not fit on the cylinder (side < pi * radius, "
+                                     "|height| + side/2 <= cylinder_height/2)")
+
+    def with_layout(self, section) -> CameraParams:
+        """These parameters with the markers of a ``marker_layout`` section (the object file's schema:
+        dictionary, cylinder_radius_m, markers [{id, side_m, azimuth_deg, height_m}]).
+
+        The layout's cylinder_radius_m is what the tracker assumes; the rendered radius stays
+        ``cylinder_radius`` (the simulator may randomise the true object).
+        """
+        try:
+            markers = tuple(LayoutMarker(int(m["id"]), float(m["side_m"]), math.radians(float(m["azimuth_deg"])),
+                                         float(m.get("height_m", 0.0))) for m in section["markers"])
+            dictionary = str(section["dictionary"])
+        except (KeyError, TypeError, ValueError) as error:
+            raise ValueError(f"marker_layout section is malformed ({error!r}); needs dictionary and markers "
+                             "[{id, side_m, azimuth_deg, height_m}]") from None
+        return self.replace(marker_dictionary=dictionary, markers=markers)
+
+    @property
+    def layout_markers(self) -> tuple[LayoutMarker, ...]:
+        """The markers rendered: ``markers``, or the single marker at azimuth 0, height 0."""
+        if self.markers is not None:
+            return self.markers
+        return (LayoutMarker(self.marker_id, self.marker_side, 0.0, 0.0),)
 
     def replace(self, **changes) -> CameraParams:
         return dataclasses.replace(self, **changes)
@@ -131,6 +183,7 @@ class CameraParams:
 class _MarkerTexture:
     image: np.ndarray = field(repr=False)  # float32 albedo, square, including a quiet-zone margin
     margin: float = 0.0                    # [m] white margin rendered around the black square
+    spec: LayoutMarker | None = None       # which marker, where
 
 
 class CameraModel:
@@ -141,7 +194,8 @@ class CameraModel:
         p = self.params
         self.k = np.array([[p.fx, 0.0, p.cx], [0.0, p.fy, p.cy], [0.0, 0.0, 1.0]])
         self.d = np.array(p.distortion, dtype=float)
-        self._texture = self._make_texture()
+        self._textures = [self._make_texture(m) for m in p.layout_markers]
+        self._texture = self._textures[0]
         self._distort_map_x, self._distort_map_y = self._make_distortion_maps()
         light = np.asarray(p.light_direction, dtype=float)
         self._light = light / np.linalg.norm(light)
@@ -168,20 +222,21 @@ class CameraModel:
             "r": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], "p": proj, "frame_id": p.frame_id,
         }
 
-    def marker_azimuth(self, yaw: float) -> float:
-        """Azimuth [rad] of the marker centre's outward normal (0 = facing the camera)."""
-        return self.params.marker_azimuth_at_zero_yaw + float(yaw)
+    def marker_azimuth(self, yaw: float, index: int = 0) -> float:
+        """Azimuth [rad] of marker ``index``'s centre normal (0 = facing the camera)."""
+        return self.params.marker_azimuth_at_zero_yaw + self._textures[index].spec.azimuth + float(yaw)
 
-    def marker_pose(self, yaw: float, height: float) -> tuple[np.ndarray, np.ndarray]:
-        """True marker-centre frame in the camera frame: (R 3x3, t 3).
+    def marker_pose(self, yaw: float, height: float, index: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """True centre frame of marker ``index`` in the camera frame: (R 3x3, t 3).
 
         Columns of R: x along the surface tangent (image right when facing), y = up (the axis),
         z = outward normal: the frame ``solvePnP`` of the marker estimates.
         """
-        a = self.marker_azimuth(yaw)
+        a = self.marker_azimuth(yaw, index)
         normal = np.array([math.sin(a), 0.0, -math.cos(a)])
         tangent = np.cross(_UP, normal)
-        centre = self._axis_point(height) + self.params.cylinder_radius * normal
+        centre = (self._axis_point(height) + self.params.cylinder_radius * normal
+                  + self._textures[index].spec.height * _UP)
         return np.column_stack([tangent, _UP, normal]), centre
 
     def render(self, yaw: float, height: float, rng: np.random.Generator) -> np.ndarray:
@@ -216,22 +271,22 @@ class CameraModel:
         """Point of the cylinder axis at the marker centre's height, camera frame."""
         return np.array([0.0, 0.0, self.params.camera_distance]) + height * _UP
 
-    def _make_texture(self) -> _MarkerTexture:
+    def _make_texture(self, spec: LayoutMarker) -> _MarkerTexture:
         p = self.params
         dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, p.marker_dictionary))
         bits = dictionary.markerSize + 2  # data bits plus the one-bit black border on each side
-        if not 0 <= p.marker_id < dictionary.bytesList.shape[0]:
-            raise ValueError(f"CameraParams.marker_id = {p.marker_id} is outside {p.marker_dictionary} "
+        if not 0 <= spec.marker_id < dictionary.bytesList.shape[0]:
+            raise ValueError(f"CameraParams.marker_id = {spec.marker_id} is outside {p.marker_dictionary} "
                              f"(0..{dictionary.bytesList.shape[0] - 1})")
         px_per_bit = 16
         side_px = bits * px_per_bit
-        marker = cv2.aruco.generateImageMarker(dictionary, p.marker_id, side_px, borderBits=1)
+        marker = cv2.aruco.generateImageMarker(dictionary, spec.marker_id, side_px, borderBits=1)
         albedo = np.where(marker > 127, p.surface_albedo, p.ink_albedo).astype(np.float32)
         # Quiet zone: one bit of white label on each side, part of the texture so that the
         # lookup below needs a single bounds check.
         pad = px_per_bit
         albedo = cv2.copyMakeBorder(albedo, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=p.surface_albedo)
-        return _MarkerTexture(image=albedo, margin=p.marker_side / bits)
+        return _MarkerTexture(image=albedo, margin=spec.side / bits, spec=spec)
 
     def _make_distortion_maps(self) -> tuple[np.ndarray, np.ndarray]:
         p = self.params
@@ -276,33 +331,42 @@ class CameraModel:
         return p.ambient + (1.0 - p.ambient) * lambert
 
     def _marker_albedo(self, azimuth: np.ndarray, axial: np.ndarray, yaw: float) -> np.ndarray:
-        """Albedo from wrapping the marker texture on the surface: arc length and axial height."""
+        """Albedo from wrapping each marker texture on the surface: arc length and axial height."""
         p = self.params
-        tex = self._texture
-        extent = p.marker_side + 2 * tex.margin
-        rel = (azimuth - self.marker_azimuth(yaw) + math.pi) % (2 * math.pi) - math.pi
-        arc = rel * p.cylinder_radius
-        n = tex.image.shape[0]
-        # texture column grows with arc (image right), row grows downwards (against "up")
-        col = (arc / extent + 0.5) * n - 0.5
-        row = (0.5 - axial / extent) * n - 0.5
-        inside = (col >= -0.5) & (col <= n - 0.5) & (row >= -0.5) & (row <= n - 0.5)
         albedo = np.full(azimuth.shape, p.surface_albedo, dtype=np.float32)
-        if np.any(inside):
-            sampled = cv2.remap(tex.image, col.astype(np.float32), row.astype(np.float32), cv2.INTER_LINEAR,
-                                borderMode=cv2.BORDER_REPLICATE)
-            albedo = np.where(inside, sampled, albedo)
+        for index, tex in enumerate(self._textures):
+            extent = tex.spec.side + 2 * tex.margin
+            rel = (azimuth - self.marker_azimuth(yaw, index) + math.pi) % (2 * math.pi) - math.pi
+            arc = rel * p.cylinder_radius
+            n = tex.image.shape[0]
+            # texture column grows with arc (image right), row grows downwards (against "up")
+            col = (arc / extent + 0.5) * n - 0.5
+            row = (0.5 - (axial - tex.spec.height) / extent) * n - 0.5
+            inside = (col >= -0.5) & (col <= n - 0.5) & (row >= -0.5) & (row <= n - 0.5)
+            if np.any(inside):
+                sampled = cv2.remap(tex.image, col.astype(np.float32), row.astype(np.float32), cv2.INTER_LINEAR,
+                                    borderMode=cv2.BORDER_REPLICATE)
+                albedo = np.where(inside, sampled, albedo)
         return albedo
 
     def _marker_bbox(self, yaw: float, height: float) -> tuple[int, int, int, int] | None:
-        """Ideal-image bounding box (u0, v0, u1, v1) of the marker and its margin, None if hidden."""
+        """Ideal-image bounding box (u0, v0, u1, v1) of every visible marker and its margin, None if hidden."""
+        boxes = [b for b in (self._one_marker_bbox(yaw, height, i) for i in range(len(self._textures)))
+                 if b is not None]
+        if not boxes:
+            return None
+        return (min(b[0] for b in boxes), min(b[1] for b in boxes), max(b[2] for b in boxes),
+                max(b[3] for b in boxes))
+
+    def _one_marker_bbox(self, yaw: float, height: float, index: int) -> tuple[int, int, int, int] | None:
         p = self.params
-        half = p.marker_side / 2 + self._texture.margin
-        a0 = self.marker_azimuth(yaw)
+        tex = self._textures[index]
+        half = tex.spec.side / 2 + tex.margin
+        a0 = self.marker_azimuth(yaw, index)
         az = a0 + np.linspace(-half, half, 9) / p.cylinder_radius
         ax = np.linspace(-half, half, 3)
         az_g, ax_g = np.meshgrid(az, ax)
-        centre = self._axis_point(height)
+        centre = self._axis_point(height) + tex.spec.height * _UP
         pts = np.stack([p.cylinder_radius * np.sin(az_g), np.zeros_like(az_g), -p.cylinder_radius * np.cos(az_g)],
                        axis=-1) + centre + ax_g[..., None] * _UP
         normals = np.stack([np.sin(az_g), np.zeros_like(az_g), -np.cos(az_g)], axis=-1)

@@ -1,0 +1,177 @@
+"""A second camera renderer for the tracker's accuracy tests, written independently of the simulator's
+tic_hand_driver.camera_model (no code or convention taken from it beyond the object's geometry).
+
+Method: per-pixel ray casting in a WORLD frame (z up along the object's axis, origin at the object
+origin), with an explicit camera pose (distance, tilt = looking down at the object, roll about the line
+of sight). Every supersample ray is cast from the *distorted* pixel position: its ideal direction comes
+from inverting the plumb_bob model by fixed-point iteration (our own, not cv2.undistortPoints), so no
+image remap is needed. Rays are intersected with the cylinder x^2 + y^2 = R^2 (quadratic, nearest root).
+Because the object only turns about its axis and slips along it, each ray's hit (azimuth, height) is
+fixed for a camera set-up and computed once; a frame only looks up the marker cells. Marker bitmaps come
+from cv2.aruco.generateImageMarker at one pixel per cell and are sampled by cell index (nearest), the
+supersampling doing the anti-aliasing. Then Lambertian shading, Gaussian blur, gain, additive noise and
+JPEG, in that order.
+
+Object yaw psi turns the body counter-clockwise seen from above; the camera sits at world azimuth 180 deg
+(on -x) so a marker at body azimuth phi faces the camera when phi + offset + psi = 0 (``offset`` =
+``facing_offset``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Lens:
+    width: int = 640
+    height: int = 480
+    fx: float = 612.0
+    fy: float = 608.0
+    cx: float = 323.5
+    cy: float = 236.0
+    dist: tuple = (-0.09, 0.06, 0.0006, -0.0004, 0.0)   # k1 k2 p1 p2 k3
+
+    @property
+    def k(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def ideal_from_distorted(self, xd: np.ndarray, yd: np.ndarray, iterations: int = 12):
+        """Invert x_d = x (1 + k1 r^2 + k2 r^4 + k3 r^6) + tangential(x, y) by fixed-point iteration."""
+        k1, k2, p1, p2, k3 = self.dist
+        x, y = xd.copy(), yd.copy()
+        for _ in range(iterations):
+            r2 = x * x + y * y
+            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            dx = 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+            dy = p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+            x, y = (xd - dx) / radial, (yd - dy) / radial
+        return x, y
+
+
+@dataclass(frozen=True)
+class Scene:
+    distance: float = 0.25         # [m] camera centre to the object origin
+    tilt_deg: float = 0.0          # camera looks down at the object by this angle
+    roll_deg: float = 0.0          # camera rolled about its line of sight
+    radius: float = 0.035          # [m] of the true cylinder
+    body_height: float = 0.05      # [m] visible cylinder, centred on the origin
+    supersampling: int = 3
+
+
+@dataclass(frozen=True)
+class Marker:
+    marker_id: int
+    side: float                    # [m] arc length and height
+    azimuth: float                 # [rad] on the body
+    height: float = 0.0            # [m]
+
+
+@dataclass(frozen=True)
+class Imaging:
+    noise_std: float = 0.0         # grey levels
+    blur_sigma: float = 0.0        # [px]
+    jpeg_quality: int = 0          # 0 = no JPEG
+    gain: float = 1.0
+
+
+class RaycastRenderer:
+    def __init__(self, scene: Scene, markers: list[Marker], lens: Lens | None = None,
+                 dictionary: str = "DICT_4X4_50"):
+        self.scene, self.markers, self.lens = scene, list(markers), lens or Lens()
+        d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+        self._cells = d.markerSize + 2
+        self._bitmaps = [cv2.aruco.generateImageMarker(d, m.marker_id, self._cells, borderBits=1) > 127
+                         for m in self.markers]
+        self._prepare()
+
+    # camera pose: columns of R_wc are the camera's x (right), y (down), z (forward) in the world
+    def camera_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        s = self.scene
+        tilt, roll = math.radians(s.tilt_deg), math.radians(s.roll_deg)
+        centre = s.distance * np.array([-math.cos(tilt), 0.0, math.sin(tilt)])
+        forward = -centre / np.linalg.norm(centre)
+        right = np.cross(forward, [0.0, 0.0, 1.0])
+        right /= np.linalg.norm(right)
+        down = np.cross(forward, right)
+        c, sn = math.cos(roll), math.sin(roll)
+        right, down = c * right + sn * down, -sn * right + c * down
+        return np.column_stack([right, down, forward]), centre
+
+    def _prepare(self) -> None:
+        lens, s = self.lens, self.scene
+        n = s.supersampling
+        offsets = (np.arange(n) + 0.5) / n - 0.5
+        su = (np.arange(lens.width)[:, None] + offsets[None, :]).ravel()
+        sv = (np.arange(lens.height)[:, None] + offsets[None, :]).ravel()
+        uu, vv = np.meshgrid(su, sv)
+        x, y = lens.ideal_from_distorted((uu - lens.cx) / lens.fx, (vv - lens.cy) / lens.fy)
+        r_wc, origin = self.camera_pose()
+        dirs = np.stack([x, y, np.ones_like(x)], axis=-1) @ r_wc.T
+        ox, oy = origin[0], origin[1]
+        a = dirs[..., 0] ** 2 + dirs[..., 1] ** 2
+        b = 2.0 * (ox * dirs[..., 0] + oy * dirs[..., 1])
+        c = ox * ox + oy * oy - s.radius ** 2
+        disc = b * b - 4.0 * a * c
+        hit = disc >= 0.0
+        t = (-b - np.sqrt(np.where(hit, disc, 0.0))) / (2.0 * np.where(a > 0, a, 1.0))
+        hit &= t > 0
+        p = origin + t[..., None] * dirs
+        z = p[..., 2]
+        hit &= np.abs(z) <= s.body_height / 2 + 0.03   # margin for slip; cropped per frame
+        azimuth = np.arctan2(p[..., 1], p[..., 0])
+        # Camera-relative azimuth: 0 towards the camera (world azimuth 180 deg), counter-clockwise.
+        alpha = (azimuth - math.pi + math.pi) % (2 * math.pi) - math.pi
+        light = np.array([-0.6, 0.35, 0.72])
+        light /= np.linalg.norm(light)
+        shade = 0.3 + 0.7 * np.clip(np.cos(azimuth) * light[0] + np.sin(azimuth) * light[1], 0.0, None)
+        self._hit = hit
+        idx = np.flatnonzero(hit.ravel())
+        order = np.argsort(alpha.ravel()[idx])
+        self._idx = idx[order]
+        self._alpha = alpha.ravel()[self._idx]
+        self._z = z.ravel()[self._idx]
+        self._shade = shade.ravel()[self._idx]
+
+    def render(self, yaw: float, facing_offset: float, slip: float = 0.0, imaging: Imaging = Imaging(),
+               rng: np.random.Generator | None = None) -> np.ndarray:
+        """uint8 grey frame at object yaw [rad]; the body moved down by ``slip`` [m] (> 0 = down)."""
+        lens, s = self.lens, self.scene
+        n = s.supersampling
+        white, ink, background = 215.0, 18.0, 60.0
+        value = np.full(lens.height * n * lens.width * n, background)
+        body_z = self._z + slip             # body height of each hit
+        on_body = np.abs(body_z) <= s.body_height / 2
+        albedo = np.ones_like(self._alpha)
+        for marker, bitmap in zip(self.markers, self._bitmaps, strict=True):
+            centre = marker.azimuth + facing_offset + yaw
+            centre = (centre + math.pi) % (2 * math.pi) - math.pi
+            half = marker.side / (2.0 * s.radius)
+            lo, hi = np.searchsorted(self._alpha, [centre - half, centre + half])
+            if hi <= lo:
+                continue
+            sel = slice(lo, hi)
+            u = (self._alpha[sel] - centre) * s.radius / marker.side + 0.5
+            v = 0.5 - (body_z[sel] - marker.height) / marker.side
+            inside = (u >= 0) & (u < 1) & (v >= 0) & (v < 1)
+            col = np.clip((u * self._cells).astype(int), 0, self._cells - 1)
+            row = np.clip((v * self._cells).astype(int), 0, self._cells - 1)
+            cell_white = bitmap[row, col]
+            albedo[sel] = np.where(inside, np.where(cell_white, 1.0, ink / white), albedo[sel])
+        lit = white * self._shade * albedo * imaging.gain
+        value[self._idx] = np.where(on_body, lit, background)
+        image = value.reshape(lens.height, n, lens.width, n).mean(axis=(1, 3)).astype(np.float32)
+        if imaging.blur_sigma > 0:
+            image = cv2.GaussianBlur(image, (0, 0), imaging.blur_sigma)
+        if imaging.noise_std > 0:
+            rng = rng or np.random.default_rng(0)
+            image = image + rng.normal(0.0, imaging.noise_std, image.shape).astype(np.float32)
+        grey = np.clip(np.rint(image), 0, 255).astype(np.uint8)
+        if imaging.jpeg_quality:
+            ok, data = cv2.imencode(".jpg", grey, [cv2.IMWRITE_JPEG_QUALITY, int(imaging.jpeg_quality)])
+            grey = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE)
+        return grey
