@@ -16,6 +16,10 @@ RADIUS, SIDE = 0.035, 0.015
 
 
 def make_tracker(intrinsics, **config):
+    """Per-frame geometry unless a test asks for the yaw filter (yaw_filter_accel=None: its default)."""
+    accel = config.pop("yaw_filter_accel", 0.0)
+    if accel is not None:
+        config["yaw_filter_accel"] = accel
     tracker = MarkerTracker(TrackerConfig(cylinder_radius=config.pop("cylinder_radius", RADIUS),
                                           marker_side=SIDE, **config))
     tracker.set_intrinsics(intrinsics)
@@ -85,27 +89,80 @@ def test_yaw_std_matches_monte_carlo_spread(intrinsics, corners_at, yaw_deg):
     assert abs(math.degrees(np.mean(yaws)) - yaw_deg) < 0.1  # unbiased
 
 
-def test_history_decides_the_ippe_ambiguity_through_the_frontal_view(intrinsics, corners_at):
-    """A 0..70 deg sweep passes the frontal view (35 deg), where both IPPE poses fit about equally.
+def _refined_ippe_fits(corners, intrinsics):
+    """The other IPPE pose of these corners, refined with the bent model: (rvec, tvec, rms) per pose."""
+    import cv2
+    obj = MarkerTracker.bent_corners(SIDE, RADIUS)
+    half = SIDE / 2
+    square = np.array([[-half, half, 0], [half, half, 0], [half, -half, 0], [-half, -half, 0]], float)
+    _, rvecs, tvecs, _ = cv2.solvePnPGeneric(square, corners, intrinsics.k, intrinsics.d,
+                                             flags=cv2.SOLVEPNP_IPPE_SQUARE)
+    out = []
+    for r, t in zip(rvecs, tvecs, strict=True):
+        r, t = cv2.solvePnPRefineLM(obj, corners, intrinsics.k, intrinsics.d, r, t)
+        proj, _ = cv2.projectPoints(obj, r, t, intrinsics.k, intrinsics.d)
+        out.append((r.ravel(), t.ravel(), float(np.sqrt(np.mean(np.sum((proj.reshape(4, 2) - corners) ** 2, 1))))))
+    return out
 
-    With history every ambiguous frame is decided by the predicted normal (no frame left flagged
-    ambiguous) and large errors are no more frequent than when each frame is decided on its own.
+
+@pytest.mark.parametrize("distance", [0.25, 0.5])
+def test_no_confident_wrong_sign_through_the_frontal_view(intrinsics, corners_at, distance):
+    """A 0..70 deg sweep through the frontal view (35 deg) with 0.15 px corner noise, 3 seeds.
+
+    Oracle: the truth of the sweep. Every frame whose yaw is more than 10 deg off must be flagged
+    ambiguous, and every flagged frame's yaw_std must reach its error (2 sigma): the mirror pose
+    is never published as a confident yaw. Measured: no unflagged frame beyond 10 deg at either
+    distance, median error 0.3 deg (0.25 m) and 0.9 deg (0.5 m).
     """
     sweep = np.radians(np.linspace(0.0, 70.0, 141))
-    totals = {}
-    for timeout in (1.0, 0.0):
-        flagged = large = 0
-        for seed in (2, 3, 4):
-            rng = np.random.default_rng(seed)
-            tracker = make_tracker(intrinsics, history_timeout=timeout)
-            for i, yaw in enumerate(sweep):
-                obs = tracker.process_corners(corners_at(yaw) + rng.normal(0, 0.2, (4, 2)), i / 30)
-                flagged += obs.ambiguous
-                large += abs(obs.yaw - yaw) > math.radians(5)
-        totals[timeout] = (flagged, large)
-    assert totals[1.0][0] == 0
-    assert totals[0.0][0] > 0
-    assert totals[1.0][1] <= totals[0.0][1]
+    errors, flagged_cover = [], []
+    for seed in (2, 3, 4):
+        rng = np.random.default_rng(seed)
+        tracker = make_tracker(intrinsics, yaw_filter_accel=None)
+        for i, yaw in enumerate(sweep):
+            obs = tracker.process_corners(corners_at(yaw, distance=distance) + rng.normal(0, 0.15, (4, 2)), i / 30)
+            error = abs(obs.yaw - yaw)
+            if obs.ambiguous:
+                flagged_cover.append(error <= 2 * obs.yaw_std)
+            else:
+                assert math.degrees(error) <= 10.0, f"seed {seed} yaw {math.degrees(yaw):.1f}: confident error"
+            errors.append(error)
+    assert all(flagged_cover)
+    assert math.degrees(np.median(errors)) < (0.6 if distance < 0.3 else 1.5)
+
+
+def test_mirror_pose_fits_the_single_bent_marker_as_well_as_the_true_one(intrinsics, corners_at):
+    """Why one marker cannot decide on its own: its four corners lie on two rulings of the cylinder,
+    i.e. on one plane, so the IPPE mirror explains them within a small fraction of a pixel near
+    the frontal view, even with the curved model (both branches refined)."""
+    corners = corners_at(math.radians(40.0))   # 5 deg off the frontal view
+    fits = _refined_ippe_fits(corners, intrinsics)
+    assert len(fits) == 2
+    assert max(f[2] for f in fits) < 0.1   # px: both within any realistic corner noise
+
+
+def test_first_frame_ambiguity_is_kept_open_and_resolved_by_the_axis(intrinsics, corners_at):
+    """Near frontal and far (0.5 m), the first frame leaves both reference branches open; as the
+    object turns, the mirror's axis moves sideways (2 R sin(alpha)) and the true branch is kept."""
+    tracker = make_tracker(intrinsics)
+    first = tracker.process_corners(corners_at(math.radians(25.0), distance=0.5), 0.0)
+    assert first.is_reference and first.yaw == 0.0
+    assert not first.reference_resolved
+    obs = None
+    for i, deg in enumerate(np.arange(26.0, 70.0, 1.0)):
+        obs = tracker.process_corners(corners_at(math.radians(deg), distance=0.5), (i + 1) / 30)
+    assert obs.reference_resolved
+    assert math.degrees(obs.yaw) == pytest.approx(69.0 - 25.0, abs=0.2)
+
+
+def test_duplicate_id_is_rejected_not_picked(intrinsics, corners_at):
+    """Two copies of the only id: no pose from either; the next clean frame reads the truth."""
+    tracker = make_tracker(intrinsics)
+    tracker.process_corners(corners_at(0.0), 0.0)
+    status = tracker.process_detections({}, 0.033, duplicates=(7,))
+    assert status.status is DetectionStatus.NOT_FOUND and status.duplicate_ids == (7,)
+    obs = tracker.process_corners(corners_at(math.radians(2.0)), 0.066)
+    assert math.degrees(obs.yaw) == pytest.approx(2.0, abs=1e-3)
 
 
 def test_yaw_is_unwrapped_across_180_degrees(intrinsics, corners_at):
@@ -172,7 +229,8 @@ def test_camera_info_rejects_unknown_distortion_model():
     (dict(marker_id=50), "marker_id"),          # DICT_4X4_50 holds ids 0..49
     (dict(marker_side=0.0), "marker_side"),
     (dict(cylinder_radius=0.001), "cylinder_radius"),
-    (dict(ambiguity_ratio=0.5), "ambiguity_ratio"),
+    (dict(decision_chi2=0.5), "decision_chi2"),
+    (dict(max_turn_rate=0.0), "max_turn_rate"),
 ])
 def test_config_errors_name_the_parameter_and_value(change, name):
     with pytest.raises(ValueError, match=name):

@@ -69,6 +69,7 @@ class TrackerConfig:
     corner_noise_px: float = 0.15              # [px] floor of the corner noise sigma (yaw_std, decisions)
     decision_chi2: float = 9.0                 # [1] score gap (chi^2, corner-noise units) for a pose to win
     history_timeout: float = 1.0               # [s] past confident frames feed the turn-rate predictor
+    yaw_filter_accel: float = 1.0              # [rad/s^1.5] white-acceleration density of the yaw filter; 0 = off
     max_turn_rate: float = 3.0                 # [rad/s] fastest plausible object turn (predictor's limit)
     axis_motion_m: float = 0.002               # [m] lateral axis motion allowed vs the reference (hand give)
     axis_motion_rad: float = 0.05              # [rad] axis tilt allowed vs the reference
@@ -89,6 +90,7 @@ class TrackerConfig:
             ("decision_chi2", 1.0 <= self.decision_chi2 <= 1000.0, "1..1000"),
             ("history_timeout", 0.0 <= self.history_timeout <= 60.0, "0..60 s"),
             ("max_turn_rate", 0.1 <= self.max_turn_rate <= 100.0, "0.1..100 rad/s"),
+            ("yaw_filter_accel", 0.0 <= self.yaw_filter_accel <= 1000.0, "0 (off) or up to 1000 rad/s^1.5"),
             ("axis_motion_m", 0.0001 <= self.axis_motion_m <= 0.1, "0.0001..0.1 m"),
             ("axis_motion_rad", 0.001 <= self.axis_motion_rad <= 1.0, "0.001..1 rad"),
             ("yaw_at_reference", -math.pi <= self.yaw_at_reference <= math.pi, "-pi..pi rad"),
@@ -199,6 +201,54 @@ class _Pose:
         return math.sqrt(self.ssr / self.n_corners)
 
 
+class _YawFilter:
+    """Constant-turn-rate Kalman filter of the yaw relative to ONE reference branch, with the reference
+    itself as a state (a fixed-point smoother by state augmentation).
+
+    State x = (psi, omega, psi0): psi = true yaw minus the reference frame's MEASURED yaw, omega its rate,
+    psi0 = psi at the reference frame = minus the reference's own measurement error. Each frame measures
+    psi with that frame's noise only; the output psi - psi0 is the yaw relative to the true reference.
+    Because the reference's error is a state, later frames refine it (a straight turn pins the intercept)
+    instead of it offsetting every later yaw. The rate is clamped to the plausible turn rate.
+    """
+
+    def __init__(self, ref_var: float, stamp: float, max_rate: float):
+        self.max_rate = max_rate
+        self.x = np.zeros(3)
+        self.P = np.array([[ref_var, 0.0, ref_var], [0.0, max_rate ** 2, 0.0], [ref_var, 0.0, ref_var]])
+        self.stamp = stamp
+
+    def predict(self, stamp: float, q: float) -> None:
+        dt = stamp - self.stamp
+        f = np.array([[1.0, dt, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+        self.x = f @ self.x
+        self.P = f @ self.P @ f.T
+        self.P[:2, :2] += q * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
+        self.stamp = stamp
+
+    def innovation_chi2(self, z: float, r: float) -> float:
+        return (z - self.x[0]) ** 2 / (self.P[0, 0] + r)
+
+    def update(self, z: float, r: float) -> None:
+        gain = self.P[:, 0] / (self.P[0, 0] + r)
+        self.x = self.x + gain * (z - self.x[0])
+        self.P = self.P - np.outer(gain, self.P[0, :])
+        self.x[1] = min(max(self.x[1], -self.max_rate), self.max_rate)
+
+    def restart(self, z: float, r: float, stamp: float) -> None:
+        """Forget the motion (a jump the model did not predict, a long gap); keep what is known of psi0."""
+        self.x[:2] = (z, 0.0)
+        p00 = self.P[2, 2]
+        self.P = np.array([[r, 0.0, 0.0], [0.0, self.max_rate ** 2, 0.0], [0.0, 0.0, p00]])
+        self.stamp = stamp
+
+    @property
+    def relative(self) -> tuple[float, float]:
+        """(yaw relative to the true reference, its variance)."""
+        p = self.P
+        return float(self.x[0] - self.x[2]), float(p[0, 0] + p[2, 2] - 2.0 * p[0, 2])
+
+
 @dataclass
 class _Branch:
     """A reference hypothesis: the pose at the reference frame, and its own yaw variance."""
@@ -206,6 +256,7 @@ class _Branch:
     pose: _Pose
     score: float               # its chi^2 excess over the best pose of the reference frame
     yaw_var: float
+    filter: _YawFilter | None = None
 
 
 _REFINE_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-10)
@@ -353,12 +404,17 @@ class MarkerTracker:
             best = poses[0].score
             self._branches = [_Branch(p, p.score - best, self._own_yaw_var(p)) for p in poses
                               if p.score - best < c.decision_chi2]
+            for branch in self._branches:
+                branch.filter = _YawFilter(branch.yaw_var, stamp, c.max_turn_rate)
         if is_reference:
             # Every branch reads yaw_at_reference at its own frame by definition.
             chosen_branch, chosen = self._branches[0], poses[0]
             yaw_rel, yaw_var, gap, ambiguous = 0.0, chosen_branch.yaw_var, 0.0, False
         else:
-            chosen_branch, chosen, yaw_rel, yaw_var, gap, ambiguous = self._decide(poses, stamp)
+            chosen_branch, chosen, z, z_var, rivals, ambiguous = self._decide(poses, stamp)
+            yaw_rel, yaw_var = self._filtered(chosen_branch, z, z_var, stamp, ambiguous)
+            # Ambiguous: the uncertainty reaches every yaw the image still allows.
+            gap = max((abs(_wrap(r - yaw_rel)) for r in rivals + [z]), default=0.0) if ambiguous else 0.0
         ref = chosen_branch.pose
         raw = c.yaw_at_reference + yaw_rel
         yaw = raw if self._last_yaw is None else self._last_yaw + _wrap(raw - self._last_yaw)
@@ -447,6 +503,15 @@ class MarkerTracker:
                 continue   # two starts converged to the same pose
             self._covariance(pose, obj, img)
             poses.append(pose)
+        if len(poses) == 1 and len(used) == 1:
+            # Near the frontal view noise can merge the two IPPE minima, and LM from both starts lands in
+            # one of them, which may be the mirror. The other hypothesis is still there, as the mirror of
+            # the found pose (its marker normal reflected about the line of sight); score it at its best
+            # translation so that the decision sees it.
+            mirror = self._mirror(poses[0], used[0][0], obj, img)
+            if mirror is not None and self._physical(mirror, used):
+                self._covariance(mirror, obj, img)
+                poses.append(mirror)
         if not poses:
             return []
         # Corner noise in pixels: the floor, or the best fit's residual per degree of freedom if larger
@@ -458,6 +523,32 @@ class MarkerTracker:
             p.cov *= sigma2
             p.axis_cov *= sigma2
         return sorted(poses, key=lambda p: p.score)
+
+    def _mirror(self, pose: _Pose, index: int, obj: np.ndarray, img: np.ndarray) -> _Pose | None:
+        """The IPPE mirror of ``pose`` for marker ``index``, translation re-fitted (Gauss-Newton)."""
+        intr = self._intrinsics
+        r_m, c_m = self._frames[index]
+        normal = pose.rotation @ r_m[:, 2]
+        centre = pose.tvec + pose.rotation @ c_m
+        view = -centre / float(np.linalg.norm(centre))
+        axis = _cross(normal, view)
+        sin_a = float(np.linalg.norm(axis))
+        if sin_a < 1e-9:
+            return None   # exactly frontal: the mirror is the pose itself
+        angle = 2.0 * math.atan2(sin_a, float(normal @ view))
+        turn = cv2.Rodrigues(axis / sin_a * angle)[0]
+        rotation = turn @ pose.rotation
+        # Turn about the marker centre, so that the marker stays where the image has it.
+        tvec = centre - rotation @ c_m
+        rvec = cv2.Rodrigues(rotation)[0].ravel()
+        for _ in range(4):
+            projected, jac = cv2.projectPoints(obj, rvec, tvec, intr.k, intr.d)
+            residual = projected.reshape(-1) - img.reshape(-1)
+            j = jac[:, 3:6]
+            tvec = tvec - np.linalg.solve(j.T @ j + 1e-12 * np.eye(3), j.T @ residual)
+        if not _finite(tvec):
+            return None
+        return _Pose(rvec, tvec, 0.0, len(obj))
 
     def _physical(self, pose: _Pose, used) -> bool:
         for index, _ in used:
@@ -554,47 +645,67 @@ class MarkerTracker:
         return y1 + rate * dt, c.max_turn_rate * dt + math.radians(2.0)
 
     def _decide(self, poses: list[_Pose], stamp: float):
-        """Best (branch, pose) pairing, its yaw, variance, the yaw gap still possible, and ambiguity."""
+        """(branch, pose, yaw_rel, this frame's yaw variance, rival yaws, ambiguous) for this frame.
+
+        Ambiguity is judged on the image evidence alone (corner residuals and the held axis): poses
+        with different yaws within ``decision_chi2`` of the best. The turn-rate predictor then only
+        picks which of those to report; it never hides the ambiguity (a wrong pick that fed the
+        predictor would lock the mirror in, the failure this replaces) and never overrides a decisive
+        fit (a real jump, a re-grasp, a long gap).
+        """
         c = self.config
-        prediction = self._predicted_yaw(stamp)
         pairs = []   # (score, branch, pose, yaw_rel, yaw_var)
         for branch in self._branches:
             for pose in poses:
                 rel = _relative_yaw(branch.pose.rotation, pose.rotation)
-                var = self._yaw_var(pose, branch.pose.rotation) + branch.yaw_var
+                var = self._yaw_var(pose, branch.pose.rotation)   # this frame's noise only
                 score = branch.score + pose.score + self._axis_chi2(branch.pose, pose)
-                pairs.append([score, branch, pose, rel, var])
-        all_pairs = list(pairs)
-        # Only poses that the corners and the axis cannot tell apart compete; the turn-rate gate then
-        # prunes among them. It never overrides a decisive fit (a real jump, a re-grasp, a long gap).
-        floor = min(p[0] for p in pairs)
-        pairs = [p for p in pairs if p[0] - floor < c.decision_chi2]
-        if prediction is not None and self._last_yaw is not None:
-            predicted, allowed = prediction
-            plausible = []
-            for pair in pairs:
-                out = c.yaw_at_reference + pair[3]
-                out = self._last_yaw + _wrap(out - self._last_yaw)
-                plausible.append(abs(out - predicted) <= allowed + 3.0 * math.sqrt(pair[4]))
-            # The gate only prunes: it never leaves a frame without a pose (a re-grasp, a long gap).
-            if any(plausible):
-                pairs = [p for p, ok in zip(pairs, plausible, strict=True) if ok]
+                pairs.append((score, branch, pose, rel, var))
         pairs.sort(key=lambda p: p[0])
-        best_score, branch, pose, rel, var = pairs[0]
-        std = math.sqrt(var)
-        gap = 0.0
-        for score, _b, _p, other_rel, _v in pairs[1:]:
-            if score - best_score < c.decision_chi2:
-                gap = max(gap, abs(_wrap(other_rel - rel)))
-        # Poses that agree on the yaw within its noise are not an ambiguity of the yaw.
-        ambiguous = gap > max(3.0 * std, math.radians(1.0))
-        if not ambiguous:
-            gap = 0.0
+        best_score, best_branch = pairs[0][0], pairs[0][1]
+        running = [p for p in pairs if p[0] - best_score < c.decision_chi2]
         if len(self._branches) > 1:
-            # Decided on the corners and the axis alone (all_pairs): the rate gate never picks a branch.
-            rivals = [p[0] for p in all_pairs if p[1] is not branch]
-            if not rivals or min(rivals) - best_score >= c.decision_chi2:
+            others = [p[0] for p in pairs if p[1] is not best_branch]
+            if not others or min(others) - best_score >= c.decision_chi2:
                 # This frame decides which reference branch was the true pose: keep it alone.
-                self._branches = [branch]
-                branch.score = 0.0
-        return branch, pose, rel, var, gap, ambiguous
+                self._branches = [best_branch]
+                best_branch.score = 0.0
+                running = [p for p in running if p[1] is best_branch]
+        std = math.sqrt(pairs[0][4] + best_branch.yaw_var)
+        # Poses that agree on the yaw within its noise are not an ambiguity of the yaw.
+        ambiguous = any(abs(_wrap(p[3] - pairs[0][3])) > max(3.0 * std, math.radians(1.0)) for p in running)
+        chosen = running[0]
+        prediction = self._predicted_yaw(stamp)
+        if ambiguous and prediction is not None and self._last_yaw is not None:
+            predicted, allowed = prediction
+
+            def miss(pair):
+                out = self._last_yaw + _wrap(c.yaw_at_reference + pair[3] - self._last_yaw)
+                return abs(out - predicted) / (allowed + 3.0 * math.sqrt(pair[4] + pair[1].yaw_var))
+
+            # Nearest to the bounded-rate prediction, in units of what is plausible.
+            chosen = min(running, key=miss)
+        _, branch, pose, rel, var = chosen
+        rivals = [p[3] for p in running if p is not chosen]
+        return branch, pose, rel, var, rivals, ambiguous
+
+    def _filtered(self, branch: _Branch, z: float, z_var: float, stamp: float,
+                  ambiguous: bool) -> tuple[float, float]:
+        """Yaw relative to the reference and its variance, through the branch's yaw filter."""
+        c = self.config
+        f = branch.filter
+        if c.yaw_filter_accel <= 0.0:
+            return z, z_var + branch.yaw_var
+        dt = stamp - f.stamp
+        if dt < 0.0 or dt > c.history_timeout:
+            f.restart(z, z_var, stamp)
+            return f.relative
+        f.predict(stamp, c.yaw_filter_accel ** 2)
+        z = f.x[0] + _wrap(z - f.x[0])
+        if ambiguous:
+            return f.relative   # the image cannot decide: the motion model carries the yaw
+        if f.innovation_chi2(z, z_var) > 16.0:
+            f.restart(z, z_var, stamp)   # a 4-sigma jump: believe the image, not the motion model
+        else:
+            f.update(z, z_var)
+        return f.relative

@@ -29,6 +29,7 @@ from std_srvs.srv import Trigger
 
 from tic_msgs.msg import ObjectState
 from tic_tracker.image_conversion import ImageConversionError, image_to_numpy, to_grey8
+from tic_tracker.marker_layout import MarkerLayout
 from tic_tracker.marker_pose import CameraIntrinsics, DetectionStatus, MarkerTracker, TrackerConfig
 
 # name: (default, description, range (lo, hi) or None)
@@ -37,15 +38,26 @@ _TRACKER_PARAMETERS = {
     "marker_id": (7, "id of the object's marker in the dictionary", (0, 999)),
     "marker_side": (0.015, "[m] side of the printed black square incl. border, along the surface", (0.001, 1.0)),
     "cylinder_radius": (0.035, "[m] radius of the cylinder the marker is glued on; 0 = flat marker", (0.0, 1.0)),
-    "corner_noise_px": (0.15, "[px] floor of the corner noise sigma behind yaw_std", (0.01, 10.0)),
-    "ambiguity_ratio": (1.5, "[1] reprojection error ratio above which the better IPPE pose wins outright",
-                        (1.0, 100.0)),
-    "history_timeout": (1.0, "[s] how long past detections guide the IPPE disambiguation", (0.0, 60.0)),
+    "corner_noise_px": (0.15, "[px] floor of the corner noise sigma behind yaw_std and the pose decisions",
+                        (0.01, 10.0)),
+    "decision_chi2": (9.0, "[1] score gap (chi^2 in corner-noise units) by which a pose must beat its mirror; "
+                      "closer poses with different yaws flag the frame ambiguous", (1.0, 1000.0)),
+    "history_timeout": (1.0, "[s] how long past detections feed the turn-rate predictor and yaw filter",
+                        (0.0, 60.0)),
+    "max_turn_rate": (3.0, "[rad/s] fastest plausible object turn: the predictor's plausibility limit",
+                      (0.1, 100.0)),
+    "yaw_filter_accel": (1.0, "[rad/s^1.5] white-acceleration density of the constant-rate yaw filter; 0 = off",
+                         (0.0, 1000.0)),
+    "axis_motion_m": (0.002, "[m] lateral motion of the object's axis allowed against the reference",
+                      (0.0001, 0.1)),
+    "axis_motion_rad": (0.05, "[rad] tilt of the object's axis allowed against the reference", (0.001, 1.0)),
     "yaw_at_reference": (0.0, "[rad] yaw reported at the reference (first detection after a re-zero)",
                          (-math.pi, math.pi)),
     "max_reprojection_error_px": (2.5, "[px] RMS corner error above which a pose is rejected", (0.1, 50.0)),
 }
 _NODE_PARAMETERS = {
+    "marker_layout_file": ("", "YAML with a top-level marker_layout key (e.g. the object file); replaces "
+                           "marker_dictionary, marker_id, marker_side and cylinder_radius; empty = one marker", None),
     "camera_info_warn_period": (5.0, "[s] period of the warning while no valid CameraInfo has arrived",
                                 (0.5, 600.0)),
 }
@@ -83,10 +95,11 @@ class TrackerNode(Node):
         self.create_subscription(Image, "camera/image_raw", self._on_image, qos_profile_sensor_data)
         self.create_service(Trigger, "object/rezero", self._on_rezero)
         self._info_timer = self.create_timer(self.config.camera_info_warn_period, self._warn_no_camera_info)
-        t = self.config.tracker
+        layout = self._tracker.layout
+        sides = sorted({m.side * 1e3 for m in layout.markers})
         self.get_logger().info(
-            f"tracking {t.marker_dictionary} id {t.marker_id}, side {t.marker_side * 1e3:g} mm on a "
-            f"{t.cylinder_radius * 1e3:g} mm radius; waiting for camera/camera_info")
+            f"tracking {layout.dictionary} ids {list(layout.ids)}, side {'/'.join(f'{v:g}' for v in sides)} mm "
+            f"on a {layout.cylinder_radius * 1e3:g} mm radius; waiting for camera/camera_info")
 
     # ------------------------------------------------------------------ parameters
     def _read_parameters(self) -> NodeConfig:
@@ -94,9 +107,12 @@ class TrackerNode(Node):
         for name, (default, description, bounds) in {**_TRACKER_PARAMETERS, **_NODE_PARAMETERS}.items():
             values[name] = self.declare_parameter(name, default, _descriptor(description, bounds)).value
         node_values = {name: values.pop(name) for name in _NODE_PARAMETERS}
+        layout_file = str(node_values["marker_layout_file"])
+        # MarkerLayout.load names the file and what is wrong in it (missing key, bad id, bad YAML).
+        layout = MarkerLayout.load(layout_file) if layout_file else None
         # TrackerConfig validates the combination (dictionary name, id within it, radius vs side) and
         # raises ValueError naming the parameter, its value and the allowed range.
-        return NodeConfig(tracker=TrackerConfig(**values),
+        return NodeConfig(tracker=TrackerConfig(layout=layout, **values),
                           camera_info_warn_period=float(node_values["camera_info_warn_period"]))
 
     # ------------------------------------------------------------------ callbacks
@@ -132,6 +148,10 @@ class TrackerNode(Node):
             return
         stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
         observation = self._tracker.process(grey, stamp)
+        if observation.duplicate_ids:
+            self.get_logger().warning(
+                f"marker ids {list(observation.duplicate_ids)} are in view more than once (a reflection, a "
+                "spare print?): not used; remove the copies", throttle_duration_sec=5.0)
         if observation.status is DetectionStatus.SIZE_MISMATCH:
             self.get_logger().warning(
                 f"image is {msg.width}x{msg.height} but camera_info says a different size: not estimating; "
