@@ -40,7 +40,7 @@ class Lens:
     def k(self) -> np.ndarray:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
-    def ideal_from_distorted(self, xd: np.ndarray, yd: np.ndarray, iterations: int = 12):
+    def ideal_from_distorted(self, xd: np.ndarray, yd: np.ndarray, iterations: int = 8):
         """Invert x_d = x (1 + k1 r^2 + k2 r^4 + k3 r^6) + tangential(x, y) by fixed-point iteration."""
         k1, k2, p1, p2, k3 = self.dist
         x, y = xd.copy(), yd.copy()
@@ -61,6 +61,7 @@ class Scene:
     radius: float = 0.035          # [m] of the true cylinder
     body_height: float = 0.05      # [m] visible cylinder, centred on the origin
     supersampling: int = 3
+    slip_margin: float = 0.005     # [m] largest slip a frame may ask for
 
 
 @dataclass(frozen=True)
@@ -85,6 +86,7 @@ class RaycastRenderer:
         self.scene, self.markers, self.lens = scene, list(markers), lens or Lens()
         d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
         self._cells = d.markerSize + 2
+        self._base = None
         self._bitmaps = [cv2.aruco.generateImageMarker(d, m.marker_id, self._cells, borderBits=1) > 127
                          for m in self.markers]
         self._prepare()
@@ -102,12 +104,32 @@ class RaycastRenderer:
         right, down = c * right + sn * down, -sn * right + c * down
         return np.column_stack([right, down, forward]), centre
 
+    def _object_box(self) -> tuple[int, int, int, int]:
+        """Pixel box (u0, v0, u1, v1) holding the cylinder: its bounding box's corners projected
+        forward through the lens, plus a margin."""
+        lens, s = self.lens, self.scene
+        r_wc, origin = self.camera_pose()
+        h = s.body_height / 2 + s.slip_margin
+        pts = np.array([[x, y, z] for x in (-s.radius, s.radius) for y in (-s.radius, s.radius) for z in (-h, h)])
+        cam = (pts - origin) @ r_wc
+        x, y = cam[:, 0] / cam[:, 2], cam[:, 1] / cam[:, 2]
+        k1, k2, p1, p2, k3 = lens.dist
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        u, v = lens.fx * xd + lens.cx, lens.fy * yd + lens.cy
+        margin = 8
+        return (max(int(u.min()) - margin, 0), max(int(v.min()) - margin, 0),
+                min(int(u.max()) + margin + 1, lens.width), min(int(v.max()) + margin + 1, lens.height))
+
     def _prepare(self) -> None:
         lens, s = self.lens, self.scene
         n = s.supersampling
         offsets = (np.arange(n) + 0.5) / n - 0.5
-        su = (np.arange(lens.width)[:, None] + offsets[None, :]).ravel()
-        sv = (np.arange(lens.height)[:, None] + offsets[None, :]).ravel()
+        u0, v0, u1, v1 = self._object_box()
+        su = (np.arange(u0, u1)[:, None] + offsets[None, :]).ravel()
+        sv = (np.arange(v0, v1)[:, None] + offsets[None, :]).ravel()
         uu, vv = np.meshgrid(su, sv)
         x, y = lens.ideal_from_distorted((uu - lens.cx) / lens.fx, (vv - lens.cy) / lens.fy)
         r_wc, origin = self.camera_pose()
@@ -122,14 +144,15 @@ class RaycastRenderer:
         hit &= t > 0
         p = origin + t[..., None] * dirs
         z = p[..., 2]
-        hit &= np.abs(z) <= s.body_height / 2 + 0.03   # margin for slip; cropped per frame
+        hit &= np.abs(z) <= s.body_height / 2 + s.slip_margin   # cropped per frame by the slip
         azimuth = np.arctan2(p[..., 1], p[..., 0])
         # Camera-relative azimuth: 0 towards the camera (world azimuth 180 deg), counter-clockwise.
         alpha = (azimuth - math.pi + math.pi) % (2 * math.pi) - math.pi
         light = np.array([-0.6, 0.35, 0.72])
         light /= np.linalg.norm(light)
         shade = 0.3 + 0.7 * np.clip(np.cos(azimuth) * light[0] + np.sin(azimuth) * light[1], 0.0, None)
-        self._hit = hit
+        # Only the object's box of pixels is cast and re-rendered per frame; the rest is background.
+        self._box = (v0, v1, u0, u1)
         idx = np.flatnonzero(hit.ravel())
         order = np.argsort(alpha.ravel()[idx])
         self._idx = idx[order]
@@ -143,10 +166,15 @@ class RaycastRenderer:
         lens, s = self.lens, self.scene
         n = s.supersampling
         white, ink, background = 215.0, 18.0, 60.0
-        value = np.full(lens.height * n * lens.width * n, background)
+        r0, r1, c0, c1 = self._box
         body_z = self._z + slip             # body height of each hit
-        on_body = np.abs(body_z) <= s.body_height / 2
-        albedo = np.ones_like(self._alpha)
+        if self._base is None or self._base[0] != (slip, imaging.gain):
+            # The plain body looks the same at every yaw: cache it while the slip is unchanged.
+            value = np.full((r1 - r0) * n * (c1 - c0) * n, background, np.float32)
+            value[self._idx] = np.where(np.abs(body_z) <= s.body_height / 2,
+                                        white * self._shade * imaging.gain, background)
+            self._base = ((slip, imaging.gain), value)
+        value = self._base[1].copy()
         for marker, bitmap in zip(self.markers, self._bitmaps, strict=True):
             centre = marker.azimuth + facing_offset + yaw
             centre = (centre + math.pi) % (2 * math.pi) - math.pi
@@ -157,14 +185,16 @@ class RaycastRenderer:
             sel = slice(lo, hi)
             u = (self._alpha[sel] - centre) * s.radius / marker.side + 0.5
             v = 0.5 - (body_z[sel] - marker.height) / marker.side
-            inside = (u >= 0) & (u < 1) & (v >= 0) & (v < 1)
-            col = np.clip((u * self._cells).astype(int), 0, self._cells - 1)
-            row = np.clip((v * self._cells).astype(int), 0, self._cells - 1)
-            cell_white = bitmap[row, col]
-            albedo[sel] = np.where(inside, np.where(cell_white, 1.0, ink / white), albedo[sel])
-        lit = white * self._shade * albedo * imaging.gain
-        value[self._idx] = np.where(on_body, lit, background)
-        image = value.reshape(lens.height, n, lens.width, n).mean(axis=(1, 3)).astype(np.float32)
+            inside = (u >= 0) & (u < 1) & (v >= 0) & (v < 1) & (np.abs(body_z[sel]) <= s.body_height / 2)
+            col = np.clip((u[inside] * self._cells).astype(int), 0, self._cells - 1)
+            row = np.clip((v[inside] * self._cells).astype(int), 0, self._cells - 1)
+            albedo = np.where(bitmap[row, col], 1.0, ink / white)
+            where = self._idx[sel][inside]
+            value[where] = white * self._shade[sel][inside] * albedo * imaging.gain
+        image = np.full((lens.height, lens.width), background, np.float32)
+        # Box filter over each pixel's n x n rays (INTER_AREA at an integer factor is exactly that).
+        image[r0:r1, c0:c1] = cv2.resize(value.reshape((r1 - r0) * n, (c1 - c0) * n), (c1 - c0, r1 - r0),
+                                         interpolation=cv2.INTER_AREA)
         if imaging.blur_sigma > 0:
             image = cv2.GaussianBlur(image, (0, 0), imaging.blur_sigma)
         if imaging.noise_std > 0:

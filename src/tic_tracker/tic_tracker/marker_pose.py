@@ -301,7 +301,12 @@ class MarkerTracker:
         params = cv2.aruco.DetectorParameters()
         # Sub-pixel corners: the yaw comes from the corners' foreshortening, a fraction of a pixel matters.
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-        params.cornerRefinementWinSize = 4
+        # OpenCV caps the window at relativeCornerRefinmentWinSize x the marker's cell size; its default
+        # 0.3 leaves a 1-2 px window on a 3-6 px cell (15 mm at 0.25-0.5 m), which biased the corners by
+        # several tenths of a pixel and the far yaw by 5-10 deg on the ray-cast renderer. One cell, at
+        # most 6 px: median error 3.1 -> 0.8 deg for the ring at 0.5 m (docs/tracker.md).
+        params.cornerRefinementWinSize = 6
+        params.relativeCornerRefinmentWinSize = 1.0
         self._detector = cv2.aruco.ArucoDetector(_dictionary(self.layout.dictionary), params)
         self._index = {m.marker_id: i for i, m in enumerate(self.layout.markers)}
         self._corners_body = [self.layout.corners_body(i) for i in range(len(self.layout.markers))]

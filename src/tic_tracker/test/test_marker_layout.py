@@ -1,0 +1,123 @@
+"""Marker layouts: parsing (clear errors), geometry against an independent construction, the example
+bundles, and the joint fit on exact corners of a bundle."""
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from tic_tracker.marker_layout import MarkerLayout, MarkerSpec
+from tic_tracker.marker_pose import MarkerTracker, TrackerConfig
+
+CONFIG = Path(__file__).resolve().parents[1] / "config"
+
+
+def section(**changes):
+    base = {"dictionary": "DICT_4X4_50", "cylinder_radius_m": 0.035,
+            "markers": [{"id": 7, "side_m": 0.015, "azimuth_deg": 0.0, "height_m": 0.0},
+                        {"id": 8, "side_m": 0.015, "azimuth_deg": 45.0, "height_m": 0.01}]}
+    base.update(changes)
+    return base
+
+
+def test_contract_example_parses():
+    layout = MarkerLayout.from_mapping(section())
+    assert layout.ids == (7, 8)
+    assert layout.markers[1].azimuth == pytest.approx(math.radians(45.0))
+    assert layout.markers[1].height == 0.01
+    assert MarkerLayout.from_mapping(layout.to_mapping()) == layout
+
+
+@pytest.mark.parametrize(("changes", "message"), [
+    (dict(dictionary="DICT_NOPE"), "dictionary"),
+    (dict(cylinder_radius_m=-1.0), "cylinder_radius_m"),
+    (dict(markers=[]), "empty"),
+    (dict(markers=[{"id": 7, "side_m": 0.015}]), "azimuth_deg"),
+    (dict(markers=[{"id": 7, "side_m": 0.015, "azimuth_deg": 0, "colour": 1}]), "unknown keys"),
+    (dict(markers=[{"id": 70, "side_m": 0.015, "azimuth_deg": 0}]), "id out of range"),
+    (dict(markers=[{"id": 7, "side_m": 0.015, "azimuth_deg": 0}, {"id": 7, "side_m": 0.015, "azimuth_deg": 90}]),
+     "listed twice"),
+    (dict(markers=[{"id": 7, "side_m": 0.2, "azimuth_deg": 0}]), "half the cylinder"),
+])
+def test_bad_layouts_name_what_is_wrong(changes, message):
+    with pytest.raises(ValueError, match=message):
+        MarkerLayout.from_mapping(section(**changes))
+
+
+def test_bad_files_name_the_file(tmp_path):
+    with pytest.raises(ValueError, match="cannot be read"):
+        MarkerLayout.load(tmp_path / "missing.yaml")
+    (tmp_path / "no_key.yaml").write_text("object: cup\n")
+    with pytest.raises(ValueError, match="no top-level 'marker_layout'"):
+        MarkerLayout.load(tmp_path / "no_key.yaml")
+
+
+@pytest.mark.parametrize("name", ["bundle_cup.yaml", "bundle_bottle.yaml"])
+def test_example_bundles_load_and_leave_quiet_zones(name):
+    layout = MarkerLayout.load(CONFIG / name)
+    assert len(layout.markers) == 8
+    azimuths = sorted(m.azimuth for m in layout.markers)
+    gaps = np.diff(azimuths + [azimuths[0] + 2 * math.pi]) * layout.cylinder_radius
+    # white gap between printed squares along the surface: at least two one-cell quiet zones (2 x s/6)
+    assert np.all(gaps - 0.015 >= 2 * 0.015 / 6)
+
+
+def test_corners_match_an_independent_construction():
+    """Corner = rotate the point (R, 0, h) about z by the corner's azimuth: the body-frame formula."""
+    layout = MarkerLayout.from_mapping(section())
+    corners = layout.corners_body(1)
+    beta = 0.015 / (2 * 0.035)
+    for corner, (d_az, dz) in zip(corners, [(-beta, 1), (beta, 1), (beta, -1), (-beta, -1)], strict=True):
+        a = math.radians(45.0) + d_az
+        rot = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
+        np.testing.assert_allclose(corner, rot @ [0.035, 0, 0.01 + dz * 0.0075], atol=1e-12)
+    # Marker frame: centre on the surface, z the outward normal, x towards increasing azimuth (TL -> TR).
+    r, c = layout.marker_frame(1)
+    np.testing.assert_allclose(r[:, 2], [c[0] / 0.035, c[1] / 0.035, 0.0])
+    assert float((corners[1] - corners[0]) @ r[:, 0]) > 0
+    np.testing.assert_allclose(np.linalg.det(r), 1.0)
+
+
+def _project_bundle(layout, yaw, distance=0.3, tilt_deg=15.0):
+    """Exact corners of every facing marker: body turned by yaw in a world frame, camera looking at it."""
+    k = np.array([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]])
+    d = np.zeros(5)
+    tilt = math.radians(tilt_deg)
+    centre = distance * np.array([-math.cos(tilt), 0.0, math.sin(tilt)])
+    fwd = -centre / np.linalg.norm(centre)
+    right = np.cross(fwd, [0, 0, 1.0])
+    right /= np.linalg.norm(right)
+    down = np.cross(fwd, right)
+    r_wc = np.column_stack([right, down, fwd])
+    cy, sy = math.cos(math.pi + yaw), math.sin(math.pi + yaw)   # body x faces the camera at yaw 0
+    r_wb = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    out = {}
+    for i, m in enumerate(layout.markers):
+        pts_w = layout.corners_body(i) @ r_wb.T
+        normal_w = r_wb @ layout.marker_frame(i)[0][:, 2]
+        mid = pts_w.mean(axis=0)
+        if float(normal_w @ (centre - mid)) / np.linalg.norm(centre - mid) < math.cos(math.radians(50)):
+            continue
+        pts_c = (pts_w - centre) @ r_wc
+        uv, _ = cv2.projectPoints(pts_c, np.zeros(3), np.zeros(3), k, d)
+        out[m.marker_id] = uv.reshape(4, 2)
+    return out, k, d
+
+
+def test_bundle_joint_fit_is_exact_on_exact_corners_across_marker_hand_overs():
+    from tic_tracker.marker_pose import CameraIntrinsics
+
+    layout = MarkerLayout("DICT_4X4_50", 0.035, tuple(MarkerSpec(10 + i, 0.015, math.radians(45.0 * i))
+                                                       for i in range(8)))
+    tracker = MarkerTracker(TrackerConfig(layout=layout, yaw_filter_accel=0.0))
+    yaws = np.radians(np.arange(-60.0, 131.0, 2.5))
+    for i, yaw in enumerate(yaws):
+        detections, k, d = _project_bundle(layout, yaw)
+        tracker.set_intrinsics(CameraIntrinsics(k=k, d=d, width=640, height=480))
+        obs = tracker.process_detections(detections, i / 30)
+        assert obs.detected and not obs.ambiguous
+        assert math.degrees(abs(obs.yaw - (yaw - yaws[0]))) < 1e-3
+        assert abs(obs.height) < 1e-6
+        assert obs.reference_resolved
