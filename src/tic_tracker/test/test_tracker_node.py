@@ -2,6 +2,7 @@
 
 import math
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -168,3 +169,39 @@ def test_out_of_range_parameter_is_refused_by_the_descriptor(ros_context):
     from rclpy.exceptions import ParameterException
     with pytest.raises(ParameterException, match="marker_side"):
         TrackerNode(context=ros_context.context, parameter_overrides=[Parameter("marker_side", value=5.0)])
+
+
+LAYOUT_FILE = str(Path(__file__).resolve().parents[1] / "config" / "bundle_cup.yaml")
+
+
+def test_marker_layout_file_tracks_the_bundle(ros_context, wait):
+    """The node with the example ring: frames rendered by the simulator's camera with the same layout
+    give the turn, from several markers at once (the ring's ids)."""
+    import yaml
+
+    rig = Rig(ros_context, marker_layout_file=LAYOUT_FILE)
+    with open(LAYOUT_FILE) as f:
+        section = yaml.safe_load(f)["marker_layout"]
+    rig.camera = camera_model.CameraModel(camera_model.CameraParams().with_layout(section))
+    assert wait(rig.connected, 5.0)
+    assert wait(lambda: rig.tracker._tracker.has_intrinsics or rig.info_pub.publish(rig.camera_info()), 3.0,
+                period=0.1)
+    truth = [0.0, 0.5, 1.0, 1.5]   # 0.5 rad apart: each frame a different pair of markers in view
+    for i, yaw in enumerate(truth):
+        assert publish_until(wait, rig, rig.image(yaw, sec=200 + i), len(rig.states))
+    with rig.lock:
+        by_stamp = {s.header.stamp.sec: s for s in rig.states}
+    for i, yaw in enumerate(truth):
+        state = by_stamp[200 + i]
+        assert state.detected and state.marker_id == 10
+        assert state.yaw == pytest.approx(yaw, abs=math.radians(2.0))
+
+
+def test_bad_marker_layout_file_fails_at_start_naming_the_file(ros_context, tmp_path):
+    bad = tmp_path / "object.yaml"
+    bad.write_text("marker_layout:\n  dictionary: DICT_4X4_50\n  cylinder_radius_m: 0.035\n  markers: []\n")
+    with pytest.raises(ValueError, match="markers is empty"):
+        TrackerNode(context=ros_context.context, parameter_overrides=[Parameter("marker_layout_file", value=str(bad))])
+    with pytest.raises(ValueError, match="cannot be read"):
+        TrackerNode(context=ros_context.context,
+                    parameter_overrides=[Parameter("marker_layout_file", value=str(tmp_path / "none.yaml"))])

@@ -4,6 +4,7 @@ These tests also check the camera model itself where checking needs a detector.
 """
 
 import math
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -123,3 +124,36 @@ def test_camera_model_pose_matches_the_tracker_frame(cup_camera):
     # fraction of a pixel inside the true ones. 4 mm at 0.22 m bounds that; yaw is not affected.
     np.testing.assert_allclose(obs.translation, centre, atol=0.004)
     assert float(obs.rotation[:, 2] @ rotation[:, 2]) > math.cos(math.radians(4.0))
+
+
+def test_camera_model_renders_a_layout_and_the_tracker_fuses_it():
+    """CameraParams.with_layout: the example ring on the simulated cup; the tracker with the same layout
+    follows a 200 deg turn (every marker passes the camera) and sees two or more markers at once."""
+    from tic_tracker.marker_layout import MarkerLayout
+
+    path = Path(__file__).resolve().parents[1] / "config" / "bundle_cup.yaml"
+    layout = MarkerLayout.load(path)
+    camera = CameraModel(CameraParams().with_layout(layout.to_mapping()))
+    tracker = MarkerTracker(TrackerConfig(layout=layout))
+    tracker.set_intrinsics(accuracy.camera_intrinsics(camera))
+    rng = np.random.default_rng(3)
+    yaws = np.radians(np.arange(-60.0, 140.0, 2.5))
+    errors, seen = [], []
+    for i, yaw in enumerate(yaws):
+        obs = tracker.process(cv2.cvtColor(camera.render(float(yaw), 0.0, rng), cv2.COLOR_BGR2GRAY), i / 30)
+        assert obs.detected, f"yaw {math.degrees(yaw):.1f}"
+        errors.append(abs(obs.yaw - (yaw - yaws[0])))
+        seen.append(len(obs.marker_ids))
+    # measured: median 0.2 deg, max 1.1 deg; 2-3 markers in 90 % of frames
+    assert math.degrees(np.median(errors)) < 0.6 and math.degrees(max(errors)) < 3.0
+    assert np.mean(np.array(seen) >= 2) > 0.7
+
+
+def test_camera_model_single_marker_default_is_the_one_marker_layout():
+    """Without markers the camera renders exactly what the one-marker layout at azimuth 0 renders."""
+    plain = CameraModel(CameraParams())
+    layout = CameraModel(CameraParams(markers=(camera_model.LayoutMarker(7, 0.015, 0.0, 0.0),)))
+    for yaw in (0.0, 0.6):
+        a = plain.render(yaw, -0.001, np.random.default_rng(1))
+        b = layout.render(yaw, -0.001, np.random.default_rng(1))
+        np.testing.assert_array_equal(a, b)
