@@ -121,3 +121,21 @@ def test_bundle_joint_fit_is_exact_on_exact_corners_across_marker_hand_overs():
         assert math.degrees(abs(obs.yaw - (yaw - yaws[0]))) < 1e-3
         assert abs(obs.height) < 1e-6
         assert obs.reference_resolved
+
+
+def test_printable_sheet_is_true_size_and_every_marker_decodes(tmp_path):
+    """The sheet's PNG at 300 dpi: its width is the circumference plus the 2 x 12 mm margins, and the
+    detector finds every id of the layout on it, each square side_m wide."""
+    from tic_tracker.marker_sheet import draw_sheet
+
+    layout = MarkerLayout.load(CONFIG / "bundle_cup.yaml")
+    path = draw_sheet(layout, tmp_path / "sheet.png", dpi=300)
+    image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    px_per_mm = 300 / 25.4
+    assert image.shape[1] == pytest.approx((2 * math.pi * 35.0 + 24.0) * px_per_mm, abs=2)
+    detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))
+    corners, ids, _ = detector.detectMarkers(image)
+    assert ids is not None and sorted(ids.ravel().tolist()) == list(layout.ids)
+    for quad in corners:
+        side_px = np.linalg.norm(quad[0, 1] - quad[0, 0])
+        assert side_px / px_per_mm == pytest.approx(15.0, abs=0.3)

@@ -259,7 +259,8 @@ class _Branch:
     filter: _YawFilter | None = None
 
 
-_REFINE_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-10)
+_REFINE_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 12, 1e-10)
+_FAR_START_PX = 10.0   # [px] RMS over all corners beyond which a bundle's start is not refined
 
 
 def _dictionary(name: str):
@@ -272,8 +273,8 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _finite(*arrays: np.ndarray) -> bool:
-    """All entries finite (a Python loop: np.isfinite(...).all() costs ~10x more on 3-vectors)."""
-    return all(math.isfinite(v) for a in arrays for v in np.ravel(a).tolist())
+    """All entries finite: a sum is NaN or infinite as soon as one entry is (one call per array)."""
+    return all(math.isfinite(float(np.add.reduce(np.ravel(a)))) for a in arrays)
 
 
 def _wrap(angle: float) -> float:
@@ -484,7 +485,7 @@ class MarkerTracker:
                 r_cb = r_cm @ r_bm.T
                 t_cb = tvec.reshape(3) - r_cb @ c_b
                 # The same body pose from another marker's IPPE: refine it once.
-                if not any(_rotation_angle(r_cb, r) < math.radians(3.0) for r, _ in starts):
+                if not any(_rotation_angle(r_cb, r) < math.radians(8.0) for r, _ in starts):
                     starts.append((r_cb, t_cb))
         return starts
 
@@ -494,9 +495,19 @@ class MarkerTracker:
         obj = np.vstack([self._corners_body[i] for i, _ in used])
         img = np.vstack([q for _, q in used])
         poses: list[_Pose] = []
+        starts = []
         for r_cb, t_cb in self._starts(used):
             rvec = cv2.Rodrigues(r_cb)[0]
             tvec = t_cb.reshape(3, 1).copy()
+            projected, _ = cv2.projectPoints(obj, rvec, tvec, intr.k, intr.d)
+            starts.append((float(np.sum((projected.reshape(-1, 2) - img) ** 2)), rvec, tvec))
+        starts.sort(key=lambda start: start[0])
+        for ssr0, rvec, tvec in starts:
+            if len(used) > 1 and ssr0 > max(_FAR_START_PX ** 2 * len(obj), 100.0 * starts[0][0]):
+                # A marker's mirror that misplaces the other markers' corners by tens of pixels is not a
+                # second explanation of this image; refining it (the frame's main cost) only lands on the
+                # pose already found.
+                continue
             rvec, tvec = cv2.solvePnPRefineLM(obj, img, intr.k, intr.d, rvec, tvec, _REFINE_CRITERIA)
             if not _finite(rvec, tvec):
                 continue
