@@ -1,8 +1,8 @@
 """Accuracy suite of the tracker on the independent ray-cast renderer (raycast_renderer.py).
 
 A sequence = one camera set-up (distance, tilt, roll, radius), one imaging condition (clean; noise +
-blur; noise + blur + JPEG q50), one layout (the single 15 mm marker, or the 8-marker ring of
-src/tic_tracker/config) and a yaw sweep at ``step_deg`` per frame at 30 fps, the first frame being the
+blur; noise + blur + JPEG q50), one layout (the single 15 mm marker, or the 16-marker bundle of
+src/tic_tracker/config/bundle_cup.yaml) and a yaw sweep at ``step_deg`` per frame at 30 fps, the first frame being the
 reference (the grasp). Error = tracker yaw - (true yaw - true yaw at the reference).
 
 Used by test_accuracy_raycast.py (a fast subset) and bench/bench_tracker_accuracy.py (the full suite
@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tic_tracker.marker_layout import MarkerLayout, MarkerSpec
+from tic_tracker.marker_layout import MarkerLayout
 from tic_tracker.marker_pose import CameraIntrinsics, MarkerTracker, TrackerConfig
 
 
@@ -44,9 +44,13 @@ IMAGING = {
 }
 
 
-def ring_layout(radius: float, count: int = 8, side: float = 0.015, first_id: int = 10) -> MarkerLayout:
-    return MarkerLayout("DICT_4X4_50", radius, tuple(MarkerSpec(first_id + k, side, 2 * math.pi * k / count)
-                                                     for k in range(count)))
+CONFIG = Path(__file__).resolve().parents[1] / "config"
+
+
+def ring_layout(radius: float) -> MarkerLayout:
+    """The example bundle (config/bundle_cup.yaml: two staggered rings of 8) on a cylinder of ``radius``."""
+    cup = MarkerLayout.load(CONFIG / "bundle_cup.yaml")
+    return MarkerLayout(cup.dictionary, radius, cup.markers)
 
 
 def single_layout(radius: float, marker_id: int = 7, side: float = 0.015) -> MarkerLayout:

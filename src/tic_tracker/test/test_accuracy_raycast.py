@@ -66,9 +66,9 @@ def test_single_marker_far_never_confidently_wrong():
     (0.50, 35.0, 10.0, 0.050, "noise3_blur0.8", 1.2, 3.0),
 ])
 def test_bundle_accuracy_and_coverage(distance, tilt, roll, radius, imaging, median_max, p95_max):
-    """The 8-marker ring over -60..+130 deg in 5 deg steps (150 deg/s, under max_turn_rate).
+    """The 16-marker bundle over -60..+130 deg in 5 deg steps (150 deg/s, under max_turn_rate).
     Measured: 0.25 m median 0.3 deg, p95 1.1 deg, yaw in 100 % of frames; 0.5 m tilt 35: median
-    0.8 deg, p95 2.0 deg, 96 % (the far, tilted ring loses a few frames to decoding)."""
+    0.8 deg, p95 2.0 deg, 96 % (re-measured for the 16-marker bundle in docs/tracker.md)."""
     r = suite.run_sequence(suite.Sequence(distance, tilt, roll, radius, imaging, True, -60.0, 130.0, 5.0))
     _check(r, median_max, p95_max, 1.0 if distance < 0.3 else 0.9)
 
@@ -78,12 +78,12 @@ def _intrinsics(lens):
 
 
 def test_duplicate_id_in_view_is_rejected_and_the_others_still_track():
-    """A spare print of id 10 above the ring's id 10: id 10 is never used (neither copy), the pose comes from
+    """A spare print of id 10 below the bundle: id 10 is never used (neither copy), the pose comes from
     the other markers and matches the truth; a lone duplicated marker gives no pose at all."""
     layout = suite.ring_layout(0.035)
     markers = [rr.Marker(m.marker_id, m.side, m.azimuth, m.height) for m in layout.markers]
-    spare = rr.Marker(10, 0.015, 0.0, 0.02)   # a second print of id 10, 5 mm above the first
-    renderer = rr.RaycastRenderer(rr.Scene(distance=0.25, tilt_deg=10.0, body_height=0.07), markers + [spare])
+    spare = rr.Marker(10, 0.015, 0.0, -0.03)   # a second print of id 10, below the bundle
+    renderer = rr.RaycastRenderer(rr.Scene(distance=0.25, tilt_deg=10.0, body_height=0.09), markers + [spare])
     tracker = MarkerTracker(TrackerConfig(layout=layout))
     tracker.set_intrinsics(_intrinsics(renderer.lens))
     yaws = np.radians([-10.0, -8.0, -6.0, -4.0])
@@ -95,7 +95,7 @@ def test_duplicate_id_in_view_is_rejected_and_the_others_still_track():
         assert math.degrees(abs(obs.yaw - (yaw - first))) < 1.0
 
     lone = MarkerLayout("DICT_4X4_50", 0.035, (MarkerSpec(10, 0.015, 0.0),))
-    twice = rr.RaycastRenderer(rr.Scene(distance=0.25, body_height=0.07), [rr.Marker(10, 0.015, 0.0), spare])
+    twice = rr.RaycastRenderer(rr.Scene(distance=0.25, body_height=0.09), [rr.Marker(10, 0.015, 0.0), spare])
     single = MarkerTracker(TrackerConfig(layout=lone))
     single.set_intrinsics(_intrinsics(twice.lens))
     obs = single.process(twice.render(math.radians(-11.0), 0.0), 0.0)

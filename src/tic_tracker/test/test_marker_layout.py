@@ -56,12 +56,18 @@ def test_bad_files_name_the_file(tmp_path):
 
 @pytest.mark.parametrize("name", ["bundle_cup.yaml", "bundle_bottle.yaml"])
 def test_example_bundles_load_and_leave_quiet_zones(name):
+    """Every pair of printed squares is apart by at least two one-cell quiet zones (2 x side/6) along
+    the surface or along the axis, and seen from the camera there is a marker every 22.5 deg."""
     layout = MarkerLayout.load(CONFIG / name)
-    assert len(layout.markers) == 8
+    assert len(layout.markers) == 16
+    r = layout.cylinder_radius
+    for i, a in enumerate(layout.markers):
+        for b in layout.markers[i + 1:]:
+            arc = abs((a.azimuth - b.azimuth + math.pi) % (2 * math.pi) - math.pi) * r
+            gap = max(arc - (a.side + b.side) / 2, abs(a.height - b.height) - (a.side + b.side) / 2)
+            assert gap >= 2 * 0.015 / 6 - 1e-9, (a, b)
     azimuths = sorted(m.azimuth for m in layout.markers)
-    gaps = np.diff(azimuths + [azimuths[0] + 2 * math.pi]) * layout.cylinder_radius
-    # white gap between printed squares along the surface: at least two one-cell quiet zones (2 x s/6)
-    assert np.all(gaps - 0.015 >= 2 * 0.015 / 6)
+    assert np.allclose(np.diff(azimuths), math.radians(22.5))
 
 
 def test_corners_match_an_independent_construction():

@@ -175,8 +175,8 @@ LAYOUT_FILE = str(Path(__file__).resolve().parents[1] / "config" / "bundle_cup.y
 
 
 def test_marker_layout_file_tracks_the_bundle(ros_context, wait):
-    """The node with the example ring: frames rendered by the simulator's camera with the same layout
-    give the turn, from several markers at once (the ring's ids)."""
+    """The node with the example bundle: frames rendered by the simulator's camera with the same layout
+    give the turn, from several markers at once (the bundle's ids)."""
     import yaml
 
     rig = Rig(ros_context, marker_layout_file=LAYOUT_FILE)

@@ -127,7 +127,7 @@ def test_camera_model_pose_matches_the_tracker_frame(cup_camera):
 
 
 def test_camera_model_renders_a_layout_and_the_tracker_fuses_it():
-    """CameraParams.with_layout: the example ring on the simulated cup; the tracker with the same layout
+    """CameraParams.with_layout: the example bundle on the simulated cup; the tracker with the same layout
     follows a 200 deg turn (every marker passes the camera) and sees two or more markers at once."""
     from tic_tracker.marker_layout import MarkerLayout
 

@@ -57,6 +57,7 @@ class DetectionStatus(enum.Enum):
     SIZE_MISMATCH = "size_mismatch"            # image size differs from the CameraInfo's
     POSE_REJECTED = "pose_rejected"            # found, but no pose fits the corners within tolerance
     DUPLICATE_ID = "duplicate_id"              # only ids seen more than once were in view: all rejected
+    REFERENCE_PENDING = "reference_pending"    # seen, but its pose and mirror fit alike: no reference yet
 
 
 @dataclass(frozen=True)
@@ -69,6 +70,7 @@ class TrackerConfig:
     corner_noise_px: float = 0.15              # [px] floor of the corner noise sigma (yaw_std, decisions)
     decision_chi2: float = 9.0                 # [1] score gap (chi^2, corner-noise units) for a pose to win
     history_timeout: float = 1.0               # [s] past confident frames feed the turn-rate predictor
+    reference_wait: float = 0.5                # [s] a bundle waits this long for an unambiguous first frame
     yaw_filter_accel: float = 1.0              # [rad/s^1.5] white-acceleration density of the yaw filter; 0 = off
     max_turn_rate: float = 3.0                 # [rad/s] fastest plausible object turn (predictor's limit)
     axis_motion_m: float = 0.002               # [m] lateral axis motion allowed vs the reference (hand give)
@@ -89,6 +91,7 @@ class TrackerConfig:
             ("corner_noise_px", 0.01 <= self.corner_noise_px <= 10.0, "0.01..10 px"),
             ("decision_chi2", 1.0 <= self.decision_chi2 <= 1000.0, "1..1000"),
             ("history_timeout", 0.0 <= self.history_timeout <= 60.0, "0..60 s"),
+            ("reference_wait", 0.0 <= self.reference_wait <= 60.0, "0..60 s"),
             ("max_turn_rate", 0.1 <= self.max_turn_rate <= 100.0, "0.1..100 rad/s"),
             ("yaw_filter_accel", 0.0 <= self.yaw_filter_accel <= 1000.0, "0 (off) or up to 1000 rad/s^1.5"),
             ("axis_motion_m", 0.0001 <= self.axis_motion_m <= 0.1, "0.0001..0.1 m"),
@@ -320,6 +323,7 @@ class MarkerTracker:
                                            [half, -half, 0.0], [-half, -half, 0.0]]))
         self._intrinsics: CameraIntrinsics | None = None
         self._branches: list[_Branch] = []            # reference hypotheses; one when resolved
+        self._pending_since: float | None = None      # first unsettled frame while waiting for a reference
         self._last_yaw: float | None = None           # last output yaw, for unwrapping
         self._history: list[tuple[float, float]] = []  # (stamp, yaw) of the last confident frames
 
@@ -358,6 +362,7 @@ class MarkerTracker:
     def rezero(self) -> None:
         """Forget the reference: the next detection becomes yaw_at_reference and height 0."""
         self._branches = []
+        self._pending_since = None
         self._last_yaw = None
         self._history.clear()
 
@@ -398,18 +403,50 @@ class MarkerTracker:
             return MarkerObservation(DetectionStatus.NOT_FOUND, **miss)
         first_corners = used[0][1]
         poses = self._fit(used)
-        # A bundle with one bad marker (a finger over it, a wrong corner): drop the worst-fitting marker.
-        while poses and poses[0].rms > c.max_reprojection_error_px and len(used) > 1:
-            used = self._without_worst(used, poses[0])
-            poses = self._fit(used)
+        # A bundle with one bad detection (a finger over a marker, a wrong corner, a false decode on the
+        # far side): leave out the marker whose removal fits best, until the rest fits.
+        while len(used) > 1 and (not poses or poses[0].rms > c.max_reprojection_error_px):
+            trials = [(sub, self._fit(sub)) for sub in (used[:k] + used[k + 1:] for k in range(len(used)))]
+            trials = [(sub, p) for sub, p in trials if p]
+            if not trials:
+                break
+            used, poses = min(trials, key=lambda trial: trial[1][0].rms)
+        first_corners = used[0][1]
         if not poses or poses[0].rms > c.max_reprojection_error_px:
             return MarkerObservation(DetectionStatus.POSE_REJECTED, corners=first_corners,
                                      reprojection_error_px=poses[0].rms if poses else math.nan, **miss)
         is_reference = not self._branches
         if is_reference:
             best = poses[0].score
-            self._branches = [_Branch(p, p.score - best, self._own_yaw_var(p)) for p in poses
-                              if p.score - best < c.decision_chi2]
+            open_ = [p for p in poses if p.score - best < c.decision_chi2 and
+                     abs(_relative_yaw(poses[0].rotation, p.rotation)) >= 3.0 * math.sqrt(self._own_yaw_var(poses[0]))]
+            # Only a bundle can expect another marker to settle the pose soon; one marker waits for nothing.
+            wait = c.reference_wait if len(self.layout.markers) > 1 else 0.0
+            if open_ and wait > 0 and (self._pending_since is None or stamp - self._pending_since < wait):
+                # The first frame fits its mirror as well (a single marker near the frontal view, or far):
+                # wait a little for a frame that settles the pose (the object turns, another marker comes
+                # into view) rather than start from a reference that may be the mirror.
+                if self._pending_since is None:
+                    self._pending_since = stamp
+                return MarkerObservation(DetectionStatus.REFERENCE_PENDING, corners=first_corners,
+                                         reprojection_error_px=poses[0].rms, **miss)
+            self._pending_since = None
+            self._branches = []
+            for p in poses:
+                if p.score - best >= c.decision_chi2:
+                    continue
+                var = self._own_yaw_var(p)
+                if self._branches:
+                    # A mirror whose yaw about the reference axis differs by less than 3 sigma (the
+                    # near-frontal view, where the mirror is almost the pose itself) is no second
+                    # hypothesis: it widens the one reference's uncertainty instead. Kept apart, it
+                    # could never be ruled out (same axis, same place) and would flag every frame.
+                    first = self._branches[0]
+                    gap = abs(_relative_yaw(first.pose.rotation, p.rotation))
+                    if gap < 3.0 * math.sqrt(first.yaw_var):
+                        first.yaw_var = max(first.yaw_var, gap * gap)
+                        continue
+                self._branches.append(_Branch(p, p.score - best, var))
             for branch in self._branches:
                 branch.filter = _YawFilter(branch.yaw_var, stamp, c.max_turn_rate)
         if is_reference:
@@ -418,7 +455,8 @@ class MarkerTracker:
             yaw_rel, yaw_var, gap, ambiguous = 0.0, chosen_branch.yaw_var, 0.0, False
         else:
             chosen_branch, chosen, z, z_var, rivals, ambiguous = self._decide(poses, stamp)
-            yaw_rel, yaw_var = self._filtered(chosen_branch, z, z_var, stamp, ambiguous)
+            rival_gap = max((abs(_wrap(r - z)) for r in rivals), default=0.0) if ambiguous else 0.0
+            yaw_rel, yaw_var = self._filtered(chosen_branch, z, z_var, stamp, ambiguous, rival_gap)
             # Ambiguous: the uncertainty reaches every yaw the image still allows.
             gap = max((abs(_wrap(r - yaw_rel)) for r in rivals + [z]), default=0.0) if ambiguous else 0.0
         ref = chosen_branch.pose
@@ -502,8 +540,9 @@ class MarkerTracker:
             projected, _ = cv2.projectPoints(obj, rvec, tvec, intr.k, intr.d)
             starts.append((float(np.sum((projected.reshape(-1, 2) - img) ** 2)), rvec, tvec))
         starts.sort(key=lambda start: start[0])
-        for ssr0, rvec, tvec in starts:
-            if len(used) > 1 and ssr0 > max(_FAR_START_PX ** 2 * len(obj), 100.0 * starts[0][0]):
+        for k, (ssr0, rvec, tvec) in enumerate(starts):
+            if (len(used) > 1 and ssr0 > max(_FAR_START_PX ** 2 * len(obj), 100.0 * starts[0][0])
+                    and (poses or k < len(starts) - 1)):
                 # A marker's mirror that misplaces the other markers' corners by tens of pixels is not a
                 # second explanation of this image; refining it (the frame's main cost) only lands on the
                 # pose already found.
@@ -595,16 +634,6 @@ class MarkerTracker:
             ja[:, i] = (cv2.Rodrigues(pose.rvec + dr)[0][:, 2] - cv2.Rodrigues(pose.rvec - dr)[0][:, 2]) / (2 * step)
         pose.axis_cov = ja @ pose.cov[:3, :3] @ ja.T
 
-    def _without_worst(self, used, pose: _Pose):
-        intr = self._intrinsics
-        worst, worst_err = 0, -1.0
-        for k, (index, corners) in enumerate(used):
-            projected, _ = cv2.projectPoints(self._corners_body[index], pose.rvec, pose.tvec, intr.k, intr.d)
-            err = float(np.sum((projected.reshape(4, 2) - corners) ** 2))
-            if err > worst_err:
-                worst, worst_err = k, err
-        return used[:worst] + used[worst + 1:]
-
     # ------------------------------------------------------------------ decisions
     def _yaw_var(self, pose: _Pose, ref_rotation: np.ndarray) -> float:
         """var(yaw) = g^T Sigma g with g = d yaw / d rvec by central differences (yaw ignores tvec)."""
@@ -677,6 +706,18 @@ class MarkerTracker:
                 var = self._yaw_var(pose, branch.pose.rotation)   # this frame's noise only
                 score = branch.score + pose.score + self._axis_chi2(branch.pose, pose)
                 pairs.append((score, branch, pose, rel, var))
+        settled = sum(p.score - poses[0].score < c.decision_chi2 for p in poses) == 1
+        if len(self._branches) > 1 and settled:
+            # Evidence about the reference accumulates over frames: each frame adds to every branch how
+            # much worse its best pairing explains this frame than the best branch's does. A mirror
+            # reference whose axis sits a few mm aside is never decisive in one frame but is in a few.
+            # Only frames whose own pose is settled count: a frame with its own mirror pairs each
+            # reference branch with a matching pose and says nothing about the reference.
+            best_of = {id(b): min(p[0] - b.score for p in pairs if p[1] is b) for b in self._branches}
+            floor = min(best_of.values())
+            for b in self._branches:
+                b.score += best_of[id(b)] - floor
+            pairs = [(p[0] + best_of[id(p[1])] - floor, *p[1:]) for p in pairs]
         pairs.sort(key=lambda p: p[0])
         best_score, best_branch = pairs[0][0], pairs[0][1]
         running = [p for p in pairs if p[0] - best_score < c.decision_chi2]
@@ -703,10 +744,16 @@ class MarkerTracker:
             chosen = min(running, key=miss)
         _, branch, pose, rel, var = chosen
         rivals = [p[3] for p in running if p is not chosen]
+        # Every other open reference branch's filter follows its own best pairing, so that it is
+        # current if the evidence later settles on it.
+        for other in self._branches:
+            if other is not branch:
+                mine = min((p for p in pairs if p[1] is other), key=lambda p: p[0])
+                self._filtered(other, mine[3], mine[4], stamp, False)
         return branch, pose, rel, var, rivals, ambiguous
 
     def _filtered(self, branch: _Branch, z: float, z_var: float, stamp: float,
-                  ambiguous: bool) -> tuple[float, float]:
+                  ambiguous: bool, gap: float = 0.0) -> tuple[float, float]:
         """Yaw relative to the reference and its variance, through the branch's yaw filter."""
         c = self.config
         f = branch.filter
