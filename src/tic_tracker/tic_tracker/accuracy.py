@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from tic_tracker.marker_layout import MarkerLayout, MarkerSpec
 from tic_tracker.marker_pose import CameraIntrinsics, MarkerTracker, TrackerConfig
 
 
@@ -52,8 +53,12 @@ def camera_intrinsics(camera) -> CameraIntrinsics:
 
 
 def tracker_config_for(camera, **overrides) -> TrackerConfig:
-    """A TrackerConfig that matches a CameraModel's marker (what a user configures by hand)."""
+    """A TrackerConfig that matches a CameraModel's marker(s) (what a user configures by hand)."""
     p = camera.params
+    if p.markers is not None:
+        layout = MarkerLayout(p.marker_dictionary, p.cylinder_radius, tuple(
+            MarkerSpec(m.marker_id, m.side, m.azimuth, m.height) for m in p.markers))
+        return TrackerConfig(layout=layout, **overrides)
     return TrackerConfig(marker_dictionary=p.marker_dictionary, marker_id=p.marker_id,
                          marker_side=p.marker_side, cylinder_radius=p.cylinder_radius, **overrides)
 
@@ -103,6 +108,17 @@ def main() -> None:
     bottle = CameraModel(CameraParams(cylinder_radius=0.030, marker_azimuth_at_zero_yaw=math.radians(30.0)))
     _print_report("sim_hand bottle (radius 30 mm, marker +30 deg: faces the camera at yaw -30 deg)",
                   sweep(bottle, -np.arange(0.0, math.radians(60.0) + 1e-9, step), seed=0), 0, -60)
+    from pathlib import Path
+
+    config = Path(__file__).resolve().parent.parent / "config" / "bundle_cup.yaml"
+    if not config.exists():   # installed: the share directory
+        from ament_index_python.packages import get_package_share_directory
+
+        config = Path(get_package_share_directory("tic_tracker")) / "config" / "bundle_cup.yaml"
+    layout = MarkerLayout.load(config)
+    ring = CameraModel(CameraParams(marker_azimuth_at_zero_yaw=0.0).with_layout(layout.to_mapping()))
+    _print_report("camera defaults with the example bundle (config/bundle_cup.yaml), yaw -60..130 deg",
+                  sweep(ring, np.arange(math.radians(-60.0), math.radians(130.0) + 1e-9, step), seed=0), -60, 130)
 
 
 if __name__ == "__main__":

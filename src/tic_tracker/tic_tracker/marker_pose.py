@@ -18,20 +18,26 @@ object's body frame B (origin on the axis, z up the axis) in the camera frame. P
    coplanar, so with two markers in view the mirror pose no longer fits. The fit's Gauss-Newton
    covariance sigma^2 (J^T J)^-1 gives yaw_std.
 4. Disambiguation, in units of the corner noise: every surviving pose is scored
-   S = SSR / sigma^2 (the residual's chi^2) plus the chi^2 of its axis against the reference's (a held
-   object keeps its axis: direction and lateral position; the mirror of a single marker puts the axis
-   2 R sin(alpha) to the side, alpha the marker's angle off the line of sight) plus a plausibility gate
-   on the turn rate (a bounded-rate predictor from the last confident frames). A pose wins when every
-   pose with a different yaw scores at least ``decision_chi2`` worse. Otherwise the frame is flagged
-   ``ambiguous`` and its yaw_std is widened to cover every pose still in the running: never a confident
-   wrong sign.
-5. Reference: the first detection after start or ``rezero``. If its poses cannot be told apart, all of
-   them are kept as reference branches and the yaw is reported relative to each pairing until a frame
-   decides which branch is the true one (the mirror branch's axis moves as the object turns). A mirror
-   pose is never adopted as the reference.
-6. Yaw: rotation about the reference's axis from the reference body x axis to the current one, plus
-   ``yaw_at_reference``, unwrapped against the previous output. Height: the body origin's displacement
-   along the reference axis (the origin is on the axis, so turning does not move it).
+   S = SSR / sigma^2 (the residual's chi^2; sigma = max(corner_noise_px, the best fit's residual per
+   degree of freedom)) plus the chi^2 of its axis against the reference's (a held object keeps its
+   axis: direction and lateral place; the mirror of a single marker puts the axis 2 R sin(alpha) to
+   the side, alpha the marker's angle off the line of sight). When noise merges the two IPPE minima of
+   a single marker, the mirror of the found pose is scored explicitly. Poses with different yaws within
+   ``decision_chi2`` of the best make the frame ``ambiguous``: its yaw_std is widened to reach every
+   such yaw. Only then does the bounded-rate predictor (rate clamped to ``max_turn_rate``) pick which
+   one to report; it never hides an ambiguity, so a wrong pick cannot feed itself (the old lock-in).
+5. Reference: the first detection after start or ``rezero``. A bundle waits up to ``reference_wait``
+   for a first frame that its mirror cannot explain (``REFERENCE_PENDING`` meanwhile). If the
+   reference's poses still cannot be told apart, all of them are kept as reference branches; frames
+   whose own pose is settled add to each branch the chi^2 by which it explains them worse, and a
+   branch ``decision_chi2`` behind is dropped. A mirror pose is never adopted as the reference; a mirror
+   within 3 sigma of the yaw is merged into the reference's variance instead.
+6. Yaw: rotation about the reference's axis from the reference body x axis to the current one, through a
+   constant-rate Kalman filter (``yaw_filter_accel``; 0 = per-frame) whose state includes the
+   reference's own error, so that later frames refine the reference instead of inheriting its error
+   (a 4-sigma innovation restarts the motion, never the reference). Output yaw = yaw_at_reference +
+   that, unwrapped. Height: the body origin's displacement along the reference axis (the origin is on
+   the axis, so turning does not move it).
 """
 
 from __future__ import annotations

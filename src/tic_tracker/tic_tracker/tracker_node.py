@@ -44,6 +44,8 @@ _TRACKER_PARAMETERS = {
                       "closer poses with different yaws flag the frame ambiguous", (1.0, 1000.0)),
     "history_timeout": (1.0, "[s] how long past detections feed the turn-rate predictor and yaw filter",
                         (0.0, 60.0)),
+    "reference_wait": (0.5, "[s] a bundle waits this long for a first frame whose pose its mirror cannot "
+                       "explain before taking the reference", (0.0, 60.0)),
     "max_turn_rate": (3.0, "[rad/s] fastest plausible object turn: the predictor's plausibility limit",
                       (0.1, 100.0)),
     "yaw_filter_accel": (1.0, "[rad/s^1.5] white-acceleration density of the constant-rate yaw filter; 0 = off",
