@@ -247,3 +247,27 @@ def test_exactly_symmetric_corners_do_not_break_ippe(intrinsics, corners_at):
         assert obs.detected, f"frame {i} ({math.degrees(yaw):.2f} deg): {obs.status}"
         errors.append(abs(obs.yaw - yaw))
     assert math.degrees(max(errors)) < 1e-3
+
+
+def test_yaw_filter_reduces_noise_and_its_std_stays_honest(intrinsics, corners_at):
+    """A steady turn (0.5 deg/frame, 5..65 deg) with 0.2 px corner noise, 3 seeds; oracle: the truth.
+    The constant-rate filter (reference error as a state) must beat per-frame yaws clearly, and its
+    yaw_std must still cover the error (2 sigma) in >= 85 % of frames. Measured: median error 0.89 vs
+    1.17 deg (the frames near the frontal view, where one marker carries little yaw, dominate), 2-sigma
+    coverage 93 %."""
+    sweep = np.radians(np.arange(5.0, 65.0, 0.5))
+    medians, cover = {}, []
+    for accel in (0.0, None):
+        errors = []
+        for seed in (5, 6, 7):
+            rng = np.random.default_rng(seed)
+            tracker = make_tracker(intrinsics, yaw_filter_accel=accel)
+            for i, yaw in enumerate(sweep):
+                obs = tracker.process_corners(corners_at(yaw) + rng.normal(0, 0.2, (4, 2)), i / 30)
+                error = abs(obs.yaw - (yaw - sweep[0]))
+                errors.append(error)
+                if accel is None and not obs.ambiguous:
+                    cover.append(error <= 2 * obs.yaw_std)
+        medians[accel] = float(np.median(errors))
+    assert medians[None] < 0.85 * medians[0.0], medians
+    assert np.mean(cover) >= 0.85
