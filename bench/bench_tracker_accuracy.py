@@ -5,7 +5,7 @@ Standalone: python bench/bench_tracker_accuracy.py [--quick] [--step DEG] [--bun
 Renderer: src/tic_tracker/test/raycast_renderer.py (written independently of the simulator's
 camera_model). Suite: src/tic_tracker/test/accuracy_suite.py, every distance (0.20, 0.25, 0.35, 0.50 m)
 x tilt (0, 20, 35 deg) x imaging (clean; noise sigma 3 + blur 0.8 px; the same + JPEG q50) x layout (the
-single 15 mm marker over object yaw 0..70 deg, facing the camera at 35 deg; the 8-marker ring over
+single 15 mm marker over object yaw 0..70 deg, facing the camera at 35 deg; the 16-marker bundle over
 -60..+130 deg), roll (0, +10, -10, +5 deg) and radius (35, 30, 50, 40 mm) cycling. Then the bundle's
 coverage at 0.25 m: the share of frames with a yaw over -90..+130 deg (the cup's 0..70 and the
 bottle's -60..0 task ranges each with 30 deg either side, and the -60..+130 of the issue).
@@ -63,7 +63,7 @@ def main():
     print()
     print("summary (frames pooled)")
     for bundle in (False, True):
-        kind = "bundle (8-marker ring)" if bundle else "single 15 mm marker"
+        kind = "bundle (16 markers)" if bundle else "single 15 mm marker"
         for lo, hi in ((0.2, 0.25), (0.35, 0.35), (0.5, 0.5), (0.2, 0.5)):
             sel = [r for r in results if r.sequence.bundle == bundle and lo - 1e-9 <= r.sequence.distance <= hi + 1e-9]
             s = suite.summary(sel)
