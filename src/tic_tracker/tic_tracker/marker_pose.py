@@ -199,7 +199,9 @@ class _Pose:
     score: float = 0.0                   # SSR / sigma^2
 
     def __post_init__(self):
-        self.rotation = cv2.Rodrigues(self.rvec)[0]
+        self.rotation, jac = cv2.Rodrigues(self.rvec)
+        # d R / d rvec from OpenCV (3 x 9, R row-major): column j of R is entries j, j+3, j+6.
+        self.d_column = [jac[:, [j, j + 3, j + 6]].T for j in range(3)]   # each 3x3: d R[:, j] / d rvec
 
     @property
     def axis(self) -> np.ndarray:
@@ -632,24 +634,19 @@ class MarkerTracker:
         # A tiny ridge keeps the factorisation defined for a degenerate (edge-on) view.
         chol = cho_factor(info + 1e-12 * np.trace(info) * np.eye(6), check_finite=False)
         pose.cov = cho_solve(chol, np.eye(6), check_finite=False)
-        ja = np.zeros((3, 3))
-        step = 1e-6
-        for i in range(3):
-            dr = np.zeros(3)
-            dr[i] = step
-            ja[:, i] = (cv2.Rodrigues(pose.rvec + dr)[0][:, 2] - cv2.Rodrigues(pose.rvec - dr)[0][:, 2]) / (2 * step)
+        ja = pose.d_column[2]   # d axis / d rvec
         pose.axis_cov = ja @ pose.cov[:3, :3] @ ja.T
 
     # ------------------------------------------------------------------ decisions
     def _yaw_var(self, pose: _Pose, ref_rotation: np.ndarray) -> float:
-        """var(yaw) = g^T Sigma g with g = d yaw / d rvec by central differences (yaw ignores tvec)."""
-        step = 1e-6
-        grad = np.zeros(3)
-        for i in range(3):
-            dr = np.zeros(3)
-            dr[i] = step
-            grad[i] = _wrap(_relative_yaw(ref_rotation, cv2.Rodrigues(pose.rvec + dr)[0])
-                            - _relative_yaw(ref_rotation, cv2.Rodrigues(pose.rvec - dr)[0])) / (2 * step)
+        """var(yaw) = g^T Sigma g, g = d yaw / d rvec (yaw ignores tvec), by the chain rule through
+        yaw = atan2(v1, v0), v = R_ref^T x_body, with OpenCV's analytic d R / d rvec."""
+        v = ref_rotation.T @ pose.rotation[:, 0]
+        n2 = float(v[0] * v[0] + v[1] * v[1])
+        if n2 < 1e-18:
+            return math.inf
+        dv = ref_rotation.T @ pose.d_column[0]
+        grad = (v[0] * dv[1] - v[1] * dv[0]) / n2
         return float(grad @ pose.cov[:3, :3] @ grad)
 
     def _own_yaw_var(self, pose: _Pose) -> float:
