@@ -128,18 +128,22 @@ def bundle_frame_time(args):
     for _ in range(args.passes):
         tracker = MarkerTracker(TrackerConfig(layout=layout))
         tracker.set_intrinsics(accuracy.camera_intrinsics(camera))
-        times, used = [], []
+        times, cpu, used = [], [], []
         for i, grey in enumerate(greys):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             obs = tracker.process(grey, i / 30.0)
             times.append(1e3 * (time.perf_counter() - t0))
+            cpu.append(1e3 * (time.process_time() - c0))
             used.append(len(obs.marker_ids))
-        if best is None or statistics.median(times) < statistics.median(best):
-            best = times
-    three = [t for t, n in zip(best, used, strict=True) if n == 3]
+        if best is None or statistics.median(times) < statistics.median(best[0]):
+            best = (times, cpu)
+    three = [t for t, n in zip(best[0], used, strict=True) if n == 3]
+    three_cpu = [t for t, n in zip(best[1], used, strict=True) if n == 3]
     print(f"bundle, three markers 30 deg apart, {len(greys)} frames (yaw -8..+8 deg), best of {args.passes} passes")
     print(f"  process with 3 markers in the fit: {len(three)} frames, median {statistics.median(three):6.2f} ms   "
           f"p95 {np.percentile(three, 95):6.2f} ms   goal <= 3 ms")
+    # CPU time of this process only: what the frame costs, without the time other processes took the core.
+    print(f"  the same, CPU time of this process: mean {statistics.fmean(three_cpu):6.2f} ms")
 
 
 def node_latency(seconds: float, layout_file, name: str):
