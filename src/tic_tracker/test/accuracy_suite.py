@@ -103,7 +103,8 @@ def run_sequence(seq: Sequence, tracker_overrides: dict | None = None) -> Result
     tracker = MarkerTracker(TrackerConfig(layout=layout, **(tracker_overrides or {})))
     tracker.set_intrinsics(CameraIntrinsics(k=lens.k, d=np.array(lens.dist), width=lens.width, height=lens.height))
     rng = np.random.default_rng(seq.seed)
-    yaws = np.arange(seq.yaw_lo_deg, seq.yaw_hi_deg + 1e-9, seq.step_deg)
+    # From yaw_lo_deg to yaw_hi_deg (a negative step turns the other way).
+    yaws = np.arange(seq.yaw_lo_deg, seq.yaw_hi_deg + math.copysign(1e-9, seq.step_deg), seq.step_deg)
     # The bundle's body reference direction faces the camera at yaw 0; the single marker at facing_deg.
     offset = 0.0 if seq.bundle else -math.radians(seq.facing_deg)
     error = np.full(len(yaws), np.nan)

@@ -100,3 +100,17 @@ def test_duplicate_id_in_view_is_rejected_and_the_others_still_track():
     single.set_intrinsics(_intrinsics(twice.lens))
     obs = single.process(twice.render(math.radians(-11.0), 0.0), 0.0)
     assert obs.status is DetectionStatus.DUPLICATE_ID and not obs.detected and math.isnan(obs.yaw)
+
+
+@pytest.mark.parametrize("distance", [0.35, 0.5])
+def test_turn_away_from_the_frontal_view_is_not_published_with_the_wrong_sign(distance):
+    """The issue's failure: a single marker facing the camera at the grasp, the object turning 0 -> -25
+    deg, published as 0 -> +29.7 deg and never flagged. Here (0.5 deg/frame, noise 3 + blur 0.8)
+    beyond 5 deg of turn every frame's error is under 10 deg, or the frame is flagged ambiguous with a
+    yaw_std that reaches the truth (2 sigma)."""
+    r = suite.run_sequence(suite.Sequence(distance, 0.0, 0.0, 0.035, "noise3_blur0.8", False, 0.0, -25.0, -0.5,
+                                          facing_deg=0.0))
+    assert np.mean(r.detected) > 0.7   # 15 mm at 0.5 m behind blur 0.8: the detector loses ~20 %
+    for truth, e, s_, amb in zip(r.yaw_true_deg, r.error_deg, r.std_deg, r.ambiguous, strict=True):
+        if np.isfinite(e) and truth < -5.0:
+            assert (amb and abs(e) <= 2 * s_) or abs(e) < 10.0, (truth, e, s_, amb)

@@ -197,6 +197,7 @@ class _Pose:
     cov: np.ndarray | None = None        # 6x6 covariance of (rvec, tvec), sigma^2 (J^T J)^-1
     axis_cov: np.ndarray | None = None   # 3x3 covariance of the axis direction
     score: float = 0.0                   # SSR / sigma^2
+    yaw_floor_var: float = 0.0           # [rad^2] second-order limit of the yaw variance (_foreshortening_floor)
 
     def __post_init__(self):
         self.rotation, jac = cv2.Rodrigues(self.rvec)
@@ -271,6 +272,7 @@ class _Branch:
 
 
 _REFINE_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 12, 1e-10)
+_AMBIGUOUS_STD = math.radians(5.0)   # [rad] a frame whose yaw_std exceeds this is flagged ambiguous
 _FAR_START_PX = 10.0   # [px] RMS over all corners beyond which a bundle's start is not refined
 
 
@@ -462,9 +464,12 @@ class MarkerTracker:
             chosen_branch, chosen = self._branches[0], poses[0]
             yaw_rel, yaw_var, gap, ambiguous = 0.0, chosen_branch.yaw_var, 0.0, False
         else:
-            chosen_branch, chosen, z, z_var, rivals, ambiguous = self._decide(poses, stamp)
+            chosen_branch, chosen, z, z_var, rivals, ambiguous, imprecise = self._decide(poses, stamp)
             rival_gap = max((abs(_wrap(r - z)) for r in rivals), default=0.0) if ambiguous else 0.0
             yaw_rel, yaw_var = self._filtered(chosen_branch, z, z_var, stamp, ambiguous, rival_gap)
+            # An imprecise frame (no mirror, but the image pins the yaw no better than +-5 deg) still
+            # informs the filter with its large variance; it is flagged like an ambiguous one.
+            ambiguous = ambiguous or imprecise
             # Ambiguous: the uncertainty reaches every yaw the image still allows.
             gap = max((abs(_wrap(r - yaw_rel)) for r in rivals + [z]), default=0.0) if ambiguous else 0.0
         ref = chosen_branch.pose
@@ -585,6 +590,7 @@ class MarkerTracker:
             p.score = p.ssr / sigma2
             p.cov *= sigma2
             p.axis_cov *= sigma2
+            p.yaw_floor_var = self._foreshortening_floor(p, used, math.sqrt(sigma2))
         return sorted(poses, key=lambda p: p.score)
 
     def _mirror(self, pose: _Pose, index: int, obj: np.ndarray, img: np.ndarray) -> _Pose | None:
@@ -612,6 +618,34 @@ class MarkerTracker:
         if not _finite(tvec):
             return None
         return _Pose(rvec, tvec, 0.0, len(obj))
+
+    def _foreshortening_floor(self, pose: _Pose, used, sigma: float) -> float:
+        """Smallest yaw variance the corners can support, to second order (min over the markers).
+
+        A marker alpha off the line of sight, w px wide, turned by d narrows by
+        w (sin(alpha) d + cos(alpha) d^2 / 2); one sigma of yaw is the turn that narrows it by the noise
+        of a measured width (sigma: the mean of two corner differences). Oblique, this is the first-order
+        sigma / (w sin(alpha)), as the Gauss-Newton covariance; facing the camera the first-order term
+        vanishes and d = sqrt(2 sigma / w): 6 deg for 15 mm at 0.35 m, where Gauss-Newton claimed 2 deg.
+        """
+        f = float(self._intrinsics.k[0, 0])
+        best = math.inf
+        for index, _ in used:
+            r_m, c_m = self._frames[index]
+            centre = pose.tvec + pose.rotation @ c_m
+            depth = float(np.linalg.norm(centre))
+            cos_a = min(max(float(-(pose.rotation @ r_m[:, 2]) @ centre) / depth, 1e-3), 1.0)
+            sin_a = math.sqrt(max(1.0 - cos_a * cos_a, 0.0))
+            w = f * self.layout.markers[index].side / depth
+            alpha = math.atan2(sin_a, cos_a)
+            d = 0.0
+            # alpha is itself only known to about d: take the smaller angle it may be (two passes).
+            for _ in range(2):
+                a = max(alpha - d, 0.0)
+                sa, ca = math.sin(a), math.cos(a)
+                d = (-w * sa + math.sqrt(w * w * sa * sa + 2.0 * w * ca * sigma)) / (w * ca)
+            best = min(best, d * d)
+        return best if math.isfinite(best) else 0.0
 
     def _physical(self, pose: _Pose, used) -> bool:
         for index, _ in used:
@@ -647,7 +681,8 @@ class MarkerTracker:
             return math.inf
         dv = ref_rotation.T @ pose.d_column[0]
         grad = (v[0] * dv[1] - v[1] * dv[0]) / n2
-        return float(grad @ pose.cov[:3, :3] @ grad)
+        # The first-order covariance, but never below what the corners can resolve to second order.
+        return max(float(grad @ pose.cov[:3, :3] @ grad), pose.yaw_floor_var)
 
     def _own_yaw_var(self, pose: _Pose) -> float:
         """The reference's error about its own axis: it offsets every later yaw."""
@@ -734,6 +769,9 @@ class MarkerTracker:
         std = math.sqrt(pairs[0][4] + best_branch.yaw_var)
         # Poses that agree on the yaw within its noise are not an ambiguity of the yaw.
         ambiguous = any(abs(_wrap(p[3] - pairs[0][3])) > max(3.0 * std, math.radians(1.0)) for p in running)
+        # A yaw that the image pins no better than +-5 deg (one marker near the frontal view, far) is
+        # flagged too: its error can exceed 10 deg without any mirror being involved.
+        imprecise = std > _AMBIGUOUS_STD
         chosen = running[0]
         prediction = self._predicted_yaw(stamp)
         if ambiguous and prediction is not None and self._last_yaw is not None:
@@ -753,7 +791,7 @@ class MarkerTracker:
             if other is not branch:
                 mine = min((p for p in pairs if p[1] is other), key=lambda p: p[0])
                 self._filtered(other, mine[3], mine[4], stamp, False)
-        return branch, pose, rel, var, rivals, ambiguous
+        return branch, pose, rel, var, rivals, ambiguous, imprecise
 
     def _filtered(self, branch: _Branch, z: float, z_var: float, stamp: float,
                   ambiguous: bool, gap: float = 0.0) -> tuple[float, float]:
