@@ -39,5 +39,5 @@ def test_executable_with_unwritable_record_dir_exits_with_one_line(tmp_path):
                            f"record_dir:={blocker}/runs"], capture_output=True, text=True, timeout=60)
     output = done.stdout + done.stderr
     assert done.returncode != 0 and "Traceback" not in output, output
-    errors = [line for line in output.splitlines() if "ERROR" in line]
+    errors = [line for line in output.splitlines() if "error" in line.lower()]
     assert len(errors) == 1 and "record_dir=" in errors[0] and "a_file/runs" in errors[0], output
