@@ -1,6 +1,7 @@
 """Benchmark of tic_pilco's prediction: J and J + dJ/dtheta against data size and horizon, a hand update.
 
-Standalone: python bench/bench_pilco.py [--repeats N] [--quick] [--profile]
+Standalone: python bench/bench_pilco.py [--repeats N] [--quick] [--profile] [--backend numpy|compiled|both]
+    [--sections 1234]
 1. The issue-12 workload (tic_pilco.benchmarks.workload): n = 440 transitions, 4 states + 3 actions
    (D = 7), 4 output GPs, horizon 40, linear policy with gSat, saturating cost on the yaw, m0 = 0,
    S0 = 0.01 I; the GP built from fixed hyperparameters (no fit). Goals (issue 12): J <= 0.05 s,
@@ -35,6 +36,7 @@ import tracemalloc
 
 import numpy as np
 
+from tic_pilco import native_kernel
 from tic_pilco.benchmarks.toy_hand import ToyHand, hand_initial_state
 from tic_pilco.benchmarks.workload import LOG_HYP, M0, S0, workload_cost, workload_data, workload_policy
 from tic_pilco.costs import tic_cost
@@ -50,6 +52,24 @@ HORIZONS = (10, 20, 40)
 def workload_model(n: int) -> GPDynamicsModel:
     X, Y = workload_data(n_rollouts=int(np.ceil(n / 40)))
     return GPDynamicsModel.from_hyperparameters(X[:n], Y[:n], LOG_HYP, prior_mean="zero")
+
+
+def side_by_side(backends, fns, repeats: int) -> dict:
+    """Median CPU seconds of every (backend, name), the backends' calls alternating (same load)."""
+    times = {}
+    for b in backends:                                            # warm-up of each
+        native_kernel.set_backend(b)
+        for fn in fns.values():
+            fn()
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            for b in backends:
+                native_kernel.set_backend(b)
+                t0 = time.process_time()
+                fn()
+                times.setdefault((b, name), []).append(time.process_time() - t0)
+    native_kernel.set_backend(None)
+    return {k: statistics.median(v) for k, v in times.items()}
 
 
 def cpu_median(fn, repeats: int) -> float:
@@ -92,18 +112,33 @@ def main():
     parser.add_argument("--repeats", type=int, default=5, help="timed calls per configuration (default 5)")
     parser.add_argument("--quick", action="store_true", help="2 repeats, n <= 440, 2 hand updates (a smoke run)")
     parser.add_argument("--profile", action="store_true", help="print a cProfile of one J + dJ on the workload")
+    parser.add_argument("--backend", choices=("numpy", "compiled", "both"), default="both",
+                        help="moment matching's n x n work: the numpy path, the compiled kernel "
+                             "(native/mm_pairs.c, built by scripts/setup.sh), or both side by side in "
+                             "section 1 (alternating calls; the later sections then use compiled). Default both")
+    parser.add_argument("--sections", default="1234", help="which sections to run, e.g. 13 (default 1234)")
     args = parser.parse_args()
     repeats = 2 if args.quick else args.repeats
     print(f"load average {os.getloadavg()[0]:.1f} (2 cores); BLAS threads {os.environ['OPENBLAS_NUM_THREADS']}; "
           "process CPU seconds, medians")
 
+    backends = ["numpy", "compiled"] if args.backend == "both" else [args.backend]
+    if "compiled" in backends and not native_kernel.available():
+        raise SystemExit(f"the compiled kernel {native_kernel.library_path()} is not built: run scripts/setup.sh "
+                         "(needs gcc), or pass --backend numpy")
     policy, cost = workload_policy(), workload_cost()
     model = workload_model(440)
-    print("\n== 1. the issue-12 workload: n = 440, D = 7, E = 4, H = 40 ==")
-    t_j = cpu_median(predict(model, policy, cost, 40, False), repeats)
-    t_jd = cpu_median(predict(model, policy, cost, 40, True), repeats)
-    print(f"J       {t_j:6.3f} s  (goal <= 0.05 s: {'met' if t_j <= 0.05 else 'NOT met'})")
-    print(f"J + dJ  {t_jd:6.3f} s  (goal <= 0.15 s: {'met' if t_jd <= 0.15 else 'NOT met'})")
+    if "1" in args.sections:
+        print("\n== 1. the issue-12 workload: n = 440, D = 7, E = 4, H = 40 ==")
+        times = side_by_side(backends, {"J": predict(model, policy, cost, 40, False),
+                                        "J + dJ": predict(model, policy, cost, 40, True)}, repeats)
+        for what, goal in (("J", 0.05), ("J + dJ", 0.15)):
+            row = "  ".join(f"{b} {times[b, what]:6.3f} s" for b in backends)
+            best = min(times[b, what] for b in backends)
+            ratio = (f"  (numpy / compiled {times['numpy', what] / times['compiled', what]:.2f}x)"
+                     if len(backends) == 2 else "")
+            print(f"{what:7s} {row}{ratio}  goal <= {goal} s: {'met' if best <= goal else 'NOT met'}")
+    native_kernel.set_backend(backends[-1])
     if args.profile:
         prof = cProfile.Profile()
         prof.enable()
@@ -113,44 +148,48 @@ def main():
         pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(12)
         print(out.getvalue())
 
-    print("\n== 2. scaling: J and J + dJ [s] ==")
-    sizes = SIZES[:3] if args.quick else SIZES
-    table = {}
-    for n in sizes:
-        m = model if n == 440 else workload_model(n)
-        for H in HORIZONS:
-            table[n, H] = (cpu_median(predict(m, policy, cost, H, False), repeats),
-                           cpu_median(predict(m, policy, cost, H, True), repeats))
-    print("    n " + "".join(f"   H={H:<2d} J   J+dJ" for H in HORIZONS))
-    for n in sizes:
-        print(f"{n:5d} " + "".join(f"  {table[n, H][0]:6.3f} {table[n, H][1]:6.3f}" for H in HORIZONS))
-    for k, name in ((0, "J"), (1, "J + dJ")):
-        a = [fitted_exponent(sizes, [table[n, H][k] for n in sizes]) for H in HORIZONS]
-        b = [fitted_exponent(HORIZONS, [table[n, H][k] for H in HORIZONS]) for n in sizes]
-        print(f"{name:7s} exponent in n (H = {', '.join(map(str, HORIZONS))}): {', '.join(f'{v:.2f}' for v in a)};  "
-              f"in H (n = {', '.join(map(str, sizes))}): {', '.join(f'{v:.2f}' for v in b)}")
+    if "2" in args.sections:
+        print("\n== 2. scaling: J and J + dJ [s] ==")
+        sizes = SIZES[:3] if args.quick else SIZES
+        table = {}
+        for n in sizes:
+            m = model if n == 440 else workload_model(n)
+            for H in HORIZONS:
+                table[n, H] = (cpu_median(predict(m, policy, cost, H, False), repeats),
+                               cpu_median(predict(m, policy, cost, H, True), repeats))
+        print("    n " + "".join(f"   H={H:<2d} J   J+dJ" for H in HORIZONS))
+        for n in sizes:
+            print(f"{n:5d} " + "".join(f"  {table[n, H][0]:6.3f} {table[n, H][1]:6.3f}" for H in HORIZONS))
+        for k, name in ((0, "J"), (1, "J + dJ")):
+            a = [fitted_exponent(sizes, [table[n, H][k] for n in sizes]) for H in HORIZONS]
+            b = [fitted_exponent(HORIZONS, [table[n, H][k] for H in HORIZONS]) for n in sizes]
+            print(f"{name:7s} exponent in n (H = {', '.join(map(str, HORIZONS))}): "
+                  f"{', '.join(f'{v:.2f}' for v in a)};  in H (n = {', '.join(map(str, sizes))}): "
+                  f"{', '.join(f'{v:.2f}' for v in b)}")
 
-    print("\n== 3. one policy update at the hand's size (N = 176, H = 16, 40 iterations, TIC cost) ==")
-    totals, fits, opts = [], [], []
-    for seed in range(2 if args.quick else repeats):
-        total, report, _ = hand_update(seed)
-        totals.append(total)
-        fits.append(report.fit_seconds)
-        opts.append(report.optimise_seconds)
-        print(f"  seed {seed}: {total:5.2f} s CPU  {report.summary()}")
-    med = statistics.median(totals)
-    print(f"update median {med:.2f} s CPU (GP fit {statistics.median(fits):.2f} s, optimise "
-          f"{statistics.median(opts):.2f} s wall; goal <= 2 s: {'met' if med <= 2 else 'NOT met'})")
+    if "3" in args.sections:
+        print("\n== 3. one policy update at the hand's size (N = 176, H = 16, 40 iterations, TIC cost) ==")
+        totals, fits, opts = [], [], []
+        for seed in range(2 if args.quick else repeats):
+            total, report, _ = hand_update(seed)
+            totals.append(total)
+            fits.append(report.fit_seconds)
+            opts.append(report.optimise_seconds)
+            print(f"  seed {seed}: {total:5.2f} s CPU  {report.summary()}")
+        med = statistics.median(totals)
+        print(f"update median {med:.2f} s CPU (GP fit {statistics.median(fits):.2f} s, optimise "
+              f"{statistics.median(opts):.2f} s wall; goal <= 2 s: {'met' if med <= 2 else 'NOT met'})")
 
-    print("\n== 4. peak memory at n = 880 (tracemalloc) ==")
-    tracemalloc.start()
-    big = workload_model(880)
-    held, build_peak = tracemalloc.get_traced_memory()
-    tracemalloc.reset_peak()
-    predict(big, policy, cost, 40, True)()
-    print(f"building the GP: peak {build_peak / 2**20:.1f} MiB, the model holds {held / 2**20:.1f} MiB; one J + dJ "
-          f"(H = 40): peak {(tracemalloc.get_traced_memory()[1] - held) / 2**20:.1f} MiB above that")
-    tracemalloc.stop()
+    if "4" in args.sections:
+        print("\n== 4. peak memory at n = 880 (tracemalloc) ==")
+        tracemalloc.start()
+        big = workload_model(880)
+        held, build_peak = tracemalloc.get_traced_memory()
+        tracemalloc.reset_peak()
+        predict(big, policy, cost, 40, True)()
+        print(f"building the GP: peak {build_peak / 2**20:.1f} MiB, the model holds {held / 2**20:.1f} MiB; one J + dJ "
+              f"(H = 40): peak {(tracemalloc.get_traced_memory()[1] - held) / 2**20:.1f} MiB above that")
+        tracemalloc.stop()
 
 
 if __name__ == "__main__":

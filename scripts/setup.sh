@@ -6,6 +6,7 @@
 #   3. the CMake-export fix: the wheels' exported CMake files name the build machine's
 #      /opt/python/cp311-cp311 paths; rewrite them to this venv's own
 #   4. colcon build of ros2_ws (the packages under src/, symlink-installed)
+#   5. tic_pilco's compiled moment-matching kernel (gcc, C99; optional: numpy fallback)
 # Each step is skipped when its inputs have not changed, so a second run takes seconds.
 # Usage: scripts/setup.sh [--force]
 set -euo pipefail
@@ -108,5 +109,45 @@ if [[ $FORCE == 1 || "$(cat "$BUILD_STAMP" 2>/dev/null)" != "$BUILD_HASH" ]]; th
         --cmake-args -DBUILD_TESTING=OFF -DPython3_EXECUTABLE="$VPY") \
         || die "colcon build failed (log: ros2_ws/log/latest_build). Fix the package named above and run 'make setup' again."
     echo "$BUILD_HASH" >"$BUILD_STAMP"
+fi
+# --- 5. tic_pilco's compiled moment-matching kernel ------------------------------------------
+# C99, libc only, loaded by ctypes (tic_pilco/native_kernel.py); without it tic_pilco falls back to
+# numpy (slower, same results) with one warning. Rebuilt when the source or the flags change. The ISA
+# level is the highest x86-64 level this CPU supports (v4: AVX-512, v3: AVX2 + FMA, else v2), because
+# the library is built on, and for, the machine that runs it; TIC_NATIVE_MARCH overrides it.
+NATIVE_DIR="$ROOT/src/tic_pilco/tic_pilco/native"
+NATIVE_LIB="$NATIVE_DIR/libtic_mm.so"
+if [[ -f "$NATIVE_DIR/mm_pairs.c" ]]; then
+    if [[ -n "${TIC_NATIVE_MARCH:-}" ]]; then
+        MARCH="$TIC_NATIVE_MARCH"
+    elif [[ "$(uname -m)" != x86_64 ]]; then
+        MARCH=""
+    elif grep -qw avx512f /proc/cpuinfo 2>/dev/null && grep -qw avx512dq /proc/cpuinfo 2>/dev/null \
+         && grep -qw avx512bw /proc/cpuinfo 2>/dev/null && grep -qw avx512vl /proc/cpuinfo 2>/dev/null; then
+        MARCH="-march=x86-64-v4"
+    elif grep -qw avx2 /proc/cpuinfo 2>/dev/null && grep -qw fma /proc/cpuinfo 2>/dev/null; then
+        MARCH="-march=x86-64-v3"
+    else
+        MARCH="-march=x86-64-v2"
+    fi
+    # No -ffast-math: the exp is the kernel's own (vectorised without it); -ffp-contract=fast only
+    # fuses a*b+c into FMAs (one rounding fewer), -std=c99 would otherwise turn that off.
+    CFLAGS_NATIVE="-std=c99 -O3 $MARCH -ffp-contract=fast -fno-math-errno -DTIC_NO_CLONES -fPIC -shared -Wall"
+    NATIVE_HASH="$( (cat "$NATIVE_DIR/mm_pairs.c"; echo "$CFLAGS_NATIVE") | sha256sum | cut -d' ' -f1)"
+    NATIVE_STAMP="$NATIVE_DIR/.libtic_mm.hash"
+    if [[ $FORCE == 1 || ! -f "$NATIVE_LIB" || "$(cat "$NATIVE_STAMP" 2>/dev/null)" != "$NATIVE_HASH" ]]; then
+        CC_NATIVE="${CC:-gcc}"
+        if ! command -v "$CC_NATIVE" >/dev/null 2>&1; then
+            say "WARNING: $CC_NATIVE (C compiler) not found: tic_pilco's compiled moment-matching kernel is NOT built;"
+            say "         tic_pilco uses its numpy path (same results, several times slower). Install gcc"
+            say "         (e.g. 'apt-get install gcc') and run scripts/setup.sh again."
+        else
+            say "compiling tic_pilco's moment-matching kernel ($CC_NATIVE $MARCH)"
+            "$CC_NATIVE" $CFLAGS_NATIVE -o "$NATIVE_LIB.tmp" "$NATIVE_DIR/mm_pairs.c" -lm \
+                || die "compiling $NATIVE_DIR/mm_pairs.c failed (see above)"
+            mv -f "$NATIVE_LIB.tmp" "$NATIVE_LIB"
+            echo "$NATIVE_HASH" >"$NATIVE_STAMP"
+        fi
+    fi
 fi
 say "ready: source scripts/env.sh to use the workspace"

@@ -82,6 +82,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_triangular
 
+from tic_pilco import native_kernel
+
 __all__ = ["MomentResult", "SEGPSummary", "gaussian_moments", "check_gaussian_input"]
 
 
@@ -228,7 +230,8 @@ def _quadratic_w(gp: SEGPSummary, a: int, q: np.ndarray) -> float:
     return out
 
 
-def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: bool = True) -> MomentResult:
+def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: bool = True,
+                     backend: str | None = None) -> MomentResult:
     """Exact moments of the E GPs at x ~ N(mu, Sigma), all in the GPs' own (normalised) units.
 
     See the module docstring for the formulas, the stable form of the variances and the derivative
@@ -236,6 +239,10 @@ def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: b
     matrix product, one exp (expm1 on the diagonal pairs), one product with the precomputed pair
     matrix and, with grad, one rank-(D+1) product each); everything of size D x D is batched over
     the outputs and pairs.
+
+    backend: "numpy" (the code below), "compiled" (the same n x n work in native/mm_pairs.c, one
+    fused pass per pair), or None for the default (tic_pilco.native_kernel: compiled when built,
+    else numpy with one warning).
     """
     X = gp.support
     n, D = X.shape
@@ -326,7 +333,6 @@ def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: b
         extra[E:] = -M[oa] * M[ob]
     sb = sa                                                       # sa = sb for every pair (q or ones)
     chunk = max(1, _CHUNK_ENTRIES // (n * n))
-    work = np.empty((min(chunk, n_pairs), n, n))
     S_pairs = np.empty(n_pairs)
     if grad:
         row_all = np.empty((n_pairs, n))
@@ -335,7 +341,20 @@ def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: b
         right_g = np.empty((n_pairs, n, D + 1))
         right_g[:, :, :D] = Bm_all * sb[:, :, None]
         right_g[:, :, D] = sb
-    start = 0
+    use_native = native_kernel.resolve_backend(backend) is native_kernel.Backend.COMPILED
+    if use_native:
+        # native/mm_pairs.c: the loop below fused into one pass per pair, no n x n temporaries; the
+        # diagonal pairs are symmetric (z and the pair matrix), so it visits half their entries
+        flags = ratio.astype(np.intc) | np.where(np.arange(n_pairs) < E, 2, 4).astype(np.intc)
+        S_pairs[:], GB_all, colw = native_kernel.pairs(left, right, weights, sa, flags,
+                                                       right_g if grad else None)
+        if grad:
+            row_all[:] = sa * GB_all[:, :, D]
+            col_all[:E] = row_all[:E]
+            col_all[E:] = sb[E:] * colw[E:]
+            cross_all[:] = (A_all * sa[:, :, None]).transpose(0, 2, 1) @ GB_all[:, :, :D]
+    work = None if use_native else np.empty((min(chunk, n_pairs), n, n))
+    start = n_pairs if use_native else 0
     while start < n_pairs:
         stop = start + 1
         while stop < n_pairs and stop - start < chunk and ratio[stop] == ratio[start] and (stop < E) == (start < E):

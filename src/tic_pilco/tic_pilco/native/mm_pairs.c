@@ -1,0 +1,198 @@
+/* Fused kernel of tic_pilco's moment matching: the n x n work of every GP output pair.
+ *
+ * C99, no dependency beyond libc/libm. Built by scripts/setup.sh into libtic_mm.so next to this
+ * file and loaded by tic_pilco.moment_matching through ctypes; the numpy code there is the fallback
+ * and the test oracle (test_moment_matching.py asserts agreement to 1e-10 relative).
+ *
+ * For every pair p with z_ij = left_p[i] . right_p[j] (rank K = D + 2), weights Wt_p (n, n) and
+ * scale vector s_p (n,) the numpy path computes, in chunks of n x n arrays,
+ *     ratio pairs:  S_p = sum_ij s_i Wt_ij expm1(z_ij) s_j,    G_ij = Wt_ij exp(z_ij)
+ *     exp pairs:    S_p = sum_ij s_i Wt_ij exp(z_ij) s_j,      G_ij = Wt_ij exp(z_ij)
+ *     with grad:    GB_p = G Rg_p (n, Dg),  colw_p = s^T G (n,)
+ * Here one pass over the rows does all of it with one exp per entry and no n x n temporary. A
+ * symmetric pair (the diagonal pairs: z and Wt symmetric) visits only j >= i, half the exps: the
+ * mirrored entry's contributions to S (x2), to GB (a scatter into row j) and to colw (= row sums)
+ * are added from the same value.
+ *
+ * exp and expm1: one branch-free routine (range reduction x = k ln2 + r, |r| <= ln2/2, Taylor
+ * series of expm1(r) to degree 13 (Estrin's scheme), truncation below 1.2e-17 relative; exp = 2^k (p + 1),
+ * expm1 = 2^k p + (2^k - 1)), so the loops vectorise without -ffast-math and expm1 keeps full
+ * relative precision for tiny arguments. Arguments are clamped to [-708, 709]: below, the result
+ * is 3e-308 instead of 0 (an absolute change no sum here can see); above cannot occur (the numpy
+ * side switches a pair to the bounded-exponent form before exp(z) could exceed e^300).
+ */
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define LN2_HI 6.93147180369123816490e-01 /* ln 2, high part with trailing zero bits */
+#define LN2_LO 1.90821492927058770002e-10 /* ln 2 - LN2_HI */
+#define INV_LN2 1.44269504088896338700e+00
+#define SHIFT 6755399441055744.0          /* 1.5 * 2^52: adding it rounds to an integer */
+
+/* LANES float64 lanes (GCC/Clang vector extension): 8 (one AVX-512 register) when built for
+ * x86-64-v4, else 4 (AVX2 with x86-64-v3, two SSE registers with x86-64-v2); written out because
+ * gcc does not vectorise the scalar form of these loops by itself. */
+#ifndef LANES
+#if defined(__AVX512F__)
+#define LANES 8
+#else
+#define LANES 4
+#endif
+#endif
+typedef double vd __attribute__((vector_size(8 * LANES)));
+typedef int64_t vi __attribute__((vector_size(8 * LANES)));
+
+/* *out_e = exp(x), *out_m = expm1(x), lane by lane. */
+static inline void exp_expm1(vd x, vd *out_e, vd *out_m) {
+    const vd zero = {0.0};
+    const vi izero = {0};
+    const vd lo = zero - 708.0, hi = zero + 709.0, shift = zero + SHIFT, one = zero + 1.0;
+    const vi bias = izero + (0x4338000000000000LL - 1023);
+    vi below = x < lo, above = x > hi;                     /* lane masks: -1 or 0 */
+    x = (vd)(((vi)x & ~below) | ((vi)lo & below));
+    x = (vd)(((vi)x & ~above) | ((vi)hi & above));
+    vd t = x * INV_LN2 + shift;
+    vd kf = t - shift;
+    vd r = (x - kf * LN2_HI) - kf * LN2_LO;
+    /* expm1(r) = r + r^2 sum_{k=0}^{11} r^k / (k+2)!, the sum by Estrin's scheme (dependency depth
+     * 4 instead of Horner's 12: the loop is bound by latency otherwise) */
+    vd r2 = r * r, r4 = r2 * r2, r8 = r4 * r4;
+    vd b0 = r * (1.0 / 6.0) + 0.5, b1 = r * (1.0 / 120.0) + 1.0 / 24.0;
+    vd b2 = r * (1.0 / 5040.0) + 1.0 / 720.0, b3 = r * (1.0 / 362880.0) + 1.0 / 40320.0;
+    vd b4 = r * (1.0 / 39916800.0) + 1.0 / 3628800.0, b5 = r * (1.0 / 6227020800.0) + 1.0 / 479001600.0;
+    vd c0 = b1 * r2 + b0, c1 = b3 * r2 + b2, c2 = b5 * r2 + b4;
+    vd p = (c1 * r4 + c0) + c2 * r8;
+    p = r + r2 * p;                                        /* expm1(r) */
+    vd scale = (vd)(((vi)t - bias) << 52);              /* 2^k */
+    *out_e = scale * p + scale;
+    *out_m = scale * p + (scale - one);
+}
+
+static inline vd loadv(const double *p) { vd v; memcpy(&v, p, sizeof v); return v; }
+static inline void storev(double *p, vd v) { memcpy(p, &v, sizeof v); }
+static inline double hsum(vd v) {
+    double out = 0.0;
+    for (int l = 0; l < LANES; ++l) out += v[l];
+    return out;
+}
+
+/* One pair. RT (K, n + LANES) and RgT (Dg, n + LANES) are the transposed right factors, zero-padded to a
+ * multiple of LANES; buf 3 padded rows of scratch; GBT (Dg, n) the transposed GB accumulator. */
+static inline __attribute__((always_inline)) void
+one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col,
+                     const double *left, const double *RT, const double *Wt, const double *s,
+                     const double *RgT, double *S_out, double *GBT, double *colw, double *buf) {
+    const int np = n + LANES;
+    double *e = buf, *wrow = buf + np, *srow = buf + 2 * np;
+    double S = 0.0;
+    /* With derivatives the mirrored entries would have to be scattered into GB (a store per
+     * entry and direction, dearer than the exp it saves): symmetry is used for S alone. */
+    symmetric = symmetric && Dg == 0;
+    if (Dg) memset(GBT, 0, sizeof(double) * (size_t)Dg * n);
+    if (want_col) memset(colw, 0, sizeof(double) * (size_t)n);
+    for (int i = 0; i < n; ++i) {
+        const int j0 = symmetric ? (i & ~(LANES - 1)) : 0;              /* lane-aligned start */
+        const double *Li = left + (size_t)i * K;
+        /* the pair-matrix row and s, padded with zeros so padding lanes add nothing */
+        memcpy(wrow + j0, Wt + (size_t)i * n + j0, sizeof(double) * (size_t)(n - j0));
+        memcpy(srow + j0, s + j0, sizeof(double) * (size_t)(n - j0));
+        if (symmetric) {
+            for (int j = j0; j < i; ++j) srow[j] = 0.0;       /* j < i: counted by the mirror */
+            srow[i] = 0.5 * s[i];                           /* the diagonal once after x2 */
+        }
+        vd racc = {0.0};
+        for (int j = j0; j < n; j += LANES) {
+            vd z = Li[0] * loadv(RT + j);
+            for (int c = 1; c < K; ++c) z += Li[c] * loadv(RT + (size_t)c * np + j);
+            vd ev, mv;
+            exp_expm1(z, &ev, &mv);
+            vd w = loadv(wrow + j);
+            vd src = ratio ? mv : ev;
+            racc += (w * src) * loadv(srow + j);
+            ev *= w;                                          /* G_ij / (s_i s_j) */
+            storev(e + j, ev);
+        }
+        double row = hsum(racc);
+        if (symmetric) row *= 2.0;
+        S += s[i] * row;
+        for (int d0 = 0; d0 < Dg; d0 += 4) {
+            const int nd = Dg - d0 < 4 ? Dg - d0 : 4;
+            const double *R0 = RgT + (size_t)d0 * np;
+            const double *R1 = nd > 1 ? R0 + np : R0, *R2 = nd > 2 ? R0 + 2 * np : R0, *R3 = nd > 3 ? R0 + 3 * np : R0;
+            vd a0 = {0.0}, a1 = a0, a2 = a0, a3 = a0;
+            for (int j = 0; j < n; j += LANES) {
+                vd ev = loadv(e + j);
+                a0 += ev * loadv(R0 + j);
+                a1 += ev * loadv(R1 + j);
+                a2 += ev * loadv(R2 + j);
+                a3 += ev * loadv(R3 + j);
+            }
+            GBT[(size_t)d0 * n + i] = hsum(a0);
+            if (nd > 1) GBT[(size_t)(d0 + 1) * n + i] = hsum(a1);
+            if (nd > 2) GBT[(size_t)(d0 + 2) * n + i] = hsum(a2);
+            if (nd > 3) GBT[(size_t)(d0 + 3) * n + i] = hsum(a3);
+        }
+        if (want_col) {
+            const double si = s[i];
+            for (int j = 0; j < n; ++j) colw[j] += si * e[j];
+        }
+    }
+    *S_out = S;
+}
+
+/* Every pair. Arrays are C-contiguous float64:
+ *   left, right (P, n, K); weights (P, n, n); s (P, n); flags (P) bit 0 ratio form, bit 1 symmetric,
+ *   bit 2 column sums wanted; right_g (P, n, Dg) or NULL when Dg = 0.
+ * Outputs: S (P); GB (P, n, Dg) when Dg > 0; colw (P, n) for the pairs with bit 2.
+ * Returns 0, or -1 when scratch memory could not be allocated. */
+#if defined(__GNUC__) && defined(__x86_64__) && !defined(TIC_NO_CLONES)
+__attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
+#endif
+int tic_mm_pairs(int P, int n, int K, int Dg, const double *left, const double *right,
+                 const double *weights, const double *s, const int *flags, const double *right_g,
+                 double *S, double *GB, double *colw) {
+    const int np = n + LANES;
+    double *RT = calloc((size_t)np * K, sizeof(double));
+    double *RgT = calloc((size_t)np * (Dg > 0 ? Dg : 1), sizeof(double));
+    double *GBT = malloc(sizeof(double) * (size_t)n * (Dg > 0 ? Dg : 1));
+    double *buf = calloc((size_t)3 * np, sizeof(double));  /* 3 rows, padded */
+    if (!RT || !RgT || !GBT || !buf) {
+        free(RT); free(RgT); free(GBT); free(buf);
+        return -1;
+    }
+    for (int p = 0; p < P; ++p) {
+        const double *Rp = right + (size_t)p * n * K;
+        for (int j = 0; j < n; ++j)
+            for (int c = 0; c < K; ++c) RT[(size_t)c * np + j] = Rp[(size_t)j * K + c];
+        if (Dg) {
+            const double *Gp = right_g + (size_t)p * n * Dg;
+            for (int j = 0; j < n; ++j)
+                for (int d = 0; d < Dg; ++d) RgT[(size_t)d * np + j] = Gp[(size_t)j * Dg + d];
+        }
+        const int f = flags[p];
+        /* constant K (= D + 2) for D <= 8 lets the compiler unroll the rank-K product */
+#define ONE_PAIR(KK) one_pair(n, KK, Dg, f & 1, (f >> 1) & 1, (f >> 2) & 1, left + (size_t)p * n * K, RT, \
+                              weights + (size_t)p * n * n, s + (size_t)p * n, RgT, S + p, GBT, \
+                              colw + (size_t)p * n, buf)
+        switch (K) {
+        case 3: ONE_PAIR(3); break;
+        case 4: ONE_PAIR(4); break;
+        case 5: ONE_PAIR(5); break;
+        case 6: ONE_PAIR(6); break;
+        case 7: ONE_PAIR(7); break;
+        case 8: ONE_PAIR(8); break;
+        case 9: ONE_PAIR(9); break;
+        case 10: ONE_PAIR(10); break;
+        default: ONE_PAIR(K); break;
+        }
+#undef ONE_PAIR
+        if (Dg) {
+            double *out = GB + (size_t)p * n * Dg;
+            for (int i = 0; i < n; ++i)
+                for (int d = 0; d < Dg; ++d) out[(size_t)i * Dg + d] = GBT[(size_t)d * n + i];
+        }
+    }
+    free(RT); free(RgT); free(GBT); free(buf);
+    return 0;
+}

@@ -1,0 +1,128 @@
+"""The compiled kernel of moment matching's output pairs (native/mm_pairs.c), loaded with ctypes.
+
+scripts/setup.sh compiles native/mm_pairs.c with the machine's gcc into native/libtic_mm.so (no new
+Python dependency). `moment_matching.gaussian_moments` uses it when it is there and falls back to
+its numpy code otherwise; the numpy code is also the kernel's test oracle.
+
+Backend choice, in this order: the `backend` argument of gaussian_moments; `set_backend(...)`; the
+environment variable TIC_PILCO_BACKEND (`numpy` or `compiled`); else compiled when the library
+loads. A missing library gives one warning (naming the command that builds it), never an error,
+except when the compiled backend is asked for explicitly.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import enum
+import os
+import warnings
+
+import numpy as np
+
+__all__ = ["Backend", "set_backend", "resolve_backend", "library_path", "available", "pairs"]
+
+
+class Backend(enum.StrEnum):
+    NUMPY = "numpy"
+    COMPILED = "compiled"
+
+
+_LIB_NAME = "libtic_mm.so"
+_state = {"lib": None, "tried": False, "warned": False, "backend": None}
+
+
+def library_path() -> str:
+    """Where the library is looked for: $TIC_PILCO_NATIVE_LIB, else native/ next to this module's real file."""
+    env = os.environ.get("TIC_PILCO_NATIVE_LIB")
+    if env:
+        return env
+    return os.path.join(os.path.dirname(os.path.realpath(__file__)), "native", _LIB_NAME)
+
+
+def _load():
+    if _state["tried"]:
+        return _state["lib"]
+    _state["tried"] = True
+    path = library_path()
+    try:
+        lib = ctypes.CDLL(path)
+    except OSError:
+        return None
+    dp = ctypes.POINTER(ctypes.c_double)
+    lib.tic_mm_pairs.restype = ctypes.c_int
+    lib.tic_mm_pairs.argtypes = [ctypes.c_int] * 4 + [dp] * 4 + [ctypes.POINTER(ctypes.c_int)] + [dp] * 4
+    _state["lib"] = lib
+    return lib
+
+
+def available() -> bool:
+    return _load() is not None
+
+
+def set_backend(backend: str | Backend | None) -> None:
+    """Choose the backend for later calls (None: back to the environment / default rule)."""
+    _state["backend"] = None if backend is None else _parse(backend)
+
+
+def _parse(backend) -> Backend:
+    try:
+        return Backend(backend)
+    except ValueError:
+        raise ValueError(f"unknown moment-matching backend {backend!r}; allowed: 'numpy', 'compiled'") from None
+
+
+def resolve_backend(backend=None) -> Backend:
+    """The backend a call uses (see the module docstring); warns once if compiled is not available."""
+    explicit = backend if backend is not None else _state["backend"]
+    if explicit is None and os.environ.get("TIC_PILCO_BACKEND"):
+        explicit = os.environ["TIC_PILCO_BACKEND"]
+    if explicit is not None:
+        choice = _parse(explicit)
+        if choice is Backend.COMPILED and not available():
+            raise RuntimeError(f"the compiled moment-matching kernel {library_path()} could not be loaded; "
+                               "build it with scripts/setup.sh (needs gcc) or use backend 'numpy'")
+        return choice
+    if available():
+        return Backend.COMPILED
+    if not _state["warned"]:
+        _state["warned"] = True
+        warnings.warn(f"tic_pilco: compiled moment-matching kernel not found ({library_path()}); using the "
+                      "slower numpy path. Build it with scripts/setup.sh (needs gcc).", RuntimeWarning,
+                      stacklevel=3)
+    return Backend.NUMPY
+
+
+def _ptr(a: np.ndarray, ctype=ctypes.c_double):
+    return a.ctypes.data_as(ctypes.POINTER(ctype))
+
+
+def pairs(left, right, weights, s, flags, right_g):
+    """The n x n work of every pair (native/mm_pairs.c): returns S (P,), GB (P, n, Dg) or None, colw (P, n).
+
+    left, right (P, n, K); weights (P, n, n); s (P, n); flags (P,) int (bit 0 ratio form, bit 1
+    symmetric pair, bit 2 column sums wanted); right_g (P, n, Dg) or None (no derivatives).
+    """
+    lib = _load()
+    P, n, K = left.shape
+    left = np.ascontiguousarray(left, dtype=float)
+    right = np.ascontiguousarray(right, dtype=float)
+    weights = np.ascontiguousarray(weights, dtype=float)
+    s = np.ascontiguousarray(s, dtype=float)
+    flags = np.ascontiguousarray(flags, dtype=np.intc)
+    if weights.shape != (P, n, n) or right.shape != (P, n, K) or s.shape != (P, n) or flags.shape != (P,):
+        raise ValueError("native pairs kernel: inconsistent array shapes "
+                         f"left {left.shape}, right {right.shape}, weights {weights.shape}, s {s.shape}")
+    S = np.empty(P)
+    colw = np.zeros((P, n))
+    if right_g is None:
+        Dg, GB, rg_ptr, gb_ptr = 0, None, None, None
+    else:
+        right_g = np.ascontiguousarray(right_g, dtype=float)
+        Dg = right_g.shape[2]
+        GB = np.empty((P, n, Dg))
+        rg_ptr, gb_ptr = _ptr(right_g), _ptr(GB)
+    rc = lib.tic_mm_pairs(P, n, K, Dg, _ptr(left), _ptr(right), _ptr(weights), _ptr(s), _ptr(flags, ctypes.c_int),
+                          rg_ptr, _ptr(S), gb_ptr, _ptr(colw))
+    if rc != 0:
+        raise MemoryError("native pairs kernel could not allocate its scratch memory")
+    return S, GB, colw
