@@ -17,9 +17,9 @@
  * exp and expm1: one branch-free routine (range reduction x = k ln2 + r, |r| <= ln2/2, Taylor
  * series of expm1(r) to degree 13 (Estrin's scheme), truncation below 1.2e-17 relative; exp = 2^k (p + 1),
  * expm1 = 2^k p + (2^k - 1)), so the loops vectorise without -ffast-math and expm1 keeps full
- * relative precision for tiny arguments. Arguments are clamped to [-708, 709]: below, the result
- * is 3e-308 instead of 0 (an absolute change no sum here can see); above cannot occur (the numpy
- * side switches a pair to the bounded-exponent form before exp(z) could exceed e^300).
+ * relative precision for tiny arguments. Arguments below -708 are raised to -708: the result
+ * is 3e-308 instead of 0 (an absolute change no sum here can see); arguments above 709 cannot occur
+ * (the numpy side switches a pair to the bounded-exponent form before exp(z) could exceed e^300).
  */
 #include <stdint.h>
 #include <stdlib.h>
@@ -44,14 +44,13 @@ typedef double vd __attribute__((vector_size(8 * LANES)));
 typedef int64_t vi __attribute__((vector_size(8 * LANES)));
 
 /* *out_e = exp(x), *out_m = expm1(x), lane by lane. */
-static inline void exp_expm1(vd x, vd *out_e, vd *out_m) {
+static inline __attribute__((always_inline)) void exp_expm1(vd x, vd *out_e, vd *out_m, int want_m) {
     const vd zero = {0.0};
     const vi izero = {0};
-    const vd lo = zero - 708.0, hi = zero + 709.0, shift = zero + SHIFT, one = zero + 1.0;
+    const vd lo = zero - 708.0, shift = zero + SHIFT, one = zero + 1.0;
     const vi bias = izero + (0x4338000000000000LL - 1023);
-    vi below = x < lo, above = x > hi;                     /* lane masks: -1 or 0 */
+    vi below = x < lo;                                      /* lane mask: -1 or 0 */
     x = (vd)(((vi)x & ~below) | ((vi)lo & below));
-    x = (vd)(((vi)x & ~above) | ((vi)hi & above));
     vd t = x * INV_LN2 + shift;
     vd kf = t - shift;
     vd r = (x - kf * LN2_HI) - kf * LN2_LO;
@@ -66,7 +65,7 @@ static inline void exp_expm1(vd x, vd *out_e, vd *out_m) {
     p = r + r2 * p;                                        /* expm1(r) */
     vd scale = (vd)(((vi)t - bias) << 52);              /* 2^k */
     *out_e = scale * p + scale;
-    *out_m = scale * p + (scale - one);
+    if (want_m) *out_m = scale * p + (scale - one);      /* want_m is a constant where inlined */
 }
 
 static inline vd loadv(const double *p) { vd v; memcpy(&v, p, sizeof v); return v; }
@@ -102,21 +101,29 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col,
             srow[i] = 0.5 * s[i];                           /* the diagonal once after x2 */
         }
         vd racc = {0.0};
+        /* fused: GB's Dg sums accumulate in registers (Dg a compile-time constant <= 9 here) */
+        const int fused = Dg > 0 && Dg <= 9;
+        vd acc[9] = {{0.0}};
         for (int j = j0; j < n; j += LANES) {
             vd z = Li[0] * loadv(RT + j);
             for (int c = 1; c < K; ++c) z += Li[c] * loadv(RT + (size_t)c * np + j);
-            vd ev, mv;
-            exp_expm1(z, &ev, &mv);
+            vd ev, mv = {0.0};
+            exp_expm1(z, &ev, &mv, ratio);
             vd w = loadv(wrow + j);
             vd src = ratio ? mv : ev;
             racc += (w * src) * loadv(srow + j);
             ev *= w;                                          /* G_ij / (s_i s_j) */
-            storev(e + j, ev);
+            if (fused) {
+                for (int d = 0; d < Dg; ++d) acc[d] += ev * loadv(RgT + (size_t)d * np + j);
+            }
+            if (!fused || want_col) storev(e + j, ev);
         }
+        if (fused)
+            for (int d = 0; d < Dg; ++d) GBT[(size_t)d * n + i] = hsum(acc[d]);
         double row = hsum(racc);
         if (symmetric) row *= 2.0;
         S += s[i] * row;
-        for (int d0 = 0; d0 < Dg; d0 += 4) {
+        for (int d0 = 0; !fused && d0 < Dg; d0 += 4) {
             const int nd = Dg - d0 < 4 ? Dg - d0 : 4;
             const double *R0 = RgT + (size_t)d0 * np;
             const double *R1 = nd > 1 ? R0 + np : R0, *R2 = nd > 2 ? R0 + 2 * np : R0, *R3 = nd > 3 ? R0 + 3 * np : R0;
@@ -172,7 +179,10 @@ int tic_mm_pairs(int P, int n, int K, int Dg, const double *left, const double *
         }
         const int f = flags[p];
         /* constant K (= D + 2) for D <= 8 lets the compiler unroll the rank-K product */
-#define ONE_PAIR(KK) one_pair(n, KK, Dg, f & 1, (f >> 1) & 1, (f >> 2) & 1, left + (size_t)p * n * K, RT, \
+#define ONE_PAIR(KK) ((f & 1) ? ONE_PAIR_R(KK, 1) : ONE_PAIR_R(KK, 0))
+#define ONE_PAIR_R(KK, RR) (Dg == 0 ? ONE_PAIR_G(KK, RR, 0) : Dg == KK - 1 ? ONE_PAIR_G(KK, RR, KK - 1) \
+                                                                 : ONE_PAIR_G(KK, RR, Dg))
+#define ONE_PAIR_G(KK, RR, DG) one_pair(n, KK, DG, RR, (f >> 1) & 1, (f >> 2) & 1, left + (size_t)p * n * K, RT, \
                               weights + (size_t)p * n * n, s + (size_t)p * n, RgT, S + p, GBT, \
                               colw + (size_t)p * n, buf)
         switch (K) {
@@ -184,9 +194,11 @@ int tic_mm_pairs(int P, int n, int K, int Dg, const double *left, const double *
         case 8: ONE_PAIR(8); break;
         case 9: ONE_PAIR(9); break;
         case 10: ONE_PAIR(10); break;
-        default: ONE_PAIR(K); break;
+        default: ONE_PAIR_G(K, f & 1, Dg); break;
         }
 #undef ONE_PAIR
+#undef ONE_PAIR_R
+#undef ONE_PAIR_G
         if (Dg) {
             double *out = GB + (size_t)p * n * Dg;
             for (int i = 0; i < n; ++i)
