@@ -83,7 +83,10 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col,
                      const double *left, const double *RT, const double *Wt, const double *s,
                      const double *RgT, double *S_out, double *GBT, double *colw, double *buf) {
     const int np = n + LANES;
-    double *e = buf, *wrow = buf + np, *srow = buf + 2 * np;
+    double *e = buf, *wlast = buf + np, *srow = buf + 2 * np;
+    /* s, zero-padded to whole blocks (the padding lanes then add nothing) */
+    memcpy(srow, s, sizeof(double) * (size_t)n);
+    for (int j = n; j < np; ++j) srow[j] = 0.0;
     double S = 0.0;
     /* With derivatives the mirrored entries would have to be scattered into GB (a store per
      * entry and direction, dearer than the exp it saves): symmetry is used for S alone. */
@@ -93,9 +96,14 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col,
     for (int i = 0; i < n; ++i) {
         const int j0 = symmetric ? (i & ~(LANES - 1)) : 0;              /* lane-aligned start */
         const double *Li = left + (size_t)i * K;
-        /* the pair-matrix row and s, padded with zeros so padding lanes add nothing */
-        memcpy(wrow + j0, Wt + (size_t)i * n + j0, sizeof(double) * (size_t)(n - j0));
-        memcpy(srow + j0, s + j0, sizeof(double) * (size_t)(n - j0));
+        /* The pair-matrix row is read in place; its last block may run past the row end into the next
+         * row (finite numbers, multiplied by the zero padding of srow); only the very last row is
+         * copied, so that nothing past the array is read. */
+        const double *wrow = Wt + (size_t)i * n;
+        if (i == n - 1) {
+            memcpy(wlast, wrow, sizeof(double) * (size_t)n);
+            wrow = wlast;
+        }
         if (symmetric) {
             for (int j = j0; j < i; ++j) srow[j] = 0.0;       /* j < i: counted by the mirror */
             srow[i] = 0.5 * s[i];                           /* the diagonal once after x2 */
@@ -120,6 +128,8 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col,
         }
         if (fused)
             for (int d = 0; d < Dg; ++d) GBT[(size_t)d * n + i] = hsum(acc[d]);
+        if (symmetric)
+            for (int j = j0; j <= i; ++j) srow[j] = s[j];
         double row = hsum(racc);
         if (symmetric) row *= 2.0;
         S += s[i] * row;
