@@ -1,8 +1,9 @@
 /* Fused kernel of tic_pilco's moment matching: the n x n work of every GP output pair.
  *
- * C99, no dependency beyond libc/libm. Built by scripts/setup.sh into libtic_mm.so next to this
- * file and loaded by tic_pilco.moment_matching through ctypes; the numpy code there is the fallback
- * and the test oracle (test_moment_matching.py asserts agreement to 1e-10 relative).
+ * C99 plus GCC's vector extension (also understood by Clang), no dependency beyond libc. Built by
+ * scripts/setup.sh into libtic_mm.so next to this file and loaded by tic_pilco.native_kernel through
+ * ctypes; the numpy code of moment_matching.py is the fallback and the test oracle
+ * (test_native_kernel.py: 1e-10 relative, or within numpy's own round-off where the sums cancel).
  *
  * For every pair p with z_ij = left_p[i] . right_p[j] (rank K = D + 2), weights Wt_p (n, n) and
  * scale vector s_p (n,) the numpy path computes, in chunks of n x n arrays,
