@@ -45,6 +45,9 @@ from tic_bringup.rollout import (
 from tic_msgs.action import ExecuteRollout
 from tic_msgs.msg import ObjectState, PolicyCommand, ReactiveState, SimTruth, Tactile
 
+# [s] the end of the hold: the marker counts as seen at the end when the tracker detected it within this
+# last stretch (15 frames at 30 Hz); the judged yaw is its latest detection.
+HOLD_END_WINDOW = 0.5
 
 @dataclass(frozen=True)
 class ExecutorConfig:
@@ -278,8 +281,13 @@ class RolloutExecutor(Node):
                     self._policy_command = np.asarray(policy(x[state_index]), dtype=float)
                     self._republish()
             hold_end = time.monotonic() + settings.hold_time
+            end_window = False   # the goal is judged on the yaw at the end of the hold
             while not slipped and not aborted and time.monotonic() < hold_end:
                 time.sleep(0.05)
+                if not end_window and time.monotonic() >= hold_end - HOLD_END_WINDOW:
+                    with self._lock:
+                        self._assembler.sample()   # from here on, a detection counts as "seen at the end"
+                    end_window = True
                 slip, displacement = self._slip_now()
                 max_slip = max(max_slip, displacement)
                 slipped = slip
@@ -295,6 +303,10 @@ class RolloutExecutor(Node):
         result = ExecuteRollout.Result()
         if len(buffer.states) == len(buffer.actions) + 1 and buffer.states:
             record = buffer.finish(slipped, max_slip)
+            if not slipped and not aborted and settings.hold_time > 0.0:
+                with self._lock:
+                    x_end, seen_end = self._assembler.sample()
+                record.end_hold(x_end[0], seen_end)
         else:
             record = None
         outcome = judge_rollout(record.final_yaw if record else float("nan"), slipped, self.goal, aborted,

@@ -23,7 +23,7 @@ from pathlib import Path
 from tic_bringup.launch import Graph, NodeDied
 from tic_bringup.outcome import TrialStatus
 from tic_bringup.report import load_results, write_report
-from tic_bringup.rollout import RolloutSettings, Strategy
+from tic_bringup.rollout import Addition, RolloutSettings, Strategy
 from tic_bringup.trial import TrialResult
 
 OBJECTS = ("cup", "bottle")
@@ -44,17 +44,21 @@ def trial_seed(object_name: str, strategy: Strategy, trial: int, base: int) -> i
 
 
 def start_rollout_nodes(graph: Graph, object_name: str, seed: int, record: bool, record_dir: Path,
-                        executor_parameters: dict | None = None) -> None:
+                        executor_parameters: dict | None = None, additions=()) -> None:
     """What a rollout runs on: sim_hand, tracker, reactive_node and rollout_executor for one object.
 
     The trial's learner, the tests and the benchmarks that drive rollouts themselves all start it here.
+    additions: the row's named additions (rollout.Addition); slew_limit sets the reactive node's
+    policy_slew_rate (the command path of every strategy), the others act in the learner.
     """
+    from tic_bringup.rollout import policy_slew_rate
     from tic_hand_driver.hand_model import PRESETS
 
     graph.start("tic_hand_driver", "sim_hand", "sim_hand", {"object": object_name, "seed": seed, "randomise": True})
     # The tracker knows the object's nominal radius (as one would measure it), not the trial's.
     graph.start("tic_tracker", "tracker", "tracker", {"cylinder_radius": PRESETS[object_name].radius_m})
-    graph.start("tic_reactive", "reactive_node", "reactive", {"calibration_file": str(calibration_file(object_name))})
+    graph.start("tic_reactive", "reactive_node", "reactive", {"calibration_file": str(calibration_file(object_name)),
+                                                              "policy_slew_rate": policy_slew_rate(additions)})
     graph.start("tic_bringup", "rollout_executor", "rollout_executor",
                 {"record": record, "record_dir": str(record_dir), "goal_yaw": goal_yaw(object_name),
                  "slip_source": "truth", **(executor_parameters or {})})
@@ -67,8 +71,10 @@ def run_graph_trial(args, object_name: str, strategy: Strategy, trial: int, seed
     goal = goal_yaw(object_name)
     env = dict(os.environ)
     with Graph(logs, env=env) as graph:
-        start_rollout_nodes(graph, object_name, seed, args.record, out / "recordings")
+        additions = [a.value for a in Addition.parse(getattr(args, "additions", ()))]
+        start_rollout_nodes(graph, object_name, seed, args.record, out / "recordings", additions=additions)
         learner = graph.start("tic_bringup", "learner", "learner", {
+            **({"additions": additions} if additions else {}),
             "strategy": strategy.value, "object_name": object_name, "trial": trial, "seed": seed,
             "experiment": name, "output": str(result_path), "dt": args.dt, "horizon": args.horizon,
             "hold_time": args.hold_time, "max_rollouts": args.max_rollouts, "goal_yaw": goal,

@@ -64,7 +64,10 @@ class GraphEnvironment:
             raise GraphError(f"hand/reset_grasp refused: {response.message}")
         if not self._bounds_event.wait(self.timeout) and self._bounds is None:
             raise GraphError("no hand/grasp_bounds after the reset: does the hand publish them?")
-        # The object is back at the grasp: its yaw there is the reference of the next rollout.
+        # The operator set the object up: its yaw there is the reference of the trial. A re-grasp
+        # between rollouts does not re-centre the object, so it is measured against that reference.
+        if not operator_confirmed:
+            return self._bounds
         if not self._rezero.wait_for_service(timeout_sec=self.timeout):
             raise GraphError("object/rezero not available: is the tracker running?")
         answer = _wait(self._rezero.call_async(Trigger.Request()), self.timeout, "object/rezero")

@@ -24,7 +24,7 @@ from tic_bringup.graph_env import GraphEnvironment, GraphError
 from tic_bringup.learning import LearnerSettings, TicLearner
 from tic_bringup.outcome import GoalSpec, TrialStatus
 from tic_bringup.parameters import declare as declare_parameter
-from tic_bringup.rollout import RolloutSettings, Strategy
+from tic_bringup.rollout import Addition, RolloutSettings, Strategy
 from tic_bringup.trial import TrialResult, run_trial
 
 
@@ -58,10 +58,24 @@ class LearnerNode(Node):
             policy_kind=declare("policy", "linear", "linear (paper eq. 4) | rbf"),
             max_policy_iter=declare("max_policy_iter", 40, "L-BFGS-B iterations per policy update", 1, 1000),
             force_scale=declare("force_scale", 5.0, "[N] force normalisation of alpha_slip in the TIC cost",
-                                0.01, 100.0))
+                                0.01, 100.0),
+            additions=self._declare_additions())
         self.env = GraphEnvironment(self, timeout=declare("timeout", 30.0, "[s] wait for other nodes", 1.0, 600.0))
         self.result: TrialResult | None = None
         self.failed = False
+
+    def _declare_additions(self) -> tuple:
+        """The row's named additions (rollout.Addition values; none = the paper's method)."""
+        from rcl_interfaces.msg import ParameterDescriptor
+        from rclpy.parameter import Parameter
+
+        descriptor = ParameterDescriptor(description="named additions of the trial's row (rollout.Addition: "
+                                         + ", ".join(a.value for a in Addition) + "); empty: the paper's method")
+        value = self.declare_parameter("additions", Parameter.Type.STRING_ARRAY, descriptor).value
+        try:
+            return Addition.parse(list(value or ()))
+        except ValueError as error:
+            raise ValueError(f"parameter additions: {error}") from None
 
     def run(self) -> None:
         learner = TicLearner(self.strategy, self.learner_settings, seed=self.seed)

@@ -7,20 +7,30 @@ Choices the paper leaves open (docs/experiment.md):
     PILCO's sine squashing; its input is normalised (yaw / 1 rad, forces / force scale) so that one
     weight scale suits every input;
   - cost widths: the paper's literal exp(-||e||^2) (width 1/sqrt(2) in rad and N);
+  - the visuo-tactile f_des is the force at alpha_des for the object's calibration (equal forces
+    f with exp(-3 (f / s)^2) = alpha_des), the rule TIC's alpha_des follows; the paper's literal
+    2 N per finger is the addition paper_fdes_2N (below the force the simulated objects need);
   - x_0 ~ N(mean of the observed initial states, their covariance + a floor), as PILCO does.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from tic_bringup.rollout import RolloutRecord, Strategy, state_indices
-from tic_pilco.costs import tic_cost, visual_cost, visuo_tactile_cost
+from tic_bringup.rollout import Addition, RolloutRecord, Strategy, state_indices
+from tic_pilco.costs import PAPER_F_DES_N, tic_cost, visual_cost, visuo_tactile_cost
 from tic_pilco.gp import GPDynamicsModel
 from tic_pilco.pilco import PilcoLearner
 from tic_pilco.policies import LinearPolicy, RandomActionPolicy, RBFPolicy
+
+# Fewest measured transitions (marker seen at both ends) a GP is fitted on. Fewer: the update returns
+# another exploratory random policy (trial item "no seed crashes a run"). Two is what a GP with a
+# fitted noise level needs at all; one transition per output dimension would still fit, but says
+# nothing about the action's effect.
+MIN_GP_TRANSITIONS = 2
 
 
 @dataclass(frozen=True)
@@ -34,14 +44,34 @@ class LearnerSettings:
     alpha_des: float = 0.25
     phi_des: float = np.radians(70.0)
     initial_std_floor: np.ndarray | None = None  # per state dim; default (1 deg, 0.1 N)
+    additions: tuple = ()  # rollout.Addition values (strings or members): the row's named additions
+
+    def __post_init__(self):
+        object.__setattr__(self, "additions", Addition.parse(self.additions))
+
+
+def force_at_alpha(force_scale: float, alpha: float) -> float:
+    """[N] the per-finger force f at which three equal forces give alpha_slip = exp(-3 (f / s)^2) = alpha."""
+    if not (0.0 < alpha < 1.0 and force_scale > 0.0):
+        raise ValueError(f"need 0 < alpha < 1 and force_scale > 0, got alpha={alpha}, force_scale={force_scale}")
+    return float(force_scale) * math.sqrt(-math.log(alpha) / 3.0)
+
+
+def f_des(settings: LearnerSettings) -> tuple[float, float, float]:
+    """[N] the visuo-tactile cost's desired force per finger (eq. 14) under the row's additions."""
+    if Addition.PAPER_FDES_2N in settings.additions:
+        return tuple(PAPER_F_DES_N)
+    return (force_at_alpha(settings.force_scale, settings.alpha_des),) * 3
 
 
 def build_cost(strategy: Strategy, settings: LearnerSettings):
     if strategy is Strategy.VISUAL_RL:
         return visual_cost(phi_des=settings.phi_des)
     if strategy is Strategy.VISUO_TACTILE_RL:
-        return visuo_tactile_cost(phi_des=settings.phi_des)
-    return tic_cost(phi_des=settings.phi_des, force_scale=settings.force_scale, alpha_des=settings.alpha_des)
+        return visuo_tactile_cost(phi_des=settings.phi_des, f_des=f_des(settings))
+    lambda1 = 1.0 if Addition.NO_ER_COST in settings.additions else 0.5   # no_Er_cost: lambda2 = 0
+    return tic_cost(phi_des=settings.phi_des, force_scale=settings.force_scale, alpha_des=settings.alpha_des,
+                    lambda1=lambda1)
 
 
 class TicLearner:
@@ -57,6 +87,7 @@ class TicLearner:
         self._pilco: PilcoLearner | None = None
         self._seen = 0
         self.last_report = None
+        self.explorations = 0   # updates that fell back to another random rollout (too few data)
 
     def _state_scale(self) -> np.ndarray:
         return np.array([1.0] + [self.settings.force_scale] * (self._dim - 1))
@@ -95,6 +126,10 @@ class TicLearner:
     def update(self, records: list[RolloutRecord], bounds):
         lower, upper = bounds
         usable = [r for r in records if r.length > 0]
+        if not usable:   # no rollout got as far as one step: nothing to learn from yet
+            self.last_report = None
+            self.explorations += 1
+            return self.initial_policy(bounds, self._rng)
         mean, cov = self._initial_state(usable)
         if self._pilco is None:
             self._pilco = PilcoLearner(
@@ -107,6 +142,13 @@ class TicLearner:
                 # Transitions into a step where the marker was not seen hold a stale yaw: left out.
                 self._pilco.add_rollout(states, record.actions, valid=record.measured_transitions())
         self._seen = len(records)
+        n_data = self._pilco.training_data()[0].shape[0] if self._pilco.n_rollouts else 0
+        if n_data < MIN_GP_TRANSITIONS:
+            # Too few measured transitions to fit a GP (e.g. the marker was out of view in all but
+            # one step): explore once more with random actions instead of stopping the trial.
+            self.last_report = None
+            self.explorations += 1
+            return self.initial_policy(bounds, self._rng)
         self._pilco.initial_mean, self._pilco.initial_cov = mean, cov
         self.last_report = self._pilco.update()
         return self._pilco.policy

@@ -44,6 +44,50 @@ class Strategy(enum.Enum):
         return {"visual": "Visual RL", "visuo_tactile": "Visuo-tactile RL", "tic": "TIC"}[self.value]
 
 
+class Addition(enum.Enum):
+    """Named additions to the paper's method: each one has its own Table I row ("tic+slew_limit").
+
+    The row "tic" (and "visual", "visuo_tactile") is the paper's method alone. An addition given to a
+    row acts identically on every strategy it is given to (the command path and the learner are the
+    same for all strategies except what the paper changes between them); where an addition has
+    nothing to act on in a strategy (no_Er_cost without E_r in the cost) it changes nothing there.
+    """
+
+    # [stroke/s] 0.15 slew limit on u_p in the reactive layer's command path, loop on or off
+    # (SLEW_LIMIT_RATE). Not in the paper: it keeps fast policy steps from turning the object faster
+    # than friction allows (docs/experiment.md has the measurements that motivated it).
+    SLEW_LIMIT = "slew_limit"
+    # The visuo-tactile cost's f_des at the paper's literal 2 N per finger (eq. 14) instead of the
+    # force at alpha_des for this object's calibration (the default, the rule TIC's alpha_des follows).
+    PAPER_FDES_2N = "paper_fdes_2N"
+    # TIC's cost without E_r (lambda2 = 0, so c = E_p): the paper's Fig. 8 ablation.
+    NO_ER_COST = "no_Er_cost"
+
+    @classmethod
+    def parse(cls, values) -> tuple[Addition, ...]:
+        """Additions from strings (e.g. args.additions), in a fixed order; a clear error for unknown ones."""
+        if isinstance(values, str):
+            values = [values]
+        known = {a.value: a for a in cls}
+        parsed = []
+        for value in values or ():
+            if isinstance(value, Addition):
+                parsed.append(value)
+                continue
+            if value not in known:
+                raise ValueError(f"unknown addition {value!r}; allowed: {sorted(known)}")
+            parsed.append(known[value])
+        return tuple(a for a in cls if a in parsed)
+
+
+SLEW_LIMIT_RATE = 0.15  # [stroke/s] what Addition.SLEW_LIMIT sets (reactive_node's policy_slew_rate)
+
+
+def policy_slew_rate(additions) -> float:
+    """[stroke/s] the command path's slew limit on u_p for these additions (0 = off, the paper's)."""
+    return SLEW_LIMIT_RATE if Addition.SLEW_LIMIT in Addition.parse(additions) else 0.0
+
+
 @dataclass(frozen=True)
 class RolloutSettings:
     """Timing of a rollout. The paper leaves horizon and time step open (see docs/experiment.md).
@@ -177,9 +221,20 @@ class RolloutRecord:
     reactions: np.ndarray  # (T+1,) tactile samples with E_r > threshold in each period
     yaw_detected: np.ndarray  # (T+1,) bool
     slipped: bool = False
-    final_yaw: float = float("nan")
+    final_yaw: float = float("nan")  # [rad] at the end of the hold (paper: the goal is judged after it)
     slip_displacement: float = 0.0
     notes: list[str] = field(default_factory=list)
+    hold_end_seen: bool | None = None  # the marker was detected at the end of the hold (None: not observed)
+    policy_end_yaw: float = float("nan")  # [rad] the last state's yaw, at the end of the policy phase
+
+    def end_hold(self, yaw: float, seen: bool) -> None:
+        """The yaw the tracker gave at the end of the hold: what the goal is judged on.
+
+        The command keeps acting for the whole hold (10 s), and the object can still move in it
+        (creep, the reflex's squeeze turning it through the fingers' asymmetry), so the end of the
+        policy phase is not where the object stays.
+        """
+        self.final_yaw, self.hold_end_seen = float(yaw), bool(seen)
 
     @property
     def length(self) -> int:
@@ -193,7 +248,10 @@ class RolloutRecord:
 
     @property
     def final_yaw_seen(self) -> bool:
-        """The tracker detected the marker during the last step (else final_yaw is held over)."""
+        """The tracker detected the marker at the end of the hold, or, when the hold was not
+        observed, during the last step (else final_yaw is held over)."""
+        if self.hold_end_seen is not None:
+            return self.hold_end_seen
         return bool(len(self.yaw_detected)) and bool(self.yaw_detected[-1])
 
     def measured_transitions(self) -> np.ndarray:
@@ -244,4 +302,5 @@ class RolloutBuffer:
             dt=self.dt, states=states, actions=np.array(self.actions).reshape(-1, 3),
             applied=np.array(self.applied).reshape(-1, 3), reactive_energy=np.array(self.energy),
             reactions=np.array(self.reactions, dtype=int), yaw_detected=np.array(self.detected),
-            slipped=slipped, final_yaw=float(states[-1, 0]), slip_displacement=float(slip_displacement))
+            slipped=slipped, final_yaw=float(states[-1, 0]), slip_displacement=float(slip_displacement),
+            policy_end_yaw=float(states[-1, 0]))

@@ -22,7 +22,16 @@ import numpy as np
 
 from tic_bringup.learning import LearnerSettings, TicLearner
 from tic_bringup.outcome import GoalSpec, RolloutOutcome, SlipRule, judge_rollout
-from tic_bringup.rollout import RolloutBuffer, RolloutRecord, RolloutSettings, StateAssembler, Strategy, state_indices
+from tic_bringup.rollout import (
+    Addition,
+    RolloutBuffer,
+    RolloutRecord,
+    RolloutSettings,
+    StateAssembler,
+    Strategy,
+    policy_slew_rate,
+    state_indices,
+)
 from tic_bringup.trial import RolloutRequest, TrialResult, run_trial
 
 
@@ -30,10 +39,11 @@ from tic_bringup.trial import RolloutRequest, TrialResult, run_trial
 class InProcessConfig:
     tactile_rate: float = 100.0  # [Hz] as sim_hand's default
     reactive_gain: tuple | None = None  # default: tic_reactive's DEFAULT_GAIN
-    policy_slew_rate: float = 0.15  # [stroke/s] as reactive_node's default
+    policy_slew_rate: float = 0.0  # [stroke/s] as reactive_node's default (the paper: none); see Addition
     slip_rule: SlipRule = SlipRule()
     camera_rate: float = 30.0  # [Hz] as sim_hand's camera
     ready_timeout: float = 2.0  # [s] of simulated time to wait for the first detection at the grasp
+    hold_frame_period: float = 0.5  # [s] camera frames during the hold (the goal is judged at its end)
     use_camera: bool = True  # False: yaw from the truth (only for fast unit tests of the loop)
 
 
@@ -91,7 +101,9 @@ class InProcessHandEnv:
         lower, upper = self.model.grasp_bounds
         # As reactive_node on hand/grasp_bounds: the command equals the hold state until a policy speaks.
         self.controller.new_grasp(lower, upper, self.model.hold_stroke)
-        if self._tracker is not None:
+        if self._tracker is not None and operator_confirmed:
+            # The yaw reference is the grasp the operator set up. A re-grasp between rollouts does not
+            # re-centre the object, so its yaw there is measured against that reference, not zeroed.
             self._tracker.rezero()
         return lower, upper
 
@@ -169,7 +181,10 @@ class InProcessHandEnv:
                 self._tick(assembler, stats)
             self._observe(assembler)
         hold_ticks = int(settings.hold_time * self.config.tactile_rate)
-        for i in range(hold_ticks):
+        frame_every = max(1, round(self.config.hold_frame_period * self.config.tactile_rate))
+        end = StateAssembler()   # the tracker during the hold: the goal is judged at its end
+        end.yaw = float(buffer.states[-1][0])
+        for i in range(1, hold_ticks + 1):
             if slipped:
                 break
             self._tick(None, stats)
@@ -177,7 +192,12 @@ class InProcessHandEnv:
                 truth = self.model.truth
                 max_slip = max(max_slip, truth.slip_displacement)
                 slipped = slip_rule.slipped(truth.slip_displacement, truth.dropped)
+            if i % frame_every == 0 or i == hold_ticks:
+                end.yaw_fresh = False   # seen = detected in the last frame of the hold
+                self._observe(end)
         record = buffer.finish(slipped, max_slip)
+        if hold_ticks and not slipped:
+            record.end_hold(end.yaw, end.yaw_fresh)
         return record, judge_rollout(record.final_yaw, slipped, request_goal(request),
                                      final_yaw_seen=record.final_yaw_seen)
 
@@ -190,12 +210,14 @@ def run_inprocess_trial(args, object_name: str, strategy: Strategy, trial: int, 
     """The experiment runner's in-process backend (same arguments as the graph backend)."""
     from tic_bringup.experiment import goal_yaw
 
-    env = InProcessHandEnv(object_name, seed)
+    additions = Addition.parse(getattr(args, "additions", ()))
+    env = InProcessHandEnv(object_name, seed, InProcessConfig(policy_slew_rate=policy_slew_rate(additions)))
     goal = GoalSpec(goal_yaw(object_name))
     settings = RolloutSettings(args.dt, args.horizon, args.hold_time)
     learner = TicLearner(strategy, LearnerSettings(horizon=args.horizon, phi_des=goal.phi_des,
                                                    max_policy_iter=args.max_policy_iter,
-                                                   force_scale=float(np.mean(env.calibration.force_scale))),
+                                                   force_scale=float(np.mean(env.calibration.force_scale)),
+                                                   additions=additions),
                          seed=seed)
     return run_trial(env, learner, strategy, settings, goal, experiment=f"{strategy.value}_{object_name}",
                      object_name=object_name, trial=trial, seed=seed, max_rollouts=args.max_rollouts,

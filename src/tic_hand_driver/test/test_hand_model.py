@@ -13,6 +13,7 @@ from tic_hand_driver.fsr_model import ADC_FULL_SCALE, FsrChainParams, PowerLawFs
 from tic_hand_driver.hand_model import PRESETS, HandModel, ResetOutcome, SimParams, randomized_params
 
 CUP = PRESETS["cup"]
+SYMMETRIC_CUP = replace(CUP, roll_arm=(1.0, 1.0, 1.0))   # equal rolling arms: equal closure cannot turn
 
 
 def settle_then_watch(params, command, settle=1.5, watch=10.0, seed=0):
@@ -113,8 +114,8 @@ def test_no_grip_is_free_fall():
 def test_contact_force_grows_with_overclosure_and_saturates():
     forces = []
     for amount in np.linspace(0.0, 0.5, 11):
-        model = HandModel(CUP)
-        model.step(closure(model, amount), 3.0, supported=True)   # equal closure: no yaw
+        model = HandModel(SYMMETRIC_CUP)
+        model.step(closure(model, amount), 3.0, supported=True)   # equal closure, equal arms: no yaw
         assert abs(model.truth.yaw) < 1e-9
         forces.append(model.truth.normal_force.copy())
         delta = CUP.normal_travel_m * amount
@@ -140,21 +141,55 @@ def test_actuators_are_slow_and_rate_limited():
 
 # --- rolling yaw ----------------------------------------------------------------------------------
 
-def test_equal_finger_motion_does_not_turn():
+def test_equal_finger_motion_turns_only_through_the_fingers_asymmetry():
+    symmetric = HandModel(SYMMETRIC_CUP)
+    symmetric.step(closure(symmetric, 0.45), 3.0)
+    assert abs(symmetric.truth.yaw) < 1e-9
+    # The cup's fingers: an equal squeeze of 0.45 - hold margin beyond the hold turns it by (R1).
     model = HandModel(CUP)
     model.step(closure(model, 0.45), 3.0)
-    assert abs(model.truth.yaw) < 1e-9
+    a_t, a_i, a_m = CUP.roll_arm
+    expected = CUP.roll_gain_rad * (a_t - 0.5 * (a_i + a_m)) * (0.45 - CUP.hold_margin)
+    assert expected > math.radians(3.0)
+    assert model.truth.yaw == pytest.approx(expected, abs=math.radians(0.2))
 
 
 def test_unequal_motion_turns_by_the_rolling_kinematics():
     model = HandModel(CUP)
     extra = np.array([0.25, 0.0, 0.0])
     model.step(model.hold_stroke + extra, 3.0)
-    expected = CUP.roll_gain_rad * 0.25                                            # (R1)
+    expected = CUP.roll_gain_rad * CUP.roll_arm[0] * 0.25                         # (R1)
     assert model.truth.yaw == pytest.approx(expected, abs=math.radians(0.5))
     opposite = HandModel(CUP)
     opposite.step(opposite.hold_stroke + np.array([0.0, 0.25, 0.25]), 3.0)
-    assert opposite.truth.yaw == pytest.approx(-expected, abs=math.radians(0.5))
+    expected = -CUP.roll_gain_rad * 0.5 * (CUP.roll_arm[1] + CUP.roll_arm[2]) * 0.25
+    assert opposite.truth.yaw == pytest.approx(expected, abs=math.radians(0.5))
+
+
+def test_regrasp_keeps_yaw_offset_and_slip_and_operator_reset_clears_them():
+    """Between rollouts nobody re-centres the object: the re-grasp keeps what sliding left behind."""
+    # A turn that outruns the pads' friction (stiff turning resistance, object held from below):
+    # the contacts slide and the registration keeps an offset phi_off (R1).
+    model = HandModel(replace(CUP, rotation_damping_nms=0.1))
+    model.step(model.hold_stroke + np.array([0.25, 0.0, 0.0]), 2.0, supported=True)
+    model.step(model.hold_stroke, 2.0, supported=True)
+    offset = model._yaw_offset
+    assert abs(offset) > math.radians(1.0)
+    assert model.reset_grasp() is ResetOutcome.RESET
+    assert model.truth.yaw == pytest.approx(offset, abs=1e-12)            # rolled back to phi_off, not 0
+    np.testing.assert_allclose(model.truth.stroke, model.hold_stroke)
+    assert model.reset_grasp(operator_confirmed=True) is ResetOutcome.RESET
+    assert model.truth.yaw == 0.0 and model._yaw_offset == 0.0
+    # A fast turn on the nominal cup spends friction on rolling: the object creeps down a little.
+    model = HandModel(CUP)
+    model.step(model.hold_stroke + np.array([0.2, 0.0, 0.0]), 2.0)
+    model.step(model.hold_stroke, 2.0)   # and back: the fast return turn is what creeps
+    crept = model.truth.slip_displacement
+    assert not model.truth.dropped and crept > 1e-5
+    assert model.reset_grasp() is ResetOutcome.RESET
+    assert model.truth.slip_displacement == pytest.approx(crept)          # the creep stays
+    assert model.reset_grasp(operator_confirmed=True) is ResetOutcome.RESET
+    assert model.truth.yaw == 0.0 and model.truth.slip_displacement == 0.0
 
 
 def test_turning_changes_contact_forces():

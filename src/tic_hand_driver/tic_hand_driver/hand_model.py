@@ -19,8 +19,11 @@ The palm locates the object and takes the net horizontal imbalance of the three 
 Rolling yaw (R). Thumb and fingers sit on opposite sides; their common curling motion pushes the
 object into the palm, their difference rolls it about its vertical axis. With rolling (no sliding)
 contacts the kinematic yaw is
-    phi_kin = G_roll * ((s_t - c_t) - ((s_i - c_i) + (s_m - c_m)) / 2) + phi_off             (R1)
-limited to |phi_kin| <= phi_max by the finger geometry. The object follows with a lag tau_roll
+    phi_kin = G_roll * (a_t d_t - (a_i d_i + a_m d_m) / 2) + phi_off,  d_j = s_j - c_j - h   (R1)
+(h the hold margin: yaw 0 at the registered grasp) limited to |phi_kin| <= phi_max by the finger
+geometry. a_j is each finger's rolling arm (its tip's lever about the object's axis relative to the
+thumb's): the fingers are not symmetric, so an equal squeeze of all three (the reflex's u_r) turns
+the object by G_roll (a_t - (a_i + a_m) / 2) per unit of stroke. The object follows with a lag tau_roll
 (pad shear compliance). Turning meets a resistance torque from the palm contact and the pads,
     tau_need = tau_c * tanh(w / w_eps) + c_rot * w,      w = (phi_kin - phi) / tau_roll     (R2)
 which the fingertips must transmit as tangential force T = |tau_need| / R. If that exceeds the
@@ -93,6 +96,10 @@ class SimParams:
                                       #   its actuator can press with (assumed; thumb stronger)
     pad_radius_m: float = 0.06        # [m] rho, effective curvature radius of finger contour along which
                                       #   the contact walks when the object rolls (assumed)
+    roll_arm: tuple[float, float, float] = (1.0, 0.9, 0.9)  # [1] a_j in (R1), each finger's rolling
+                                      #   lever relative to the thumb's (assumed: the two fingers' tips
+                                      #   sit about 10 % nearer the axis line than the opposing thumb's;
+                                      #   an equal squeeze of 0.1 stroke turns the object by 3.4 deg)
     roll_gain_rad: float = 6.0        # [rad per unit differential stroke] G_roll in (R1) (tuned: the cup's
                                       #   70 deg needs ~0.2 of differential stroke, inside the grasp bounds,
                                       #   as the paper's hand reached it inside its registered bounds)
@@ -132,7 +139,7 @@ class SimParams:
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"SimParams.{name} = {value!r}: must be a finite positive number")
         for name in ("contact_stroke", "finger_stiffness_n_per_m", "force_saturation_n", "fsr_gain",
-                     "fsr_calibration_gain"):
+                     "fsr_calibration_gain", "roll_arm"):
             value = getattr(self, name)
             if len(value) != 3 or not all(math.isfinite(v) and v > 0.0 for v in value):
                 raise ValueError(f"SimParams.{name} = {value!r}: needs 3 finite positive values")
@@ -183,6 +190,7 @@ def randomized_params(name: str, seed: int) -> SimParams:
         contact_stroke=contact,
         finger_stiffness_n_per_m=scaled(np.asarray(base.finger_stiffness_n_per_m), 0.08, size=3),
         force_saturation_n=scaled(np.asarray(base.force_saturation_n), 0.08, size=3),
+        roll_arm=scaled(np.asarray(base.roll_arm), 0.04, size=3),
         fsr_gain=true_gain,
         fsr_calibration_gain=calibration_gain,
     ).validate()
@@ -254,24 +262,37 @@ class HandModel:
         return self._dropped
 
     def reset_grasp(self, operator_confirmed: bool = False) -> ResetOutcome:
-        """Back to the registered grasp (yaw 0, no slip). After a drop only with operator_confirmed."""
+        """Back to the registered grasp strokes. After a drop only with operator_confirmed.
+
+        operator_confirmed: the operator puts the object into the hand afresh (yaw 0, no slip).
+        Otherwise the hand re-grasps on its own, as between the paper's rollouts, where nobody
+        re-centres the object: the fingers return to the hold stroke, the object rolls back with them
+        to the yaw its contacts' registration now gives (the offset left by sliding, phi_off in R1),
+        and the slip accumulated so far (slow creep) stays; a creeping grip keeps creeping.
+        """
         if self._dropped and not operator_confirmed:
             return ResetOutcome.REFUSED_DROPPED
-        self._dropped = False
-        self._place_object()
+        if operator_confirmed or self._dropped:
+            self._dropped = False
+            self._place_object()
+        else:
+            self._regrasp()
         return ResetOutcome.RESET
 
     def _place_object(self):
+        self._yaw_offset = 0.0
+        self._slip = 0.0
+        self._regrasp()
+
+    def _regrasp(self):
         hold = [float(v) for v in self.hold_stroke]
         self._stroke = list(hold)
         self._command = list(hold)
-        self._yaw = 0.0
+        self._yaw = self._yaw_offset   # phi_kin at the hold stroke (R1)
         self._yaw_rate = 0.0
-        self._yaw_offset = 0.0
-        self._slip = 0.0
         self._slip_velocity = 0.0
         self._normal = [0.0, 0.0, 0.0]
-        self._normal = self._contact_forces(self._stroke, 0.0)
+        self._normal = self._contact_forces(self._stroke, self._yaw)
 
     # --- physics ----------------------------------------------------------------------------------
     def _contact_forces(self, stroke, yaw):
@@ -317,6 +338,9 @@ class HandModel:
         u0, u1, u2 = self._command
         s0, s1, s2 = self._stroke
         c0, c1, c2 = (float(c) for c in self._contact)
+        h = p.hold_margin
+        a0, a1, a2 = p.roll_arm
+        a1, a2 = 0.5 * a1, 0.5 * a2
         tau_act, v_max = p.actuator_time_constant_s, p.actuator_speed_per_s
         ln, rho, radius = p.normal_travel_m, p.pad_radius_m, p.radius_m
         k0, k1, k2 = p.finger_stiffness_n_per_m
@@ -352,7 +376,7 @@ class HandModel:
             n2 = fs2 * tanh(k2 * delta / fs2) if delta > 0.0 else 0.0
             total = n0 + n1 + n2
             # (R1) kinematic yaw of rolling contacts, limited by the finger geometry
-            target = g_roll * ((s0 - c0) - 0.5 * ((s1 - c1) + (s2 - c2))) + offset
+            target = g_roll * (a0 * (s0 - c0 - h) - a1 * (s1 - c1 - h) - a2 * (s2 - c2 - h)) + offset
             if target > yaw_max:
                 target = yaw_max
             elif target < -yaw_max:

@@ -288,7 +288,8 @@ class SimHandNode(Node):
         self._publish_bounds()
         response.success = True
         response.message = ("object put back by the operator; hand at the registered grasp" if was_dropped
-                            else "hand at the registered grasp, yaw 0, no slip")
+                            else "hand back at the registered grasp strokes; the object is not re-centred "
+                                 "(yaw offset and slip as they are)")
         self.get_logger().info(f"hand/reset_grasp: {response.message}")
         return response
 

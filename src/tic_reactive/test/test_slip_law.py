@@ -215,12 +215,13 @@ def test_new_grasp_makes_the_command_equal_the_hold_state():
         controller.new_grasp((0.3,) * 3, (0.9,) * 3, hold=(float("nan"), 0.5, 0.5))
 
 
-def test_policy_slew_limit_acts_only_with_the_loop_on():
+def test_policy_slew_limit_acts_with_the_loop_on_and_off():
     from tic_reactive.slip_law import ControllerConfig, ReactiveController
 
     calibration = SlipCalibration.default()
     strong = (10.0, 10.0, 10.0)   # alpha ~ 0: e_r = -0.25, u_r = K e_r with K = 0 below
-    for enabled, expected in ((True, 0.5 + 0.15 * 0.1), (False, 0.8)):
+    # The same command path for every strategy: the limit is not part of the reflex.
+    for enabled, expected in ((True, 0.5 + 0.15 * 0.1), (False, 0.5 + 0.15 * 0.1)):
         controller = ReactiveController(ControllerConfig(law=SlipLaw(gain=(0, 0, 0), calibration=calibration),
                                                          policy_slew_rate=0.15, enabled=enabled))
         controller.new_grasp((0.3,) * 3, (0.9,) * 3, hold=(0.5, 0.5, 0.5))
@@ -228,7 +229,6 @@ def test_policy_slew_limit_acts_only_with_the_loop_on():
         controller.set_policy((0.8, 0.2, 0.5), now=0.0)
         out = controller.step(strong, stamp=0.1, now=0.1)       # 0.1 s later: at most 0.015 of stroke
         assert out.command[0] == pytest.approx(expected)
-        if enabled:
-            assert out.command[1] == pytest.approx(0.5 - 0.015) and out.command[2] == pytest.approx(0.5)
+        assert out.command[1] == pytest.approx(0.5 - 0.015) and out.command[2] == pytest.approx(0.5)
     with pytest.raises(ValueError, match="policy_slew_rate"):
         ControllerConfig(policy_slew_rate=-1.0)

@@ -79,7 +79,8 @@ PARAMETERS = {
                            (0.0, 1.0)),
     "tactile_timeout": (0.05, "[s] a tactile sample older than this is stale: the last safe command is held",
                         (0.001, 1.0)),
-    "policy_slew_rate": (0.15, "[stroke/s] slew limit on u_p while the loop is on (0 = off): turning the object "
+    "policy_slew_rate": (0.0, "[stroke/s] slew limit on u_p, loop on or off (0 = off, the paper's law; the "
+                         "experiment's addition slew_limit sets 0.15): turning the object "
                          "uses up friction in proportion to its yaw rate, which normal-force sensing cannot see",
                          (0.0, 10.0)),
     "policy_timeout": (0.5, "[s] a policy command older than this is stale: the last u_p is held",

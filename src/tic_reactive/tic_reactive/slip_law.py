@@ -288,8 +288,9 @@ class ReactiveController:
         """u_p moved towards the latest policy command by at most policy_slew_rate * elapsed time."""
         target = self._policy_or_default()
         rate = self.config.policy_slew_rate
-        if target is None or rate <= 0.0 or not self.enabled:
-            # Loop off (the paper's baselines): u = clip(u_p), no part of the reactive layer acts.
+        if target is None or rate <= 0.0:
+            # Off (the paper's law has no slew limit). When on, it acts with the loop on or off: it is
+            # a named addition of the command path (slew_limit), applied to every strategy alike.
             self._slewed, self._slew_time = target, now
             return target
         if self._slewed is None or self._slew_time is None:

@@ -1,0 +1,102 @@
+"""Named additions to the paper's method, the fair visuo-tactile f_des, the learner's fallback when too
+few transitions were measured, and the goal judged at the end of the hold."""
+
+import math
+
+import numpy as np
+import pytest
+
+from tic_bringup.learning import LearnerSettings, TicLearner, build_cost, f_des, force_at_alpha
+from tic_bringup.rollout import Addition, RolloutBuffer, Strategy, policy_slew_rate
+
+
+def test_additions_parse_in_a_fixed_order_and_reject_unknown_names():
+    assert Addition.parse(()) == ()
+    assert Addition.parse(["no_Er_cost", "slew_limit"]) == (Addition.SLEW_LIMIT, Addition.NO_ER_COST)
+    assert Addition.parse("paper_fdes_2N") == (Addition.PAPER_FDES_2N,)
+    with pytest.raises(ValueError, match=r"unknown addition 'slew'.*allowed: \['no_Er_cost', 'paper_fdes_2N', "
+                                         r"'slew_limit'\]"):
+        Addition.parse(["slew"])
+    assert policy_slew_rate(()) == 0.0                 # the paper's law: no slew limit
+    assert policy_slew_rate(["slew_limit"]) == pytest.approx(0.15)
+    with pytest.raises(ValueError, match="unknown addition"):
+        LearnerSettings(additions=("fast",))
+
+
+def test_visuo_tactile_f_des_is_the_force_at_alpha_des():
+    """The oracle is the reactive law's own alpha_slip (tic_reactive), evaluated at the returned force."""
+    from tic_reactive.slip_law import slipping_coefficient
+
+    for scale in (4.87, 5.31):
+        f = force_at_alpha(scale, 0.25)
+        assert slipping_coefficient((f, f, f), (scale,) * 3) == pytest.approx(0.25, rel=1e-12)
+    settings = LearnerSettings(force_scale=4.87)
+    assert f_des(settings) == pytest.approx((3.31,) * 3, abs=0.01)   # the issue's "about 3.3 N"
+    assert f_des(LearnerSettings(force_scale=4.87, additions=("paper_fdes_2N",))) == (2.0, 2.0, 2.0)
+    # The cost is lowest at f_des: one point each side costs more.
+    cost = build_cost(Strategy.VISUO_TACTILE_RL, LearnerSettings(force_scale=4.87, phi_des=0.0))
+    at = float(cost(np.array([0.0, *f_des(settings)])))
+    for delta in (-0.3, 0.3):
+        assert float(cost(np.array([0.0, *(np.array(f_des(settings)) + delta)]))) > at
+    with pytest.raises(ValueError, match="0 < alpha < 1"):
+        force_at_alpha(5.0, 1.0)
+
+
+def test_no_er_cost_leaves_the_position_term_alone():
+    settings = LearnerSettings(force_scale=5.0, phi_des=math.radians(70))
+    full = build_cost(Strategy.TIC, settings)
+    ablated = build_cost(Strategy.TIC, LearnerSettings(force_scale=5.0, phi_des=math.radians(70),
+                                                       additions=("no_Er_cost",)))
+    rng = np.random.default_rng(0)
+    x = np.column_stack([rng.uniform(-0.5, 1.5, 50), rng.uniform(0, 6, (50, 3))])
+    e_p = 1.0 - np.exp(-(x[:, 0] - math.radians(70)) ** 2)          # eq. (3), written out
+    np.testing.assert_allclose(ablated(x), e_p, rtol=1e-12)
+    alpha = np.exp(-np.sum((x[:, 1:] / 5.0) ** 2, axis=1))             # eq. (6)
+    np.testing.assert_allclose(full(x), 0.5 * e_p + 0.5 * np.abs(alpha - 0.25), rtol=1e-12)   # eq. (2)
+    # The baselines have no E_r: the addition changes nothing there.
+    for strategy in (Strategy.VISUAL_RL, Strategy.VISUO_TACTILE_RL):
+        plain, with_it = build_cost(strategy, settings), build_cost(
+            strategy, LearnerSettings(force_scale=5.0, phi_des=math.radians(70), additions=("no_Er_cost",)))
+        xs = x[:, :1] if strategy is Strategy.VISUAL_RL else x
+        np.testing.assert_array_equal(plain(xs), with_it(xs))
+
+
+def _record(yaw_detected, seed=0):
+    rng = np.random.default_rng(seed)
+    buffer = RolloutBuffer(0.25)
+    for t, seen in enumerate(yaw_detected):
+        buffer.add_state([0.1 * t, 3.0, 3.0, 3.0], seen, 0.0, 0)
+        if t < len(yaw_detected) - 1:
+            buffer.add_action(rng.uniform(0.5, 0.7, 3), [0.6] * 3)
+    return buffer.finish(False)
+
+
+def test_too_few_measured_transitions_give_another_exploratory_rollout_not_an_error():
+    bounds = (np.full(3, 0.4), np.full(3, 0.9))
+    learner = TicLearner(Strategy.TIC, LearnerSettings(horizon=4, max_policy_iter=2))
+    # The marker seen only at the start and in one later step: one measured transition.
+    policy = learner.update([_record([True, False, False, True, False, False])], bounds)
+    assert type(policy).__name__ == "RandomActionPolicy" and learner.explorations == 1
+    assert learner.last_report is None
+    # No usable rollout at all (slipped at step 0): explore as well.
+    policy = learner.update([_record([True])], bounds)
+    assert type(policy).__name__ == "RandomActionPolicy" and learner.explorations == 2
+
+
+def test_goal_is_judged_at_the_end_of_the_hold():
+    """The command keeps acting in the hold: the judged yaw is where the object is after it."""
+    from tic_bringup.outcome import GoalSpec
+    from tic_bringup.rollout import RolloutSettings
+    from tic_bringup.sim_env import InProcessConfig, InProcessHandEnv
+    from tic_bringup.trial import RolloutRequest
+
+    env = InProcessHandEnv("cup", 1000, InProcessConfig(use_camera=False))
+    lower, _ = env.reset(operator_confirmed=True)
+    # The policy phase ends mid-turn (one step of 0.25 s with a large differential command).
+    request = RolloutRequest(Strategy.VISUAL_RL, RolloutSettings(dt=0.25, horizon=1, hold_time=2.0), "t", 0, 1,
+                             {"goal_yaw": GoalSpec().phi_des})
+    record, _ = env.run_rollout(lambda x: lower + np.array([0.42, 0.22, 0.22]), request)
+    assert not record.slipped
+    assert record.hold_end_seen is True
+    assert record.final_yaw == pytest.approx(env.model.truth.yaw, abs=1e-9)
+    assert record.final_yaw - record.policy_end_yaw > math.radians(10.0)
