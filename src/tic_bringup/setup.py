@@ -27,6 +27,8 @@ setup(
             'rollout_executor = tic_bringup.executor_node:main',
             'learner = tic_bringup.learner_node:main',
             'experiment = tic_bringup.experiment:main',
+            'slip_calibration = tic_bringup.slip_calibration:main',
+            'gain_sweep = tic_bringup.gain_sweep:main',
         ],
     },
 )

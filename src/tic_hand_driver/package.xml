@@ -17,7 +17,7 @@
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>tic_reactive</exec_depend>
+  <exec_depend>tic_objects</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -24,7 +24,6 @@ setup(
         'console_scripts': [
             'sim_hand = tic_hand_driver.sim_node:main',
             'hand_driver = tic_hand_driver.driver_node:main',
-            'slip_calibration = tic_hand_driver.slip_calibration:main',
             'fsr_calibrate = tic_hand_driver.fsr_calibrate:main',
         ],
     },

@@ -30,11 +30,11 @@ OBJECTS = ("cup", "bottle")
 
 
 def goal_yaw(object_name: str) -> float:
-    """[rad] phi_des relative to the grasp, from the object preset (cup 0 -> 70 deg: +70 deg; bottle
+    """[rad] phi_des relative to the grasp, from the object file (cup 0 -> 70 deg: +70 deg; bottle
     70 -> 10 deg: -60 deg). The tracker's yaw is relative to its reference at the grasp too."""
-    from tic_hand_driver.hand_model import PRESETS
+    from tic_objects.objects import load_object
 
-    return PRESETS[object_name].task_turn_rad
+    return load_object(object_name).goal_turn_rad
 
 
 def trial_seed(object_name: str, strategy: Strategy, trial: int, base: int) -> int:
@@ -52,11 +52,15 @@ def start_rollout_nodes(graph: Graph, object_name: str, seed: int, record: bool,
     policy_slew_rate (the command path of every strategy), the others act in the learner.
     """
     from tic_bringup.rollout import policy_slew_rate
-    from tic_hand_driver.hand_model import PRESETS
+    from tic_objects.objects import load_object
 
+    spec = load_object(object_name)
     graph.start("tic_hand_driver", "sim_hand", "sim_hand", {"object": object_name, "seed": seed, "randomise": True})
-    # The tracker knows the object's nominal radius (as one would measure it), not the trial's.
-    graph.start("tic_tracker", "tracker", "tracker", {"cylinder_radius": PRESETS[object_name].radius_m})
+    # The tracker knows the object file's nominal radius (as one would measure it), not the trial's,
+    # and the file's marker layout (a tracker without the parameter ignores it).
+    graph.start("tic_tracker", "tracker", "tracker", {"cylinder_radius": spec.marker_cylinder_radius_m,
+                                                      "marker_id": spec.markers[0].id,
+                                                      "marker_layout_file": str(spec.path)})
     graph.start("tic_reactive", "reactive_node", "reactive", {"calibration_file": str(calibration_file(object_name)),
                                                               "policy_slew_rate": policy_slew_rate(additions)})
     graph.start("tic_bringup", "rollout_executor", "rollout_executor",
@@ -93,11 +97,10 @@ def _show_progress(line: str) -> None:
 
 
 def calibration_file(object_name: str) -> Path:
-    from ament_index_python.packages import get_package_share_directory
+    """The slip calibration the object file names (the reactive node and the TIC cost load it)."""
+    from tic_objects.objects import load_object
 
-    share = Path(get_package_share_directory("tic_reactive")) / "config"
-    path = share / f"slip_calibration_{object_name}.yaml"
-    return path if path.exists() else share / "slip_calibration_default.yaml"
+    return load_object(object_name).slip_calibration_file
 
 
 def force_scale(object_name: str) -> float:

@@ -47,20 +47,10 @@ class InProcessConfig:
     use_camera: bool = True  # False: yaw from the truth (only for fast unit tests of the loop)
 
 
-def camera_params_for(object_name: str, sim_params):
-    """The marker is glued so that the object's task range stays in view (see camera_model)."""
-    from tic_hand_driver.camera_model import CameraParams
-
-    # The marker faces the camera half-way through the task's turn, so that both ends stay within
-    # the detector's reliable +-40 deg azimuth (cup 0 -> 70 deg: -35 deg at the grasp; bottle
-    # 0 -> -60 deg: +30 deg).
-    return CameraParams().replace(marker_azimuth_at_zero_yaw=-0.5 * sim_params.task_turn_rad,
-                                  cylinder_radius=sim_params.radius_m)
-
-
 class InProcessHandEnv:
     def __init__(self, object_name: str, seed: int, config: InProcessConfig | None = None, calibration=None):
         from tic_hand_driver.hand_model import HandModel, randomized_params
+        from tic_objects.objects import load_object
         from tic_reactive.calibration import SlipCalibration
         from tic_reactive.reactive_node import DEFAULT_GAIN
         from tic_reactive.slip_law import ControllerConfig, ReactiveController, SlipLaw
@@ -68,10 +58,8 @@ class InProcessHandEnv:
         self.config = config or InProcessConfig()
         self.params = randomized_params(object_name, seed)
         self.model = HandModel(self.params, seed=seed)
-        if calibration is None:  # the object's calibration file, as the graph's reactive_node loads it
-            from tic_bringup.experiment import calibration_file
-
-            calibration = SlipCalibration.load(calibration_file(object_name))
+        if calibration is None:  # the object file's calibration, as the graph's reactive_node loads it
+            calibration = SlipCalibration.load(load_object(object_name).slip_calibration_file)
         self.calibration = calibration
         gain = self.config.reactive_gain or DEFAULT_GAIN
         self.controller = ReactiveController(ControllerConfig(
@@ -81,14 +69,17 @@ class InProcessHandEnv:
         self._camera = self._tracker = None
         if self.config.use_camera:
             from tic_hand_driver.camera_model import CameraModel
+            from tic_hand_driver.sim_camera import camera_params_for
             from tic_tracker.marker_pose import CameraIntrinsics, MarkerTracker, TrackerConfig
 
             self._camera = CameraModel(camera_params_for(object_name, self.params))
             info = self._camera.camera_info()
             cp = self._camera.params
+            # The tracker is told the object file's nominal radius, as the graph's tracker is (not the
+            # trial's randomised one, which only the renderer knows).
             self._tracker = MarkerTracker(TrackerConfig(
                 marker_dictionary=cp.marker_dictionary, marker_id=cp.marker_id, marker_side=cp.marker_side,
-                cylinder_radius=cp.cylinder_radius))
+                cylinder_radius=load_object(object_name).marker_cylinder_radius_m))
             self._tracker.set_intrinsics(CameraIntrinsics.from_camera_info(
                 info["k"], info["d"], info["width"], info["height"], info["distortion_model"]))
 

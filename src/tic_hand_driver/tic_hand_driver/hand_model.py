@@ -49,7 +49,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -149,21 +149,27 @@ class SimParams:
         return self
 
 
-PRESETS: dict[str, SimParams] = {
-    "cup": SimParams(),
-    # Plastic bottle (paper sec. V-D): more slippery, starts at ~70 deg and must go to 10 deg, i.e. a
-    # turn of -60 deg relative to the grasp, rolled the other way (index and middle closing more).
-    "bottle": SimParams(
-        name="bottle",
-        mass_kg=0.25,                 # [kg] 0.5 l PET bottle about half full (assumed)
-        radius_m=0.030,               # [m] 6 cm diameter bottle
-        friction_coefficient=0.32,    # [1] FSR film on smooth PET: more slippery than the cup (assumed)
-        contact_stroke=(0.42, 0.46, 0.48),  # [1] a thinner object: the fingers close further to touch it
-        hold_margin=0.28,             # [1] needs a firmer reset grasp for the lower friction
-        task_start_yaw_rad=math.radians(70.0),
-        task_goal_yaw_rad=math.radians(10.0),
-    ),
-}
+def params_from_object(spec) -> SimParams:
+    """SimParams of an object file (tic_objects.objects.ObjectSpec): its physical section and task."""
+    allowed = {f.name for f in fields(SimParams)} - {"name", "task_start_yaw_rad", "task_goal_yaw_rad", "fsr"}
+    unknown = sorted(set(spec.physical) - allowed)
+    if unknown:
+        raise ValueError(f"{spec.path}: physical has unknown keys {unknown}; allowed: {sorted(allowed)}")
+    values = {k: (tuple(float(x) for x in v) if isinstance(v, (list, tuple)) else v) for k, v in spec.physical.items()}
+    return replace(SimParams(), name=spec.name, task_start_yaw_rad=spec.start_yaw_rad,
+                   task_goal_yaw_rad=spec.goal_yaw_rad, **values).validate()
+
+
+def _load_presets() -> dict[str, SimParams]:
+    from tic_objects.objects import OBJECT_NAMES, load_object
+
+    return {name: params_from_object(load_object(name)) for name in OBJECT_NAMES}
+
+
+# The objects' constants come from their object files (tic_objects/config/<name>.yaml): the cup of the
+# paper's sec. V-A and the plastic bottle of sec. V-D (more slippery, starts at ~70 deg and must go to
+# 10 deg, i.e. a turn of -60 deg relative to the grasp, rolled the other way).
+PRESETS: dict[str, SimParams] = _load_presets()
 
 
 def randomized_params(name: str, seed: int) -> SimParams:

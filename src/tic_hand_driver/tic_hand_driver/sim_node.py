@@ -164,14 +164,14 @@ class SimHandNode(Node):
             self.get_logger().info("camera off (camera_rate_hz = 0)")
             return
         try:
-            from tic_hand_driver.camera_model import CameraModel, CameraParams
+            from tic_hand_driver.camera_model import CameraModel
         except ImportError as error:
             self.get_logger().warning(f"camera model not available ({error}): no camera/image_raw")
             return
-        turn = self.sim_params.task_turn_rad
-        # The marker is glued so that it faces the camera half-way through the task's turn.
-        self._camera = CameraModel(CameraParams(cylinder_radius=self.sim_params.radius_m,
-                                                marker_azimuth_at_zero_yaw=-0.5 * turn))
+        from tic_hand_driver.sim_camera import camera_params_for
+
+        # Markers and camera placement from the object file (tic_objects), the trial's true radius.
+        self._camera = CameraModel(camera_params_for(self.config.object, self.sim_params))
         self._camera_rng = np.random.default_rng([self.config.seed, 0xCA3])
         self._info = self._camera_info_msg(self._camera.camera_info())
         self._image_pub = self.create_publisher(Image, "camera/image_raw", qos_profile_sensor_data)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from tic_hand_driver import slip_calibration as sc
+from tic_bringup import slip_calibration as sc
 from tic_hand_driver.hand_model import PRESETS, HandModel
 
 slip_law = pytest.importorskip("tic_reactive.slip_law")

@@ -236,13 +236,10 @@ def report_line(object_name: str, fit: ThresholdFit) -> str:
 
 
 def default_calibration_dir() -> Path:
-    """src/tic_reactive/config of this source tree (where the reactive node's defaults live)."""
-    here = Path(__file__).resolve()
-    for parent in here.parents:
-        candidate = parent / "tic_reactive" / "config"
-        if (parent / "tic_reactive").is_dir() and (parent / "tic_hand_driver").is_dir():
-            return candidate
-    return Path.cwd() / "slip_calibration"
+    """tic_objects/config of this source tree: the object files name their calibration next to them."""
+    from tic_objects.objects import config_dir
+
+    return config_dir()
 
 
 def main(argv=None) -> int:
@@ -257,7 +254,8 @@ def main(argv=None) -> int:
     parser.add_argument("--randomise", action="store_true",
                         help="draw the object/sensor parameters from the seed instead of the nominal preset")
     parser.add_argument("--out-dir", type=Path, default=None,
-                        help="where slip_calibration_<object>.yaml goes (default: src/tic_reactive/config)")
+                        help="where slip_calibration_<object>.yaml goes (default: src/tic_objects/config, "
+                             "next to the object files)")
     parser.add_argument("--plot-dir", type=Path, default=None,
                         help="where slip_calibration_<object>.png goes (default: the --out-dir)")
     args = parser.parse_args(argv)

@@ -3,10 +3,10 @@
 format_version: 1
 object_name: cup
 force_scale:
-- 4.872627329465941
-- 4.872627329465941
-- 4.872627329465941
-firmly_held_below: 0.43467458174990853
-slipped_above: 0.5972490990925009
+- 4.927811678311306
+- 4.927811678311306
+- 4.927811678311306
+firmly_held_below: 0.4276627665379898
+slipped_above: 0.6031719716257022
 source: sim calibration, 50 samples, seed 0, nominal cup preset
-created: '2026-12-12T09:46:38+00:00'
+created: '2026-12-15T18:44:03+00:00'

@@ -1,0 +1,27 @@
+"""The simulated camera of one object, from its object file (pure; sim_hand and the in-process
+experiment both build their camera here, so the graph and the in-process runs see the same scene).
+
+The object file gives the marker(s) glued on the object and where the camera stands (distance from
+the axis, azimuth in the object's body frame at the grasp). The rendered cylinder has the trial's
+true radius (randomised per seed); the tracker is told the file's nominal radius, as a person who
+measured the real object would tell it.
+"""
+
+from __future__ import annotations
+
+import math
+
+
+def camera_params_for(object_name, sim_params):
+    """CameraParams for the object file `object_name` (a name or a path) and the trial's SimParams."""
+    from tic_hand_driver.camera_model import CameraParams
+    from tic_objects.objects import load_object
+
+    spec = load_object(object_name)
+    marker = spec.markers[0]
+    # A marker at body azimuth a, seen from a camera at body azimuth c, sits at a - c + yaw relative to
+    # the line of sight: the file's cup camera (35 deg) faces the marker half-way through the 70 deg turn.
+    return CameraParams().replace(
+        camera_distance=spec.camera_distance_m, cylinder_radius=sim_params.radius_m,
+        marker_dictionary=spec.marker_dictionary, marker_id=marker.id, marker_side=marker.side_m,
+        marker_azimuth_at_zero_yaw=math.radians(marker.azimuth_deg) - spec.camera_azimuth_rad)

@@ -1,0 +1,24 @@
+# The plastic bottle of the paper's second task (sec. V-D): more slippery, starts at about 70 deg and must
+# go to 10 deg (a turn of -60 deg relative to the grasp: index and middle close more).
+format_version: 1
+name: bottle
+description: 0.5 l PET bottle about half full, 6 cm diameter; turn it from 70 deg to 10 deg in the hand
+physical:                         # tic_hand_driver.hand_model.SimParams fields (reasons there)
+  mass_kg: 0.25                   # 0.5 l PET bottle about half full (assumed)
+  radius_m: 0.030                 # 6 cm diameter
+  friction_coefficient: 0.32      # FSR film on smooth PET: more slippery than the cup (assumed)
+  contact_stroke: [0.42, 0.46, 0.48]   # a thinner object: the fingers close further to touch it
+  hold_margin: 0.28               # a firmer reset grasp for the lower friction
+task:
+  start_yaw_deg: 70.0
+  goal_yaw_deg: 10.0
+  tolerance_deg: 5.0
+slip_calibration_file: slip_calibration_bottle.yaml
+marker_layout:
+  dictionary: DICT_4X4_50
+  cylinder_radius_m: 0.030
+  markers:
+    - {id: 7, side_m: 0.015, azimuth_deg: 0.0, height_m: 0.0}
+camera:                           # faces the marker half-way through the turn (-30 deg)
+  distance_m: 0.25
+  azimuth_deg: -30.0

@@ -1,0 +1,24 @@
+# The coffee cup of the paper's main task (sec. V-A): one file for the simulator, the tracker and the
+# experiment (tic_objects.objects). Units are in the key names; degrees where a person measures them.
+format_version: 1
+name: cup
+description: ceramic coffee cup with some coffee, 7 cm diameter; turn it by +70 deg in the hand
+physical:                         # tic_hand_driver.hand_model.SimParams fields (reasons there)
+  mass_kg: 0.30                   # coffee cup with some coffee (assumed; ceramic cups 0.2-0.35 kg)
+  radius_m: 0.035                 # 7 cm diameter
+  friction_coefficient: 0.45      # FSR polyester face on glazed ceramic (assumed 0.4-0.5)
+  contact_stroke: [0.35, 0.40, 0.42]   # strokes at which thumb, index, middle touch the cup
+  hold_margin: 0.24               # the reset grasp closes this far beyond contact (tuned)
+task:                             # yaw in the task's frame, paper sec. V-A: 0 -> 70 deg, +-5 deg
+  start_yaw_deg: 0.0
+  goal_yaw_deg: 70.0
+  tolerance_deg: 5.0
+slip_calibration_file: slip_calibration_cup.yaml   # Fig. 4 (tic_bringup slip_calibration), next to this file
+marker_layout:                    # schema: docs/tracker.md (tic_tracker parses this section itself)
+  dictionary: DICT_4X4_50
+  cylinder_radius_m: 0.035        # the nominal radius, as one would measure the real cup
+  markers:
+    - {id: 7, side_m: 0.015, azimuth_deg: 0.0, height_m: 0.0}
+camera:                           # the camera faces the marker half-way through the turn (35 deg)
+  distance_m: 0.25                # camera centre to the object's axis
+  azimuth_deg: 35.0               # direction axis -> camera in the body frame at the grasp

@@ -1,0 +1,58 @@
+"""The packages import in one direction only: tic_objects at the bottom, the tools that need both the
+simulator and the reactive loop (slip calibration, gain sweep) in tic_bringup above both. Read from the
+sources' import statements (ast), so a lazy import inside a function counts too."""
+
+import ast
+from pathlib import Path
+
+import pytest
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+# What each package may import of the project's packages (tic_msgs: interfaces, importable by all).
+ALLOWED = {
+    "tic_objects": set(),
+    "tic_pilco": set(),
+    "tic_hand_driver": {"tic_objects", "tic_msgs"},
+    "tic_tracker": {"tic_msgs", "tic_objects", "tic_hand_driver"},   # its accuracy tool renders with camera_model
+    "tic_reactive": {"tic_msgs"},
+    "tic_bringup": {"tic_objects", "tic_hand_driver", "tic_tracker", "tic_reactive", "tic_pilco", "tic_msgs",
+                    "tic_recording"},
+}
+
+
+def project_imports(package: str) -> dict[str, set[str]]:
+    found: dict[str, set[str]] = {}
+    for path in (SRC / package / package).rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
+                [node.module] if isinstance(node, ast.ImportFrom) and node.module else [])
+            for name in names:
+                top = name.split(".")[0]
+                if top.startswith("tic_") and top != package:
+                    found.setdefault(top, set()).add(path.name)
+    return found
+
+
+@pytest.mark.parametrize("package", sorted(ALLOWED))
+def test_package_imports_only_what_lies_below_it(package):
+    if not (SRC / package).is_dir():
+        pytest.skip(f"{package} not in this tree")
+    wrong = {other: files for other, files in project_imports(package).items() if other not in ALLOWED[package]}
+    assert not wrong, f"{package} imports {wrong}; allowed: {sorted(ALLOWED[package])}"
+
+
+def test_the_import_graph_has_no_cycle():
+    graph = {p: set(project_imports(p)) & set(ALLOWED) for p in ALLOWED if (SRC / p).is_dir()}
+    state: dict[str, str] = {}
+
+    def visit(node, path):
+        state[node] = "open"
+        for other in graph.get(node, ()):
+            assert state.get(other) != "open", f"import cycle: {' -> '.join(path + [other])}"
+            if other not in state:
+                visit(other, path + [other])
+        state[node] = "done"
+
+    for package in graph:
+        if package not in state:
+            visit(package, [package])
