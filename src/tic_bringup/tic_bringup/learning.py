@@ -45,6 +45,7 @@ class LearnerSettings:
     phi_des: float = np.radians(70.0)
     initial_std_floor: np.ndarray | None = None  # per state dim; default (1 deg, 0.1 N)
     additions: tuple = ()  # rollout.Addition values (strings or members): the row's named additions
+    explore_margin: float = 0.25  # random first rollout: strokes uniform in [lower + m span, upper - m span]
 
     def __post_init__(self):
         object.__setattr__(self, "additions", Addition.parse(self.additions))
@@ -103,8 +104,8 @@ class TicLearner:
         yaw 0; the middle half turns the object by 20-70 deg and slips 2/10 with the reactive loop.
         """
         lower, upper = (np.asarray(b, dtype=float) for b in bounds)
-        quarter = 0.25 * (upper - lower)
-        return RandomActionPolicy(self._dim, 3, lower + quarter, upper - quarter, seed=int(rng.integers(2**31)))
+        margin = self.settings.explore_margin * (upper - lower)
+        return RandomActionPolicy(self._dim, 3, lower + margin, upper - margin, seed=int(rng.integers(2**31)))
 
     def _initial_state(self, records: list[RolloutRecord]):
         x0 = np.array([r.learning_data(self.state_names)[0][0] for r in records if r.length > 0])

@@ -70,16 +70,15 @@ class InProcessHandEnv:
         if self.config.use_camera:
             from tic_hand_driver.camera_model import CameraModel
             from tic_hand_driver.sim_camera import camera_params_for
+            from tic_tracker.marker_layout import MarkerLayout
             from tic_tracker.marker_pose import CameraIntrinsics, MarkerTracker, TrackerConfig
 
             self._camera = CameraModel(camera_params_for(object_name, self.params))
             info = self._camera.camera_info()
-            cp = self._camera.params
-            # The tracker is told the object file's nominal radius, as the graph's tracker is (not the
-            # trial's randomised one, which only the renderer knows).
+            # The tracker gets the object file's layout with its nominal radius, as the graph's tracker
+            # does (marker_layout_file), not the trial's randomised radius that only the renderer knows.
             self._tracker = MarkerTracker(TrackerConfig(
-                marker_dictionary=cp.marker_dictionary, marker_id=cp.marker_id, marker_side=cp.marker_side,
-                cylinder_radius=load_object(object_name).marker_cylinder_radius_m))
+                layout=MarkerLayout.from_mapping(load_object(object_name).marker_layout)))
             self._tracker.set_intrinsics(CameraIntrinsics.from_camera_info(
                 info["k"], info["d"], info["width"], info["height"], info["distortion_model"]))
 
@@ -208,7 +207,8 @@ def run_inprocess_trial(args, object_name: str, strategy: Strategy, trial: int, 
     learner = TicLearner(strategy, LearnerSettings(horizon=args.horizon, phi_des=goal.phi_des,
                                                    max_policy_iter=args.max_policy_iter,
                                                    force_scale=float(np.mean(env.calibration.force_scale)),
-                                                   additions=additions),
+                                                   additions=additions,
+                                                   **getattr(args, "learner_overrides", {})),
                          seed=seed)
     return run_trial(env, learner, strategy, settings, goal, experiment=f"{strategy.value}_{object_name}",
                      object_name=object_name, trial=trial, seed=seed, max_rollouts=args.max_rollouts,

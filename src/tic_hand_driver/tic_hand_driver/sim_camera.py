@@ -9,8 +9,6 @@ measured the real object would tell it.
 
 from __future__ import annotations
 
-import math
-
 
 def camera_params_for(object_name, sim_params):
     """CameraParams for the object file `object_name` (a name or a path) and the trial's SimParams."""
@@ -18,10 +16,8 @@ def camera_params_for(object_name, sim_params):
     from tic_objects.objects import load_object
 
     spec = load_object(object_name)
-    marker = spec.markers[0]
     # A marker at body azimuth a, seen from a camera at body azimuth c, sits at a - c + yaw relative to
-    # the line of sight: the file's cup camera (35 deg) faces the marker half-way through the 70 deg turn.
+    # the line of sight: the body's reference direction is at -c at yaw 0.
     return CameraParams().replace(
         camera_distance=spec.camera_distance_m, cylinder_radius=sim_params.radius_m,
-        marker_dictionary=spec.marker_dictionary, marker_id=marker.id, marker_side=marker.side_m,
-        marker_azimuth_at_zero_yaw=math.radians(marker.azimuth_deg) - spec.camera_azimuth_rad)
+        marker_azimuth_at_zero_yaw=-spec.camera_azimuth_rad).with_layout(spec.marker_layout)

@@ -14,11 +14,18 @@ task:                             # yaw in the task's frame, paper sec. V-A: 0 -
   goal_yaw_deg: 70.0
   tolerance_deg: 5.0
 slip_calibration_file: slip_calibration_cup.yaml   # Fig. 4 (tic_bringup slip_calibration), next to this file
-marker_layout:                    # schema: docs/tracker.md (tic_tracker parses this section itself)
-  dictionary: DICT_4X4_50
-  cylinder_radius_m: 0.035        # the nominal radius, as one would measure the real cup
+marker_layout:                    # i11's ring (src/tic_tracker/config/bundle_<object>.yaml, docs/tracker.md):
+  dictionary: DICT_4X4_50         # 8 x 15 mm at 45 deg, so at any yaw a marker is within 22.5 deg of the
+  cylinder_radius_m: 0.035        # camera; the nominal radius, as one would measure the real object
   markers:
-    - {id: 7, side_m: 0.015, azimuth_deg: 0.0, height_m: 0.0}
-camera:                           # the camera faces the marker half-way through the turn (35 deg)
+    - {id: 10, side_m: 0.015, azimuth_deg: 0.0, height_m: 0.0}
+    - {id: 11, side_m: 0.015, azimuth_deg: 45.0, height_m: 0.0}
+    - {id: 12, side_m: 0.015, azimuth_deg: 90.0, height_m: 0.0}
+    - {id: 13, side_m: 0.015, azimuth_deg: 135.0, height_m: 0.0}
+    - {id: 14, side_m: 0.015, azimuth_deg: 180.0, height_m: 0.0}
+    - {id: 15, side_m: 0.015, azimuth_deg: 225.0, height_m: 0.0}
+    - {id: 16, side_m: 0.015, azimuth_deg: 270.0, height_m: 0.0}
+    - {id: 17, side_m: 0.015, azimuth_deg: 315.0, height_m: 0.0}
+camera:                           # body reference direction faces the camera half-way through the turn
   distance_m: 0.25                # camera centre to the object's axis
   azimuth_deg: 35.0               # direction axis -> camera in the body frame at the grasp
