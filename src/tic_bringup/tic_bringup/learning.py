@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tic_bringup.rollout import Addition, RolloutRecord, Strategy, state_indices
-from tic_pilco.costs import PAPER_F_DES_N, tic_cost, visual_cost, visuo_tactile_cost
+from tic_pilco.costs import PAPER_F_DES_N, PAPER_WIDTH, tic_cost, visual_cost, visuo_tactile_cost
 from tic_pilco.gp import GPDynamicsModel
 from tic_pilco.pilco import PilcoLearner
 from tic_pilco.policies import LinearPolicy, RandomActionPolicy, RBFPolicy
@@ -46,6 +46,7 @@ class LearnerSettings:
     initial_std_floor: np.ndarray | None = None  # per state dim; default (1 deg, 0.1 N)
     additions: tuple = ()  # rollout.Addition values (strings or members): the row's named additions
     explore_margin: float = 0.25  # random first rollout: strokes uniform in [lower + m span, upper - m span]
+    angle_width: float = PAPER_WIDTH  # [rad] width w of E_p = 1 - exp(-(phi - phi_des)^2 / (2 w^2)), every strategy
 
     def __post_init__(self):
         object.__setattr__(self, "additions", Addition.parse(self.additions))
@@ -67,12 +68,12 @@ def f_des(settings: LearnerSettings) -> tuple[float, float, float]:
 
 def build_cost(strategy: Strategy, settings: LearnerSettings):
     if strategy is Strategy.VISUAL_RL:
-        return visual_cost(phi_des=settings.phi_des)
+        return visual_cost(phi_des=settings.phi_des, width=settings.angle_width)
     if strategy is Strategy.VISUO_TACTILE_RL:
-        return visuo_tactile_cost(phi_des=settings.phi_des, f_des=f_des(settings))
+        return visuo_tactile_cost(phi_des=settings.phi_des, f_des=f_des(settings), angle_width=settings.angle_width)
     lambda1 = 1.0 if Addition.NO_ER_COST in settings.additions else 0.5   # no_Er_cost: lambda2 = 0
     return tic_cost(phi_des=settings.phi_des, force_scale=settings.force_scale, alpha_des=settings.alpha_des,
-                    lambda1=lambda1)
+                    lambda1=lambda1, angle_width=settings.angle_width)
 
 
 class TicLearner:

@@ -58,6 +58,12 @@ class RolloutSummary:
     slip_displacement_mm: float
     update_seconds: float  # GP training + policy optimisation before this rollout
     policy_type: str
+    # Mean E_r = |alpha_slip - alpha_des| over the policy phase (eq. 10, each step's mean over its tactile
+    # samples) and its largest step mean: what the TIC cost's second term sees. Fig. 8 counts reactions
+    # (E_r > 0.25); these show how close the rollout came to one.
+    mean_reactive_energy: float = float("nan")
+    max_reactive_energy: float = float("nan")
+    initial_yaw_deg: float = float("nan")  # where the re-grasp left the object (not re-centred)
 
 
 @dataclass
@@ -78,6 +84,12 @@ class TrialResult:
     def from_dict(cls, data: dict) -> TrialResult:
         rollouts = [RolloutSummary(**r) for r in data.pop("rollouts", [])]
         return cls(**data, rollouts=rollouts)
+
+
+def _energy_summary(record: RolloutRecord) -> tuple[float, float]:
+    energy = np.asarray(record.reactive_energy, dtype=float)[1:]   # step 0 is before the policy acts
+    energy = energy[np.isfinite(energy)]
+    return (float(energy.mean()), float(energy.max())) if energy.size else (float("nan"), float("nan"))
 
 
 def run_trial(env: Environment, learner: Learner, strategy: Strategy, settings: RolloutSettings,
@@ -104,7 +116,8 @@ def run_trial(env: Environment, learner: Learner, strategy: Strategy, settings: 
         summary = RolloutSummary(
             index, outcome.name, float(learner.rollout_cost(record)), float(np.degrees(record.final_yaw)),
             record.total_reactions, 1000.0 * record.slip_displacement, update_seconds,
-            getattr(getattr(policy, "kind", None), "value", type(policy).__name__))
+            getattr(getattr(policy, "kind", None), "value", type(policy).__name__),
+            *_energy_summary(record), float(np.degrees(record.states[0, 0])) if len(record.states) else float("nan"))
         result.rollouts.append(summary)
         status = judge.add(outcome)
         progress(f"[{experiment} trial {trial}] rollout {index}/{max_rollouts}: {outcome.name:<11} "
