@@ -13,5 +13,9 @@ OUT="${TIC_DEMO_OUT:-$ROOT/results/demo-$(date +%Y%m%d-%H%M%S)}"
 echo "[demo] TIC learning on the simulated hand through the full graph; results in $OUT"
 echo "[demo] (about 3-5 minutes: up to 11 rollouts of 4 s + a 10 s hold, each followed by a PILCO update)"
 cd "$ROOT"
-exec python -m tic_bringup.cli run tic_bringup experiment --backend graph --strategies tic --objects cup \
-    --trials 1 --out "$OUT" "$@"
+status=0
+python -m tic_bringup.cli run tic_bringup experiment --backend graph --strategies tic --objects cup \
+    --trials 1 --out "$OUT" "$@" || status=$?
+# What it learned and where everything is, whatever the trial's outcome.
+python -m tic_bringup.demo_summary "$OUT"
+exit "$status"

@@ -89,3 +89,21 @@ def test_short_real_trial_in_process():
     assert first.policy_type == "random" and 0.0 <= first.cost <= 1.0
     if len(result.rollouts) == 2:
         assert result.rollouts[1].policy_type == "linear" and result.rollouts[1].update_seconds > 0
+
+
+def test_demo_summary_says_what_was_learned_and_where_the_files_are(tmp_path):
+    from tic_bringup.demo_summary import summarise
+    from tic_bringup.trial import RolloutSummary, TrialResult
+
+    assert "no trial result" in summarise(tmp_path)
+    result = TrialResult("tic_cup", "tic", "cup", 0, 1000, "learned", [
+        RolloutSummary(i, "IN_GOAL", 0.05, yaw, 0, 0.1, 1.0, "linear") for i, yaw in ((1, 12.0), (2, 68.0), (3, 71.0))])
+    (tmp_path / "tic_cup_trial00.json").write_text(result.to_json())
+    (tmp_path / "recordings").mkdir()
+    for i in range(3):
+        (tmp_path / "recordings" / f"r{i}.mcap").write_bytes(b"")
+    (tmp_path / "REPORT.md").write_text("x")
+    (tmp_path / "costs_cup_tic.png").write_bytes(b"")
+    text = summarise(tmp_path)
+    assert "LEARNED the turn after 3 rollouts" in text and "12, 68, 71" in text
+    assert "3 MCAP files" in text and str(tmp_path / "REPORT.md") in text and "costs_cup_tic.png" in text
