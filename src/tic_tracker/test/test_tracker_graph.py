@@ -42,7 +42,11 @@ def test_tracker_follows_the_simulated_yaw(ros_context, wait):
     from tic_msgs.msg import HandCommand, ObjectState, SimTruth
 
     sim = _start("tic_hand_driver", "sim_hand", "-p", "object:=cup", "-p", "randomise:=false", "-p", "seed:=0")
-    tracker = _start("tic_tracker", "tracker", "-p", f"cylinder_radius:={PRESETS['cup'].radius_m}")
+    from tic_objects.objects import object_file
+
+    # sim_hand renders the object file's markers: the tracker is told the same file.
+    tracker = _start("tic_tracker", "tracker", "-p", f"cylinder_radius:={PRESETS['cup'].radius_m}",
+                     "-p", f"marker_layout_file:={object_file('cup')}")
     try:
         node = ros_context.add(rclpy.create_node("tracker_graph_probe", context=ros_context.context))
         lock = threading.Lock()
