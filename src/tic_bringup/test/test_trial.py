@@ -107,3 +107,19 @@ def test_demo_summary_says_what_was_learned_and_where_the_files_are(tmp_path):
     text = summarise(tmp_path)
     assert "LEARNED the turn after 3 rollouts" in text and "12, 68, 71" in text
     assert "3 MCAP files" in text and str(tmp_path / "REPORT.md") in text and "costs_cup_tic.png" in text
+
+
+def test_an_object_that_fell_between_rollouts_ends_the_trial_slipped_not_in_an_error():
+    from tic_bringup.trial import ObjectDropped
+
+    class DropsAfterFirst(ScriptedEnv):
+        def reset(self, operator_confirmed=False):
+            if self.resets:   # the re-grasp after rollout 1: the object fell during the update
+                raise ObjectDropped("reset refused: the object was dropped")
+            return super().reset(operator_confirmed)
+
+    env, learner = DropsAfterFirst([RolloutOutcome.NOT_IN_GOAL] * 3), CountingLearner()
+    result = run_trial(env, learner, Strategy.TIC, RolloutSettings(horizon=1), GoalSpec(), experiment="t",
+                       object_name="cup", trial=0, seed=0, progress=lambda _: None)
+    assert result.status == "slipped" and len(result.rollouts) == 1
+    assert result.rollouts[0].outcome == "SLIPPED"

@@ -18,7 +18,7 @@ from std_srvs.srv import Trigger
 from tic_bringup.outcome import RolloutOutcome
 from tic_bringup.policy_io import policy_to_msg
 from tic_bringup.rollout import FULL_STATE_NAMES, RolloutRecord
-from tic_bringup.trial import RolloutRequest
+from tic_bringup.trial import ObjectDropped, RolloutRequest
 from tic_msgs.action import ExecuteRollout
 from tic_msgs.msg import GraspBounds
 from tic_msgs.srv import ResetGrasp
@@ -61,6 +61,8 @@ class GraphEnvironment:
         response = _wait(self._reset.call_async(ResetGrasp.Request(operator_confirmed=operator_confirmed)),
                          self.timeout, "hand/reset_grasp")
         if not response.success:
+            if "dropped" in response.message:   # sim_hand / hand_driver: irreversible until an operator helps
+                raise ObjectDropped(f"hand/reset_grasp refused: {response.message}")
             raise GraphError(f"hand/reset_grasp refused: {response.message}")
         if not self._bounds_event.wait(self.timeout) and self._bounds is None:
             raise GraphError("no hand/grasp_bounds after the reset: does the hand publish them?")

@@ -32,7 +32,7 @@ from tic_bringup.rollout import (
     policy_slew_rate,
     state_indices,
 )
-from tic_bringup.trial import RolloutRequest, TrialResult, run_trial
+from tic_bringup.trial import ObjectDropped, RolloutRequest, TrialResult, run_trial
 
 
 @dataclass(frozen=True)
@@ -87,7 +87,7 @@ class InProcessHandEnv:
         from tic_hand_driver.hand_model import ResetOutcome
 
         if self.model.reset_grasp(operator_confirmed) is ResetOutcome.REFUSED_DROPPED:
-            raise RuntimeError("reset refused: the object was dropped and no operator confirmed")
+            raise ObjectDropped("reset refused: the object was dropped and no operator confirmed")
         lower, upper = self.model.grasp_bounds
         # As reactive_node on hand/grasp_bounds: the command equals the hold state until a policy speaks.
         self.controller.new_grasp(lower, upper, self.model.hold_stroke)

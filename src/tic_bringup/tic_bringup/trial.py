@@ -24,6 +24,11 @@ from tic_bringup.outcome import GoalSpec, RolloutOutcome, TrialJudge, TrialStatu
 from tic_bringup.rollout import RolloutRecord, RolloutSettings, Strategy
 
 
+class ObjectDropped(RuntimeError):
+    """The hand refused to re-grasp: the object fell after the last rollout was judged (e.g. while the
+    hand held the last command during the policy update). Irreversible: the trial ends SLIPPED."""
+
+
 @dataclass(frozen=True)
 class RolloutRequest:
     strategy: Strategy
@@ -128,7 +133,14 @@ def run_trial(env: Environment, learner: Learner, strategy: Strategy, settings: 
         tic = time.monotonic()
         policy = learner.update(records, bounds)
         update_seconds = time.monotonic() - tic
-        bounds = env.reset(operator_confirmed=False)
+        try:
+            bounds = env.reset(operator_confirmed=False)
+        except ObjectDropped as dropped:
+            # It fell while the hand held it between rollouts: a slip of this trial, not a crash.
+            progress(f"[{experiment} trial {trial}] the object fell after rollout {index}: {dropped} -> slipped")
+            result.rollouts[-1].outcome = RolloutOutcome.SLIPPED.name
+            judge.outcomes[-1] = RolloutOutcome.SLIPPED
+            break
     result.status = judge.status.value
     result.wall_seconds = time.monotonic() - started
     return result
