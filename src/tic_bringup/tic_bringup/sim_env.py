@@ -43,7 +43,9 @@ class InProcessConfig:
     slip_rule: SlipRule = SlipRule()
     camera_rate: float = 30.0  # [Hz] as sim_hand's camera
     ready_timeout: float = 2.0  # [s] of simulated time to wait for the first detection at the grasp
-    hold_frame_period: float = 0.5  # [s] camera frames during the hold (the goal is judged at its end)
+    # [s] camera frames during the hold (the goal is judged at the last one). 2 s: the tracker keeps its
+    # lock over a slow hold, and each frame of the 8-marker ring costs about 0.1 s to render.
+    hold_frame_period: float = 2.0
     use_camera: bool = True  # False: yaw from the truth (only for fast unit tests of the loop)
 
 
