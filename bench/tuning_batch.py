@@ -1,0 +1,87 @@
+"""Tuning batches (tuning seeds only): in-process trials, one JSON line per trial ("ROW {...}") with the
+final yaw, reactions, mean E_r and the policy optimiser's (iterations, status, J before, J after,
+predicted final yaw) per update, then one SUMMARY line per (object, row). What docs/experiment.md's
+tuning tables were measured with:
+
+    python bench/tuning_batch.py --objects cup bottle --strategies tic --trials 10
+    python bench/tuning_batch.py --objects cup --strategies tic --additions slew_limit --set angle_width=0.35
+
+Seeds: experiment.trial_seed(object, strategy, trial, --seed-base), default 5000 (cup 5000-5009,
+bottle 5100-5109), disjoint from the evaluation seeds. --set overrides LearnerSettings fields (floats).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from argparse import Namespace
+
+import numpy as np
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--objects", nargs="+", default=["cup"])
+    p.add_argument("--strategies", nargs="+", default=["tic"])
+    p.add_argument("--additions", nargs="*", default=[])
+    p.add_argument("--trials", type=int, default=10)
+    p.add_argument("--first", type=int, default=0)
+    p.add_argument("--seed-base", type=int, default=5000)
+    p.add_argument("--max-rollouts", type=int, default=11)
+    p.add_argument("--max-policy-iter", type=int, default=40)
+    p.add_argument("--set", nargs="*", default=[], help="LearnerSettings overrides name=value")
+    p.add_argument("--out", default=None, help="JSON file for all rows")
+    a = p.parse_args(argv)
+    from tic_bringup import learning
+    from tic_bringup.experiment import trial_seed
+    from tic_bringup.rollout import Strategy
+    from tic_bringup.sim_env import run_inprocess_trial
+
+    updates = []
+    original = learning.TicLearner.update
+
+    def update(self, records, bounds):   # record what the optimiser did in each update
+        policy = original(self, records, bounds)
+        r = self.last_report
+        updates.append(None if r is None else (
+            r.optimisation.n_iterations, r.optimisation.status.name, round(r.optimisation.J_initial, 3),
+            round(r.optimisation.J, 3), round(float(np.degrees(r.prediction.means[-1][0])), 1)))
+        return policy
+
+    learning.TicLearner.update = update
+    args = Namespace(dt=0.25, horizon=16, hold_time=10.0, max_rollouts=a.max_rollouts,
+                     max_policy_iter=a.max_policy_iter, additions=tuple(a.additions),
+                     learner_overrides={k: float(v) for k, v in (x.split("=") for x in a.set)})
+    rows = []
+    for obj in a.objects:
+        for name in a.strategies:
+            for trial in range(a.first, a.first + a.trials):
+                seed = trial_seed(obj, Strategy(name), trial, a.seed_base)
+                started = time.monotonic()
+                updates.clear()
+                r = run_inprocess_trial(args, obj, Strategy(name), trial, seed)
+                row = dict(object=obj, strategy=name, additions=a.additions, trial=trial, seed=seed, status=r.status,
+                           n=len(r.rollouts), secs=round(time.monotonic() - started, 1),
+                           yaws=[round(x.final_yaw_deg, 1) for x in r.rollouts],
+                           reactions=[x.reactions for x in r.rollouts], opt=list(updates),
+                           er=[round(x.mean_reactive_energy, 3) for x in r.rollouts],
+                           ermax=[round(x.max_reactive_energy, 3) for x in r.rollouts],
+                           costs=[round(x.cost, 3) for x in r.rollouts])
+                print("ROW " + json.dumps(row), flush=True)
+                rows.append(row)
+    for obj in a.objects:
+        for name in a.strategies:
+            status = [r["status"] for r in rows if r["object"] == obj and r["strategy"] == name]
+            secs = [r["secs"] for r in rows if r["object"] == obj and r["strategy"] == name]
+            print(f"SUMMARY {obj} {'+'.join([name, *a.additions])} {a.set}: learned {status.count('learned')}/"
+                  f"{len(status)} slipped {status.count('slipped')} not {status.count('not learned')} "
+                  f"seconds per trial median {np.median(secs):.0f}")
+    if a.out:
+        with open(a.out, "w") as f:
+            json.dump(rows, f)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
