@@ -15,6 +15,7 @@ Choices the paper leaves open (docs/experiment.md):
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 
@@ -90,6 +91,7 @@ class TicLearner:
         self._seen = 0
         self.last_report = None
         self.explorations = 0   # updates that fell back to another random rollout (too few data)
+        self.last_update_line = ""  # tic_pilco's one-line summary of the last update (also logged)
 
     def _state_scale(self) -> np.ndarray:
         return np.array([1.0] + [self.settings.force_scale] * (self._dim - 1))
@@ -153,6 +155,9 @@ class TicLearner:
             return self.initial_policy(bounds, self._rng)
         self._pilco.initial_mean, self._pilco.initial_cov = mean, cov
         self.last_report = self._pilco.update()
+        # GP fit (iterations, NLML), optimiser (iterations, status, J) and PSD repairs of this update
+        self.last_update_line = self.last_report.summary()
+        logging.getLogger(__name__).info(self.last_update_line)
         return self._pilco.policy
 
     def rollout_cost(self, record: RolloutRecord) -> float:
