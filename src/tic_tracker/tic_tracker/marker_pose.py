@@ -18,20 +18,26 @@ object's body frame B (origin on the axis, z up the axis) in the camera frame. P
    coplanar, so with two markers in view the mirror pose no longer fits. The fit's Gauss-Newton
    covariance sigma^2 (J^T J)^-1 gives yaw_std.
 4. Disambiguation, in units of the corner noise: every surviving pose is scored
-   S = SSR / sigma^2 (the residual's chi^2) plus the chi^2 of its axis against the reference's (a held
-   object keeps its axis: direction and lateral position; the mirror of a single marker puts the axis
-   2 R sin(alpha) to the side, alpha the marker's angle off the line of sight) plus a plausibility gate
-   on the turn rate (a bounded-rate predictor from the last confident frames). A pose wins when every
-   pose with a different yaw scores at least ``decision_chi2`` worse. Otherwise the frame is flagged
-   ``ambiguous`` and its yaw_std is widened to cover every pose still in the running: never a confident
-   wrong sign.
-5. Reference: the first detection after start or ``rezero``. If its poses cannot be told apart, all of
-   them are kept as reference branches and the yaw is reported relative to each pairing until a frame
-   decides which branch is the true one (the mirror branch's axis moves as the object turns). A mirror
-   pose is never adopted as the reference.
-6. Yaw: rotation about the reference's axis from the reference body x axis to the current one, plus
-   ``yaw_at_reference``, unwrapped against the previous output. Height: the body origin's displacement
-   along the reference axis (the origin is on the axis, so turning does not move it).
+   S = SSR / sigma^2 (the residual's chi^2; sigma = max(corner_noise_px, the best fit's residual per
+   degree of freedom)) plus the chi^2 of its axis against the reference's (a held object keeps its
+   axis: direction and lateral place; the mirror of a single marker puts the axis 2 R sin(alpha) to
+   the side, alpha the marker's angle off the line of sight). When noise merges the two IPPE minima of
+   a single marker, the mirror of the found pose is scored explicitly. Poses with different yaws within
+   ``decision_chi2`` of the best make the frame ``ambiguous``: its yaw_std is widened to reach every
+   such yaw. Only then does the bounded-rate predictor (rate clamped to ``max_turn_rate``) pick which
+   one to report; it never hides an ambiguity, so a wrong pick cannot feed itself (the old lock-in).
+5. Reference: the first detection after start or ``rezero``. A bundle waits up to ``reference_wait``
+   for a first frame that its mirror cannot explain (``REFERENCE_PENDING`` meanwhile). If the
+   reference's poses still cannot be told apart, all of them are kept as reference branches; frames
+   whose own pose is settled add to each branch the chi^2 by which it explains them worse, and a
+   branch ``decision_chi2`` behind is dropped. A mirror pose is never adopted as the reference; a mirror
+   within 3 sigma of the yaw is merged into the reference's variance instead.
+6. Yaw: rotation about the reference's axis from the reference body x axis to the current one, through a
+   constant-rate Kalman filter (``yaw_filter_accel``; 0 = per-frame) whose state includes the
+   reference's own error, so that later frames refine the reference instead of inheriting its error
+   (a 4-sigma innovation restarts the motion, never the reference). Output yaw = yaw_at_reference +
+   that, unwrapped. Height: the body origin's displacement along the reference axis (the origin is on
+   the axis, so turning does not move it).
 """
 
 from __future__ import annotations
@@ -57,6 +63,7 @@ class DetectionStatus(enum.Enum):
     SIZE_MISMATCH = "size_mismatch"            # image size differs from the CameraInfo's
     POSE_REJECTED = "pose_rejected"            # found, but no pose fits the corners within tolerance
     DUPLICATE_ID = "duplicate_id"              # only ids seen more than once were in view: all rejected
+    REFERENCE_PENDING = "reference_pending"    # seen, but its pose and mirror fit alike: no reference yet
 
 
 @dataclass(frozen=True)
@@ -69,6 +76,7 @@ class TrackerConfig:
     corner_noise_px: float = 0.15              # [px] floor of the corner noise sigma (yaw_std, decisions)
     decision_chi2: float = 9.0                 # [1] score gap (chi^2, corner-noise units) for a pose to win
     history_timeout: float = 1.0               # [s] past confident frames feed the turn-rate predictor
+    reference_wait: float = 0.5                # [s] a bundle waits this long for an unambiguous first frame
     yaw_filter_accel: float = 1.0              # [rad/s^1.5] white-acceleration density of the yaw filter; 0 = off
     max_turn_rate: float = 3.0                 # [rad/s] fastest plausible object turn (predictor's limit)
     axis_motion_m: float = 0.002               # [m] lateral axis motion allowed vs the reference (hand give)
@@ -89,6 +97,7 @@ class TrackerConfig:
             ("corner_noise_px", 0.01 <= self.corner_noise_px <= 10.0, "0.01..10 px"),
             ("decision_chi2", 1.0 <= self.decision_chi2 <= 1000.0, "1..1000"),
             ("history_timeout", 0.0 <= self.history_timeout <= 60.0, "0..60 s"),
+            ("reference_wait", 0.0 <= self.reference_wait <= 60.0, "0..60 s"),
             ("max_turn_rate", 0.1 <= self.max_turn_rate <= 100.0, "0.1..100 rad/s"),
             ("yaw_filter_accel", 0.0 <= self.yaw_filter_accel <= 1000.0, "0 (off) or up to 1000 rad/s^1.5"),
             ("axis_motion_m", 0.0001 <= self.axis_motion_m <= 0.1, "0.0001..0.1 m"),
@@ -259,7 +268,8 @@ class _Branch:
     filter: _YawFilter | None = None
 
 
-_REFINE_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-10)
+_REFINE_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 12, 1e-10)
+_FAR_START_PX = 10.0   # [px] RMS over all corners beyond which a bundle's start is not refined
 
 
 def _dictionary(name: str):
@@ -272,8 +282,8 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _finite(*arrays: np.ndarray) -> bool:
-    """All entries finite (a Python loop: np.isfinite(...).all() costs ~10x more on 3-vectors)."""
-    return all(math.isfinite(v) for a in arrays for v in np.ravel(a).tolist())
+    """All entries finite: a sum is NaN or infinite as soon as one entry is (one call per array)."""
+    return all(math.isfinite(float(np.add.reduce(np.ravel(a)))) for a in arrays)
 
 
 def _wrap(angle: float) -> float:
@@ -301,7 +311,12 @@ class MarkerTracker:
         params = cv2.aruco.DetectorParameters()
         # Sub-pixel corners: the yaw comes from the corners' foreshortening, a fraction of a pixel matters.
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-        params.cornerRefinementWinSize = 4
+        # OpenCV caps the window at relativeCornerRefinmentWinSize x the marker's cell size; its default
+        # 0.3 leaves a 1-2 px window on a 3-6 px cell (15 mm at 0.25-0.5 m), which biased the corners by
+        # several tenths of a pixel and the far yaw by 5-10 deg on the ray-cast renderer. One cell, at
+        # most 6 px: median error 3.1 -> 0.8 deg for the ring at 0.5 m (docs/tracker.md).
+        params.cornerRefinementWinSize = 6
+        params.relativeCornerRefinmentWinSize = 1.0
         self._detector = cv2.aruco.ArucoDetector(_dictionary(self.layout.dictionary), params)
         self._index = {m.marker_id: i for i, m in enumerate(self.layout.markers)}
         self._corners_body = [self.layout.corners_body(i) for i in range(len(self.layout.markers))]
@@ -314,6 +329,7 @@ class MarkerTracker:
                                            [half, -half, 0.0], [-half, -half, 0.0]]))
         self._intrinsics: CameraIntrinsics | None = None
         self._branches: list[_Branch] = []            # reference hypotheses; one when resolved
+        self._pending_since: float | None = None      # first unsettled frame while waiting for a reference
         self._last_yaw: float | None = None           # last output yaw, for unwrapping
         self._history: list[tuple[float, float]] = []  # (stamp, yaw) of the last confident frames
 
@@ -352,6 +368,7 @@ class MarkerTracker:
     def rezero(self) -> None:
         """Forget the reference: the next detection becomes yaw_at_reference and height 0."""
         self._branches = []
+        self._pending_since = None
         self._last_yaw = None
         self._history.clear()
 
@@ -392,18 +409,50 @@ class MarkerTracker:
             return MarkerObservation(DetectionStatus.NOT_FOUND, **miss)
         first_corners = used[0][1]
         poses = self._fit(used)
-        # A bundle with one bad marker (a finger over it, a wrong corner): drop the worst-fitting marker.
-        while poses and poses[0].rms > c.max_reprojection_error_px and len(used) > 1:
-            used = self._without_worst(used, poses[0])
-            poses = self._fit(used)
+        # A bundle with one bad detection (a finger over a marker, a wrong corner, a false decode on the
+        # far side): leave out the marker whose removal fits best, until the rest fits.
+        while len(used) > 1 and (not poses or poses[0].rms > c.max_reprojection_error_px):
+            trials = [(sub, self._fit(sub)) for sub in (used[:k] + used[k + 1:] for k in range(len(used)))]
+            trials = [(sub, p) for sub, p in trials if p]
+            if not trials:
+                break
+            used, poses = min(trials, key=lambda trial: trial[1][0].rms)
+        first_corners = used[0][1]
         if not poses or poses[0].rms > c.max_reprojection_error_px:
             return MarkerObservation(DetectionStatus.POSE_REJECTED, corners=first_corners,
                                      reprojection_error_px=poses[0].rms if poses else math.nan, **miss)
         is_reference = not self._branches
         if is_reference:
             best = poses[0].score
-            self._branches = [_Branch(p, p.score - best, self._own_yaw_var(p)) for p in poses
-                              if p.score - best < c.decision_chi2]
+            open_ = [p for p in poses if p.score - best < c.decision_chi2 and
+                     abs(_relative_yaw(poses[0].rotation, p.rotation)) >= 3.0 * math.sqrt(self._own_yaw_var(poses[0]))]
+            # Only a bundle can expect another marker to settle the pose soon; one marker waits for nothing.
+            wait = c.reference_wait if len(self.layout.markers) > 1 else 0.0
+            if open_ and wait > 0 and (self._pending_since is None or stamp - self._pending_since < wait):
+                # The first frame fits its mirror as well (a single marker near the frontal view, or far):
+                # wait a little for a frame that settles the pose (the object turns, another marker comes
+                # into view) rather than start from a reference that may be the mirror.
+                if self._pending_since is None:
+                    self._pending_since = stamp
+                return MarkerObservation(DetectionStatus.REFERENCE_PENDING, corners=first_corners,
+                                         reprojection_error_px=poses[0].rms, **miss)
+            self._pending_since = None
+            self._branches = []
+            for p in poses:
+                if p.score - best >= c.decision_chi2:
+                    continue
+                var = self._own_yaw_var(p)
+                if self._branches:
+                    # A mirror whose yaw about the reference axis differs by less than 3 sigma (the
+                    # near-frontal view, where the mirror is almost the pose itself) is no second
+                    # hypothesis: it widens the one reference's uncertainty instead. Kept apart, it
+                    # could never be ruled out (same axis, same place) and would flag every frame.
+                    first = self._branches[0]
+                    gap = abs(_relative_yaw(first.pose.rotation, p.rotation))
+                    if gap < 3.0 * math.sqrt(first.yaw_var):
+                        first.yaw_var = max(first.yaw_var, gap * gap)
+                        continue
+                self._branches.append(_Branch(p, p.score - best, var))
             for branch in self._branches:
                 branch.filter = _YawFilter(branch.yaw_var, stamp, c.max_turn_rate)
         if is_reference:
@@ -412,7 +461,8 @@ class MarkerTracker:
             yaw_rel, yaw_var, gap, ambiguous = 0.0, chosen_branch.yaw_var, 0.0, False
         else:
             chosen_branch, chosen, z, z_var, rivals, ambiguous = self._decide(poses, stamp)
-            yaw_rel, yaw_var = self._filtered(chosen_branch, z, z_var, stamp, ambiguous)
+            rival_gap = max((abs(_wrap(r - z)) for r in rivals), default=0.0) if ambiguous else 0.0
+            yaw_rel, yaw_var = self._filtered(chosen_branch, z, z_var, stamp, ambiguous, rival_gap)
             # Ambiguous: the uncertainty reaches every yaw the image still allows.
             gap = max((abs(_wrap(r - yaw_rel)) for r in rivals + [z]), default=0.0) if ambiguous else 0.0
         ref = chosen_branch.pose
@@ -479,7 +529,7 @@ class MarkerTracker:
                 r_cb = r_cm @ r_bm.T
                 t_cb = tvec.reshape(3) - r_cb @ c_b
                 # The same body pose from another marker's IPPE: refine it once.
-                if not any(_rotation_angle(r_cb, r) < math.radians(3.0) for r, _ in starts):
+                if not any(_rotation_angle(r_cb, r) < math.radians(8.0) for r, _ in starts):
                     starts.append((r_cb, t_cb))
         return starts
 
@@ -489,9 +539,20 @@ class MarkerTracker:
         obj = np.vstack([self._corners_body[i] for i, _ in used])
         img = np.vstack([q for _, q in used])
         poses: list[_Pose] = []
+        starts = []
         for r_cb, t_cb in self._starts(used):
             rvec = cv2.Rodrigues(r_cb)[0]
             tvec = t_cb.reshape(3, 1).copy()
+            projected, _ = cv2.projectPoints(obj, rvec, tvec, intr.k, intr.d)
+            starts.append((float(np.sum((projected.reshape(-1, 2) - img) ** 2)), rvec, tvec))
+        starts.sort(key=lambda start: start[0])
+        for k, (ssr0, rvec, tvec) in enumerate(starts):
+            if (len(used) > 1 and ssr0 > max(_FAR_START_PX ** 2 * len(obj), 100.0 * starts[0][0])
+                    and (poses or k < len(starts) - 1)):
+                # A marker's mirror that misplaces the other markers' corners by tens of pixels is not a
+                # second explanation of this image; refining it (the frame's main cost) only lands on the
+                # pose already found.
+                continue
             rvec, tvec = cv2.solvePnPRefineLM(obj, img, intr.k, intr.d, rvec, tvec, _REFINE_CRITERIA)
             if not _finite(rvec, tvec):
                 continue
@@ -579,16 +640,6 @@ class MarkerTracker:
             ja[:, i] = (cv2.Rodrigues(pose.rvec + dr)[0][:, 2] - cv2.Rodrigues(pose.rvec - dr)[0][:, 2]) / (2 * step)
         pose.axis_cov = ja @ pose.cov[:3, :3] @ ja.T
 
-    def _without_worst(self, used, pose: _Pose):
-        intr = self._intrinsics
-        worst, worst_err = 0, -1.0
-        for k, (index, corners) in enumerate(used):
-            projected, _ = cv2.projectPoints(self._corners_body[index], pose.rvec, pose.tvec, intr.k, intr.d)
-            err = float(np.sum((projected.reshape(4, 2) - corners) ** 2))
-            if err > worst_err:
-                worst, worst_err = k, err
-        return used[:worst] + used[worst + 1:]
-
     # ------------------------------------------------------------------ decisions
     def _yaw_var(self, pose: _Pose, ref_rotation: np.ndarray) -> float:
         """var(yaw) = g^T Sigma g with g = d yaw / d rvec by central differences (yaw ignores tvec)."""
@@ -661,6 +712,18 @@ class MarkerTracker:
                 var = self._yaw_var(pose, branch.pose.rotation)   # this frame's noise only
                 score = branch.score + pose.score + self._axis_chi2(branch.pose, pose)
                 pairs.append((score, branch, pose, rel, var))
+        settled = sum(p.score - poses[0].score < c.decision_chi2 for p in poses) == 1
+        if len(self._branches) > 1 and settled:
+            # Evidence about the reference accumulates over frames: each frame adds to every branch how
+            # much worse its best pairing explains this frame than the best branch's does. A mirror
+            # reference whose axis sits a few mm aside is never decisive in one frame but is in a few.
+            # Only frames whose own pose is settled count: a frame with its own mirror pairs each
+            # reference branch with a matching pose and says nothing about the reference.
+            best_of = {id(b): min(p[0] - b.score for p in pairs if p[1] is b) for b in self._branches}
+            floor = min(best_of.values())
+            for b in self._branches:
+                b.score += best_of[id(b)] - floor
+            pairs = [(p[0] + best_of[id(p[1])] - floor, *p[1:]) for p in pairs]
         pairs.sort(key=lambda p: p[0])
         best_score, best_branch = pairs[0][0], pairs[0][1]
         running = [p for p in pairs if p[0] - best_score < c.decision_chi2]
@@ -687,10 +750,16 @@ class MarkerTracker:
             chosen = min(running, key=miss)
         _, branch, pose, rel, var = chosen
         rivals = [p[3] for p in running if p is not chosen]
+        # Every other open reference branch's filter follows its own best pairing, so that it is
+        # current if the evidence later settles on it.
+        for other in self._branches:
+            if other is not branch:
+                mine = min((p for p in pairs if p[1] is other), key=lambda p: p[0])
+                self._filtered(other, mine[3], mine[4], stamp, False)
         return branch, pose, rel, var, rivals, ambiguous
 
     def _filtered(self, branch: _Branch, z: float, z_var: float, stamp: float,
-                  ambiguous: bool) -> tuple[float, float]:
+                  ambiguous: bool, gap: float = 0.0) -> tuple[float, float]:
         """Yaw relative to the reference and its variance, through the branch's yaw filter."""
         c = self.config
         f = branch.filter
