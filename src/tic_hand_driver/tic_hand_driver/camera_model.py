@@ -344,9 +344,12 @@ class CameraModel:
             row = (0.5 - (axial - tex.spec.height) / extent) * n - 0.5
             inside = (col >= -0.5) & (col <= n - 0.5) & (row >= -0.5) & (row <= n - 0.5)
             if np.any(inside):
-                sampled = cv2.remap(tex.image, col.astype(np.float32), row.astype(np.float32), cv2.INTER_LINEAR,
-                                    borderMode=cv2.BORDER_REPLICATE)
-                albedo = np.where(inside, sampled, albedo)
+                # Sample only the rectangle that holds this marker (the box spans every visible marker).
+                rows, cols = np.nonzero(inside)
+                sub = np.s_[rows.min():rows.max() + 1, cols.min():cols.max() + 1]
+                sampled = cv2.remap(tex.image, col[sub].astype(np.float32), row[sub].astype(np.float32),
+                                    cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+                albedo[sub] = np.where(inside[sub], sampled, albedo[sub])
         return albedo
 
     def _marker_bbox(self, yaw: float, height: float) -> tuple[int, int, int, int] | None:
