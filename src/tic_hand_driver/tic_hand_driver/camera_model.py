@@ -334,8 +334,18 @@ class CameraModel:
         """Albedo from wrapping each marker texture on the surface: arc length and axial height."""
         p = self.params
         albedo = np.full(azimuth.shape, p.surface_albedo, dtype=np.float32)
+        finite = azimuth[np.isfinite(azimuth)]
+        if finite.size == 0:
+            return albedo
+        # The azimuths the box shows (about half the circumference at most): markers wholly outside
+        # it cannot be in any pixel and are skipped before the per-pixel work.
+        mid = math.atan2(float(np.mean(np.sin(finite))), float(np.mean(np.cos(finite))))
+        spread = float(np.max(np.abs((finite - mid + math.pi) % (2 * math.pi) - math.pi)))
         for index, tex in enumerate(self._textures):
             extent = tex.spec.side + 2 * tex.margin
+            centre = (self.marker_azimuth(yaw, index) - mid + math.pi) % (2 * math.pi) - math.pi
+            if abs(centre) > spread + extent / p.cylinder_radius:
+                continue
             rel = (azimuth - self.marker_azimuth(yaw, index) + math.pi) % (2 * math.pi) - math.pi
             arc = rel * p.cylinder_radius
             n = tex.image.shape[0]
