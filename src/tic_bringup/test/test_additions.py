@@ -100,3 +100,20 @@ def test_goal_is_judged_at_the_end_of_the_hold():
     assert record.hold_end_seen is True
     assert record.final_yaw == pytest.approx(env.model.truth.yaw, abs=1e-9)
     assert record.final_yaw - record.policy_end_yaw > math.radians(10.0)
+
+
+def test_slip_is_judged_per_rollout_while_the_creep_adds_up():
+    """A re-grasp keeps earlier slip; the judge counts only this rollout's slide."""
+    from tic_bringup.outcome import GoalSpec
+    from tic_bringup.rollout import RolloutSettings
+    from tic_bringup.sim_env import InProcessConfig, InProcessHandEnv
+    from tic_bringup.trial import RolloutRequest
+
+    env = InProcessHandEnv("cup", 1000, InProcessConfig(use_camera=False))
+    lower, _ = env.reset(operator_confirmed=True)
+    env.model._slip = 0.006          # 6 mm left over from earlier rollouts: above the 5 mm rule, below a drop
+    request = RolloutRequest(Strategy.TIC, RolloutSettings(dt=0.25, horizon=2, hold_time=1.0), "t", 0, 2,
+                             {"goal_yaw": GoalSpec().phi_des})
+    record, _ = env.run_rollout(lambda x: env.model.hold_stroke, request)
+    assert not record.slipped and record.slip_displacement < 0.001
+    assert env.model.truth.slip_displacement >= 0.006

@@ -95,6 +95,7 @@ class RolloutExecutor(Node):
         self._applied = np.zeros(3)
         self._truth: SimTruth | None = None
         self._height_ref: float | None = None
+        self._slip_ref: float | None = None   # truth slip displacement at the rollout's start
         self._height = 0.0
         self._policy_command: np.ndarray | None = None
         streams = ["tactile", "object/state", "reactive/state"]
@@ -179,7 +180,9 @@ class RolloutExecutor(Node):
             if self.config.slip_source == "truth":
                 if self._truth is None:
                     return False, 0.0
-                d = self._truth.slip_displacement
+                # Per rollout, like the vision source: the slide since the rollout started (a re-grasp
+                # does not re-centre the object, so earlier creep stays in the truth's displacement).
+                d = self._truth.slip_displacement - (self._slip_ref or 0.0)
                 return self.slip_rule.slipped(d, self._truth.dropped), d
             drop = (self._height_ref - self._height) if self._height_ref is not None else 0.0
             return self.slip_rule.slipped(drop, False), drop
@@ -249,6 +252,7 @@ class RolloutExecutor(Node):
         if not aborted:
             with self._lock:
                 self._height_ref = self._height
+                self._slip_ref = self._truth.slip_displacement if self._truth is not None else 0.0
                 self._watchdog.restart(time.monotonic())
             self._take_step_statistics()
             self._assembler.sample()  # discard the pre-rollout average

@@ -141,6 +141,9 @@ class InProcessHandEnv:
             if assembler.ready:
                 break
         slip_rule, max_slip, slipped = self.config.slip_rule, 0.0, False
+        # Slip is judged per rollout (as the tracker's marker height is on the real hand): the slide of
+        # this rollout, from where the re-grasp left the object (earlier creep is not re-centred).
+        slip0 = self.model.truth.slip_displacement
         if not assembler.ready:
             buffer.notes = [f"no marker detection within {self.config.ready_timeout} s at the grasp"]
             record = RolloutRecord(settings.dt, np.zeros((0, 4)), np.zeros((0, 3)), np.zeros((0, 3)),
@@ -161,8 +164,8 @@ class InProcessHandEnv:
                 buffer.add_action(u_p, stats[3])
             stats[:3] = [0.0, 0, 0]
             truth = self.model.truth
-            max_slip = max(max_slip, truth.slip_displacement)
-            if slip_rule.slipped(truth.slip_displacement, truth.dropped):
+            max_slip = max(max_slip, truth.slip_displacement - slip0)
+            if slip_rule.slipped(truth.slip_displacement - slip0, truth.dropped):
                 slipped = True
                 break
             if step == settings.horizon:
@@ -182,8 +185,8 @@ class InProcessHandEnv:
             self._tick(None, stats)
             if i % 10 == 0:
                 truth = self.model.truth
-                max_slip = max(max_slip, truth.slip_displacement)
-                slipped = slip_rule.slipped(truth.slip_displacement, truth.dropped)
+                max_slip = max(max_slip, truth.slip_displacement - slip0)
+                slipped = slip_rule.slipped(truth.slip_displacement - slip0, truth.dropped)
             if i % frame_every == 0 or i == hold_ticks:
                 end.yaw_fresh = False   # seen = detected in the last frame of the hold
                 self._observe(end)
