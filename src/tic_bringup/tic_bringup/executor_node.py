@@ -28,7 +28,6 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallb
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 from std_srvs.srv import SetBool
-from tic_common.node_main import run_node
 
 from tic_bringup.outcome import GoalSpec, RolloutOutcome, SlipRule, judge_rollout
 from tic_bringup.parameters import declare
@@ -42,10 +41,14 @@ from tic_bringup.rollout import (
     StreamWatchdog,
     state_indices,
 )
+from tic_common.node_main import run_node
 from tic_msgs.action import ExecuteRollout
 from tic_msgs.msg import ObjectState, PolicyCommand, ReactiveState, SimTruth, Tactile
 from tic_recording.mcap_writer import RecordingError, RecordingStorageError, prepare_output_dir
 
+# [s] the end of the hold: the marker counts as seen at the end when the tracker detected it within this
+# last stretch (15 frames at 30 Hz); the judged yaw is its latest detection.
+HOLD_END_WINDOW = 0.5
 
 @dataclass(frozen=True)
 class ExecutorConfig:
@@ -93,6 +96,7 @@ class RolloutExecutor(Node):
         self._applied = np.zeros(3)
         self._truth: SimTruth | None = None
         self._height_ref: float | None = None
+        self._slip_ref: float | None = None   # truth slip displacement at the rollout's start
         self._height = 0.0
         self._policy_command: np.ndarray | None = None
         streams = ["tactile", "object/state", "reactive/state"]
@@ -186,7 +190,9 @@ class RolloutExecutor(Node):
             if self.config.slip_source == "truth":
                 if self._truth is None:
                     return False, 0.0
-                d = self._truth.slip_displacement
+                # Per rollout, like the vision source: the slide since the rollout started (a re-grasp
+                # does not re-centre the object, so earlier creep stays in the truth's displacement).
+                d = self._truth.slip_displacement - (self._slip_ref or 0.0)
                 return self.slip_rule.slipped(d, self._truth.dropped), d
             drop = (self._height_ref - self._height) if self._height_ref is not None else 0.0
             return self.slip_rule.slipped(drop, False), drop
@@ -254,6 +260,7 @@ class RolloutExecutor(Node):
         if not aborted:
             with self._lock:
                 self._height_ref = self._height
+                self._slip_ref = self._truth.slip_displacement if self._truth is not None else 0.0
                 self._watchdog.restart(time.monotonic())
             self._take_step_statistics()
             self._assembler.sample()  # discard the pre-rollout average
@@ -286,8 +293,13 @@ class RolloutExecutor(Node):
                     self._policy_command = np.asarray(policy(x[state_index]), dtype=float)
                     self._republish()
             hold_end = time.monotonic() + settings.hold_time
+            end_window = False   # the goal is judged on the yaw at the end of the hold
             while not slipped and not aborted and time.monotonic() < hold_end:
                 time.sleep(0.05)
+                if not end_window and time.monotonic() >= hold_end - HOLD_END_WINDOW:
+                    with self._lock:
+                        self._assembler.sample()   # from here on, a detection counts as "seen at the end"
+                    end_window = True
                 slip, displacement = self._slip_now()
                 max_slip = max(max_slip, displacement)
                 slipped = slip
@@ -296,6 +308,10 @@ class RolloutExecutor(Node):
         result = ExecuteRollout.Result()
         if len(buffer.states) == len(buffer.actions) + 1 and buffer.states:
             record = buffer.finish(slipped, max_slip)
+            if not slipped and not aborted and settings.hold_time > 0.0:
+                with self._lock:
+                    x_end, seen_end = self._assembler.sample()
+                record.end_hold(x_end[0], seen_end)
         else:
             record = None
 

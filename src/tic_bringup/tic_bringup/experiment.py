@@ -38,16 +38,17 @@ from tic_bringup.trial import TrialResult
 PAPER_ROWS = ("visual", "visuo_tactile", "tic")
 # Rows with additions run by default after the paper's three (chosen with the science part, issue 13;
 # give an addition for every strategy, so that the report compares like with like).
-ADDITION_ROWS: tuple[str, ...] = ()
+ADDITION_ROWS: tuple[str, ...] = ("visual+slew_limit", "visuo_tactile+slew_limit", "tic+slew_limit", "tic+no_Er_cost",
+                                   "visuo_tactile+paper_fdes_2N")
 DEFAULT_ROWS = PAPER_ROWS + ADDITION_ROWS
 
 
 def goal_yaw(object_name: str) -> float:
-    """[rad] phi_des relative to the grasp, from the object preset (cup 0 -> 70 deg: +70 deg; bottle
+    """[rad] phi_des relative to the grasp, from the object file (cup 0 -> 70 deg: +70 deg; bottle
     70 -> 10 deg: -60 deg). The tracker's yaw is relative to its reference at the grasp too."""
-    from tic_hand_driver.hand_model import PRESETS
+    from tic_objects.objects import load_object
 
-    return PRESETS[object_name].task_turn_rad
+    return load_object(object_name).goal_turn_rad
 
 
 def trial_seed(object_name: str, strategy: Strategy, trial: int, base: int) -> int:
@@ -57,17 +58,25 @@ def trial_seed(object_name: str, strategy: Strategy, trial: int, base: int) -> i
 
 
 def start_rollout_nodes(graph: Graph, object_name: str, seed: int, record: bool, record_dir: Path,
-                        executor_parameters: dict | None = None) -> None:
+                        executor_parameters: dict | None = None, additions=()) -> None:
     """What a rollout runs on: sim_hand, tracker, reactive_node and rollout_executor for one object.
 
     The trial's learner, the tests and the benchmarks that drive rollouts themselves all start it here.
+    additions: the row's named additions (rollout.Addition); slew_limit sets the reactive node's
+    policy_slew_rate (the command path of every strategy), the others act in the learner.
     """
-    from tic_hand_driver.hand_model import PRESETS
+    from tic_bringup.rollout import policy_slew_rate
+    from tic_objects.objects import load_object
 
+    spec = load_object(object_name)
     graph.start("tic_hand_driver", "sim_hand", "sim_hand", {"object": object_name, "seed": seed, "randomise": True})
-    # The tracker knows the object's nominal radius (as one would measure it), not the trial's.
-    graph.start("tic_tracker", "tracker", "tracker", {"cylinder_radius": PRESETS[object_name].radius_m})
-    graph.start("tic_reactive", "reactive_node", "reactive", {"calibration_file": str(calibration_file(object_name))})
+    # The tracker knows the object file's nominal radius (as one would measure it), not the trial's,
+    # and the file's marker layout (a tracker without the parameter ignores it).
+    graph.start("tic_tracker", "tracker", "tracker", {"cylinder_radius": spec.marker_cylinder_radius_m,
+                                                      "marker_id": spec.markers[0].id,
+                                                      "marker_layout_file": str(spec.path)})
+    graph.start("tic_reactive", "reactive_node", "reactive", {"calibration_file": str(calibration_file(object_name)),
+                                                              "policy_slew_rate": policy_slew_rate(additions)})
     graph.start("tic_bringup", "rollout_executor", "rollout_executor",
                 {"record": record, "record_dir": str(record_dir), "goal_yaw": goal_yaw(object_name),
                  "slip_source": "truth", **(executor_parameters or {})})
@@ -88,7 +97,7 @@ def run_graph_trial(args, spec: TrialSpec, out: Path) -> TrialResult:
         learner_parameters["additions"] = list(spec.additions)
     with Graph(logs, env=dict(os.environ)) as graph:
         start_rollout_nodes(graph, spec.object_name, spec.seed, args.record, out / "recordings",
-                            {"additions": list(spec.additions)} if spec.additions else None)
+                            additions=list(spec.additions))
         learner = graph.start("tic_bringup", "learner", "learner", learner_parameters)
         budget = args.max_rollouts * (args.horizon * args.dt + args.hold_time + 120.0) + 120.0
         graph.wait(learner, timeout=budget, on_line=_show_progress)
@@ -104,11 +113,10 @@ def _show_progress(line: str) -> None:
 
 
 def calibration_file(object_name: str) -> Path:
-    from ament_index_python.packages import get_package_share_directory
+    """The slip calibration the object file names (the reactive node and the TIC cost load it)."""
+    from tic_objects.objects import load_object
 
-    share = Path(get_package_share_directory("tic_reactive")) / "config"
-    path = share / f"slip_calibration_{object_name}.yaml"
-    return path if path.exists() else share / "slip_calibration_default.yaml"
+    return load_object(object_name).slip_calibration_file
 
 
 def force_scale(object_name: str) -> float:

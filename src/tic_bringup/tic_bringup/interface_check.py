@@ -23,8 +23,8 @@ import rclpy
 from rclpy.action import ActionClient, ActionServer
 from rclpy.node import Node
 from rclpy.utilities import remove_ros_args
-from tic_common.node_main import run_node
 
+from tic_common.node_main import run_node
 from tic_msgs.action import ExecuteRollout
 from tic_msgs.msg import ReactiveState, Tactile
 from tic_msgs.srv import ResetGrasp

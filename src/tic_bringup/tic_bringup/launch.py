@@ -26,9 +26,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tic_common.node_main import Terminated, install_sigterm_handler
-
 from tic_bringup.cli import resolve_executable
+from tic_common.node_main import Terminated, install_sigterm_handler
 
 _PR_SET_PDEATHSIG = 1                     # linux/prctl.h
 _LIBC = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)   # loaded before any fork

@@ -22,35 +22,37 @@ import numpy as np
 
 from tic_bringup.learning import LearnerSettings, TicLearner
 from tic_bringup.outcome import GoalSpec, RolloutOutcome, SlipRule, judge_rollout
-from tic_bringup.rollout import RolloutBuffer, RolloutRecord, RolloutSettings, StateAssembler, Strategy, state_indices
-from tic_bringup.trial import RolloutRequest, TrialResult, run_trial
+from tic_bringup.rollout import (
+    Addition,
+    RolloutBuffer,
+    RolloutRecord,
+    RolloutSettings,
+    StateAssembler,
+    Strategy,
+    policy_slew_rate,
+    state_indices,
+)
+from tic_bringup.trial import ObjectDropped, RolloutRequest, TrialResult, run_trial
 
 
 @dataclass(frozen=True)
 class InProcessConfig:
     tactile_rate: float = 100.0  # [Hz] as sim_hand's default
     reactive_gain: tuple | None = None  # default: tic_reactive's DEFAULT_GAIN
-    policy_slew_rate: float = 0.15  # [stroke/s] as reactive_node's default
+    policy_slew_rate: float = 0.0  # [stroke/s] as reactive_node's default (the paper: none); see Addition
     slip_rule: SlipRule = SlipRule()
     camera_rate: float = 30.0  # [Hz] as sim_hand's camera
     ready_timeout: float = 2.0  # [s] of simulated time to wait for the first detection at the grasp
+    # [s] camera frames during the hold (the goal is judged at the last one). 2 s: the tracker keeps its
+    # lock over a slow hold, and each frame of the 8-marker ring costs about 0.1 s to render.
+    hold_frame_period: float = 2.0
     use_camera: bool = True  # False: yaw from the truth (only for fast unit tests of the loop)
-
-
-def camera_params_for(object_name: str, sim_params):
-    """The marker is glued so that the object's task range stays in view (see camera_model)."""
-    from tic_hand_driver.camera_model import CameraParams
-
-    # The marker faces the camera half-way through the task's turn, so that both ends stay within
-    # the detector's reliable +-40 deg azimuth (cup 0 -> 70 deg: -35 deg at the grasp; bottle
-    # 0 -> -60 deg: +30 deg).
-    return CameraParams().replace(marker_azimuth_at_zero_yaw=-0.5 * sim_params.task_turn_rad,
-                                  cylinder_radius=sim_params.radius_m)
 
 
 class InProcessHandEnv:
     def __init__(self, object_name: str, seed: int, config: InProcessConfig | None = None, calibration=None):
         from tic_hand_driver.hand_model import HandModel, randomized_params
+        from tic_objects.objects import load_object
         from tic_reactive.calibration import SlipCalibration
         from tic_reactive.reactive_node import DEFAULT_GAIN
         from tic_reactive.slip_law import ControllerConfig, ReactiveController, SlipLaw
@@ -58,10 +60,8 @@ class InProcessHandEnv:
         self.config = config or InProcessConfig()
         self.params = randomized_params(object_name, seed)
         self.model = HandModel(self.params, seed=seed)
-        if calibration is None:  # the object's calibration file, as the graph's reactive_node loads it
-            from tic_bringup.experiment import calibration_file
-
-            calibration = SlipCalibration.load(calibration_file(object_name))
+        if calibration is None:  # the object file's calibration, as the graph's reactive_node loads it
+            calibration = SlipCalibration.load(load_object(object_name).slip_calibration_file)
         self.calibration = calibration
         gain = self.config.reactive_gain or DEFAULT_GAIN
         self.controller = ReactiveController(ControllerConfig(
@@ -71,14 +71,16 @@ class InProcessHandEnv:
         self._camera = self._tracker = None
         if self.config.use_camera:
             from tic_hand_driver.camera_model import CameraModel
+            from tic_hand_driver.sim_camera import camera_params_for
+            from tic_tracker.marker_layout import MarkerLayout
             from tic_tracker.marker_pose import CameraIntrinsics, MarkerTracker, TrackerConfig
 
             self._camera = CameraModel(camera_params_for(object_name, self.params))
             info = self._camera.camera_info()
-            cp = self._camera.params
+            # The tracker gets the object file's layout with its nominal radius, as the graph's tracker
+            # does (marker_layout_file), not the trial's randomised radius that only the renderer knows.
             self._tracker = MarkerTracker(TrackerConfig(
-                marker_dictionary=cp.marker_dictionary, marker_id=cp.marker_id, marker_side=cp.marker_side,
-                cylinder_radius=cp.cylinder_radius))
+                layout=MarkerLayout.from_mapping(load_object(object_name).marker_layout)))
             self._tracker.set_intrinsics(CameraIntrinsics.from_camera_info(
                 info["k"], info["d"], info["width"], info["height"], info["distortion_model"]))
 
@@ -87,11 +89,13 @@ class InProcessHandEnv:
         from tic_hand_driver.hand_model import ResetOutcome
 
         if self.model.reset_grasp(operator_confirmed) is ResetOutcome.REFUSED_DROPPED:
-            raise RuntimeError("reset refused: the object was dropped and no operator confirmed")
+            raise ObjectDropped("reset refused: the object was dropped and no operator confirmed")
         lower, upper = self.model.grasp_bounds
         # As reactive_node on hand/grasp_bounds: the command equals the hold state until a policy speaks.
         self.controller.new_grasp(lower, upper, self.model.hold_stroke)
-        if self._tracker is not None:
+        if self._tracker is not None and operator_confirmed:
+            # The yaw reference is the grasp the operator set up. A re-grasp between rollouts does not
+            # re-centre the object, so its yaw there is measured against that reference, not zeroed.
             self._tracker.rezero()
         return lower, upper
 
@@ -137,6 +141,9 @@ class InProcessHandEnv:
             if assembler.ready:
                 break
         slip_rule, max_slip, slipped = self.config.slip_rule, 0.0, False
+        # Slip is judged per rollout (as the tracker's marker height is on the real hand): the slide of
+        # this rollout, from where the re-grasp left the object (earlier creep is not re-centred).
+        slip0 = self.model.truth.slip_displacement
         if not assembler.ready:
             buffer.notes = [f"no marker detection within {self.config.ready_timeout} s at the grasp"]
             record = RolloutRecord(settings.dt, np.zeros((0, 4)), np.zeros((0, 3)), np.zeros((0, 3)),
@@ -157,8 +164,8 @@ class InProcessHandEnv:
                 buffer.add_action(u_p, stats[3])
             stats[:3] = [0.0, 0, 0]
             truth = self.model.truth
-            max_slip = max(max_slip, truth.slip_displacement)
-            if slip_rule.slipped(truth.slip_displacement, truth.dropped):
+            max_slip = max(max_slip, truth.slip_displacement - slip0)
+            if slip_rule.slipped(truth.slip_displacement - slip0, truth.dropped):
                 slipped = True
                 break
             if step == settings.horizon:
@@ -169,15 +176,23 @@ class InProcessHandEnv:
                 self._tick(assembler, stats)
             self._observe(assembler)
         hold_ticks = int(settings.hold_time * self.config.tactile_rate)
-        for i in range(hold_ticks):
+        frame_every = max(1, round(self.config.hold_frame_period * self.config.tactile_rate))
+        end = StateAssembler()   # the tracker during the hold: the goal is judged at its end
+        end.yaw = float(buffer.states[-1][0])
+        for i in range(1, hold_ticks + 1):
             if slipped:
                 break
             self._tick(None, stats)
             if i % 10 == 0:
                 truth = self.model.truth
-                max_slip = max(max_slip, truth.slip_displacement)
-                slipped = slip_rule.slipped(truth.slip_displacement, truth.dropped)
+                max_slip = max(max_slip, truth.slip_displacement - slip0)
+                slipped = slip_rule.slipped(truth.slip_displacement - slip0, truth.dropped)
+            if i % frame_every == 0 or i == hold_ticks:
+                end.yaw_fresh = False   # seen = detected in the last frame of the hold
+                self._observe(end)
         record = buffer.finish(slipped, max_slip)
+        if hold_ticks and not slipped:
+            record.end_hold(end.yaw, end.yaw_fresh)
         return record, judge_rollout(record.final_yaw, slipped, request_goal(request),
                                      final_yaw_seen=record.final_yaw_seen)
 
@@ -190,12 +205,15 @@ def run_inprocess_trial(args, object_name: str, strategy: Strategy, trial: int, 
     """The experiment runner's in-process backend (same arguments as the graph backend)."""
     from tic_bringup.experiment import goal_yaw
 
-    env = InProcessHandEnv(object_name, seed)
+    additions = Addition.parse(getattr(args, "additions", ()))
+    env = InProcessHandEnv(object_name, seed, InProcessConfig(policy_slew_rate=policy_slew_rate(additions)))
     goal = GoalSpec(goal_yaw(object_name))
     settings = RolloutSettings(args.dt, args.horizon, args.hold_time)
     learner = TicLearner(strategy, LearnerSettings(horizon=args.horizon, phi_des=goal.phi_des,
                                                    max_policy_iter=args.max_policy_iter,
-                                                   force_scale=float(np.mean(env.calibration.force_scale))),
+                                                   force_scale=float(np.mean(env.calibration.force_scale)),
+                                                   additions=additions,
+                                                   **getattr(args, "learner_overrides", {})),
                          seed=seed)
     return run_trial(env, learner, strategy, settings, goal, experiment=f"{strategy.value}_{object_name}",
                      object_name=object_name, trial=trial, seed=seed, max_rollouts=args.max_rollouts,

@@ -24,6 +24,11 @@ from tic_bringup.outcome import GoalSpec, RolloutOutcome, TrialJudge, TrialStatu
 from tic_bringup.rollout import RolloutRecord, RolloutSettings, Strategy
 
 
+class ObjectDropped(RuntimeError):
+    """The hand refused to re-grasp: the object fell after the last rollout was judged (e.g. while the
+    hand held the last command during the policy update). Irreversible: the trial ends SLIPPED."""
+
+
 @dataclass(frozen=True)
 class RolloutRequest:
     strategy: Strategy
@@ -58,6 +63,12 @@ class RolloutSummary:
     slip_displacement_mm: float
     update_seconds: float  # GP training + policy optimisation before this rollout
     policy_type: str
+    # Mean E_r = |alpha_slip - alpha_des| over the policy phase (eq. 10, each step's mean over its tactile
+    # samples) and its largest step mean: what the TIC cost's second term sees. Fig. 8 counts reactions
+    # (E_r > 0.25); these show how close the rollout came to one.
+    mean_reactive_energy: float = float("nan")
+    max_reactive_energy: float = float("nan")
+    initial_yaw_deg: float = float("nan")  # where the re-grasp left the object (not re-centred)
 
 
 @dataclass
@@ -91,6 +102,12 @@ class TrialResult:
         return cls(**data, rollouts=rollouts)
 
 
+def _energy_summary(record: RolloutRecord) -> tuple[float, float]:
+    energy = np.asarray(record.reactive_energy, dtype=float)[1:]   # step 0 is before the policy acts
+    energy = energy[np.isfinite(energy)]
+    return (float(energy.mean()), float(energy.max())) if energy.size else (float("nan"), float("nan"))
+
+
 def run_trial(env: Environment, learner: Learner, strategy: Strategy, settings: RolloutSettings,
               goal: GoalSpec, *, experiment: str, object_name: str, trial: int, seed: int,
               max_rollouts: int = 11, progress: Callable[[str], None] = print) -> TrialResult:
@@ -115,7 +132,8 @@ def run_trial(env: Environment, learner: Learner, strategy: Strategy, settings: 
         summary = RolloutSummary(
             index, outcome.name, float(learner.rollout_cost(record)), float(np.degrees(record.final_yaw)),
             record.total_reactions, 1000.0 * record.slip_displacement, update_seconds,
-            getattr(getattr(policy, "kind", None), "value", type(policy).__name__))
+            getattr(getattr(policy, "kind", None), "value", type(policy).__name__),
+            *_energy_summary(record), float(np.degrees(record.states[0, 0])) if len(record.states) else float("nan"))
         result.rollouts.append(summary)
         status = judge.add(outcome)
         progress(f"[{experiment} trial {trial}] rollout {index}/{max_rollouts}: {outcome.name:<11} "
@@ -126,7 +144,14 @@ def run_trial(env: Environment, learner: Learner, strategy: Strategy, settings: 
         tic = time.monotonic()
         policy = learner.update(records, bounds)
         update_seconds = time.monotonic() - tic
-        bounds = env.reset(operator_confirmed=False)
+        try:
+            bounds = env.reset(operator_confirmed=False)
+        except ObjectDropped as dropped:
+            # It fell while the hand held it between rollouts: a slip of this trial, not a crash.
+            progress(f"[{experiment} trial {trial}] the object fell after rollout {index}: {dropped} -> slipped")
+            result.rollouts[-1].outcome = RolloutOutcome.SLIPPED.name
+            judge.outcomes[-1] = RolloutOutcome.SLIPPED
+            break
     result.status = judge.status.value
     result.wall_seconds = time.monotonic() - started
     return result

@@ -334,8 +334,18 @@ class CameraModel:
         """Albedo from wrapping each marker texture on the surface: arc length and axial height."""
         p = self.params
         albedo = np.full(azimuth.shape, p.surface_albedo, dtype=np.float32)
+        finite = azimuth[np.isfinite(azimuth)]
+        if finite.size == 0:
+            return albedo
+        # The azimuths the box shows (about half the circumference at most): markers wholly outside
+        # it cannot be in any pixel and are skipped before the per-pixel work.
+        mid = math.atan2(float(np.mean(np.sin(finite))), float(np.mean(np.cos(finite))))
+        spread = float(np.max(np.abs((finite - mid + math.pi) % (2 * math.pi) - math.pi)))
         for index, tex in enumerate(self._textures):
             extent = tex.spec.side + 2 * tex.margin
+            centre = (self.marker_azimuth(yaw, index) - mid + math.pi) % (2 * math.pi) - math.pi
+            if abs(centre) > spread + extent / p.cylinder_radius:
+                continue
             rel = (azimuth - self.marker_azimuth(yaw, index) + math.pi) % (2 * math.pi) - math.pi
             arc = rel * p.cylinder_radius
             n = tex.image.shape[0]
@@ -344,9 +354,12 @@ class CameraModel:
             row = (0.5 - (axial - tex.spec.height) / extent) * n - 0.5
             inside = (col >= -0.5) & (col <= n - 0.5) & (row >= -0.5) & (row <= n - 0.5)
             if np.any(inside):
-                sampled = cv2.remap(tex.image, col.astype(np.float32), row.astype(np.float32), cv2.INTER_LINEAR,
-                                    borderMode=cv2.BORDER_REPLICATE)
-                albedo = np.where(inside, sampled, albedo)
+                # Sample only the rectangle that holds this marker (the box spans every visible marker).
+                rows, cols = np.nonzero(inside)
+                sub = np.s_[rows.min():rows.max() + 1, cols.min():cols.max() + 1]
+                sampled = cv2.remap(tex.image, col[sub].astype(np.float32), row[sub].astype(np.float32),
+                                    cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+                albedo[sub] = np.where(inside[sub], sampled, albedo[sub])
         return albedo
 
     def _marker_bbox(self, yaw: float, height: float) -> tuple[int, int, int, int] | None:

@@ -21,8 +21,8 @@ import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from tic_common.node_main import run_node
 
+from tic_common.node_main import run_node
 from tic_msgs.msg import GraspBounds, HandCommand, HandState, Tactile
 from tic_msgs.srv import ResetGrasp
 

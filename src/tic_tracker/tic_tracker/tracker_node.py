@@ -23,8 +23,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
-from tic_common.node_main import run_node
 
+from tic_common.node_main import run_node
 from tic_msgs.msg import ObjectState
 from tic_tracker.image_conversion import ImageConversionError, image_to_numpy, to_grey8
 from tic_tracker.marker_layout import MarkerLayout
