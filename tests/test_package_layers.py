@@ -8,15 +8,18 @@ from pathlib import Path
 import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src"
-# What each package may import of the project's packages (tic_msgs: interfaces, importable by all).
+# What each package may import of the project's packages (tic_msgs: interfaces, and tic_common: the nodes'
+# main() edges, importable by every node package).
 ALLOWED = {
+    "tic_common": set(),
     "tic_objects": set(),
     "tic_pilco": set(),
-    "tic_hand_driver": {"tic_objects", "tic_msgs"},
-    "tic_tracker": {"tic_msgs", "tic_objects", "tic_hand_driver"},   # its accuracy tool renders with camera_model
-    "tic_reactive": {"tic_msgs"},
+    "tic_recording": {"tic_msgs", "tic_common"},
+    "tic_hand_driver": {"tic_objects", "tic_msgs", "tic_common"},
+    "tic_tracker": {"tic_msgs", "tic_common", "tic_objects", "tic_hand_driver"},   # accuracy tool renders with camera_model
+    "tic_reactive": {"tic_msgs", "tic_common"},
     "tic_bringup": {"tic_objects", "tic_hand_driver", "tic_tracker", "tic_reactive", "tic_pilco", "tic_msgs",
-                    "tic_recording"},
+                    "tic_recording", "tic_common"},
 }
 
 
