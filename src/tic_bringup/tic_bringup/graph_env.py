@@ -10,11 +10,11 @@ import threading
 import time
 
 import numpy as np
-from rclpy.action import ActionClient
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
+from tic_bringup.action_client import ThreadSafeActionClient
 from tic_bringup.outcome import RolloutOutcome
 from tic_bringup.policy_io import policy_to_msg
 from tic_bringup.rollout import FULL_STATE_NAMES, RolloutRecord
@@ -48,7 +48,7 @@ class GraphEnvironment:
         node.create_subscription(GraspBounds, "hand/grasp_bounds", self._on_bounds, latched)
         self._reset = node.create_client(ResetGrasp, "hand/reset_grasp")
         self._rezero = node.create_client(Trigger, "object/rezero")
-        self._action = ActionClient(node, ExecuteRollout, "execute_rollout")
+        self._action = ThreadSafeActionClient(node, ExecuteRollout, "execute_rollout")
 
     def _on_bounds(self, msg: GraspBounds):
         self._bounds = (np.array(msg.lower, dtype=float), np.array(msg.upper, dtype=float))

@@ -20,10 +20,11 @@ import sys
 import time
 
 import rclpy
-from rclpy.action import ActionClient, ActionServer
+from rclpy.action import ActionServer
 from rclpy.node import Node
 from rclpy.utilities import remove_ros_args
 
+from tic_bringup.action_client import ThreadSafeActionClient
 from tic_common.node_main import run_node
 from tic_msgs.action import ExecuteRollout
 from tic_msgs.msg import ReactiveState, Tactile
@@ -78,7 +79,7 @@ class InterfaceProbe(Node):
         self._tactile_pub = self.create_publisher(Tactile, "tactile", 10)
         self.create_subscription(ReactiveState, "reactive/state", self.replies.append, 10)
         self.reset_client = self.create_client(ResetGrasp, "hand/reset_grasp")
-        self.action_client = ActionClient(self, ExecuteRollout, "execute_rollout")
+        self.action_client = ThreadSafeActionClient(self, ExecuteRollout, "execute_rollout")
 
     def spin_until(self, future_or_predicate, timeout: float):
         deadline = time.monotonic() + timeout
