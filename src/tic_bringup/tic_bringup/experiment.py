@@ -75,10 +75,10 @@ def start_rollout_nodes(graph: Graph, object_name: str, seed: int, record: bool,
     graph.start("tic_tracker", "tracker", "tracker", {"cylinder_radius": spec.marker_cylinder_radius_m,
                                                       "marker_id": spec.markers[0].id,
                                                       "marker_layout_file": str(spec.path)})
-    graph.start("tic_reactive", "reactive_node", "reactive", {"calibration_file": str(calibration_file(object_name)),
+    graph.start("tic_reactive", "reactive_node", "reactive", {"calibration_file": str(spec.slip_calibration_file),
                                                               "policy_slew_rate": policy_slew_rate(additions)})
     graph.start("tic_bringup", "rollout_executor", "rollout_executor",
-                {"record": record, "record_dir": str(record_dir), "goal_yaw": goal_yaw(object_name),
+                {"record": record, "record_dir": str(record_dir), "goal_yaw": spec.goal_turn_rad,
                  "slip_source": "truth", **(executor_parameters or {})})
 
 
