@@ -19,8 +19,11 @@
   that a second signal cannot cut it short with a traceback (our supervisor escalates to SIGKILL);
   the previous handlers are restored afterwards.
 
-Exit codes: 0 after a normal end or a signal (``interrupted_code`` to change it), 1 for bad input,
-or what ``body`` returns.
+Every ``--params-file`` is read before rcl sees it (``tic_common.parameters.check_params_files``), so
+a malformed one is named with the place that is wrong.
+
+Exit codes: 0 after a normal end or a signal (``interrupted_code`` to change it), 1 for bad input
+(``bad_input_code``; the recording tools use 2), or what ``body`` returns.
 """
 
 from __future__ import annotations
@@ -37,6 +40,8 @@ import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+from tic_common.parameters import check_params_files
 
 RCLError = _rclpy.RCLError      # raised by rclpy.init for malformed ROS arguments and parameter files
 
@@ -133,7 +138,8 @@ def _stopping() -> bool:
 
 
 def run_node(name: str, make_node: Callable[[], object], body: Callable[[object], int] | None = None,
-             args=None, errors: tuple[type[BaseException], ...] = (), interrupted_code: int = 0) -> int:
+             args=None, errors: tuple[type[BaseException], ...] = (), interrupted_code: int = 0,
+             bad_input_code: int = 1) -> int:
     """rclpy.init, make_node(), then body(node) (default: spin it); see the module docstring."""
     main_thread = threading.current_thread() is threading.main_thread()   # signals: main thread only
     previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)} if main_thread else {}
@@ -142,10 +148,11 @@ def run_node(name: str, make_node: Callable[[], object], body: Callable[[object]
     node = None
     try:
         try:
+            check_params_files(list(sys.argv if args is None else args))
             _init_quietly(args)
-        except RCLError as error:
+        except (RCLError, ValueError) as error:
             print(f"[{name}] error: {describe(error)}", file=sys.stderr, flush=True)
-            return 1
+            return bad_input_code
         node = make_node()
         _warn_unknown_parameters(node)
         if body is None:
@@ -159,7 +166,7 @@ def run_node(name: str, make_node: Callable[[], object], body: Callable[[object]
         if _stopping():
             return interrupted_code
         print(f"[{name}] error: {describe(error)}", file=sys.stderr, flush=True)
-        return 1
+        return bad_input_code
     except Exception:
         # a callback that ran into the context a signal had just shut down (e.g. publishing on it), or
         # the interrupt itself surfacing from inside rclpy as another exception (see _signalled)

@@ -89,8 +89,11 @@ def test_topics_at_roughly_the_configured_rates(ros_context, wait):
     # What a subscriber in this (shared, loaded 2-core) process receives is of the right order.
     for topic in ("tactile", "hand/state", "sim/truth"):
         assert 0.4 * rate < rates[topic] < 1.3 * rate, rates
+    # The camera renders in its own thread and drops the frames it is late for, so under saturated
+    # cores it gives way to the physics (measured with two busy-loop processes: tactile 89-102 Hz,
+    # camera 4-5 Hz; before, both fell to 17 Hz together): a floor of 3 Hz here.
     for topic in ("camera/image_raw", "camera/camera_info"):
-        assert 0.2 * 30.0 < rates[topic] < 1.3 * 30.0, rates
+        assert 0.1 * 30.0 < rates[topic] < 1.3 * 30.0, rates
     image = probe.last["camera/image_raw"]
     assert (image.encoding, image.width, image.height, image.step) == ("bgr8", 640, 480, 640 * 3)
     assert len(image.data) == 640 * 480 * 3

@@ -18,11 +18,11 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from tic_common.node_main import run_node
+from tic_common.parameters import declare
 from tic_msgs.msg import GraspBounds, HandCommand, HandState, Tactile
 from tic_msgs.srv import ResetGrasp
 
@@ -118,16 +118,6 @@ class DriverParams:
     frame_id: str
 
 
-def _descriptor(p: _P) -> ParameterDescriptor:
-    d = ParameterDescriptor(description=p.description, read_only=True)   # read once at start
-    if p.low is not None:
-        if isinstance(p.default, float) or (isinstance(p.default, list) and isinstance(p.default[0], float)):
-            d.floating_point_range = [FloatingPointRange(from_value=float(p.low), to_value=float(p.high), step=0.0)]
-        else:
-            d.integer_range = [IntegerRange(from_value=int(p.low), to_value=int(p.high), step=1)]
-    return d
-
-
 def _check(name: str, ok: bool, value, allowed: str):
     if not ok:
         raise ValueError(f"parameter '{name}' = {value!r} is invalid: {allowed}")
@@ -137,7 +127,8 @@ def read_params(node: Node) -> DriverParams:
     """Declare every parameter once and validate them into a frozen snapshot (errors name the value)."""
     values = {}
     for p in _PARAMS:
-        values[p.name] = node.declare_parameter(p.name, p.default, _descriptor(p)).value
+        bounds = None if p.low is None else (p.low, p.high)
+        values[p.name] = declare(node, p.name, p.default, p.description, bounds, read_only=True)  # read once
     for p in _PARAMS:
         v = values[p.name]
         if isinstance(p.default, list):

@@ -17,15 +17,12 @@ from __future__ import annotations
 
 import math
 import sys
+import threading
+import time
 from dataclasses import dataclass
 
 import numpy as np
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    SetParametersResult,
-)
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -40,6 +37,7 @@ from rclpy.time import Time
 from sensor_msgs.msg import CameraInfo, Image
 
 from tic_common.node_main import run_node
+from tic_common.parameters import declare
 from tic_hand_driver.hand_model import PRESETS, HandModel, ResetOutcome, randomized_params
 from tic_msgs.msg import GraspBounds, HandCommand, HandState, SimTruth, Tactile
 from tic_msgs.srv import ResetGrasp
@@ -141,12 +139,7 @@ class SimHandNode(Node):
     def _declare_and_read(self) -> SimNodeConfig:
         values = {}
         for name, (default, description, bounds) in PARAMETERS.items():
-            descriptor = ParameterDescriptor(description=description, read_only=True)
-            if bounds is not None and isinstance(default, float):
-                descriptor.floating_point_range = [FloatingPointRange(from_value=bounds[0], to_value=bounds[1])]
-            elif bounds is not None:
-                descriptor.integer_range = [IntegerRange(from_value=bounds[0], to_value=bounds[1], step=1)]
-            values[name] = self.declare_parameter(name, default, descriptor).value
+            values[name] = declare(self, name, default, description, bounds, read_only=True)
         return validate_parameters(values)
 
     def _refuse_parameter_changes(self, changes):
@@ -175,8 +168,15 @@ class SimHandNode(Node):
         self._info = self._camera_info_msg(self._camera.camera_info())
         self._image_pub = self.create_publisher(Image, "camera/image_raw", qos_profile_sensor_data)
         self._info_pub = self.create_publisher(CameraInfo, "camera/camera_info", qos_profile_sensor_data)
-        self.create_timer(1.0 / self.config.camera_rate_hz, self._on_camera,
-                          callback_group=MutuallyExclusiveCallbackGroup())
+        # The camera renders in a thread of its own, not in an executor callback: a frame (12-60 ms,
+        # more under load) would otherwise hold up the physics tick behind it, which then published
+        # its late ticks in bursts of up to 10 into subscribers' depth-10 queues (an in-process
+        # subscriber received 17 of 100 tactile samples per second while the executor rendered).
+        # Rendering is mostly OpenCV and numpy work on whole images, which releases the GIL, and a
+        # Python thread holding it yields within the 5 ms switch interval, so the tick stays on time.
+        self._camera_stop = threading.Event()
+        self._camera_thread = threading.Thread(target=self._camera_loop, name="sim_camera", daemon=True)
+        self._camera_thread.start()
 
     @staticmethod
     def _camera_info_msg(info: dict) -> CameraInfo:
@@ -189,6 +189,28 @@ class SimHandNode(Node):
         msg.r = [float(v) for v in info["r"]]
         msg.p = [float(v) for v in info["p"]]
         return msg
+
+    def _camera_loop(self):
+        """Frames at camera_rate_hz of the latest physics state; a late frame is dropped, not caught up
+        (a camera does not deliver old exposures). Ends with destroy_node or the context."""
+        period = 1.0 / self.config.camera_rate_hz
+        due = time.monotonic() + period
+        while not self._camera_stop.wait(max(0.0, due - time.monotonic())):
+            due += period
+            if due < time.monotonic():                       # fell behind: next frame one period from now
+                due = time.monotonic() + period
+            try:
+                self._on_camera()
+            except Exception as error:  # noqa: BLE001 - a shut-down context, or a bad frame: reported, loop goes on
+                if self._camera_stop.is_set() or not self.context.ok():
+                    return
+                self.get_logger().error(f"camera frame failed: {error}", throttle_duration_sec=5.0)
+
+    def destroy_node(self):
+        if getattr(self, "_camera_thread", None) is not None:
+            self._camera_stop.set()
+            self._camera_thread.join(timeout=2.0)
+        return super().destroy_node()
 
     def _on_camera(self):
         truth = self._truth
@@ -307,8 +329,8 @@ def _spin(node) -> int:
     # 0.7-2.9 s in every rollout of a whole-graph run on this 2-vCPU VM, and it fell 10 s behind
     # real time in 4 rollouts. The physics tick and the camera render then competed for the GIL
     # across two threads. Single-threaded, the longest tactile gap was 0.08-0.22 s and the lag
-    # was 0.1 s (tests/test_learning_graph.py checks the gap). A camera frame (about 12 ms)
-    # delays the tick behind it, and the tick then catches up.
+    # was 0.1 s (tests/test_learning_graph.py checks the gap). The camera renders in its own
+    # plain thread (see _setup_camera), outside the executor.
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     executor.spin()

@@ -22,12 +22,13 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import SetBool
 
 from tic_common.node_main import run_node
+from tic_common.parameters import declare
 from tic_msgs.msg import GraspBounds, HandCommand, PolicyCommand, ReactiveState, Tactile
 from tic_reactive.calibration import CalibrationError, SlipCalibration
 from tic_reactive.slip_law import (
@@ -133,10 +134,7 @@ class ReactiveNode(Node):
     def _declare_and_read(self) -> ReactiveParams:
         values = {}
         for name, (default, description, bounds) in PARAMETERS.items():
-            descriptor = ParameterDescriptor(description=description)
-            if bounds is not None:
-                descriptor.floating_point_range = [FloatingPointRange(from_value=bounds[0], to_value=bounds[1])]
-            values[name] = self.declare_parameter(name, default, descriptor).value
+            values[name] = declare(self, name, default, description, bounds)
         return validate_parameters(values)
 
     def _refuse_parameter_changes(self, changes):

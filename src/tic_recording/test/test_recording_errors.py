@@ -87,7 +87,7 @@ def run_start_failure(name, *ros_args):
     done = subprocess.run([str(executable(name)), "--ros-args", *ros_args], capture_output=True, text=True,
                           timeout=60)
     output = done.stdout + done.stderr
-    errors = [line for line in output.splitlines() if "ERROR" in line]
+    errors = [line for line in output.splitlines() if " error: " in line]
     return done.returncode, output, errors
 
 

@@ -27,10 +27,6 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-)
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.duration import Duration
 from rclpy.executors import MultiThreadedExecutor
@@ -41,6 +37,8 @@ from rclpy.qos import (
     QoSProfile,
     ReliabilityPolicy,
 )
+
+from tic_common.parameters import declare as declare_parameter
 
 from .mcap_writer import (
     START_METADATA_NAME,
@@ -62,7 +60,6 @@ from .mcap_writer import (
     split_type_name,
 )
 from .recording_policy import IMAGE_TYPES, Admission, BudgetOptions, ImageBudget
-from .startup import declare as declare_checked
 from .startup import run_node
 from .write_pipeline import BackgroundWriter, SequenceCheck, SequenceTracker
 
@@ -677,8 +674,8 @@ class RecorderNode(Node):
             )
 
     def _read_parameters(self) -> RecorderNodeConfig:
-        def declare(name, default, description, **ranges):
-            return declare_checked(self, name, default, description, **ranges)
+        def declare(name, default, description, bounds=None):
+            return declare_parameter(self, name, default, description, bounds)
 
         out_dir = declare("out_dir", "recordings", "folder of the rollout files (created if missing)")
         topics = declare("topics", list(DEFAULT_TOPICS),
@@ -687,31 +684,30 @@ class RecorderNode(Node):
             "types", [""], "message types 'pkg/msg/Name', one per entry of topics; empty: the graph's default type",
         )
         max_bytes = declare("max_bytes", 5_000_000, "[bytes] size budget of one rollout file (0: none)",
-                            integer_range=[IntegerRange(from_value=0, to_value=2**40, step=1)])
+                            (0, 2**40))
         reserve = declare("reserve_bytes", 1_000_000, "[bytes] part of max_bytes kept from images for other topics",
-                          integer_range=[IntegerRange(from_value=0, to_value=2**40, step=1)])
+                          (0, 2**40))
         image_period = declare("image_period", 1.0, "[s] keep at most one image per topic per period (0: all)",
-                               floating_point_range=[FloatingPointRange(from_value=0.0, to_value=3600.0, step=0.0)])
+                               (0.0, 3600.0))
         chunk_size = declare("chunk_size", 256 * 1024, "[bytes] uncompressed MCAP chunk size",
-                             integer_range=[IntegerRange(from_value=1024, to_value=2**30, step=1)])
+                             (1024, 2**30))
         max_chunk_age = declare("max_chunk_age", 1.0, "[s] close a chunk after this long (bounds loss on a kill)",
-                                floating_point_range=[FloatingPointRange(from_value=0.01, to_value=60.0, step=0.0)])
+                                (0.01, 60.0))
         compression = declare("compression", "zstd", "chunk compression: zstd, lz4 or none")
         memory_budget = declare("memory_budget", RecorderOptions.memory_budget,
                                 "[bytes] message data held in memory for the writer thread; beyond it messages are "
-                                "dropped and counted", integer_range=[IntegerRange(from_value=2**20, to_value=2**40,
-                                                                                   step=1)])
+                                "dropped and counted", (2**20, 2**40))
         reorder_window = declare("reorder_window", RecorderOptions.reorder_window,
                                  "[s] messages are written in middleware receive order over this window",
-                                 floating_point_range=[FloatingPointRange(from_value=0.0, to_value=10.0, step=0.0)])
+                                 (0.0, 10.0))
         drain_timeout = declare("drain_timeout", RecorderOptions.drain_timeout,
                                 "[s] at stop, wait at most this long for messages published before the stop",
-                                floating_point_range=[FloatingPointRange(from_value=0.0, to_value=600.0, step=0.0)])
+                                (0.0, 600.0))
         experiment = declare("experiment", "", "if set, start recording this experiment at once")
         trial = declare("trial", 0, "trial number when recording from parameters",
-                        integer_range=[IntegerRange(from_value=0, to_value=9999, step=1)])
+                        (0, 9999))
         rollout = declare("rollout", 0, "rollout number when recording from parameters",
-                          integer_range=[IntegerRange(from_value=0, to_value=9999, step=1)])
+                          (0, 9999))
 
         def invalid(name, value, allowed):
             return ValueError(f"parameter {name}={value!r} is invalid: {allowed}")

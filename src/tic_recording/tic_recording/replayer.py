@@ -18,16 +18,16 @@ import time
 from pathlib import Path
 
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
+
+from tic_common.parameters import declare as declare_parameter
 
 from .bag_reader import Bag, BagReadError, read_bag
 from .mcap_writer import History, QosSpec
 from .recorder import import_message_type
 from .replay_plan import ScheduledMessage, parse_remaps, plan_replay
-from .startup import declare as declare_checked
 from .startup import run_node
 
 
@@ -133,22 +133,22 @@ class ReplayNode(Node):
         self._thread.start()
 
     def _read_parameters(self) -> ReplayConfig:
-        def declare(name, default, description, **ranges):
-            return declare_checked(self, name, default, description, **ranges)
+        def declare(name, default, description, bounds=None):
+            return declare_parameter(self, name, default, description, bounds)
 
         bag = declare("bag", "", "the .mcap file to replay")
         rate = declare("rate", 1.0, "playback speed factor (2 = twice as fast)",
-                       floating_point_range=[FloatingPointRange(from_value=0.001, to_value=1000.0, step=0.0)])
+                       (0.001, 1000.0))
         start_offset = declare("start_offset", 0.0, "[s] skip this much of the bag (from its first message)",
-                               floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1e6, step=0.0)])
+                               (0.0, 1e6))
         topics = declare("topics", [""], "topics to replay (empty: all)")
         remap = declare("remap", [""], "renames 'from:=to' applied to the replayed topics")
         loop = declare("loop", False, "start again at the end")
         wait = declare("wait_for_subscribers", 2.0,
                        "[s] wait at most this long for a subscriber per topic before playing",
-                       floating_point_range=[FloatingPointRange(from_value=0.0, to_value=600.0, step=0.0)])
+                       (0.0, 600.0))
         linger = declare("linger", 0.5, "[s] stay up after the last message so deliveries complete",
-                         floating_point_range=[FloatingPointRange(from_value=0.0, to_value=60.0, step=0.0)])
+                         (0.0, 60.0))
         publish_clock = declare("publish_clock", False,
                                 "publish /clock with each message's recorded log time (for use_sim_time nodes)")
         if not bag:

@@ -166,8 +166,8 @@ def test_bad_parameters_fail_at_start_naming_the_parameter(ros_context, name, va
 
 
 def test_out_of_range_parameter_is_refused_by_the_descriptor(ros_context):
-    from rclpy.exceptions import ParameterException
-    with pytest.raises(ParameterException, match="marker_side"):
+    # tic_common.parameters turns rclpy's refusal into a ValueError naming the value and the range
+    with pytest.raises(ValueError, match=r"marker_side=5\.0 is invalid: must be a number from"):
         TrackerNode(context=ros_context.context, parameter_overrides=[Parameter("marker_side", value=5.0)])
 
 

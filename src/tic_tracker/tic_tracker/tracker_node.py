@@ -17,7 +17,6 @@ import sys
 from dataclasses import dataclass
 
 from geometry_msgs.msg import PoseStamped
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from scipy.spatial.transform import Rotation
@@ -25,6 +24,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
 
 from tic_common.node_main import run_node
+from tic_common.parameters import declare
 from tic_msgs.msg import ObjectState
 from tic_tracker.image_conversion import ImageConversionError, image_to_numpy, to_grey8
 from tic_tracker.marker_layout import MarkerLayout
@@ -69,17 +69,6 @@ class NodeConfig:
     camera_info_warn_period: float
 
 
-def _descriptor(description: str, bounds) -> ParameterDescriptor:
-    descriptor = ParameterDescriptor(description=description)
-    if bounds is not None:
-        lo, hi = bounds
-        if isinstance(lo, int) and isinstance(hi, int):
-            descriptor.integer_range = [IntegerRange(from_value=lo, to_value=hi, step=1)]
-        else:
-            descriptor.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi))]
-    return descriptor
-
-
 class TrackerNode(Node):
     def __init__(self, **kwargs):
         super().__init__("tracker", **kwargs)
@@ -105,7 +94,7 @@ class TrackerNode(Node):
     def _read_parameters(self) -> NodeConfig:
         values = {}
         for name, (default, description, bounds) in {**_TRACKER_PARAMETERS, **_NODE_PARAMETERS}.items():
-            values[name] = self.declare_parameter(name, default, _descriptor(description, bounds)).value
+            values[name] = declare(self, name, default, description, bounds)
         node_values = {name: values.pop(name) for name in _NODE_PARAMETERS}
         layout_file = str(node_values["marker_layout_file"])
         # MarkerLayout.load names the file and what is wrong in it (missing key, bad id, bad YAML).
