@@ -123,7 +123,6 @@ def bench_graph_memory(n_rollouts: int) -> None:
     from tic_pilco.policies import RandomActionPolicy
 
     os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 80))
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     context = rclpy.Context()
     rclpy.init(context=context)
     executor = SingleThreadedExecutor(context=context)

@@ -236,8 +236,7 @@ def measure_udp_latency(rate: float, duration: float) -> dict:
 
 
 def start_subprocess(kind: str, domain: int, prefix: tuple = ()) -> subprocess.Popen:
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               PYTHONUNBUFFERED="1")
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
     if kind == "reactive":
         try:
             from tic_bringup.cli import resolve_executable

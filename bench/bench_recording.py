@@ -34,7 +34,6 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 80))
-os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402

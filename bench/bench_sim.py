@@ -80,7 +80,6 @@ def bench_node(rates, window: float) -> None:
     from tic_msgs.msg import HandState, SimTruth, Tactile
 
     os.environ.setdefault("ROS_DOMAIN_ID", str(60 + os.getpid() % 30))
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     exe = ROOT / "ros2_ws" / "install" / "tic_hand_driver" / "lib" / "tic_hand_driver" / "sim_hand"
     print(f"\nsim_hand node as a separate process ({exe.name}); probe in this process; window {window:g} s")
     print(f"{'tactile cfg':>11} {'camera cfg':>10} | {'tactile':>8} {'state':>8} {'truth':>8} {'image':>7} "
