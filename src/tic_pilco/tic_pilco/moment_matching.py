@@ -345,9 +345,24 @@ def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: b
     if use_native:
         # native/mm_pairs.c: the loop below fused into one pass per pair, no n x n temporaries; the
         # diagonal pairs are symmetric (z and the pair matrix), so it visits half their entries
-        flags = ratio.astype(np.intc) | np.where(np.arange(n_pairs) < E, 2, 4).astype(np.intc)
-        S_pairs[:], GB_all, colw = native_kernel.pairs(left, right, weights, sa, flags,
-                                                       right_g if grad else None)
+        flags = ratio.astype(np.intc) | np.where(np.arange(n_pairs) < E, native_kernel.SYMMETRIC,
+                                                 native_kernel.COLUMN_SUMS | native_kernel.UNWEIGHTED).astype(np.intc)
+        sb = sa.copy()
+        if n_pairs > E:
+            # off-diagonal pairs without their n x n matrix: beta_a beta_b^T o sf_a^2 sf_b^2 exp(-1/2 (nu_i - nu_j)^T
+            # (Lam_a + Lam_b)^-1 (nu_i - nu_j)) is folded into the exponent (its cross term nu_i^T (Lam_a + Lam_b)^-1
+            # nu_j = (Lam_a^-1 nu_i) . Bm_j, since Bm_j = Lam_a (Lam_a + Lam_b)^-1 nu_j) and beta into the scales
+            half_sq = -0.5 * (nu * nu) @ (1.0 / (sq_len[oa] + sq_len[ob])).T          # (n, K)
+            left[E:, :, :D] += nu[None] / sq_len[oa][:, None, :]
+            left[E:, :, D] += half_sq.T + np.log(sf2[oa] * sf2[ob])[:, None]
+            right[E:, :, D + 1] += half_sq.T
+            sa[E:] = gp.beta[oa]
+            sb[E:] = gp.beta[ob]
+            if grad:
+                right_g[E:, :, :D] = Bm_all[E:] * sb[E:, :, None]
+                right_g[E:, :, D] = sb[E:]
+        S_pairs[:], GB_all, colw = native_kernel.pairs(left, right, weights[:E], sa, flags,
+                                                       right_g if grad else None, s_col=sb)
         if grad:
             row_all[:] = sa * GB_all[:, :, D]
             col_all[:E] = row_all[:E]

@@ -50,7 +50,7 @@ def _load():
         return None
     dp = ctypes.POINTER(ctypes.c_double)
     lib.tic_mm_pairs.restype = ctypes.c_int
-    lib.tic_mm_pairs.argtypes = [ctypes.c_int] * 4 + [dp] * 4 + [ctypes.POINTER(ctypes.c_int)] + [dp] * 4
+    lib.tic_mm_pairs.argtypes = [ctypes.c_int] * 4 + [dp] * 5 + [ctypes.POINTER(ctypes.c_int)] + [dp] * 4
     _state["lib"] = lib
     return lib
 
@@ -96,11 +96,17 @@ def _ptr(a: np.ndarray, ctype=ctypes.c_double):
     return a.ctypes.data_as(ctypes.POINTER(ctype))
 
 
-def pairs(left, right, weights, s, flags, right_g):
+# flags of native_kernel.pairs (bits, as in native/mm_pairs.c)
+RATIO, SYMMETRIC, COLUMN_SUMS, UNWEIGHTED = 1, 2, 4, 8
+
+
+def pairs(left, right, weights, s, flags, right_g, s_col=None):
     """The n x n work of every pair (native/mm_pairs.c): returns S (P,), GB (P, n, Dg) or None, colw (P, n).
 
-    left, right (P, n, K); weights (P, n, n); s (P, n); flags (P,) int (bit 0 ratio form, bit 1
-    symmetric pair, bit 2 column sums wanted); right_g (P, n, Dg) or None (no derivatives).
+    left, right (P, n, K); weights (Pw, n, n): the matrices of the pairs without the UNWEIGHTED flag,
+    in pair order; s (P, n) the row scales, s_col (P, n) the column scales (None: = s); flags (P,)
+    int (RATIO form, SYMMETRIC pair (s_col = s), COLUMN_SUMS wanted, UNWEIGHTED: no matrix);
+    right_g (P, n, Dg) or None (no derivatives).
     """
     lib = _load()
     P, n, K = left.shape
@@ -108,10 +114,14 @@ def pairs(left, right, weights, s, flags, right_g):
     right = np.ascontiguousarray(right, dtype=float)
     weights = np.ascontiguousarray(weights, dtype=float)
     s = np.ascontiguousarray(s, dtype=float)
+    s_col = s if s_col is None else np.ascontiguousarray(s_col, dtype=float)
     flags = np.ascontiguousarray(flags, dtype=np.intc)
-    if weights.shape != (P, n, n) or right.shape != (P, n, K) or s.shape != (P, n) or flags.shape != (P,):
+    n_weighted = int(np.count_nonzero((flags & UNWEIGHTED) == 0))
+    if (weights.shape != (n_weighted, n, n) or right.shape != (P, n, K) or s.shape != (P, n)
+            or s_col.shape != (P, n) or flags.shape != (P,)):
         raise ValueError("native pairs kernel: inconsistent array shapes "
-                         f"left {left.shape}, right {right.shape}, weights {weights.shape}, s {s.shape}")
+                         f"left {left.shape}, right {right.shape}, weights {weights.shape} ({n_weighted} weighted "
+                         f"pairs), s {s.shape}, s_col {s_col.shape}")
     S = np.empty(P)
     colw = np.zeros((P, n))
     if right_g is None:
@@ -121,8 +131,8 @@ def pairs(left, right, weights, s, flags, right_g):
         Dg = right_g.shape[2]
         GB = np.empty((P, n, Dg))
         rg_ptr, gb_ptr = _ptr(right_g), _ptr(GB)
-    rc = lib.tic_mm_pairs(P, n, K, Dg, _ptr(left), _ptr(right), _ptr(weights), _ptr(s), _ptr(flags, ctypes.c_int),
-                          rg_ptr, _ptr(S), gb_ptr, _ptr(colw))
+    rc = lib.tic_mm_pairs(P, n, K, Dg, _ptr(left), _ptr(right), _ptr(weights), _ptr(s), _ptr(s_col),
+                          _ptr(flags, ctypes.c_int), rg_ptr, _ptr(S), gb_ptr, _ptr(colw))
     if rc != 0:
         raise MemoryError("native pairs kernel could not allocate its scratch memory")
     return S, GB, colw

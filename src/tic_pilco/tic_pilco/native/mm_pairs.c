@@ -6,10 +6,13 @@
  * (test_native_kernel.py: 1e-10 relative, or within numpy's own round-off where the sums cancel).
  *
  * For every pair p with z_ij = left_p[i] . right_p[j] (rank K = D + 2), weights Wt_p (n, n) and
- * scale vector s_p (n,) the numpy path computes, in chunks of n x n arrays,
- *     ratio pairs:  S_p = sum_ij s_i Wt_ij expm1(z_ij) s_j,    G_ij = Wt_ij exp(z_ij)
- *     exp pairs:    S_p = sum_ij s_i Wt_ij exp(z_ij) s_j,      G_ij = Wt_ij exp(z_ij)
- *     with grad:    GB_p = G Rg_p (n, Dg),  colw_p = s^T G (n,)
+ * scale vectors a_p (rows), b_p (columns) the numpy path computes, in chunks of n x n arrays,
+ *     ratio pairs:  S_p = sum_ij a_i Wt_ij expm1(z_ij) b_j,    G_ij = Wt_ij exp(z_ij)
+ *     exp pairs:    S_p = sum_ij a_i Wt_ij exp(z_ij) b_j,      G_ij = Wt_ij exp(z_ij)
+ *     with grad:    GB_p = G Rg_p (n, Dg),  colw_p = a^T G (n,)
+ * A pair may have no weight matrix (Wt = 1, flag bit 3): the off-diagonal output pairs, whose
+ * input-independent matrix beta_a beta_b^T o exp(quadratic form) the caller folds into z (the
+ * quadratic form) and into a, b (beta): nothing n x n is read for them, the loop is bound by the exp.
  * Here one pass over the rows does all of it with one exp per entry and no n x n temporary. A
  * symmetric pair (the diagonal pairs: z and Wt symmetric) visits only j >= i, half the exps: the
  * mirrored entry's contributions to S (x2), to GB (a scatter into row j) and to colw (= row sums)
@@ -80,13 +83,15 @@ static inline double hsum(vd v) {
 /* One pair. RT (K, n + LANES) and RgT (Dg, n + LANES) are the transposed right factors, zero-padded to a
  * multiple of LANES; buf 3 padded rows of scratch; GBT (Dg, n) the transposed GB accumulator. */
 static inline __attribute__((always_inline)) void
-one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col,
+one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col, int weighted,
                      const double *left, const double *RT, const double *Wt, const double *s,
-                     const double *RgT, double *S_out, double *GBT, double *colw, double *buf) {
+                     const double *sc, const double *RgT, double *S_out, double *GBT, double *colw,
+                     double *buf) {
     const int np = n + LANES;
     double *e = buf, *wlast = buf + np, *srow = buf + 2 * np;
-    /* s, zero-padded to whole blocks (the padding lanes then add nothing) */
-    memcpy(srow, s, sizeof(double) * (size_t)n);
+    /* the column scale, zero-padded to whole blocks (the padding lanes then add nothing); s is the
+     * row scale (the same vector for a symmetric pair) */
+    memcpy(srow, sc, sizeof(double) * (size_t)n);
     for (int j = n; j < np; ++j) srow[j] = 0.0;
     double S = 0.0;
     /* With derivatives the mirrored entries would have to be scattered into GB (a store per
@@ -100,8 +105,8 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col,
         /* The pair-matrix row is read in place; its last block may run past the row end into the next
          * row (finite numbers, multiplied by the zero padding of srow); only the very last row is
          * copied, so that nothing past the array is read. */
-        const double *wrow = Wt + (size_t)i * n;
-        if (i == n - 1) {
+        const double *wrow = weighted ? Wt + (size_t)i * n : NULL;
+        if (weighted && i == n - 1) {
             memcpy(wlast, wrow, sizeof(double) * (size_t)n);
             wrow = wlast;
         }
@@ -118,10 +123,14 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col,
             for (int c = 1; c < K; ++c) z += Li[c] * loadv(RT + (size_t)c * np + j);
             vd ev, mv = {0.0};
             exp_expm1(z, &ev, &mv, ratio);
-            vd w = loadv(wrow + j);
             vd src = ratio ? mv : ev;
-            racc += (w * src) * loadv(srow + j);
-            ev *= w;                                          /* G_ij / (s_i s_j) */
+            if (weighted) {
+                vd w = loadv(wrow + j);
+                racc += (w * src) * loadv(srow + j);
+                ev *= w;                                      /* G_ij / (a_i b_j) */
+            } else {
+                racc += src * loadv(srow + j);
+            }
             if (fused) {
                 for (int d = 0; d < Dg; ++d) acc[d] += ev * loadv(RgT + (size_t)d * np + j);
             }
@@ -130,7 +139,7 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col,
         if (fused)
             for (int d = 0; d < Dg; ++d) GBT[(size_t)d * n + i] = hsum(acc[d]);
         if (symmetric)
-            for (int j = j0; j <= i; ++j) srow[j] = s[j];
+            for (int j = j0; j <= i; ++j) srow[j] = sc[j];
         double row = hsum(racc);
         if (symmetric) row *= 2.0;
         S += s[i] * row;
@@ -160,16 +169,18 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col,
 }
 
 /* Every pair. Arrays are C-contiguous float64:
- *   left, right (P, n, K); weights (P, n, n); s (P, n); flags (P) bit 0 ratio form, bit 1 symmetric,
- *   bit 2 column sums wanted; right_g (P, n, Dg) or NULL when Dg = 0.
+ *   left, right (P, n, K); weights (Pw, n, n): the matrices of the weighted pairs, in pair order;
+ *   s, s_col (P, n) the row and column scales; flags (P) bit 0 ratio form, bit 1 symmetric (needs
+ *   s_col = s), bit 2 column sums wanted, bit 3 no weight matrix; right_g (P, n, Dg) or NULL when Dg = 0.
  * Outputs: S (P); GB (P, n, Dg) when Dg > 0; colw (P, n) for the pairs with bit 2.
  * Returns 0, or -1 when scratch memory could not be allocated. */
 #if defined(__GNUC__) && defined(__x86_64__) && !defined(TIC_NO_CLONES)
 __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
 #endif
 int tic_mm_pairs(int P, int n, int K, int Dg, const double *left, const double *right,
-                 const double *weights, const double *s, const int *flags, const double *right_g,
-                 double *S, double *GB, double *colw) {
+                 const double *weights, const double *s, const double *s_col, const int *flags,
+                 const double *right_g, double *S, double *GB, double *colw) {
+    size_t w_next = 0;                                        /* next weighted pair's matrix */
     const int np = n + LANES;
     double *RT = calloc((size_t)np * K, sizeof(double));
     double *RgT = calloc((size_t)np * (Dg > 0 ? Dg : 1), sizeof(double));
@@ -189,13 +200,18 @@ int tic_mm_pairs(int P, int n, int K, int Dg, const double *left, const double *
                 for (int d = 0; d < Dg; ++d) RgT[(size_t)d * np + j] = Gp[(size_t)j * Dg + d];
         }
         const int f = flags[p];
-        /* constant K (= D + 2) for D <= 8 lets the compiler unroll the rank-K product */
-#define ONE_PAIR(KK) ((f & 1) ? ONE_PAIR_R(KK, 1) : ONE_PAIR_R(KK, 0))
-#define ONE_PAIR_R(KK, RR) (Dg == 0 ? ONE_PAIR_G(KK, RR, 0) : Dg == KK - 1 ? ONE_PAIR_G(KK, RR, KK - 1) \
-                                                                 : ONE_PAIR_G(KK, RR, Dg))
-#define ONE_PAIR_G(KK, RR, DG) one_pair(n, KK, DG, RR, (f >> 1) & 1, (f >> 2) & 1, left + (size_t)p * n * K, RT, \
-                              weights + (size_t)p * n * n, s + (size_t)p * n, RgT, S + p, GBT, \
-                              colw + (size_t)p * n, buf)
+        const int weighted = !((f >> 3) & 1);
+        const double *Wp = weighted ? weights + w_next * n * n : NULL;
+        w_next += (size_t)weighted;
+        /* constant K (= D + 2) for D <= 8 lets the compiler unroll the rank-K product; the weighted
+         * and unweighted loops are separate instantiations */
+#define ONE_PAIR(KK) (weighted ? ((f & 1) ? ONE_PAIR_R(KK, 1, 1) : ONE_PAIR_R(KK, 0, 1)) \
+                               : ((f & 1) ? ONE_PAIR_R(KK, 1, 0) : ONE_PAIR_R(KK, 0, 0)))
+#define ONE_PAIR_R(KK, RR, WW) (Dg == 0 ? ONE_PAIR_G(KK, RR, 0, WW) \
+                                : Dg == KK - 1 ? ONE_PAIR_G(KK, RR, KK - 1, WW) : ONE_PAIR_G(KK, RR, Dg, WW))
+#define ONE_PAIR_G(KK, RR, DG, WW) one_pair(n, KK, DG, RR, (f >> 1) & 1, (f >> 2) & 1, WW, \
+                              left + (size_t)p * n * K, RT, Wp, s + (size_t)p * n, s_col + (size_t)p * n, \
+                              RgT, S + p, GBT, colw + (size_t)p * n, buf)
         switch (K) {
         case 3: ONE_PAIR(3); break;
         case 4: ONE_PAIR(4); break;
@@ -205,7 +221,7 @@ int tic_mm_pairs(int P, int n, int K, int Dg, const double *left, const double *
         case 8: ONE_PAIR(8); break;
         case 9: ONE_PAIR(9); break;
         case 10: ONE_PAIR(10); break;
-        default: ONE_PAIR_G(K, f & 1, Dg); break;
+        default: ONE_PAIR_G(K, f & 1, Dg, weighted); break;
         }
 #undef ONE_PAIR
 #undef ONE_PAIR_R
