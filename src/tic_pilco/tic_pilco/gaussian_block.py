@@ -31,7 +31,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
+from scipy.linalg.lapack import dpotrf, dpotrs
 
 
 class NotPositiveDefiniteError(np.linalg.LinAlgError):
@@ -39,13 +39,31 @@ class NotPositiveDefiniteError(np.linalg.LinAlgError):
 
 
 def cholesky(matrix: np.ndarray, what: str):
-    """Cholesky factor of a symmetric positive-definite matrix, with an error that names it."""
-    try:
-        return cho_factor(matrix, lower=True, check_finite=True)
-    except (np.linalg.LinAlgError, ValueError) as exc:
+    """Cholesky factor of a symmetric positive-definite matrix, with an error that names it.
+
+    Returns (c, True) as scipy.linalg.cho_factor(matrix, lower=True) does (the same LAPACK potrf, the
+    same numbers), for cho_solve below or scipy's. LAPACK is called directly: these matrices are D x D
+    (D <= ~10) and scipy's wrappers cost ~20 us per call, several times the factorisation, at
+    several calls per predicted step.
+    """
+    matrix = np.asarray(matrix, dtype=float)
+    info = -1
+    if matrix.ndim == 2 and matrix.shape[0] == matrix.shape[1] and np.isfinite(matrix).all():
+        c, info = dpotrf(matrix, lower=1, clean=0)
+    if info != 0:
         raise NotPositiveDefiniteError(
             f"{what} is not positive definite (eigenvalues {np.linalg.eigvalsh(0.5 * (matrix + matrix.T))}); "
-            "check that the input covariance is symmetric positive semi-definite and finite") from exc
+            "check that the input covariance is symmetric positive semi-definite and finite")
+    return c, True
+
+
+def cho_solve(factor, b: np.ndarray) -> np.ndarray:
+    """A^-1 b from `cholesky(A)` (LAPACK potrs, as scipy.linalg.cho_solve, without its wrapper)."""
+    c, lower = factor
+    x, info = dpotrs(c, b, lower=int(lower))
+    if info != 0:
+        raise ValueError(f"cho_solve: LAPACK potrs failed (info {info})")
+    return x
 
 
 @dataclass(frozen=True)

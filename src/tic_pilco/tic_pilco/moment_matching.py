@@ -81,6 +81,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import solve_triangular
+from scipy.linalg.blas import dtrsv as _dtrsv
 
 from tic_pilco import native_kernel
 
@@ -222,12 +223,23 @@ def _quadratic_w(gp: SEGPSummary, a: int, q: np.ndarray) -> float:
     if gp.W_factors is None:
         return float(q @ gp.W[a] @ q)
     factors = gp.W_factors[a]
-    v = solve_triangular(factors[0], q, lower=True, check_finite=False)
+    v = _solve_lower(factors[0], q)
     out = float(v @ v)
     if len(factors) > 1:
-        w = solve_triangular(factors[1], v, lower=True, check_finite=False)
+        w = _solve_lower(factors[1], v)
         out -= float(w @ w)
     return out
+
+
+def _solve_lower(L: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """L^-1 b for a lower-triangular L: BLAS trsv directly (the same routine and result as
+    scipy.linalg.solve_triangular, without its ~10 us of argument handling, which at n = 176 is most
+    of the call). A C-ordered L is passed as its transpose (a Fortran-ordered upper factor), neither is copied."""
+    if L.dtype == np.float64 and L.flags.f_contiguous:
+        return _dtrsv(L, b, lower=1)
+    if L.dtype == np.float64 and L.flags.c_contiguous:
+        return _dtrsv(L.T, b, lower=0, trans=1)
+    return solve_triangular(L, b, lower=True, check_finite=False)
 
 
 def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: bool = True,

@@ -48,9 +48,10 @@ def _load():
         lib = ctypes.CDLL(path)
     except OSError:
         return None
-    dp = ctypes.POINTER(ctypes.c_double)
+    # arrays are passed as plain addresses (c_void_p from ndarray.ctypes.data): ctypes' typed
+    # pointers (data_as) cost ~10 us each, 14 per call, which showed in the profile at n = 176
     lib.tic_mm_pairs.restype = ctypes.c_int
-    lib.tic_mm_pairs.argtypes = [ctypes.c_int] * 4 + [dp] * 5 + [ctypes.POINTER(ctypes.c_int)] + [dp] * 4
+    lib.tic_mm_pairs.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 10
     _state["lib"] = lib
     return lib
 
@@ -92,8 +93,9 @@ def resolve_backend(backend=None) -> Backend:
     return Backend.NUMPY
 
 
-def _ptr(a: np.ndarray, ctype=ctypes.c_double):
-    return a.ctypes.data_as(ctypes.POINTER(ctype))
+def _ptr(a: np.ndarray) -> int:
+    """The address of a C-contiguous array's data (the caller has checked dtype and layout)."""
+    return a.ctypes.data
 
 
 # flags of native_kernel.pairs (bits, as in native/mm_pairs.c)
@@ -132,7 +134,7 @@ def pairs(left, right, weights, s, flags, right_g, s_col=None):
         GB = np.empty((P, n, Dg))
         rg_ptr, gb_ptr = _ptr(right_g), _ptr(GB)
     rc = lib.tic_mm_pairs(P, n, K, Dg, _ptr(left), _ptr(right), _ptr(weights), _ptr(s), _ptr(s_col),
-                          _ptr(flags, ctypes.c_int), rg_ptr, _ptr(S), gb_ptr, _ptr(colw))
+                          _ptr(flags), rg_ptr, _ptr(S), gb_ptr, _ptr(colw))
     if rc != 0:
         raise MemoryError("native pairs kernel could not allocate its scratch memory")
     return S, GB, colw

@@ -44,9 +44,8 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import cho_solve
 
-from tic_pilco.gaussian_block import GaussianBlock, cholesky
+from tic_pilco.gaussian_block import GaussianBlock, cho_solve, cholesky
 
 
 class Squashing(enum.StrEnum):

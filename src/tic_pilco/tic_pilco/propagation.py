@@ -48,9 +48,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import cho_solve
 
-from tic_pilco.gaussian_block import cholesky
+from tic_pilco.gaussian_block import cho_solve, cholesky
 
 
 @dataclass(frozen=True)
