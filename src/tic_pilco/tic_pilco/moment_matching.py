@@ -242,6 +242,101 @@ def _solve_lower(L: np.ndarray, b: np.ndarray) -> np.ndarray:
     return solve_triangular(L, b, lower=True, check_finite=False)
 
 
+def _pairs_numpy(nu, v, q, log_q, kappa, rho, c0, ratio, B_ab_inv, off, weights, grad):
+    """The n x n work of every output pair in numpy (the fallback, and the compiled kernel's oracle).
+
+    Every pair k is one n x n matrix G_k = diag(sa_k) T_k diag(sb_k) with T_k = pair matrix o
+    f(left_k right_k^T), f = expm1 (ratio form of the diagonal pairs) or exp (bounded exponent); the
+    pairs are processed in chunks of equal f whose n x n blocks together stay cache-sized. off is None
+    (one output) or (log_c, pa, pb) of the off-diagonal pairs (A_i = pa o nu_i, Bm_j = pb o nu_j).
+    Returns S_pairs (P,) and, with grad, sum_ij G_ij, sum_ij G_ij u_ij (P, D) and sum_ij G_ij u_ij u_ij^T
+    (P, D, D), u_ij = A_i + Bm_j (else None).
+    """
+    n, D = nu.shape
+    E = q.shape[0]
+    n_pairs = weights.shape[0]
+    left = np.empty((n_pairs, n, D + 2))
+    right = np.empty((n_pairs, n, D + 2))
+    sa = np.ones((n_pairs, n))
+    A_all = np.empty((n_pairs, n, D))
+    Bm_all = np.empty((n_pairs, n, D))
+    r = np.einsum("aid,ad->ai", v * v, rho)
+    left[:E, :, :D] = v * kappa[:, None, :]
+    left[:E, :, D] = r + c0[:, None]
+    left[:E, :, D + 1] = 1.0
+    right[:E, :, :D] = v
+    right[:E, :, D] = 1.0
+    right[:E, :, D + 1] = r
+    for a in range(E):
+        if ratio[a]:
+            sa[a] = q[a]                                          # S_aa = q^T Y q + sf^2 - q^T W q
+        else:
+            left[a, :, D] += log_q[a]                             # exponent of Q itself (<= log sf^4)
+            right[a, :, D + 1] += log_q[a]
+    A_all[:E] = Bm_all[:E] = 0.5 * nu                             # u_ij = c_ij - mu = (nu_i + nu_j)/2
+    if n_pairs > E:
+        log_c_off, pa, pb = off
+        A_all[E:] = nu[None] * pa[:, None, :]
+        Bm_all[E:] = nu[None] * pb[:, None, :]
+        A_w = A_all[E:] @ B_ab_inv[E:]
+        left[E:, :, :D] = -A_w
+        left[E:, :, D] = log_c_off[:, None] - 0.5 * np.sum(A_all[E:] * A_w, 2)
+        left[E:, :, D + 1] = 1.0
+        right[E:, :, :D] = Bm_all[E:]
+        right[E:, :, D] = 1.0
+        right[E:, :, D + 1] = -0.5 * np.sum(Bm_all[E:] * (Bm_all[E:] @ B_ab_inv[E:]), 2)
+    sb = sa                                                       # sa = sb for every pair (q or ones)
+    chunk = max(1, _CHUNK_ENTRIES // (n * n))
+    S_pairs = np.empty(n_pairs)
+    if grad:
+        row_all = np.empty((n_pairs, n))
+        col_all = np.empty((n_pairs, n))
+        cross_all = np.empty((n_pairs, D, D))
+        right_g = np.empty((n_pairs, n, D + 1))
+        right_g[:, :, :D] = Bm_all * sb[:, :, None]
+        right_g[:, :, D] = sb
+    work = np.empty((min(chunk, n_pairs), n, n))
+    start = 0
+    while start < n_pairs:
+        stop = start + 1
+        while stop < n_pairs and stop - start < chunk and ratio[stop] == ratio[start] and (stop < E) == (start < E):
+            stop += 1
+        k = slice(start, stop)
+        w = work[: stop - start]
+        np.matmul(left[k], right[k].transpose(0, 2, 1), out=w)
+        if ratio[start]:
+            np.expm1(w, out=w)                                    # Q/(q q^T) - 1, no cancellation
+            w *= weights[k]                                       # Y = (beta beta^T - W) o (Q/(q q^T) - 1)
+            S_pairs[k] = np.einsum("pi,pi->p", sa[k], (w @ sb[k][:, :, None])[:, :, 0])
+            if grad:
+                w += weights[k]                                   # (beta beta^T - W) o Q/(q q^T)
+        elif grad:
+            np.exp(w, out=w)
+            w *= weights[k]
+            S_pairs[k] = w.sum((1, 2))
+        else:
+            np.exp(w, out=w)
+            S_pairs[k] = np.einsum("pij,pij->p", w, weights[k])   # one pass, no product array
+        if grad:
+            # G = diag(sa) w diag(sb): row and column sums and A^T G Bm
+            GB = w @ right_g[k]                                   # (c, n, D+1)
+            row_all[k] = sa[k] * GB[:, :, D]
+            if start < E:
+                col_all[k] = row_all[k]                           # a diagonal pair's G is symmetric
+            else:
+                col_all[k] = sb[k] * (sa[k][:, None, :] @ w)[:, 0, :]
+            cross_all[k] = (A_all[k] * sa[k][:, :, None]).transpose(0, 2, 1) @ GB[:, :, :D]
+        start = stop
+    if not grad:
+        return S_pairs, None, None, None
+    At, Bt = A_all.transpose(0, 2, 1), Bm_all.transpose(0, 2, 1)
+    sum_G = row_all.sum(1)
+    sum_u = (At @ row_all[:, :, None])[:, :, 0] + (Bt @ col_all[:, :, None])[:, :, 0]
+    U2 = At @ (row_all[:, :, None] * A_all) + Bt @ (col_all[:, :, None] * Bm_all) + cross_all \
+        + cross_all.transpose(0, 2, 1)
+    return S_pairs, sum_G, sum_u, U2
+
+
 def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: bool = True,
                      backend: str | None = None) -> MomentResult:
     """Exact moments of the E GPs at x ~ N(mu, Sigma), all in the GPs' own (normalised) units.
@@ -284,23 +379,13 @@ def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: b
     H = np.einsum("aid,aie->ade", Binv_nu * bq[:, :, None], Binv_nu) - M[:, None, None] * B_inv
     C = Sigma @ g.T                                              # cov[x, f] = Sigma dM/dmu (Stein)
 
-    # ---- covariance of every output pair (module docstring, "Pairs") ----------------------------------
-    # Every pair k is one n x n matrix G_k = diag(sa_k) T_k diag(sb_k) with T_k = pair matrix o
-    # f(left_k right_k^T), f = expm1 (ratio form of the diagonal pairs) or exp (bounded exponent); the
-    # pairs are processed in chunks of equal f whose n x n blocks together stay cache-sized.
+    # ---- covariance of every output pair (module docstring, "Pairs"): the D x D factors of each pair
+    # here, its n x n work in _pairs_numpy or in the compiled kernel ----------------------------------------
     pairs = output_pairs(E)
     n_pairs = len(pairs)
     ia, ib = np.array(pairs).T
-    weights = gp.pair_weights
-    if weights is None:
-        weights = pair_weights(X, gp.beta, gp.W, gp.lengthscales, gp.signal_var)
-    left = np.empty((n_pairs, n, D + 2))
-    right = np.empty((n_pairs, n, D + 2))
-    sa = np.ones((n_pairs, n))
-    A_all = np.empty((n_pairs, n, D))
-    Bm_all = np.empty((n_pairs, n, D))
     B_ab_inv = np.empty((n_pairs, D, D))
-    extra = np.empty(n_pairs)                                    # added to the chunk's sum
+    extra = np.empty(n_pairs)                                    # added to the pair's sum
     ratio = np.zeros(n_pairs, dtype=bool)
     # diagonal pairs (the first E), B_aa = Sigma + Lam_a/2: B_aa^-1 = Lam^-1/2 V diag(1/(lam + 1/2)) V^T Lam^-1/2;
     # Q^aa_ij = q_i q_j exp(z_ij), z_ij = c0 + r_i + r_j + sum_k kappa_k v_ik v_jk, r_i = sum_k rho_k v_ik^2
@@ -308,22 +393,10 @@ def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: b
     kappa = lam / (1.0 + 2.0 * lam)
     rho = -lam**2 / (2.0 * (1.0 + 2.0 * lam) * (1.0 + lam))
     c0 = log1p_lam.sum(1) - 0.5 * np.log1p(2.0 * lam).sum(1)
-    r = np.einsum("aid,ad->ai", v * v, rho)
-    left[:E, :, :D] = v * kappa[:, None, :]
-    left[:E, :, D] = r + c0[:, None]
-    left[:E, :, D + 1] = 1.0
-    right[:E, :, :D] = v
-    right[:E, :, D] = 1.0
-    right[:E, :, D + 1] = r
     ratio[:E] = c0 + kappa.max(1, initial=0.0) * np.max(np.sum(v * v, 2), 1) < _RATIO_FORM_MAX_EXPONENT
-    for a in np.flatnonzero(~ratio[:E]):
-        left[a, :, D] += log_q[a]                                 # exponent of Q itself (<= log sf^4)
-        right[a, :, D + 1] += log_q[a]
-        extra[a] = sf2[a] - M[a] ** 2                             # S_aa = sum G - M^2 + sf^2
-    for a in np.flatnonzero(ratio[:E]):
-        sa[a] = q[a]                                              # S_aa = q^T Y q + sf^2 - q^T W q
-        extra[a] = sf2[a] - _quadratic_w(gp, a, q[a])
-    A_all[:E] = Bm_all[:E] = 0.5 * nu                             # u_ij = c_ij - mu = (nu_i + nu_j)/2
+    for a in range(E):
+        # ratio form: S_aa = q^T Y q + sf^2 - q^T W q; bounded exponent: S_aa = sum G - M^2 + sf^2
+        extra[a] = sf2[a] - (_quadratic_w(gp, a, q[a]) if ratio[a] else M[a] ** 2)
     if n_pairs > E:
         # off-diagonal pairs: bounded exponent log_c - 1/2 u_ij^T B^-1 u_ij <= 0, u_ij = A_i + Bm_j
         oa, ob = ia[E:], ib[E:]
@@ -333,85 +406,64 @@ def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: b
         log_c_off = -0.5 * (logdet_off - np.log(p_inv).sum(1))
         Binv_off = np.linalg.inv(B_off)
         B_ab_inv[E:] = 0.5 * (Binv_off + Binv_off.transpose(0, 2, 1))
-        A_all[E:] = nu[None] * (p_inv / sq_len[oa])[:, None, :]
-        Bm_all[E:] = nu[None] * (p_inv / sq_len[ob])[:, None, :]
-        A_w = A_all[E:] @ B_ab_inv[E:]
-        left[E:, :, :D] = -A_w
-        left[E:, :, D] = log_c_off[:, None] - 0.5 * np.sum(A_all[E:] * A_w, 2)
-        left[E:, :, D + 1] = 1.0
-        right[E:, :, :D] = Bm_all[E:]
-        right[E:, :, D] = 1.0
-        right[E:, :, D + 1] = -0.5 * np.sum(Bm_all[E:] * (Bm_all[E:] @ B_ab_inv[E:]), 2)
+        pa, pb = p_inv / sq_len[oa], p_inv / sq_len[ob]          # A_i = diag(pa) nu_i, Bm_j = diag(pb) nu_j
         extra[E:] = -M[oa] * M[ob]
-    sb = sa                                                       # sa = sb for every pair (q or ones)
-    chunk = max(1, _CHUNK_ENTRIES // (n * n))
-    S_pairs = np.empty(n_pairs)
-    if grad:
-        row_all = np.empty((n_pairs, n))
-        col_all = np.empty((n_pairs, n))
-        cross_all = np.empty((n_pairs, D, D))
-        right_g = np.empty((n_pairs, n, D + 1))
-        right_g[:, :, :D] = Bm_all * sb[:, :, None]
-        right_g[:, :, D] = sb
-    use_native = native_kernel.resolve_backend(backend) is native_kernel.Backend.COMPILED
-    if use_native:
-        # native/mm_pairs.c: the loop below fused into one pass per pair, no n x n temporaries; the
-        # diagonal pairs are symmetric (z and the pair matrix), so it visits half their entries
-        flags = ratio.astype(np.intc) | np.where(np.arange(n_pairs) < E, native_kernel.SYMMETRIC,
-                                                 native_kernel.COLUMN_SUMS | native_kernel.UNWEIGHTED).astype(np.intc)
-        sb = sa.copy()
+    weights = gp.pair_weights
+    if native_kernel.resolve_backend(backend) is native_kernel.Backend.COMPILED:
+        # native/mm_pairs.c: every pair's factors, its n x n pass and the derivative reductions in C,
+        # from the D x D matrices below (nothing of size n is built here)
+        eye = np.eye(D)
+        T = VL.transpose(0, 2, 1)                                 # v_i = T_a nu_i
+        Lm, Rm = np.empty((2, n_pairs, D, D))
+        Ql, Qr = np.empty((2, n_pairs, D, D))
+        am, bm = np.empty((2, n_pairs, D))                       # A_i = am o nu_i, Bm_j = bm o nu_j
+        cl, cr = np.zeros((2, n_pairs))
+        sa, sb = np.ones((2, n_pairs, n))
+        Lm[:E] = kappa[:, :, None] * T
+        Rm[:E] = T
+        # r_i = nu_i^T T^T diag(rho) T nu_i (rho <= 0: semi-definite, no cancellation)
+        Ql[:E] = Qr[:E] = (T.transpose(0, 2, 1) * rho[:, None, :]) @ T
+        cl[:E] = c0
+        # bounded-exponent diagonal pairs: log q_i = log sf^2 - 1/2 sum log1p(lam) - 1/2 v_i^T diag(inv1) v_i
+        # on both sides (the exponent of Q itself); ratio pairs: q in the scales
+        quad_q = (T.transpose(0, 2, 1) * (-0.5 * inv1)[:, None, :]) @ T
+        const_q = np.log(sf2) - 0.5 * log1p_lam.sum(1)
+        for a in range(E):
+            if ratio[a]:
+                sa[a] = sb[a] = q[a]
+            else:
+                Ql[a] += quad_q[a]
+                Qr[a] += quad_q[a]
+                cl[a] += const_q[a]
+                cr[a] += const_q[a]
+        am[:E] = bm[:E] = 0.5
         if n_pairs > E:
-            # off-diagonal pairs without their n x n matrix: beta_a beta_b^T o sf_a^2 sf_b^2 exp(-1/2 (nu_i - nu_j)^T
-            # (Lam_a + Lam_b)^-1 (nu_i - nu_j)) is folded into the exponent (its cross term nu_i^T (Lam_a + Lam_b)^-1
-            # nu_j = (Lam_a^-1 nu_i) . Bm_j, since Bm_j = Lam_a (Lam_a + Lam_b)^-1 nu_j) and beta into the scales
-            half_sq = -0.5 * (nu * nu) @ (1.0 / (sq_len[oa] + sq_len[ob])).T          # (n, K)
-            left[E:, :, :D] += nu[None] / sq_len[oa][:, None, :]
-            left[E:, :, D] += half_sq.T + np.log(sf2[oa] * sf2[ob])[:, None]
-            right[E:, :, D + 1] += half_sq.T
+            # without their n x n matrices: beta_a beta_b^T o sf_a^2 sf_b^2 exp(-1/2 (nu_i - nu_j)^T (Lam_a +
+            # Lam_b)^-1 (nu_i - nu_j)) is folded into the exponent (its cross term nu_i^T (Lam_a + Lam_b)^-1 nu_j =
+            # (Lam_a^-1 nu_i) . Bm_j, as Bm_j = Lam_a (Lam_a + Lam_b)^-1 nu_j) and beta into the scales
+            d_inv = 1.0 / (sq_len[oa] + sq_len[ob])
+            Lm[E:] = -B_ab_inv[E:] * pa[:, None, :] + (1.0 / sq_len[oa])[:, :, None] * eye
+            Rm[E:] = pb[:, :, None] * eye
+            Ql[E:] = -0.5 * (pa[:, :, None] * B_ab_inv[E:] * pa[:, None, :] + d_inv[:, :, None] * eye)
+            Qr[E:] = -0.5 * (pb[:, :, None] * B_ab_inv[E:] * pb[:, None, :] + d_inv[:, :, None] * eye)
+            cl[E:] = log_c_off + np.log(sf2[oa] * sf2[ob])
+            am[E:] = pa
+            bm[E:] = pb
             sa[E:] = gp.beta[oa]
             sb[E:] = gp.beta[ob]
-            if grad:
-                right_g[E:, :, :D] = Bm_all[E:] * sb[E:, :, None]
-                right_g[E:, :, D] = sb[E:]
-        S_pairs[:], GB_all, colw = native_kernel.pairs(left, right, weights[:E], sa, flags,
-                                                       right_g if grad else None, s_col=sb)
-        if grad:
-            row_all[:] = sa * GB_all[:, :, D]
-            col_all[:E] = row_all[:E]
-            col_all[E:] = sb[E:] * colw[E:]
-            cross_all[:] = (A_all * sa[:, :, None]).transpose(0, 2, 1) @ GB_all[:, :, :D]
-    work = None if use_native else np.empty((min(chunk, n_pairs), n, n))
-    start = n_pairs if use_native else 0
-    while start < n_pairs:
-        stop = start + 1
-        while stop < n_pairs and stop - start < chunk and ratio[stop] == ratio[start] and (stop < E) == (start < E):
-            stop += 1
-        k = slice(start, stop)
-        w = work[: stop - start]
-        np.matmul(left[k], right[k].transpose(0, 2, 1), out=w)
-        if ratio[start]:
-            np.expm1(w, out=w)                                    # Q/(q q^T) - 1, no cancellation
-            w *= weights[k]                                       # Y = (beta beta^T - W) o (Q/(q q^T) - 1)
-            S_pairs[k] = np.einsum("pi,pi->p", sa[k], (w @ sb[k][:, :, None])[:, :, 0])
-            if grad:
-                w += weights[k]                                   # (beta beta^T - W) o Q/(q q^T)
-        elif grad:
-            np.exp(w, out=w)
-            w *= weights[k]
-            S_pairs[k] = w.sum((1, 2))
+        flags = ratio.astype(np.intc) | np.where(np.arange(n_pairs) < E, native_kernel.SYMMETRIC,
+                                                 native_kernel.UNWEIGHTED).astype(np.intc)
+        if weights is None:
+            diag_w = np.stack([np.outer(gp.beta[a], gp.beta[a]) - gp.W[a] for a in range(E)])
         else:
-            np.exp(w, out=w)
-            S_pairs[k] = np.einsum("pij,pij->p", w, weights[k])   # one pass, no product array
-        if grad:
-            # G = diag(sa) w diag(sb): row and column sums and A^T G Bm
-            GB = w @ right_g[k]                                   # (c, n, D+1)
-            row_all[k] = sa[k] * GB[:, :, D]
-            if start < E:
-                col_all[k] = row_all[k]                           # a diagonal pair's G is symmetric
-            else:
-                col_all[k] = sb[k] * (sa[k][:, None, :] @ w)[:, 0, :]
-            cross_all[k] = (A_all[k] * sa[k][:, :, None]).transpose(0, 2, 1) @ GB[:, :, :D]
-        start = stop
+            diag_w = weights[:E]
+        S_pairs, sum_G, sum_u, U2 = native_kernel.moments(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, diag_w, sa, sb,
+                                                          flags, grad)
+    else:
+        if weights is None:
+            weights = pair_weights(X, gp.beta, gp.W, gp.lengthscales, gp.signal_var)
+        S_pairs, sum_G, sum_u, U2 = _pairs_numpy(nu, v, q, log_q, kappa, rho, c0, ratio, B_ab_inv,
+                                                 (log_c_off, pa, pb) if n_pairs > E else None, weights, grad)
     S = np.empty((E, E))
     S[ia, ib] = S[ib, ia] = S_pairs + extra
 
@@ -420,12 +472,7 @@ def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: b
 
     # derivatives of every pair at once: d/dmu sum G = B^-1 sum_ij G_ij u_ij, d/dSigma sum G =
     # 1/2 (B^-1 [sum_ij G_ij u_ij u_ij^T] B^-1 - sum_G B^-1), minus those of M_a M_b
-    At, Bt = A_all.transpose(0, 2, 1), Bm_all.transpose(0, 2, 1)
-    sum_G = row_all.sum(1)
-    sum_u = (At @ row_all[:, :, None])[:, :, 0] + (Bt @ col_all[:, :, None])[:, :, 0]
     d_mu = (B_ab_inv @ sum_u[:, :, None])[:, :, 0] - (g[ia] * M[ib][:, None] + M[ia][:, None] * g[ib])
-    U2 = At @ (row_all[:, :, None] * A_all) + Bt @ (col_all[:, :, None] * Bm_all) + cross_all \
-        + cross_all.transpose(0, 2, 1)
     d_sig = 0.5 * (B_ab_inv @ U2 @ B_ab_inv - sum_G[:, None, None] * B_ab_inv) \
         - 0.5 * (H[ia] * M[ib][:, None, None] + M[ia][:, None, None] * H[ib])
     d_sig = 0.5 * (d_sig + d_sig.transpose(0, 2, 1))

@@ -19,7 +19,7 @@ import warnings
 
 import numpy as np
 
-__all__ = ["Backend", "set_backend", "resolve_backend", "library_path", "available", "pairs"]
+__all__ = ["Backend", "set_backend", "resolve_backend", "library_path", "available", "pairs", "moments"]
 
 
 class Backend(enum.StrEnum):
@@ -52,6 +52,8 @@ def _load():
     # pointers (data_as) cost ~10 us each, 14 per call, which showed in the profile at n = 176
     lib.tic_mm_pairs.restype = ctypes.c_int
     lib.tic_mm_pairs.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 10
+    lib.tic_mm_moments.restype = ctypes.c_int
+    lib.tic_mm_moments.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 17
     _state["lib"] = lib
     return lib
 
@@ -138,3 +140,39 @@ def pairs(left, right, weights, s, flags, right_g, s_col=None):
     if rc != 0:
         raise MemoryError("native pairs kernel could not allocate its scratch memory")
     return S, GB, colw
+
+
+def moments(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, weights, s, s_col, flags, grad: bool):
+    """Every output pair of one moment-matching call (native/mm_pairs.c, tic_mm_moments).
+
+    nu (n, D); per pair p the D x D matrices Lm, Ql, Rm, Qr, the D-vectors am, bm and constants cl, cr
+    (P,) define left_i = [Lm nu_i, cl + nu_i^T Ql nu_i, 1], right_j = [Rm nu_j, 1, cr + nu_j^T Qr nu_j],
+    A_i = am o nu_i, Bm_j = bm o nu_j; weights (Pw, n, n) the matrices of the pairs without UNWEIGHTED;
+    s, s_col (P, n) row and column scales; flags (P,) as for `pairs`. Returns S (P,) and, with grad,
+    sum_ij G_ij (P,), sum_ij G_ij u_ij (P, D), sum_ij G_ij u_ij u_ij^T (P, D, D), u_ij = A_i + Bm_j
+    (else None three times).
+    """
+    lib = _load()
+    n, D = nu.shape
+    P = cl.shape[0]
+    arrs = [np.ascontiguousarray(a, dtype=float) for a in (nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, weights, s, s_col)]
+    flags = np.ascontiguousarray(flags, dtype=np.intc)
+    n_weighted = int(np.count_nonzero((flags & UNWEIGHTED) == 0))
+    small = (P, D, D)
+    if (any(arrs[k].shape != small for k in (1, 2, 4, 5)) or any(arrs[k].shape != (P, D) for k in (7, 8))
+            or arrs[3].shape != (P,) or arrs[6].shape != (P,)
+            or arrs[9].shape != (n_weighted, n, n) or arrs[10].shape != (P, n) or arrs[11].shape != (P, n)
+            or flags.shape != (P,)):
+        raise ValueError("native moments kernel: inconsistent array shapes "
+                         f"{[a.shape for a in arrs]}, flags {flags.shape} ({n_weighted} weighted pairs)")
+    S = np.empty(P)
+    if grad:
+        sum_G, sum_u, U2 = np.empty(P), np.empty((P, D)), np.empty((P, D, D))
+        out = (_ptr(sum_G), _ptr(sum_u), _ptr(U2))
+    else:
+        sum_G = sum_u = U2 = None
+        out = (None, None, None)
+    rc = lib.tic_mm_moments(P, n, D, int(bool(grad)), *(_ptr(a) for a in arrs), _ptr(flags), _ptr(S), *out)
+    if rc != 0:
+        raise MemoryError("native moments kernel could not allocate its scratch memory")
+    return S, sum_G, sum_u, U2

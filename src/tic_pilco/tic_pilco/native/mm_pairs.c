@@ -235,3 +235,158 @@ int tic_mm_pairs(int P, int n, int K, int Dg, const double *left, const double *
     free(RT); free(RgT); free(GBT); free(buf);
     return 0;
 }
+
+/* sum_i x_i y_i (z_i when z), vectorised (gcc keeps a scalar double reduction without -ffast-math) */
+static inline double dot3(const double *x, const double *y, const double *z, int n) {
+    vd acc = {0.0};
+    int i = 0;
+    for (; i + LANES <= n; i += LANES) {
+        vd t = loadv(x + i) * loadv(y + i);
+        acc += z ? t * loadv(z + i) : t;
+    }
+    double out = hsum(acc);
+    for (; i < n; ++i) out += z ? x[i] * y[i] * z[i] : x[i] * y[i];
+    return out;
+}
+
+/* The whole per-pair work of one moment-matching call from small per-pair matrices: the factors
+ * left/right/right_g built here from nu (n, D), the pair loop above, and the reductions the
+ * derivatives need, so that nothing of size n passes through Python (at n = 176 the ~30 numpy calls
+ * that built and reduced those arrays cost as much as the pair loop). For pair p (D x D matrices
+ * row-major, D-vectors am, bm; nu_i the i-th row of nu):
+ *     left_i  = [Lm nu_i, cl + nu_i^T Ql nu_i, 1],   right_j = [Rm nu_j, 1, cr + nu_j^T Qr nu_j],
+ *     A_i = am o nu_i,  Bm_j = bm o nu_j,  right_g_j = [b_j Bm_j, b_j]   (a = s, b = s_col)
+ * and the outputs (G_ij = a_i Wt_ij exp(z_ij) b_j, u_ij = A_i + Bm_j):
+ *     S_p; with grad sumG_p = sum_ij G_ij, sumu_p = sum_ij G_ij u_ij (D),
+ *     U2_p = sum_ij G_ij u_ij u_ij^T (D x D).
+ * Everything of length n runs over columns (nu transposed), elementwise or with dot3.
+ * Returns 0, or -1 when scratch memory could not be allocated. */
+#if defined(__GNUC__) && defined(__x86_64__) && !defined(TIC_NO_CLONES)
+__attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
+#endif
+int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double *Lm, const double *Ql,
+                   const double *cl, const double *Rm, const double *Qr, const double *cr, const double *am,
+                   const double *bm, const double *weights, const double *s, const double *s_col,
+                   const int *flags, double *S, double *sumG, double *sumu, double *U2) {
+    const int K = D + 2, Dg = grad ? D + 1 : 0, np = n + LANES;
+    double *left = malloc(sizeof(double) * (size_t)n * K);
+    double *LT = malloc(sizeof(double) * (size_t)np * K);
+    double *RT = calloc((size_t)np * K, sizeof(double));
+    double *RgT = calloc((size_t)np * (Dg > 0 ? Dg : 1), sizeof(double));
+    double *GBT = malloc(sizeof(double) * (size_t)n * (Dg > 0 ? Dg : 1));
+    double *colw = malloc(sizeof(double) * (size_t)n);
+    double *buf = calloc((size_t)3 * np, sizeof(double));
+    double *nuT = calloc((size_t)np * D, sizeof(double));
+    double *work = calloc((size_t)np * 4, sizeof(double));
+    if (!left || !LT || !RT || !RgT || !GBT || !colw || !buf || !nuT || !work) {
+        free(left); free(LT); free(RT); free(RgT); free(GBT); free(colw); free(buf); free(nuT); free(work);
+        return -1;
+    }
+    for (int i = 0; i < n; ++i)
+        for (int d = 0; d < D; ++d) nuT[(size_t)d * np + i] = nu[(size_t)i * D + d];
+    double *tmp = work, *quad = work + np, *rowv = work + 2 * np, *colv = work + 3 * np;
+    size_t w_next = 0;
+    for (int p = 0; p < P; ++p) {
+        const size_t pd = (size_t)p * D * D;
+        const double *lm = Lm + pd, *ql = Ql + pd, *rm = Rm + pd, *qr = Qr + pd;
+        const double *ap = am + (size_t)p * D, *bp = bm + (size_t)p * D;
+        const double *a = s + (size_t)p * n, *b = s_col + (size_t)p * n;
+        /* columns of left and right: LT[c] = sum_d Lm[c,d] nuT[d], the quadratic forms as
+         * sum_c nuT[c] o (sum_d Q[c,d] nuT[d]) */
+        for (int side = 0; side < 2; ++side) {
+            const double *M = side ? rm : lm, *Q = side ? qr : ql;
+            double *out = side ? RT : LT;
+            for (int i = 0; i < n; ++i) quad[i] = 0.0;
+            for (int c = 0; c < D; ++c) {
+                double *col = out + (size_t)c * np;
+                for (int i = 0; i < n; ++i) { col[i] = 0.0; tmp[i] = 0.0; }
+                for (int d = 0; d < D; ++d) {
+                    const double m = M[c * D + d], q = Q[c * D + d];
+                    const double *x = nuT + (size_t)d * np;
+                    for (int i = 0; i < n; ++i) { col[i] += m * x[i]; tmp[i] += q * x[i]; }
+                }
+                const double *x = nuT + (size_t)c * np;
+                for (int i = 0; i < n; ++i) quad[i] += x[i] * tmp[i];
+            }
+            double *c1 = out + (size_t)D * np, *c2 = out + (size_t)(D + 1) * np;
+            const double cst = side ? cr[p] : cl[p];
+            for (int i = 0; i < n; ++i) {
+                if (side) { c1[i] = 1.0; c2[i] = cst + quad[i]; }
+                else { c1[i] = cst + quad[i]; c2[i] = 1.0; }
+            }
+        }
+        for (int i = 0; i < n; ++i)
+            for (int c = 0; c < K; ++c) left[(size_t)i * K + c] = LT[(size_t)c * np + i];
+        if (Dg) {
+            for (int c = 0; c < D; ++c) {
+                const double *x = nuT + (size_t)c * np;
+                double *g = RgT + (size_t)c * np;
+                for (int i = 0; i < n; ++i) g[i] = b[i] * bp[c] * x[i];
+            }
+            for (int i = 0; i < n; ++i) RgT[(size_t)D * np + i] = b[i];
+        }
+        const int f = flags[p];
+        const int weighted = !((f >> 3) & 1);
+        const int symmetric = (f >> 1) & 1;
+        const double *Wp = weighted ? weights + w_next * n * n : NULL;
+        w_next += (size_t)weighted;
+        const int want_col = grad && !symmetric;
+#define MOM_PAIR(KK, RR, DG, WW) one_pair(n, KK, DG, RR, symmetric, want_col, WW, left, RT, Wp, a, b, RgT, \
+                                          S + p, GBT, colw, buf)
+#define MOM_W(KK, RR, WW) (Dg == 0 ? MOM_PAIR(KK, RR, 0, WW) : MOM_PAIR(KK, RR, KK - 1, WW))
+#define MOM(KK) (weighted ? ((f & 1) ? MOM_W(KK, 1, 1) : MOM_W(KK, 0, 1)) \
+                          : ((f & 1) ? MOM_W(KK, 1, 0) : MOM_W(KK, 0, 0)))
+        switch (K) {
+        case 3: MOM(3); break;
+        case 4: MOM(4); break;
+        case 5: MOM(5); break;
+        case 6: MOM(6); break;
+        case 7: MOM(7); break;
+        case 8: MOM(8); break;
+        case 9: MOM(9); break;
+        case 10: MOM(10); break;
+        default: MOM_PAIR(K, f & 1, Dg, weighted); break;
+        }
+#undef MOM
+#undef MOM_W
+#undef MOM_PAIR
+        if (!grad) continue;
+        /* row_i = a_i GBT[D][i] (GBT[D][i] = sum_j Wt_ij e_ij b_j); col_j = b_j colw_j, = row_j for a
+         * symmetric pair; U2 = A^T diag(row) A + Bm^T diag(col) Bm + X + X^T, X = sum_i a_i A_i GB_i[:D]^T */
+        for (int i = 0; i < n; ++i) {
+            rowv[i] = a[i] * GBT[(size_t)D * n + i];
+            colv[i] = symmetric ? rowv[i] : b[i] * colw[i];
+        }
+        double *su = sumu + (size_t)p * D, *u2 = U2 + pd;
+        {
+            double sg = 0.0;
+            int i = 0;
+            vd acc = {0.0};
+            for (; i + LANES <= n; i += LANES) acc += loadv(rowv + i);
+            sg = hsum(acc);
+            for (; i < n; ++i) sg += rowv[i];
+            sumG[p] = sg;
+        }
+        for (int c = 0; c < D; ++c) {
+            const double *x = nuT + (size_t)c * np;
+            su[c] = ap[c] * dot3(rowv, x, NULL, n) + bp[c] * dot3(colv, x, NULL, n);
+            for (int e = c; e < D; ++e) {
+                const double *y = nuT + (size_t)e * np;
+                const double r2 = dot3(rowv, x, y, n), c2 = symmetric ? r2 : dot3(colv, x, y, n);
+                u2[c * D + e] = ap[c] * ap[e] * r2 + bp[c] * bp[e] * c2;
+            }
+        }
+        for (int c = 0; c < D; ++c)
+            for (int e = 0; e < c; ++e) u2[c * D + e] = u2[e * D + c];
+        for (int c = 0; c < D; ++c) {
+            const double *x = nuT + (size_t)c * np;
+            for (int e = 0; e < D; ++e) {
+                const double X = ap[c] * dot3(a, x, GBT + (size_t)e * n, n);
+                u2[c * D + e] += X;
+                u2[e * D + c] += X;
+            }
+        }
+    }
+    free(left); free(LT); free(RT); free(RgT); free(GBT); free(colw); free(buf); free(nuT); free(work);
+    return 0;
+}
