@@ -19,7 +19,7 @@ import warnings
 
 import numpy as np
 
-__all__ = ["Backend", "set_backend", "resolve_backend", "library_path", "available", "pairs", "moments"]
+__all__ = ["Backend", "set_backend", "resolve_backend", "library_path", "available", "moments"]
 
 
 class Backend(enum.StrEnum):
@@ -50,8 +50,6 @@ def _load():
         return None
     # arrays are passed as plain addresses (c_void_p from ndarray.ctypes.data): ctypes' typed
     # pointers (data_as) cost ~10 us each, 14 per call, which showed in the profile at n = 176
-    lib.tic_mm_pairs.restype = ctypes.c_int
-    lib.tic_mm_pairs.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 10
     lib.tic_mm_moments.restype = ctypes.c_int
     lib.tic_mm_moments.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 17
     _state["lib"] = lib
@@ -100,46 +98,8 @@ def _ptr(a: np.ndarray) -> int:
     return a.ctypes.data
 
 
-# flags of native_kernel.pairs (bits, as in native/mm_pairs.c)
-RATIO, SYMMETRIC, COLUMN_SUMS, UNWEIGHTED = 1, 2, 4, 8
-
-
-def pairs(left, right, weights, s, flags, right_g, s_col=None):
-    """The n x n work of every pair (native/mm_pairs.c): returns S (P,), GB (P, n, Dg) or None, colw (P, n).
-
-    left, right (P, n, K); weights (Pw, n, n): the matrices of the pairs without the UNWEIGHTED flag,
-    in pair order; s (P, n) the row scales, s_col (P, n) the column scales (None: = s); flags (P,)
-    int (RATIO form, SYMMETRIC pair (s_col = s), COLUMN_SUMS wanted, UNWEIGHTED: no matrix);
-    right_g (P, n, Dg) or None (no derivatives).
-    """
-    lib = _load()
-    P, n, K = left.shape
-    left = np.ascontiguousarray(left, dtype=float)
-    right = np.ascontiguousarray(right, dtype=float)
-    weights = np.ascontiguousarray(weights, dtype=float)
-    s = np.ascontiguousarray(s, dtype=float)
-    s_col = s if s_col is None else np.ascontiguousarray(s_col, dtype=float)
-    flags = np.ascontiguousarray(flags, dtype=np.intc)
-    n_weighted = int(np.count_nonzero((flags & UNWEIGHTED) == 0))
-    if (weights.shape != (n_weighted, n, n) or right.shape != (P, n, K) or s.shape != (P, n)
-            or s_col.shape != (P, n) or flags.shape != (P,)):
-        raise ValueError("native pairs kernel: inconsistent array shapes "
-                         f"left {left.shape}, right {right.shape}, weights {weights.shape} ({n_weighted} weighted "
-                         f"pairs), s {s.shape}, s_col {s_col.shape}")
-    S = np.empty(P)
-    colw = np.zeros((P, n))
-    if right_g is None:
-        Dg, GB, rg_ptr, gb_ptr = 0, None, None, None
-    else:
-        right_g = np.ascontiguousarray(right_g, dtype=float)
-        Dg = right_g.shape[2]
-        GB = np.empty((P, n, Dg))
-        rg_ptr, gb_ptr = _ptr(right_g), _ptr(GB)
-    rc = lib.tic_mm_pairs(P, n, K, Dg, _ptr(left), _ptr(right), _ptr(weights), _ptr(s), _ptr(s_col),
-                          _ptr(flags), rg_ptr, _ptr(S), gb_ptr, _ptr(colw))
-    if rc != 0:
-        raise MemoryError("native pairs kernel could not allocate its scratch memory")
-    return S, GB, colw
+# flags of native_kernel.moments (bits, as in native/mm_pairs.c)
+RATIO, SYMMETRIC, UNWEIGHTED = 1, 2, 8
 
 
 def moments(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, weights, s, s_col, flags, grad: bool):
@@ -148,7 +108,8 @@ def moments(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, weights, s, s_col, flags, grad: 
     nu (n, D); per pair p the D x D matrices Lm, Ql, Rm, Qr, the D-vectors am, bm and constants cl, cr
     (P,) define left_i = [Lm nu_i, cl + nu_i^T Ql nu_i, 1], right_j = [Rm nu_j, 1, cr + nu_j^T Qr nu_j],
     A_i = am o nu_i, Bm_j = bm o nu_j; weights (Pw, n, n) the matrices of the pairs without UNWEIGHTED;
-    s, s_col (P, n) row and column scales; flags (P,) as for `pairs`. Returns S (P,) and, with grad,
+    s, s_col (P, n) row and column scales; flags (P,) int: RATIO form, SYMMETRIC pair (s_col = s),
+    UNWEIGHTED (no matrix). Returns S (P,) and, with grad,
     sum_ij G_ij (P,), sum_ij G_ij u_ij (P, D), sum_ij G_ij u_ij u_ij^T (P, D, D), u_ij = A_i + Bm_j
     (else None three times).
     """

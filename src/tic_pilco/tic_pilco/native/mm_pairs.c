@@ -5,18 +5,22 @@
  * ctypes; the numpy code of moment_matching.py is the fallback and the test oracle
  * (test_native_kernel.py: 1e-10 relative, or within numpy's own round-off where the sums cancel).
  *
- * For every pair p with z_ij = left_p[i] . right_p[j] (rank K = D + 2), weights Wt_p (n, n) and
- * scale vectors a_p (rows), b_p (columns) the numpy path computes, in chunks of n x n arrays,
- *     ratio pairs:  S_p = sum_ij a_i Wt_ij expm1(z_ij) b_j,    G_ij = Wt_ij exp(z_ij)
- *     exp pairs:    S_p = sum_ij a_i Wt_ij exp(z_ij) b_j,      G_ij = Wt_ij exp(z_ij)
- *     with grad:    GB_p = G Rg_p (n, Dg),  colw_p = a^T G (n,)
+ * Entry point tic_mm_moments (at the end): for every output pair p it builds, from the support
+ * points' offsets nu (n, D) and a few D x D matrices, the rank K = D + 2 factors of the exponent
+ * z_ij = left_p[i] . right_p[j], and with weights Wt_p (n, n) and scale vectors a_p (rows), b_p
+ * (columns) computes what the numpy path (moment_matching._pairs_numpy) computes in chunks of n x n
+ * arrays:
+ *     ratio pairs:  S_p = sum_ij a_i Wt_ij expm1(z_ij) b_j,    G_ij = a_i Wt_ij exp(z_ij) b_j
+ *     exp pairs:    S_p = sum_ij a_i Wt_ij exp(z_ij) b_j,      G_ij = a_i Wt_ij exp(z_ij) b_j
+ *     with grad:    sum_ij G_ij, sum_ij G_ij u_ij, sum_ij G_ij u_ij u_ij^T  (u_ij = A_i + Bm_j)
  * A pair may have no weight matrix (Wt = 1, flag bit 3): the off-diagonal output pairs, whose
  * input-independent matrix beta_a beta_b^T o exp(quadratic form) the caller folds into z (the
- * quadratic form) and into a, b (beta): nothing n x n is read for them, the loop is bound by the exp.
- * Here one pass over the rows does all of it with one exp per entry and no n x n temporary. A
- * symmetric pair (the diagonal pairs: z and Wt symmetric) visits only j >= i, half the exps: the
- * mirrored entry's contributions to S (x2), to GB (a scatter into row j) and to colw (= row sums)
- * are added from the same value.
+ * quadratic form) and into a, b (beta): nothing n x n is read for them. One pass over the rows
+ * (one_pair) does the n x n part with one exp per entry and no n x n temporary; with derivatives
+ * it accumulates the D + 1 sums GB_i = sum_j G_ij Rg_j in registers. A symmetric pair (the
+ * diagonal pairs: z and Wt symmetric) visits only j >= i for J alone (half the exps; the mirrored
+ * entry counted twice); with derivatives it is visited whole (scattering the mirrored entries into
+ * GB would cost a store per entry and direction, more than the exp saved).
  *
  * exp and expm1: one branch-free routine (range reduction x = k ln2 + r, |r| <= ln2/2, Taylor
  * series of expm1(r) to degree 13 (Estrin's scheme), truncation below 1.2e-17 relative; exp = 2^k (p + 1),
@@ -166,74 +170,6 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col, int weigh
         }
     }
     *S_out = S;
-}
-
-/* Every pair. Arrays are C-contiguous float64:
- *   left, right (P, n, K); weights (Pw, n, n): the matrices of the weighted pairs, in pair order;
- *   s, s_col (P, n) the row and column scales; flags (P) bit 0 ratio form, bit 1 symmetric (needs
- *   s_col = s), bit 2 column sums wanted, bit 3 no weight matrix; right_g (P, n, Dg) or NULL when Dg = 0.
- * Outputs: S (P); GB (P, n, Dg) when Dg > 0; colw (P, n) for the pairs with bit 2.
- * Returns 0, or -1 when scratch memory could not be allocated. */
-#if defined(__GNUC__) && defined(__x86_64__) && !defined(TIC_NO_CLONES)
-__attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
-#endif
-int tic_mm_pairs(int P, int n, int K, int Dg, const double *left, const double *right,
-                 const double *weights, const double *s, const double *s_col, const int *flags,
-                 const double *right_g, double *S, double *GB, double *colw) {
-    size_t w_next = 0;                                        /* next weighted pair's matrix */
-    const int np = n + LANES;
-    double *RT = calloc((size_t)np * K, sizeof(double));
-    double *RgT = calloc((size_t)np * (Dg > 0 ? Dg : 1), sizeof(double));
-    double *GBT = malloc(sizeof(double) * (size_t)n * (Dg > 0 ? Dg : 1));
-    double *buf = calloc((size_t)3 * np, sizeof(double));  /* 3 rows, padded */
-    if (!RT || !RgT || !GBT || !buf) {
-        free(RT); free(RgT); free(GBT); free(buf);
-        return -1;
-    }
-    for (int p = 0; p < P; ++p) {
-        const double *Rp = right + (size_t)p * n * K;
-        for (int j = 0; j < n; ++j)
-            for (int c = 0; c < K; ++c) RT[(size_t)c * np + j] = Rp[(size_t)j * K + c];
-        if (Dg) {
-            const double *Gp = right_g + (size_t)p * n * Dg;
-            for (int j = 0; j < n; ++j)
-                for (int d = 0; d < Dg; ++d) RgT[(size_t)d * np + j] = Gp[(size_t)j * Dg + d];
-        }
-        const int f = flags[p];
-        const int weighted = !((f >> 3) & 1);
-        const double *Wp = weighted ? weights + w_next * n * n : NULL;
-        w_next += (size_t)weighted;
-        /* constant K (= D + 2) for D <= 8 lets the compiler unroll the rank-K product; the weighted
-         * and unweighted loops are separate instantiations */
-#define ONE_PAIR(KK) (weighted ? ((f & 1) ? ONE_PAIR_R(KK, 1, 1) : ONE_PAIR_R(KK, 0, 1)) \
-                               : ((f & 1) ? ONE_PAIR_R(KK, 1, 0) : ONE_PAIR_R(KK, 0, 0)))
-#define ONE_PAIR_R(KK, RR, WW) (Dg == 0 ? ONE_PAIR_G(KK, RR, 0, WW) \
-                                : Dg == KK - 1 ? ONE_PAIR_G(KK, RR, KK - 1, WW) : ONE_PAIR_G(KK, RR, Dg, WW))
-#define ONE_PAIR_G(KK, RR, DG, WW) one_pair(n, KK, DG, RR, (f >> 1) & 1, (f >> 2) & 1, WW, \
-                              left + (size_t)p * n * K, RT, Wp, s + (size_t)p * n, s_col + (size_t)p * n, \
-                              RgT, S + p, GBT, colw + (size_t)p * n, buf)
-        switch (K) {
-        case 3: ONE_PAIR(3); break;
-        case 4: ONE_PAIR(4); break;
-        case 5: ONE_PAIR(5); break;
-        case 6: ONE_PAIR(6); break;
-        case 7: ONE_PAIR(7); break;
-        case 8: ONE_PAIR(8); break;
-        case 9: ONE_PAIR(9); break;
-        case 10: ONE_PAIR(10); break;
-        default: ONE_PAIR_G(K, f & 1, Dg, weighted); break;
-        }
-#undef ONE_PAIR
-#undef ONE_PAIR_R
-#undef ONE_PAIR_G
-        if (Dg) {
-            double *out = GB + (size_t)p * n * Dg;
-            for (int i = 0; i < n; ++i)
-                for (int d = 0; d < Dg; ++d) out[(size_t)i * Dg + d] = GBT[(size_t)d * n + i];
-        }
-    }
-    free(RT); free(RgT); free(GBT); free(buf);
-    return 0;
 }
 
 /* sum_i x_i y_i (z_i when z), vectorised (gcc keeps a scalar double reduction without -ffast-math) */
