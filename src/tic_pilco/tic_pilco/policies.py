@@ -258,13 +258,15 @@ def _squash(pre: _PreSquash, lower: np.ndarray, upper: np.ndarray) -> dict:
     dmean_sin_dvar = -0.5 * mean_sin
     dSu_dM = np.zeros((F, F, F))
     dSu_dS = np.zeros((F, F, F, F))
-    # entry (a, b) depends on M_a, M_b, S_aa, S_bb, S_ab; add.at accumulates the a = b duplicates
+    # entry (a, b) depends on M_a, M_b, S_aa, S_bb, S_ab; the a = b duplicates hit the same element in
+    # different statements, and within one statement every (a, b) indexes a distinct element, so a
+    # fancy-indexed += adds exactly what np.add.at would (at a fraction of its per-call cost)
     ai, bi = (idx.ravel() for idx in np.meshgrid(np.arange(F), np.arange(F), indexing="ij"))
-    np.add.at(dSu_dM, (ai, bi, ai), (d_second_dMa - np.outer(dmean_sin_dM, mean_sin)).ravel())
-    np.add.at(dSu_dM, (ai, bi, bi), (d_second_dMb - np.outer(mean_sin, dmean_sin_dM)).ravel())
-    np.add.at(dSu_dS, (ai, bi, ai, ai), (d_second_dvar - np.outer(dmean_sin_dvar, mean_sin)).ravel())
-    np.add.at(dSu_dS, (ai, bi, bi, bi), (d_second_dvar - np.outer(mean_sin, dmean_sin_dvar)).ravel())
-    np.add.at(dSu_dS, (ai, bi, ai, bi), d_second_dSab.ravel())
+    dSu_dM[ai, bi, ai] += (d_second_dMa - np.outer(dmean_sin_dM, mean_sin)).ravel()
+    dSu_dM[ai, bi, bi] += (d_second_dMb - np.outer(mean_sin, dmean_sin_dM)).ravel()
+    dSu_dS[ai, bi, ai, ai] += (d_second_dvar - np.outer(dmean_sin_dvar, mean_sin)).ravel()
+    dSu_dS[ai, bi, bi, bi] += (d_second_dvar - np.outer(mean_sin, dmean_sin_dvar)).ravel()
+    dSu_dS[ai, bi, ai, bi] += d_second_dSab.ravel()
     dSu_dM *= hh[:, :, None]
     dSu_dS *= hh[:, :, None, None]
 
