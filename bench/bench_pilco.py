@@ -12,6 +12,10 @@ Standalone: python bench/bench_pilco.py [--repeats N] [--quick] [--profile] [--b
    16 steps of the toy hand (N = 176), TIC cost, linear policy, GPDynamicsModel(n_restarts=1), at
    most 40 L-BFGS-B iterations (LearnerSettings' defaults). Goal (issue 12): <= 2 s median.
 4. Peak memory (tracemalloc) of one J + dJ at n = 880, H = 40, and of building that GP.
+5. Accuracy of the compiled kernel on the workload: J, dJ/dtheta and the predicted trajectory against
+   the numpy path, beside numpy's own round-off (the same GP with its support points permuted).
+With --steps, section 1 also times one moment-matching call alone at the workload's step-20 input
+(numpy, compiled, and the compiled kernel's C call by itself: minima of 40 calls, wall ms).
 Times are process CPU seconds (time.process_time, one BLAS thread), medians over repeats; the
 machine is shared, so quote medians and the load printed at the start.
 """
@@ -36,7 +40,8 @@ import tracemalloc
 
 import numpy as np
 
-from tic_pilco import native_kernel
+from tic_pilco import gp as gp_module
+from tic_pilco import moment_matching, native_kernel
 from tic_pilco.benchmarks.toy_hand import ToyHand, hand_initial_state
 from tic_pilco.benchmarks.workload import LOG_HYP, M0, S0, workload_cost, workload_data, workload_policy
 from tic_pilco.costs import tic_cost
@@ -86,6 +91,88 @@ def predict(model, policy, cost, horizon: int, grad: bool):
     return lambda: predict_trajectory(policy, model, cost, M0, S0, horizon, grad=grad)
 
 
+def step_input(model, policy, cost, step: int = 20):
+    """The GP's input (mu, Sigma) at one step of the workload's trajectory (numpy path)."""
+    seen = []
+    original = gp_module.gaussian_moments
+
+    def record(summary, mu, Sigma, grad=True, backend=None):
+        seen.append((mu.copy(), Sigma.copy()))
+        return original(summary, mu, Sigma, grad=grad, backend=backend)
+
+    gp_module.gaussian_moments = record
+    try:
+        predict_trajectory(policy, model, cost, M0, S0, step + 1, grad=False)
+    finally:
+        gp_module.gaussian_moments = original
+    return seen[step]
+
+
+def min_ms(fn, calls: int = 40) -> float:
+    best = float("inf")
+    for _ in range(calls):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best * 1e3
+
+
+def _c_call_args(summary, mu, Sigma, grad):
+    """The arguments gaussian_moments passes to the kernel's C call (native_kernel.moments)."""
+    args = {}
+    original = native_kernel.moments
+
+    def record(*a):
+        args["a"] = a
+        return original(*a)
+
+    native_kernel.moments = record
+    try:
+        moment_matching.gaussian_moments(summary, mu, Sigma, grad, "compiled")
+    finally:
+        native_kernel.moments = original
+    return args["a"]
+
+
+def step_times(model, policy, cost, backends):
+    """One moment-matching call alone at the step-20 input: minima over 40 calls, wall ms."""
+    mu, Sigma = step_input(model, policy, cost)
+    summary = model._summary
+    for grad in (False, True):
+        def call(b, grad=grad):
+            return moment_matching.gaussian_moments(summary, mu, Sigma, grad, b)
+
+        row = [f"{b} {min_ms(lambda b=b: call(b)):.3f} ms" for b in backends]
+        if "compiled" in backends:
+            c_args = _c_call_args(summary, mu, Sigma, grad)
+            row.append(f"of which the C call {min_ms(lambda c_args=c_args: native_kernel.moments(*c_args)):.3f} ms")
+        print(f"  one step, {'J + dJ' if grad else 'J     '}: " + ", ".join(row))
+
+
+def accuracy(policy, cost):
+    """Section 5: the compiled path against numpy on the workload, beside numpy's own round-off."""
+    X, Y = workload_data(n_rollouts=11)
+    X, Y = X[:440], Y[:440]
+    perm = np.random.default_rng(1).permutation(440)
+    runs = {}
+    for name, (Xs, Ys, backend) in {"numpy": (X, Y, "numpy"), "numpy, points permuted": (X[perm], Y[perm], "numpy"),
+                                    "compiled": (X, Y, "compiled")}.items():
+        native_kernel.set_backend(backend)
+        model = GPDynamicsModel.from_hyperparameters(Xs, Ys, LOG_HYP, prior_mean="zero")
+        runs[name] = predict_trajectory(policy, model, cost, M0, S0, 40, grad=True)
+    native_kernel.set_backend(None)
+    ref = runs["numpy"]
+
+    def rel(a, b):
+        a, b = np.asarray(a), np.asarray(b)
+        return float(np.max(np.abs(a - b)) / max(float(np.max(np.abs(a))), 1e-300))
+
+    for name in ("numpy, points permuted", "compiled"):
+        r = runs[name]
+        print(f"  {name:24s} J {rel(ref.J, r.J):.1e}  dJ/dtheta {rel(ref.grad, r.grad):.1e}  "
+              f"means {rel(ref.means, r.means):.1e}  covariances {rel(ref.covs, r.covs):.1e}  (max-norm relative)")
+
+
 def fitted_exponent(xs, ts) -> float:
     return float(np.polyfit(np.log(xs), np.log(ts), 1)[0])
 
@@ -116,7 +203,8 @@ def main():
                         help="moment matching's n x n work: the numpy path, the compiled kernel "
                              "(native/mm_pairs.c, built by scripts/setup.sh), or both side by side in "
                              "section 1 (alternating calls; the later sections then use compiled). Default both")
-    parser.add_argument("--sections", default="1234", help="which sections to run, e.g. 13 (default 1234)")
+    parser.add_argument("--sections", default="12345", help="which sections to run, e.g. 13 (default 12345)")
+    parser.add_argument("--steps", action="store_true", help="section 1: also time one moment-matching call alone")
     args = parser.parse_args()
     repeats = 2 if args.quick else args.repeats
     print(f"load average {os.getloadavg()[0]:.1f} (2 cores); BLAS threads {os.environ['OPENBLAS_NUM_THREADS']}; "
@@ -138,6 +226,8 @@ def main():
             ratio = (f"  (numpy / compiled {times['numpy', what] / times['compiled', what]:.2f}x)"
                      if len(backends) == 2 else "")
             print(f"{what:7s} {row}{ratio}  goal <= {goal} s: {'met' if best <= goal else 'NOT met'}")
+        if args.steps:
+            step_times(model, policy, cost, backends)
     native_kernel.set_backend(backends[-1])
     if args.profile:
         prof = cProfile.Profile()
@@ -190,6 +280,10 @@ def main():
         print(f"building the GP: peak {build_peak / 2**20:.1f} MiB, the model holds {held / 2**20:.1f} MiB; one J + dJ "
               f"(H = 40): peak {(tracemalloc.get_traced_memory()[1] - held) / 2**20:.1f} MiB above that")
         tracemalloc.stop()
+
+    if "5" in args.sections and native_kernel.available():
+        print("\n== 5. the compiled kernel against the numpy path on the workload (n = 440, H = 40) ==")
+        accuracy(policy, cost)
 
 
 if __name__ == "__main__":

@@ -375,8 +375,6 @@ def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: b
     bq = gp.beta * q
     M = bq.sum(1)
     g = np.einsum("aid,ai->ad", Binv_nu, bq)                     # g_a = dM_a/dmu = sum_i beta q w_i
-    # H_a = d^2 M_a / dmu^2 = sum_i beta q (w_i w_i^T - B_a^-1) = 2 dM_a/dSigma (heat equation)
-    H = np.einsum("aid,aie->ade", Binv_nu * bq[:, :, None], Binv_nu) - M[:, None, None] * B_inv
     C = Sigma @ g.T                                              # cov[x, f] = Sigma dM/dmu (Stein)
 
     # ---- covariance of every output pair (module docstring, "Pairs"): the D x D factors of each pair
@@ -470,6 +468,10 @@ def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: b
     if not grad:
         return MomentResult(M=M, S=S, C=C)
 
+    wq = (Binv_nu * bq[:, :, None]).transpose(0, 2, 1)          # (E, D, n): beta q w_i, as columns
+    # H_a = d^2 M_a / dmu^2 = sum_i beta q (w_i w_i^T - B_a^-1) = 2 dM_a/dSigma (heat equation); one
+    # batched BLAS product (einsum's loop over i was 0.2-0.5 ms per call at n = 440)
+    H = wq @ Binv_nu - M[:, None, None] * B_inv
     # derivatives of every pair at once: d/dmu sum G = B^-1 sum_ij G_ij u_ij, d/dSigma sum G =
     # 1/2 (B^-1 [sum_ij G_ij u_ij u_ij^T] B^-1 - sum_G B^-1), minus those of M_a M_b
     d_mu = (B_ab_inv @ sum_u[:, :, None])[:, :, 0] - (g[ia] * M[ib][:, None] + M[ia][:, None] * g[ib])
@@ -483,8 +485,7 @@ def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: b
 
     eye = np.eye(D)
     # T3_a[l, j, k] = sum_i beta q w_il w_ij w_ik, batched: (E, D, n) @ (E, n, D*D)
-    T3 = ((Binv_nu * bq[:, :, None]).transpose(0, 2, 1)
-          @ (Binv_nu[:, :, :, None] * Binv_nu[:, :, None, :]).reshape(E, n, D * D)).reshape(E, D, D, D)
+    T3 = (wq @ (Binv_nu[:, :, :, None] * Binv_nu[:, :, None, :]).reshape(E, n, D * D)).reshape(E, D, D, D)
     # dg_a/dSigma [l, j, k] = 1/2 (T3 - g_l Binv_jk - Binv_lj g_k - Binv_lk g_j)  (symmetric in j, k),
     # from g_a = sum_i beta q_i w_i: dq_i/dSigma = q_i (w_i w_i^T - B^-1)/2, dw_i/dSigma = -B^-1 . w_i
     dg_ds = 0.5 * (T3 - g[:, :, None, None] * B_inv[:, None, :, :] - B_inv[:, :, :, None] * g[:, None, None, :]
