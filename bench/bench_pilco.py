@@ -14,8 +14,8 @@ Standalone: python bench/bench_pilco.py [--repeats N] [--quick] [--profile] [--b
 4. Peak memory (tracemalloc) of one J + dJ at n = 880, H = 40, and of building that GP.
 5. Accuracy of the compiled kernel on the workload: J, dJ/dtheta and the predicted trajectory against
    the numpy path, beside numpy's own round-off (the same GP with its support points permuted).
-With --steps, section 1 also times one moment-matching call alone at the workload's step-20 input
-(numpy, compiled, and the compiled kernel's C call by itself: minima of 40 calls, wall ms).
+--steps times one moment-matching call alone at the workload's step-20 input (its input from the
+numpy path; numpy, compiled, and the compiled kernel's C call by itself: minima of 40 calls, wall ms).
 Times are process CPU seconds (time.process_time, one BLAS thread), medians over repeats; the
 machine is shared, so quote medians and the load printed at the start.
 """
@@ -101,10 +101,12 @@ def step_input(model, policy, cost, step: int = 20):
         return original(summary, mu, Sigma, grad=grad, backend=backend)
 
     gp_module.gaussian_moments = record
+    native_kernel.set_backend("numpy")
     try:
         predict_trajectory(policy, model, cost, M0, S0, step + 1, grad=False)
     finally:
         gp_module.gaussian_moments = original
+        native_kernel.set_backend(None)
     return seen[step]
 
 
@@ -226,8 +228,9 @@ def main():
             ratio = (f"  (numpy / compiled {times['numpy', what] / times['compiled', what]:.2f}x)"
                      if len(backends) == 2 else "")
             print(f"{what:7s} {row}{ratio}  goal <= {goal} s: {'met' if best <= goal else 'NOT met'}")
-        if args.steps:
-            step_times(model, policy, cost, backends)
+    if args.steps:
+        print("\n== one moment-matching call at the workload's step-20 input (minimum of 40 calls, wall) ==")
+        step_times(model, policy, cost, backends)
     native_kernel.set_backend(backends[-1])
     if args.profile:
         prof = cProfile.Profile()
