@@ -139,7 +139,7 @@ if [[ -f "$NATIVE_DIR/mm_pairs.c" ]]; then
         CC_NATIVE="${CC:-gcc}"
         if ! command -v "$CC_NATIVE" >/dev/null 2>&1; then
             say "WARNING: $CC_NATIVE (C compiler) not found: tic_pilco's compiled moment-matching kernel is NOT built;"
-            say "         tic_pilco uses its numpy path (same results, about 1.6x slower at n = 440). Install gcc"
+            say "         tic_pilco uses its numpy path (same results, 1.6-2x slower at n = 440). Install gcc"
             say "         (e.g. 'apt-get install gcc') and run scripts/setup.sh again."
         else
             say "compiling tic_pilco's moment-matching kernel ($CC_NATIVE $MARCH)"
