@@ -1,7 +1,7 @@
 """Benchmark of tic_pilco's prediction: J and J + dJ/dtheta against data size and horizon, a hand update.
 
 Standalone: python bench/bench_pilco.py [--repeats N] [--quick] [--profile] [--backend numpy|compiled|both]
-    [--sections 1234]
+    [--sections 12345] [--steps]
 1. The issue-12 workload (tic_pilco.benchmarks.workload): n = 440 transitions, 4 states + 3 actions
    (D = 7), 4 output GPs, horizon 40, linear policy with gSat, saturating cost on the yaw, m0 = 0,
    S0 = 0.01 I; the GP built from fixed hyperparameters (no fit). Goals (issue 12): J <= 0.05 s,
