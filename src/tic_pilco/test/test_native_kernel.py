@@ -124,3 +124,22 @@ def test_missing_library_falls_back_to_numpy_with_one_warning(monkeypatch):
     with pytest.raises(RuntimeError, match="could not be loaded"):
         native_kernel.resolve_backend("compiled")
     assert dataclasses.is_dataclass(r1)
+
+
+@pytest.mark.parametrize("D, E, n, seed", [(3, 3, 120, 100), (7, 4, 300, 101)])
+def test_compiled_kernel_far_from_the_data(D, E, n, seed):
+    """Inputs 2-8 data standard deviations away: the off-diagonal pairs' folded exponent (the pair
+    matrix's quadratic form expanded into row, column and cross terms, issue 12 third step) then
+    adds large terms of both signs; the kernel must still agree with the numpy path, whose bounded
+    exponent is formed from the differences themselves."""
+    rng = np.random.default_rng(seed)
+    gp, gp_perm = _random_summaries(D, E, n, rng)
+    std = gp.support.std(0)
+    A = rng.normal(size=(D, D))
+    Sigma = 0.05 * (A @ A.T / D + 0.1 * np.eye(D)) * np.outer(std, std)
+    for shift in (2.0, 4.0, 8.0):
+        mu = gp.support.mean(0) + shift * std * rng.choice([-1.0, 1.0], D)
+        ref = gaussian_moments(gp, mu, Sigma, grad=True, backend="numpy")
+        other = gaussian_moments(gp_perm, mu, Sigma, grad=True, backend="numpy")
+        got = gaussian_moments(gp, mu, Sigma, grad=True, backend="compiled")
+        _assert_agree(ref, other, got, f"D={D}, E={E}, n={n}, {shift} standard deviations away")
