@@ -19,7 +19,7 @@ import warnings
 
 import numpy as np
 
-__all__ = ["Backend", "set_backend", "resolve_backend", "library_path", "available", "pairs"]
+__all__ = ["Backend", "set_backend", "resolve_backend", "library_path", "available", "moments"]
 
 
 class Backend(enum.StrEnum):
@@ -48,9 +48,10 @@ def _load():
         lib = ctypes.CDLL(path)
     except OSError:
         return None
-    dp = ctypes.POINTER(ctypes.c_double)
-    lib.tic_mm_pairs.restype = ctypes.c_int
-    lib.tic_mm_pairs.argtypes = [ctypes.c_int] * 4 + [dp] * 4 + [ctypes.POINTER(ctypes.c_int)] + [dp] * 4
+    # arrays are passed as plain addresses (c_void_p from ndarray.ctypes.data): ctypes' typed
+    # pointers (data_as) cost ~10 us each, 14 per call, which showed in the profile at n = 176
+    lib.tic_mm_moments.restype = ctypes.c_int
+    lib.tic_mm_moments.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 17
     _state["lib"] = lib
     return lib
 
@@ -92,37 +93,47 @@ def resolve_backend(backend=None) -> Backend:
     return Backend.NUMPY
 
 
-def _ptr(a: np.ndarray, ctype=ctypes.c_double):
-    return a.ctypes.data_as(ctypes.POINTER(ctype))
+def _ptr(a: np.ndarray) -> int:
+    """The address of a C-contiguous array's data (the caller has checked dtype and layout)."""
+    return a.ctypes.data
 
 
-def pairs(left, right, weights, s, flags, right_g):
-    """The n x n work of every pair (native/mm_pairs.c): returns S (P,), GB (P, n, Dg) or None, colw (P, n).
+# flags of native_kernel.moments (bits, as in native/mm_pairs.c)
+RATIO, SYMMETRIC, UNWEIGHTED = 1, 2, 8
 
-    left, right (P, n, K); weights (P, n, n); s (P, n); flags (P,) int (bit 0 ratio form, bit 1
-    symmetric pair, bit 2 column sums wanted); right_g (P, n, Dg) or None (no derivatives).
+
+def moments(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, weights, s, s_col, flags, grad: bool):
+    """Every output pair of one moment-matching call (native/mm_pairs.c, tic_mm_moments).
+
+    nu (n, D); per pair p the D x D matrices Lm, Ql, Rm, Qr, the D-vectors am, bm and constants cl, cr
+    (P,) define left_i = [Lm nu_i, cl + nu_i^T Ql nu_i, 1], right_j = [Rm nu_j, 1, cr + nu_j^T Qr nu_j],
+    A_i = am o nu_i, Bm_j = bm o nu_j; weights (Pw, n, n) the matrices of the pairs without UNWEIGHTED;
+    s, s_col (P, n) row and column scales; flags (P,) int: RATIO form, SYMMETRIC pair (s_col = s),
+    UNWEIGHTED (no matrix). Returns S (P,) and, with grad,
+    sum_ij G_ij (P,), sum_ij G_ij u_ij (P, D), sum_ij G_ij u_ij u_ij^T (P, D, D), u_ij = A_i + Bm_j
+    (else None three times).
     """
     lib = _load()
-    P, n, K = left.shape
-    left = np.ascontiguousarray(left, dtype=float)
-    right = np.ascontiguousarray(right, dtype=float)
-    weights = np.ascontiguousarray(weights, dtype=float)
-    s = np.ascontiguousarray(s, dtype=float)
+    n, D = nu.shape
+    P = cl.shape[0]
+    arrs = [np.ascontiguousarray(a, dtype=float) for a in (nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, weights, s, s_col)]
     flags = np.ascontiguousarray(flags, dtype=np.intc)
-    if weights.shape != (P, n, n) or right.shape != (P, n, K) or s.shape != (P, n) or flags.shape != (P,):
-        raise ValueError("native pairs kernel: inconsistent array shapes "
-                         f"left {left.shape}, right {right.shape}, weights {weights.shape}, s {s.shape}")
+    n_weighted = int(np.count_nonzero((flags & UNWEIGHTED) == 0))
+    small = (P, D, D)
+    if (any(arrs[k].shape != small for k in (1, 2, 4, 5)) or any(arrs[k].shape != (P, D) for k in (7, 8))
+            or arrs[3].shape != (P,) or arrs[6].shape != (P,)
+            or arrs[9].shape != (n_weighted, n, n) or arrs[10].shape != (P, n) or arrs[11].shape != (P, n)
+            or flags.shape != (P,)):
+        raise ValueError("native moments kernel: inconsistent array shapes "
+                         f"{[a.shape for a in arrs]}, flags {flags.shape} ({n_weighted} weighted pairs)")
     S = np.empty(P)
-    colw = np.zeros((P, n))
-    if right_g is None:
-        Dg, GB, rg_ptr, gb_ptr = 0, None, None, None
+    if grad:
+        sum_G, sum_u, U2 = np.empty(P), np.empty((P, D)), np.empty((P, D, D))
+        out = (_ptr(sum_G), _ptr(sum_u), _ptr(U2))
     else:
-        right_g = np.ascontiguousarray(right_g, dtype=float)
-        Dg = right_g.shape[2]
-        GB = np.empty((P, n, Dg))
-        rg_ptr, gb_ptr = _ptr(right_g), _ptr(GB)
-    rc = lib.tic_mm_pairs(P, n, K, Dg, _ptr(left), _ptr(right), _ptr(weights), _ptr(s), _ptr(flags, ctypes.c_int),
-                          rg_ptr, _ptr(S), gb_ptr, _ptr(colw))
+        sum_G = sum_u = U2 = None
+        out = (None, None, None)
+    rc = lib.tic_mm_moments(P, n, D, int(bool(grad)), *(_ptr(a) for a in arrs), _ptr(flags), _ptr(S), *out)
     if rc != 0:
-        raise MemoryError("native pairs kernel could not allocate its scratch memory")
-    return S, GB, colw
+        raise MemoryError("native moments kernel could not allocate its scratch memory")
+    return S, sum_G, sum_u, U2

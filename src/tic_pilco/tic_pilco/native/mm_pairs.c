@@ -5,15 +5,22 @@
  * ctypes; the numpy code of moment_matching.py is the fallback and the test oracle
  * (test_native_kernel.py: 1e-10 relative, or within numpy's own round-off where the sums cancel).
  *
- * For every pair p with z_ij = left_p[i] . right_p[j] (rank K = D + 2), weights Wt_p (n, n) and
- * scale vector s_p (n,) the numpy path computes, in chunks of n x n arrays,
- *     ratio pairs:  S_p = sum_ij s_i Wt_ij expm1(z_ij) s_j,    G_ij = Wt_ij exp(z_ij)
- *     exp pairs:    S_p = sum_ij s_i Wt_ij exp(z_ij) s_j,      G_ij = Wt_ij exp(z_ij)
- *     with grad:    GB_p = G Rg_p (n, Dg),  colw_p = s^T G (n,)
- * Here one pass over the rows does all of it with one exp per entry and no n x n temporary. A
- * symmetric pair (the diagonal pairs: z and Wt symmetric) visits only j >= i, half the exps: the
- * mirrored entry's contributions to S (x2), to GB (a scatter into row j) and to colw (= row sums)
- * are added from the same value.
+ * Entry point tic_mm_moments (at the end): for every output pair p it builds, from the support
+ * points' offsets nu (n, D) and a few D x D matrices, the rank K = D + 2 factors of the exponent
+ * z_ij = left_p[i] . right_p[j], and with weights Wt_p (n, n) and scale vectors a_p (rows), b_p
+ * (columns) computes what the numpy path (moment_matching._pairs_numpy) computes in chunks of n x n
+ * arrays:
+ *     ratio pairs:  S_p = sum_ij a_i Wt_ij expm1(z_ij) b_j,    G_ij = a_i Wt_ij exp(z_ij) b_j
+ *     exp pairs:    S_p = sum_ij a_i Wt_ij exp(z_ij) b_j,      G_ij = a_i Wt_ij exp(z_ij) b_j
+ *     with grad:    sum_ij G_ij, sum_ij G_ij u_ij, sum_ij G_ij u_ij u_ij^T  (u_ij = A_i + Bm_j)
+ * A pair may have no weight matrix (Wt = 1, flag bit 3): the off-diagonal output pairs, whose
+ * input-independent matrix beta_a beta_b^T o exp(quadratic form) the caller folds into z (the
+ * quadratic form) and into a, b (beta): nothing n x n is read for them. One pass over the rows
+ * (one_pair) does the n x n part with one exp per entry and no n x n temporary; with derivatives
+ * it accumulates the D + 1 sums GB_i = sum_j G_ij Rg_j in registers. A symmetric pair (the
+ * diagonal pairs: z and Wt symmetric) visits only j >= i for J alone (half the exps; the mirrored
+ * entry counted twice); with derivatives it is visited whole (scattering the mirrored entries into
+ * GB would cost a store per entry and direction, more than the exp saved).
  *
  * exp and expm1: one branch-free routine (range reduction x = k ln2 + r, |r| <= ln2/2, Taylor
  * series of expm1(r) to degree 13 (Estrin's scheme), truncation below 1.2e-17 relative; exp = 2^k (p + 1),
@@ -80,13 +87,15 @@ static inline double hsum(vd v) {
 /* One pair. RT (K, n + LANES) and RgT (Dg, n + LANES) are the transposed right factors, zero-padded to a
  * multiple of LANES; buf 3 padded rows of scratch; GBT (Dg, n) the transposed GB accumulator. */
 static inline __attribute__((always_inline)) void
-one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col,
+one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col, int weighted,
                      const double *left, const double *RT, const double *Wt, const double *s,
-                     const double *RgT, double *S_out, double *GBT, double *colw, double *buf) {
+                     const double *sc, const double *RgT, double *S_out, double *GBT, double *colw,
+                     double *buf) {
     const int np = n + LANES;
     double *e = buf, *wlast = buf + np, *srow = buf + 2 * np;
-    /* s, zero-padded to whole blocks (the padding lanes then add nothing) */
-    memcpy(srow, s, sizeof(double) * (size_t)n);
+    /* the column scale, zero-padded to whole blocks (the padding lanes then add nothing); s is the
+     * row scale (the same vector for a symmetric pair) */
+    memcpy(srow, sc, sizeof(double) * (size_t)n);
     for (int j = n; j < np; ++j) srow[j] = 0.0;
     double S = 0.0;
     /* With derivatives the mirrored entries would have to be scattered into GB (a store per
@@ -100,8 +109,8 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col,
         /* The pair-matrix row is read in place; its last block may run past the row end into the next
          * row (finite numbers, multiplied by the zero padding of srow); only the very last row is
          * copied, so that nothing past the array is read. */
-        const double *wrow = Wt + (size_t)i * n;
-        if (i == n - 1) {
+        const double *wrow = weighted ? Wt + (size_t)i * n : NULL;
+        if (weighted && i == n - 1) {
             memcpy(wlast, wrow, sizeof(double) * (size_t)n);
             wrow = wlast;
         }
@@ -118,10 +127,14 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col,
             for (int c = 1; c < K; ++c) z += Li[c] * loadv(RT + (size_t)c * np + j);
             vd ev, mv = {0.0};
             exp_expm1(z, &ev, &mv, ratio);
-            vd w = loadv(wrow + j);
             vd src = ratio ? mv : ev;
-            racc += (w * src) * loadv(srow + j);
-            ev *= w;                                          /* G_ij / (s_i s_j) */
+            if (weighted) {
+                vd w = loadv(wrow + j);
+                racc += (w * src) * loadv(srow + j);
+                ev *= w;                                      /* G_ij / (a_i b_j) */
+            } else {
+                racc += src * loadv(srow + j);
+            }
             if (fused) {
                 for (int d = 0; d < Dg; ++d) acc[d] += ev * loadv(RgT + (size_t)d * np + j);
             }
@@ -130,7 +143,7 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col,
         if (fused)
             for (int d = 0; d < Dg; ++d) GBT[(size_t)d * n + i] = hsum(acc[d]);
         if (symmetric)
-            for (int j = j0; j <= i; ++j) srow[j] = s[j];
+            for (int j = j0; j <= i; ++j) srow[j] = sc[j];
         double row = hsum(racc);
         if (symmetric) row *= 2.0;
         S += s[i] * row;
@@ -159,63 +172,157 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col,
     *S_out = S;
 }
 
-/* Every pair. Arrays are C-contiguous float64:
- *   left, right (P, n, K); weights (P, n, n); s (P, n); flags (P) bit 0 ratio form, bit 1 symmetric,
- *   bit 2 column sums wanted; right_g (P, n, Dg) or NULL when Dg = 0.
- * Outputs: S (P); GB (P, n, Dg) when Dg > 0; colw (P, n) for the pairs with bit 2.
+/* sum_i x_i y_i (z_i when z), vectorised (gcc keeps a scalar double reduction without -ffast-math) */
+static inline double dot3(const double *x, const double *y, const double *z, int n) {
+    vd acc = {0.0};
+    int i = 0;
+    for (; i + LANES <= n; i += LANES) {
+        vd t = loadv(x + i) * loadv(y + i);
+        acc += z ? t * loadv(z + i) : t;
+    }
+    double out = hsum(acc);
+    for (; i < n; ++i) out += z ? x[i] * y[i] * z[i] : x[i] * y[i];
+    return out;
+}
+
+/* The whole per-pair work of one moment-matching call from small per-pair matrices: the factors
+ * left/right/right_g built here from nu (n, D), the pair loop above, and the reductions the
+ * derivatives need, so that nothing of size n passes through Python (at n = 176 the ~30 numpy calls
+ * that built and reduced those arrays cost as much as the pair loop). For pair p (D x D matrices
+ * row-major, D-vectors am, bm; nu_i the i-th row of nu):
+ *     left_i  = [Lm nu_i, cl + nu_i^T Ql nu_i, 1],   right_j = [Rm nu_j, 1, cr + nu_j^T Qr nu_j],
+ *     A_i = am o nu_i,  Bm_j = bm o nu_j,  right_g_j = [b_j Bm_j, b_j]   (a = s, b = s_col)
+ * and the outputs (G_ij = a_i Wt_ij exp(z_ij) b_j, u_ij = A_i + Bm_j):
+ *     S_p; with grad sumG_p = sum_ij G_ij, sumu_p = sum_ij G_ij u_ij (D),
+ *     U2_p = sum_ij G_ij u_ij u_ij^T (D x D).
+ * Everything of length n runs over columns (nu transposed), elementwise or with dot3.
  * Returns 0, or -1 when scratch memory could not be allocated. */
 #if defined(__GNUC__) && defined(__x86_64__) && !defined(TIC_NO_CLONES)
 __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
 #endif
-int tic_mm_pairs(int P, int n, int K, int Dg, const double *left, const double *right,
-                 const double *weights, const double *s, const int *flags, const double *right_g,
-                 double *S, double *GB, double *colw) {
-    const int np = n + LANES;
+int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double *Lm, const double *Ql,
+                   const double *cl, const double *Rm, const double *Qr, const double *cr, const double *am,
+                   const double *bm, const double *weights, const double *s, const double *s_col,
+                   const int *flags, double *S, double *sumG, double *sumu, double *U2) {
+    const int K = D + 2, Dg = grad ? D + 1 : 0, np = n + LANES;
+    double *left = malloc(sizeof(double) * (size_t)n * K);
+    double *LT = malloc(sizeof(double) * (size_t)np * K);
     double *RT = calloc((size_t)np * K, sizeof(double));
     double *RgT = calloc((size_t)np * (Dg > 0 ? Dg : 1), sizeof(double));
     double *GBT = malloc(sizeof(double) * (size_t)n * (Dg > 0 ? Dg : 1));
-    double *buf = calloc((size_t)3 * np, sizeof(double));  /* 3 rows, padded */
-    if (!RT || !RgT || !GBT || !buf) {
-        free(RT); free(RgT); free(GBT); free(buf);
+    double *colw = malloc(sizeof(double) * (size_t)n);
+    double *buf = calloc((size_t)3 * np, sizeof(double));
+    double *nuT = calloc((size_t)np * D, sizeof(double));
+    double *work = calloc((size_t)np * 4, sizeof(double));
+    if (!left || !LT || !RT || !RgT || !GBT || !colw || !buf || !nuT || !work) {
+        free(left); free(LT); free(RT); free(RgT); free(GBT); free(colw); free(buf); free(nuT); free(work);
         return -1;
     }
+    for (int i = 0; i < n; ++i)
+        for (int d = 0; d < D; ++d) nuT[(size_t)d * np + i] = nu[(size_t)i * D + d];
+    double *tmp = work, *quad = work + np, *rowv = work + 2 * np, *colv = work + 3 * np;
+    size_t w_next = 0;
     for (int p = 0; p < P; ++p) {
-        const double *Rp = right + (size_t)p * n * K;
-        for (int j = 0; j < n; ++j)
-            for (int c = 0; c < K; ++c) RT[(size_t)c * np + j] = Rp[(size_t)j * K + c];
+        const size_t pd = (size_t)p * D * D;
+        const double *lm = Lm + pd, *ql = Ql + pd, *rm = Rm + pd, *qr = Qr + pd;
+        const double *ap = am + (size_t)p * D, *bp = bm + (size_t)p * D;
+        const double *a = s + (size_t)p * n, *b = s_col + (size_t)p * n;
+        /* columns of left and right: LT[c] = sum_d Lm[c,d] nuT[d], the quadratic forms as
+         * sum_c nuT[c] o (sum_d Q[c,d] nuT[d]) */
+        for (int side = 0; side < 2; ++side) {
+            const double *M = side ? rm : lm, *Q = side ? qr : ql;
+            double *out = side ? RT : LT;
+            for (int i = 0; i < n; ++i) quad[i] = 0.0;
+            for (int c = 0; c < D; ++c) {
+                double *col = out + (size_t)c * np;
+                for (int i = 0; i < n; ++i) { col[i] = 0.0; tmp[i] = 0.0; }
+                for (int d = 0; d < D; ++d) {
+                    const double m = M[c * D + d], q = Q[c * D + d];
+                    const double *x = nuT + (size_t)d * np;
+                    for (int i = 0; i < n; ++i) { col[i] += m * x[i]; tmp[i] += q * x[i]; }
+                }
+                const double *x = nuT + (size_t)c * np;
+                for (int i = 0; i < n; ++i) quad[i] += x[i] * tmp[i];
+            }
+            double *c1 = out + (size_t)D * np, *c2 = out + (size_t)(D + 1) * np;
+            const double cst = side ? cr[p] : cl[p];
+            for (int i = 0; i < n; ++i) {
+                if (side) { c1[i] = 1.0; c2[i] = cst + quad[i]; }
+                else { c1[i] = cst + quad[i]; c2[i] = 1.0; }
+            }
+        }
+        for (int i = 0; i < n; ++i)
+            for (int c = 0; c < K; ++c) left[(size_t)i * K + c] = LT[(size_t)c * np + i];
         if (Dg) {
-            const double *Gp = right_g + (size_t)p * n * Dg;
-            for (int j = 0; j < n; ++j)
-                for (int d = 0; d < Dg; ++d) RgT[(size_t)d * np + j] = Gp[(size_t)j * Dg + d];
+            for (int c = 0; c < D; ++c) {
+                const double *x = nuT + (size_t)c * np;
+                double *g = RgT + (size_t)c * np;
+                for (int i = 0; i < n; ++i) g[i] = b[i] * bp[c] * x[i];
+            }
+            for (int i = 0; i < n; ++i) RgT[(size_t)D * np + i] = b[i];
         }
         const int f = flags[p];
-        /* constant K (= D + 2) for D <= 8 lets the compiler unroll the rank-K product */
-#define ONE_PAIR(KK) ((f & 1) ? ONE_PAIR_R(KK, 1) : ONE_PAIR_R(KK, 0))
-#define ONE_PAIR_R(KK, RR) (Dg == 0 ? ONE_PAIR_G(KK, RR, 0) : Dg == KK - 1 ? ONE_PAIR_G(KK, RR, KK - 1) \
-                                                                 : ONE_PAIR_G(KK, RR, Dg))
-#define ONE_PAIR_G(KK, RR, DG) one_pair(n, KK, DG, RR, (f >> 1) & 1, (f >> 2) & 1, left + (size_t)p * n * K, RT, \
-                              weights + (size_t)p * n * n, s + (size_t)p * n, RgT, S + p, GBT, \
-                              colw + (size_t)p * n, buf)
+        const int weighted = !((f >> 3) & 1);
+        const int symmetric = (f >> 1) & 1;
+        const double *Wp = weighted ? weights + w_next * n * n : NULL;
+        w_next += (size_t)weighted;
+        const int want_col = grad && !symmetric;
+#define MOM_PAIR(KK, RR, DG, WW) one_pair(n, KK, DG, RR, symmetric, want_col, WW, left, RT, Wp, a, b, RgT, \
+                                          S + p, GBT, colw, buf)
+#define MOM_W(KK, RR, WW) (Dg == 0 ? MOM_PAIR(KK, RR, 0, WW) : MOM_PAIR(KK, RR, KK - 1, WW))
+#define MOM(KK) (weighted ? ((f & 1) ? MOM_W(KK, 1, 1) : MOM_W(KK, 0, 1)) \
+                          : ((f & 1) ? MOM_W(KK, 1, 0) : MOM_W(KK, 0, 0)))
         switch (K) {
-        case 3: ONE_PAIR(3); break;
-        case 4: ONE_PAIR(4); break;
-        case 5: ONE_PAIR(5); break;
-        case 6: ONE_PAIR(6); break;
-        case 7: ONE_PAIR(7); break;
-        case 8: ONE_PAIR(8); break;
-        case 9: ONE_PAIR(9); break;
-        case 10: ONE_PAIR(10); break;
-        default: ONE_PAIR_G(K, f & 1, Dg); break;
+        case 3: MOM(3); break;
+        case 4: MOM(4); break;
+        case 5: MOM(5); break;
+        case 6: MOM(6); break;
+        case 7: MOM(7); break;
+        case 8: MOM(8); break;
+        case 9: MOM(9); break;
+        case 10: MOM(10); break;
+        default: MOM_PAIR(K, f & 1, Dg, weighted); break;
         }
-#undef ONE_PAIR
-#undef ONE_PAIR_R
-#undef ONE_PAIR_G
-        if (Dg) {
-            double *out = GB + (size_t)p * n * Dg;
-            for (int i = 0; i < n; ++i)
-                for (int d = 0; d < Dg; ++d) out[(size_t)i * Dg + d] = GBT[(size_t)d * n + i];
+#undef MOM
+#undef MOM_W
+#undef MOM_PAIR
+        if (!grad) continue;
+        /* row_i = a_i GBT[D][i] (GBT[D][i] = sum_j Wt_ij e_ij b_j); col_j = b_j colw_j, = row_j for a
+         * symmetric pair; U2 = A^T diag(row) A + Bm^T diag(col) Bm + X + X^T, X = sum_i a_i A_i GB_i[:D]^T */
+        for (int i = 0; i < n; ++i) {
+            rowv[i] = a[i] * GBT[(size_t)D * n + i];
+            colv[i] = symmetric ? rowv[i] : b[i] * colw[i];
+        }
+        double *su = sumu + (size_t)p * D, *u2 = U2 + pd;
+        {
+            double sg = 0.0;
+            int i = 0;
+            vd acc = {0.0};
+            for (; i + LANES <= n; i += LANES) acc += loadv(rowv + i);
+            sg = hsum(acc);
+            for (; i < n; ++i) sg += rowv[i];
+            sumG[p] = sg;
+        }
+        for (int c = 0; c < D; ++c) {
+            const double *x = nuT + (size_t)c * np;
+            su[c] = ap[c] * dot3(rowv, x, NULL, n) + bp[c] * dot3(colv, x, NULL, n);
+            for (int e = c; e < D; ++e) {
+                const double *y = nuT + (size_t)e * np;
+                const double r2 = dot3(rowv, x, y, n), c2 = symmetric ? r2 : dot3(colv, x, y, n);
+                u2[c * D + e] = ap[c] * ap[e] * r2 + bp[c] * bp[e] * c2;
+            }
+        }
+        for (int c = 0; c < D; ++c)
+            for (int e = 0; e < c; ++e) u2[c * D + e] = u2[e * D + c];
+        for (int c = 0; c < D; ++c) {
+            const double *x = nuT + (size_t)c * np;
+            for (int e = 0; e < D; ++e) {
+                const double X = ap[c] * dot3(a, x, GBT + (size_t)e * n, n);
+                u2[c * D + e] += X;
+                u2[e * D + c] += X;
+            }
         }
     }
-    free(RT); free(RgT); free(GBT); free(buf);
+    free(left); free(LT); free(RT); free(RgT); free(GBT); free(colw); free(buf); free(nuT); free(work);
     return 0;
 }
