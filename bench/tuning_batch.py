@@ -1,7 +1,8 @@
 """Tuning batches (tuning seeds only): in-process trials, one JSON line per trial ("ROW {...}") with the
-final yaw, reactions, mean E_r and the policy optimiser's (iterations, status, J before, J after,
-predicted final yaw) per update, then one SUMMARY line per (object, row). What docs/experiment.md's
-tuning tables were measured with:
+final yaw, reactions, mean E_r, each rollout's detail (largest turn rate in deg/s of the
+measured yaw, smallest grip, largest step change of u_p, slip) and the policy optimiser's
+(iterations, status, J before, J after, predicted final yaw) per update, then one SUMMARY line
+per (object, row). What docs/experiment.md's tuning tables were measured with:
 
     python bench/tuning_batch.py --objects cup bottle --strategies tic --trials 10
     python bench/tuning_batch.py --objects cup --strategies tic --additions slew_limit --set angle_width=0.35
@@ -50,6 +51,26 @@ def main(argv=None) -> int:
         return policy
 
     learning.TicLearner.update = update
+
+    from tic_bringup import sim_env
+    details = []
+    run_rollout = sim_env.InProcessHandEnv.run_rollout
+
+    def rollout(self, policy, request):   # what each rollout looked like (why learned policies slip)
+        record, outcome = run_rollout(self, policy, request)
+        if record.length > 0:
+            yaw = np.degrees(record.states[:, 0])
+            grip = record.states[:, 1:4].sum(axis=1)
+            details.append(dict(
+                outcome=outcome.name, yaw0=round(float(yaw[0]), 1), policy_end=round(float(yaw[-1]), 1),
+                steps=int(record.length), rate=round(float(np.max(np.abs(np.diff(yaw)))) / record.dt, 1),
+                grip_min=round(float(grip[1:].min()), 2), grip0=round(float(grip[0]), 2),
+                du=round(float(np.max(np.abs(np.diff(record.actions, axis=0)))) if record.length > 1 else 0.0, 3),
+                ermax=round(float(np.nanmax(record.reactive_energy[1:])), 3) if record.length > 0 else None,
+                slip_mm=round(1000.0 * record.slip_displacement, 2)))
+        return record, outcome
+
+    sim_env.InProcessHandEnv.run_rollout = rollout
     args = Namespace(dt=0.25, horizon=16, hold_time=10.0, max_rollouts=a.max_rollouts,
                      max_policy_iter=a.max_policy_iter, additions=tuple(a.additions),
                      learner_overrides={k: float(v) for k, v in (x.split("=") for x in a.set)})
@@ -60,6 +81,7 @@ def main(argv=None) -> int:
                 seed = trial_seed(obj, Strategy(name), trial, a.seed_base)
                 started = time.monotonic()
                 updates.clear()
+                details.clear()
                 r = run_inprocess_trial(args, obj, Strategy(name), trial, seed)
                 row = dict(object=obj, strategy=name, additions=a.additions, trial=trial, seed=seed, status=r.status,
                            n=len(r.rollouts), secs=round(time.monotonic() - started, 1),
@@ -67,7 +89,7 @@ def main(argv=None) -> int:
                            reactions=[x.reactions for x in r.rollouts], opt=list(updates),
                            er=[round(x.mean_reactive_energy, 3) for x in r.rollouts],
                            ermax=[round(x.max_reactive_energy, 3) for x in r.rollouts],
-                           costs=[round(x.cost, 3) for x in r.rollouts])
+                           costs=[round(x.cost, 3) for x in r.rollouts], detail=list(details))
                 print("ROW " + json.dumps(row), flush=True)
                 rows.append(row)
     for obj in a.objects:
