@@ -1,0 +1,36 @@
+"""yaw_lag against a signal whose staleness is known in closed form."""
+
+import math
+
+import numpy as np
+import pytest
+
+from tic_bringup.yaw_lag import yaw_error_stats, yaw_errors
+
+
+def test_a_stale_yaw_is_wrong_by_rate_times_age():
+    # Truth turns at 100 deg/s for 1 s, then stands still; the tracker reports the yaw 40 ms late.
+    # Oracle: while turning the error is exactly 100 deg/s * 0.04 s = 4 deg; once still (after the
+    # tracker has caught up) it is 0.
+    rate = math.radians(100.0)
+    truth_t = np.arange(0.0, 2.0 + 1e-9, 0.01)
+    truth_yaw = rate * np.minimum(truth_t, 1.0)
+    truth_rate = np.where(truth_t < 1.0, rate, 0.0)
+    tracker_t = np.arange(0.1, 1.9, 1.0 / 30.0)
+    tracker_yaw = rate * np.minimum(tracker_t - 0.04, 1.0)
+    error, turning = yaw_errors(tracker_t, tracker_yaw, truth_t, truth_yaw, truth_rate)
+    assert turning.any() and (~turning).any()
+    np.testing.assert_allclose(error[tracker_t < 0.99], 4.0, atol=1e-9)
+    np.testing.assert_allclose(error[tracker_t > 1.05], 0.0, atol=1e-9)
+    stats = yaw_error_stats(error, turning)
+    assert stats.n == tracker_t.size
+    assert stats.turning_median_deg == pytest.approx(4.0, abs=1e-9)
+
+
+def test_messages_outside_the_truth_span_are_left_out_and_bad_truth_is_refused():
+    truth_t = np.array([1.0, 2.0])
+    error, turning = yaw_errors([0.5, 1.5, 2.5], [0.0, 0.0, 0.0], truth_t, [0.0, 1.0], [1.0, 1.0])
+    assert error.size == 1 and error[0] == pytest.approx(math.degrees(0.5))
+    with pytest.raises(ValueError):
+        yaw_errors([1.0], [0.0], [1.0, 1.0], [0.0, 0.0], [0.0, 0.0])
+    assert math.isnan(yaw_error_stats(np.array([1.0]), np.array([False])).turning_median_deg)

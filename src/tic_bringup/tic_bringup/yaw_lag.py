@@ -1,0 +1,110 @@
+"""How far the tracker's yaw is from the simulator's truth in recorded graph rollouts.
+
+The graph backend feeds the policy and the learner the latest tracker yaw at each step, the
+in-process backend a frame rendered at the step itself. While the object turns, a yaw that arrives
+late is wrong by (turn rate x age); this measures that error from a rollout's MCAP, comparing each
+detected /object/state with the /sim/truth yaw interpolated at the moment the message was logged
+(what the executor would have read then). Evaluation only: no controller sees the truth.
+
+    python -m tic_bringup.yaw_lag 'results/demo-*/recordings/*.mcap'
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class YawErrorStats:
+    n: int                      # detected tracker messages compared
+    median_deg: float           # |tracker - truth| over all of them
+    p90_deg: float
+    n_turning: int              # those while the truth turned faster than the threshold
+    turning_median_deg: float
+    turning_p90_deg: float
+
+
+def yaw_errors(tracker_t, tracker_yaw, truth_t, truth_yaw, truth_rate,
+               turning_threshold: float = math.radians(20.0)) -> tuple[np.ndarray, np.ndarray]:
+    """|tracker yaw - truth yaw at the tracker message's time| [deg] and whether the object turned then.
+
+    Times in s on one clock (the recording's log time), yaws in rad, rate in rad/s; the truth is
+    linearly interpolated (published at the tactile rate, 100 Hz). Tracker messages outside the
+    truth's time span are left out (no extrapolation).
+    """
+    tracker_t, tracker_yaw = np.asarray(tracker_t, float), np.asarray(tracker_yaw, float)
+    truth_t, truth_yaw, truth_rate = (np.asarray(a, float) for a in (truth_t, truth_yaw, truth_rate))
+    if truth_t.size < 2 or np.any(np.diff(truth_t) <= 0):
+        raise ValueError("need at least two truth samples with increasing times")
+    inside = (tracker_t >= truth_t[0]) & (tracker_t <= truth_t[-1])
+    t, yaw = tracker_t[inside], tracker_yaw[inside]
+    error = np.degrees(np.abs(yaw - np.interp(t, truth_t, truth_yaw)))
+    return error, np.abs(np.interp(t, truth_t, truth_rate)) > turning_threshold
+
+
+def yaw_error_stats(error: np.ndarray, turning: np.ndarray) -> YawErrorStats:
+    """Median and 90th percentile of the errors, all and while turning (NaN when there are none)."""
+    def stats(values):
+        return (float(np.median(values)), float(np.percentile(values, 90))) if values.size else (math.nan, math.nan)
+
+    error, turning = np.asarray(error, float), np.asarray(turning, bool)
+    return YawErrorStats(int(error.size), *stats(error), int(turning.sum()), *stats(error[turning]))
+
+
+def read_recording(path: str):
+    """(tracker_t, tracker_yaw) of detected /object/state and (truth_t, yaw, rate) of /sim/truth."""
+    from mcap.reader import make_reader
+    from rclpy.serialization import deserialize_message
+
+    from tic_msgs.msg import ObjectState, SimTruth
+
+    tracker, truth = [], []
+    with open(path, "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages(topics=["/object/state", "/sim/truth"]):
+            if channel.topic == "/object/state":
+                state = deserialize_message(message.data, ObjectState)
+                if state.detected:   # a lost marker holds the last yaw: not a measurement
+                    tracker.append((message.log_time * 1e-9, state.yaw))
+            else:
+                t = deserialize_message(message.data, SimTruth)
+                truth.append((message.log_time * 1e-9, t.yaw, t.yaw_rate))
+    tracker, truth = np.array(tracker).reshape(-1, 2), np.array(truth).reshape(-1, 3)
+    # Messages logged in the same nanosecond (or out of order across topics' queues): one truth per time.
+    _, first = np.unique(truth[:, 0], return_index=True)
+    truth = truth[first]
+    return tracker[:, 0], tracker[:, 1], truth[:, 0], truth[:, 1], truth[:, 2]
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("patterns", nargs="+", help="MCAP files or glob patterns (quote them)")
+    p.add_argument("--turning-deg-s", type=float, default=20.0)
+    a = p.parse_args(argv)
+    errors, turning, rollouts = [], [], 0
+    for pattern in a.patterns:
+        for path in sorted(glob.glob(pattern)) or [pattern]:
+            tracker_t, tracker_yaw, truth_t, truth_yaw, truth_rate = read_recording(path)
+            if truth_t.size < 2:
+                continue
+            # One rollout at a time: the truth is interpolated within its own recording only.
+            e, moving = yaw_errors(tracker_t, tracker_yaw, truth_t, truth_yaw, truth_rate,
+                                   math.radians(a.turning_deg_s))
+            errors.append(e)
+            turning.append(moving)
+            rollouts += 1
+    if not rollouts:
+        p.error("no recording with /sim/truth found")
+    s = yaw_error_stats(np.concatenate(errors), np.concatenate(turning))
+    print(f"{rollouts} rollouts, {s.n} detected tracker messages: |tracker - truth| median {s.median_deg:.2f} deg, "
+          f"p90 {s.p90_deg:.2f} deg; while turning faster than {a.turning_deg_s:g} deg/s ({s.n_turning} "
+          f"messages): median {s.turning_median_deg:.2f} deg, p90 {s.turning_p90_deg:.2f} deg")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
