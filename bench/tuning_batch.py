@@ -33,6 +33,9 @@ def main(argv=None) -> int:
     p.add_argument("--max-policy-iter", type=int, default=40)
     p.add_argument("--set", nargs="*", default=[], help="LearnerSettings overrides name=value")
     p.add_argument("--out", default=None, help="JSON file for all rows")
+    p.add_argument("--noise-offsets", type=int, nargs="*", default=[0],
+                   help="run each trial again with the simulator's and camera's noise drawn from seed + offset "
+                        "(the same hand, object and random first actions): how much an outcome owes to the noise")
     a = p.parse_args(argv)
     from tic_bringup import learning
     from tic_bringup.experiment import trial_seed
@@ -71,20 +74,33 @@ def main(argv=None) -> int:
         return record, outcome
 
     sim_env.InProcessHandEnv.run_rollout = rollout
+    noise = {"offset": 0}
+    env_init = sim_env.InProcessHandEnv.__init__
+
+    def init(self, object_name, seed, config=None, calibration=None):   # other noise, same hand and object
+        env_init(self, object_name, seed, config, calibration)
+        if noise["offset"]:
+            from tic_hand_driver.hand_model import HandModel
+            self.model = HandModel(self.params, seed=seed + noise["offset"])
+            self._rng = np.random.default_rng([seed + noise["offset"], 0xCA3])
+
+    sim_env.InProcessHandEnv.__init__ = init
     args = Namespace(dt=0.25, horizon=16, hold_time=10.0, max_rollouts=a.max_rollouts,
                      max_policy_iter=a.max_policy_iter, additions=tuple(a.additions),
                      learner_overrides={k: float(v) for k, v in (x.split("=") for x in a.set)})
     rows = []
     for obj in a.objects:
         for name in a.strategies:
-            for trial in range(a.first, a.first + a.trials):
+            for trial, offset in ((t, o) for t in range(a.first, a.first + a.trials) for o in a.noise_offsets):
                 seed = trial_seed(obj, Strategy(name), trial, a.seed_base)
+                noise["offset"] = offset
                 started = time.monotonic()
                 updates.clear()
                 details.clear()
                 r = run_inprocess_trial(args, obj, Strategy(name), trial, seed)
-                row = dict(object=obj, strategy=name, additions=a.additions, trial=trial, seed=seed, status=r.status,
-                           n=len(r.rollouts), secs=round(time.monotonic() - started, 1),
+                row = dict(object=obj, strategy=name, additions=a.additions, trial=trial, seed=seed,
+                           noise_offset=offset, status=r.status, n=len(r.rollouts),
+                           secs=round(time.monotonic() - started, 1),
                            yaws=[round(x.final_yaw_deg, 1) for x in r.rollouts],
                            reactions=[x.reactions for x in r.rollouts], opt=list(updates),
                            er=[round(x.mean_reactive_energy, 3) for x in r.rollouts],
@@ -98,7 +114,7 @@ def main(argv=None) -> int:
             secs = [r["secs"] for r in rows if r["object"] == obj and r["strategy"] == name]
             print(f"SUMMARY {obj} {'+'.join([name, *a.additions])} {a.set}: learned {status.count('learned')}/"
                   f"{len(status)} slipped {status.count('slipped')} not {status.count('not learned')} "
-                  f"seconds per trial median {np.median(secs):.0f}")
+                  f"seconds per trial median {np.median(secs):.0f} (noise offsets {a.noise_offsets})")
     if a.out:
         with open(a.out, "w") as f:
             json.dump(rows, f)
