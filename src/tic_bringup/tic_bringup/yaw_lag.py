@@ -1,4 +1,5 @@
-"""How far the tracker's yaw is from the simulator's truth in recorded graph rollouts.
+"""How far the tracker's yaw is from the simulator's truth in recorded graph rollouts, and how the
+simulator's ticks were paced (with --steps: what the hand did at each policy step).
 
 The graph backend feeds the policy and the learner the latest tracker yaw at each step, the
 in-process backend a frame rendered at the step itself. While the object turns, a yaw that arrives
@@ -80,10 +81,40 @@ def read_recording(path: str):
     return tracker[:, 0], tracker[:, 1], truth[:, 0], truth[:, 1], truth[:, 2]
 
 
+def print_steps(path: str) -> None:
+    """Per change of policy/command: time, u_p, and the truth (yaw, summed normal force, strokes) then."""
+    from mcap.reader import make_reader
+    from rclpy.serialization import deserialize_message
+
+    from tic_msgs.msg import PolicyCommand, SimTruth
+
+    commands, truth = [], []
+    with open(path, "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages(topics=["/policy/command", "/sim/truth"]):
+            if channel.topic == "/policy/command":
+                commands.append([message.log_time * 1e-9, *deserialize_message(message.data, PolicyCommand).stroke])
+            else:
+                t = deserialize_message(message.data, SimTruth)
+                truth.append([message.log_time * 1e-9, t.yaw, float(np.sum(t.normal_force)), *t.stroke])
+    commands, truth = np.array(commands).reshape(-1, 4), np.array(truth).reshape(-1, 6)
+    if not len(commands) or not len(truth):
+        return
+    # The executor re-publishes the same command at 50 Hz; a new value marks a policy step.
+    new = np.r_[True, np.any(np.abs(np.diff(commands[:, 1:], axis=0)) > 1e-12, axis=1)]
+    for row in commands[new]:
+        i = min(int(np.searchsorted(truth[:, 0], row[0])), len(truth) - 1)
+        print(f"  t {row[0] - commands[0, 0]:5.2f} s  u_p {np.round(row[1:], 3)}"
+              f"  yaw {math.degrees(truth[i, 1]):6.1f} deg  sum f {truth[i, 2]:5.2f} N"
+              f"  strokes {np.round(truth[i, 3:], 3)}")
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("patterns", nargs="+", help="MCAP files or glob patterns (quote them)")
     p.add_argument("--turning-deg-s", type=float, default=20.0)
+    p.add_argument("--steps", action="store_true",
+                   help="also print, per recording, each policy step (a change of policy/command): the commanded "
+                        "u_p, the true yaw, summed normal force and strokes then (compare with an in-process record)")
     a = p.parse_args(argv)
     errors, turning, rollouts = [], [], 0
     for pattern in a.patterns:
@@ -97,6 +128,11 @@ def main(argv=None) -> int:
             errors.append(e)
             turning.append(moving)
             rollouts += 1
+            gaps = np.diff(truth_t)
+            print(f"{path}: sim/truth {truth_t.size} samples in {truth_t[-1] - truth_t[0]:.2f} s of wall time; "
+                  f"gap between samples p99 {1000 * np.percentile(gaps, 99):.0f} ms, max {1000 * gaps.max():.0f} ms")
+            if a.steps:
+                print_steps(path)
     if not rollouts:
         p.error("no recording with /sim/truth found")
     s = yaw_error_stats(np.concatenate(errors), np.concatenate(turning))
