@@ -21,6 +21,22 @@ from argparse import Namespace
 import numpy as np
 
 
+def _bursty_reflex(controller, burst: int) -> None:
+    """Let the reactive controller run on every burst-th tick only (on that tick's reading) and hand
+    back its last output on the ticks in between, as a sim_hand that runs `burst` ticks in one late
+    timer callback makes the graph's reactive_node do."""
+    step = controller.step
+    held = {"tick": 0, "out": None}
+
+    def bursty(*args, **kwargs):
+        if held["out"] is None or held["tick"] % burst == 0:
+            held["out"] = step(*args, **kwargs)
+        held["tick"] += 1
+        return held["out"]
+
+    controller.step = bursty
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--objects", nargs="+", default=["cup"])
@@ -33,6 +49,9 @@ def main(argv=None) -> int:
     p.add_argument("--max-policy-iter", type=int, default=40)
     p.add_argument("--set", nargs="*", default=[], help="LearnerSettings overrides name=value")
     p.add_argument("--out", default=None, help="JSON file for all rows")
+    p.add_argument("--reflex-burst", type=int, default=1,
+                   help="step the reflex once per N simulator ticks and hold its command in between, as when the "
+                        "graph's sim_hand runs N ticks in one late timer callback (1 = every tick, the default)")
     p.add_argument("--noise-offsets", type=int, nargs="*", default=[0],
                    help="run each trial again with the simulator's and camera's noise drawn from seed + offset "
                         "(the same hand, object and random first actions): how much an outcome owes to the noise")
@@ -79,6 +98,8 @@ def main(argv=None) -> int:
 
     def init(self, object_name, seed, config=None, calibration=None):   # other noise, same hand and object
         env_init(self, object_name, seed, config, calibration)
+        if a.reflex_burst > 1:
+            _bursty_reflex(self.controller, a.reflex_burst)
         if noise["offset"]:
             from tic_hand_driver.hand_model import HandModel
             self.model = HandModel(self.params, seed=seed + noise["offset"])
