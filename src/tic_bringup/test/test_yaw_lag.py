@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from tic_bringup.yaw_lag import yaw_error_stats, yaw_errors
+from tic_bringup.yaw_lag import tick_bursts, yaw_error_stats, yaw_errors
 
 
 def test_a_stale_yaw_is_wrong_by_rate_times_age():
@@ -34,3 +34,12 @@ def test_messages_outside_the_truth_span_are_left_out_and_bad_truth_is_refused()
     with pytest.raises(ValueError):
         yaw_errors([1.0], [0.0], [1.0, 1.0], [0.0, 0.0], [0.0, 0.0])
     assert math.isnan(yaw_error_stats(np.array([1.0]), np.array([False])).turning_median_deg)
+
+
+def test_tick_bursts_counts_samples_published_together():
+    # Bursts of 3, 1 and 4 ticks 0.1 ms apart, the bursts 40 ms apart: sizes exactly 3, 1, 4.
+    times = np.r_[0.0, 1e-4, 2e-4, 0.04, 0.08, 0.0801, 0.0802, 0.0803]
+    np.testing.assert_array_equal(tick_bursts(times), [3, 1, 4])
+    # Evenly paced 100 Hz ticks are bursts of one.
+    np.testing.assert_array_equal(tick_bursts(np.arange(0, 1, 0.01)), np.ones(100))
+    assert tick_bursts([]).size == 0

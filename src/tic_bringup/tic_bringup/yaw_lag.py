@@ -57,6 +57,16 @@ def yaw_error_stats(error: np.ndarray, turning: np.ndarray) -> YawErrorStats:
     return YawErrorStats(int(error.size), *stats(error), int(turning.sum()), *stats(error[turning]))
 
 
+def tick_bursts(times, gap: float = 0.005) -> np.ndarray:
+    """Sizes of the runs of samples published less than `gap` s apart (wall time): sim_hand publishes
+    one sample per tick, so a late timer callback that runs k ticks at once shows as a burst of k."""
+    times = np.asarray(times, float)
+    if times.size == 0:
+        return np.zeros(0, dtype=int)
+    starts = np.r_[0, np.flatnonzero(np.diff(times) > gap) + 1, times.size]
+    return np.diff(starts)
+
+
 def read_recording(path: str):
     """(tracker_t, tracker_yaw) of detected /object/state and (truth_t, yaw, rate) of /sim/truth."""
     from mcap.reader import make_reader
@@ -128,9 +138,11 @@ def main(argv=None) -> int:
             errors.append(e)
             turning.append(moving)
             rollouts += 1
-            gaps = np.diff(truth_t)
+            gaps, bursts = np.diff(truth_t), tick_bursts(truth_t)
             print(f"{path}: sim/truth {truth_t.size} samples in {truth_t[-1] - truth_t[0]:.2f} s of wall time; "
-                  f"gap between samples p99 {1000 * np.percentile(gaps, 99):.0f} ms, max {1000 * gaps.max():.0f} ms")
+                  f"gap between samples p99 {1000 * np.percentile(gaps, 99):.0f} ms, max {1000 * gaps.max():.0f} ms; "
+                  f"ticks per burst median {np.median(bursts):g}, p90 {np.percentile(bursts, 90):g}, "
+                  f"max {bursts.max()}")
             if a.steps:
                 print_steps(path)
     if not rollouts:
