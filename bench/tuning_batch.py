@@ -6,6 +6,8 @@ per (object, row). What docs/experiment.md's tuning tables were measured with:
 
     python bench/tuning_batch.py --objects cup bottle --strategies tic --trials 10
     python bench/tuning_batch.py --objects cup --strategies tic --additions slew_limit --set angle_width=0.35
+    python bench/tuning_batch.py --objects cup --trials 20 --max-policy-iter 150
+    python bench/tuning_batch.py --objects cup --first 4 --trials 1 --noise-offsets 0 1 2 3 --reflex-burst 5
 
 Seeds: experiment.trial_seed(object, strategy, trial, --seed-base), default 5000 (cup 5000-5009,
 bottle 5100-5109), disjoint from the evaluation seeds. --set overrides LearnerSettings fields (floats).
