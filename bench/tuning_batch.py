@@ -1,10 +1,13 @@
 """Tuning batches (tuning seeds only): in-process trials, one JSON line per trial ("ROW {...}") with the
-final yaw, reactions, mean E_r and the policy optimiser's (iterations, status, J before, J after,
-predicted final yaw) per update, then one SUMMARY line per (object, row). What docs/experiment.md's
-tuning tables were measured with:
+final yaw, reactions, mean E_r, each rollout's detail (largest turn rate in deg/s of the
+measured yaw, smallest grip, largest step change of u_p, slip) and the policy optimiser's
+(iterations, status, J before, J after, predicted final yaw) per update, then one SUMMARY line
+per (object, row). What docs/experiment.md's tuning tables were measured with:
 
     python bench/tuning_batch.py --objects cup bottle --strategies tic --trials 10
     python bench/tuning_batch.py --objects cup --strategies tic --additions slew_limit --set angle_width=0.35
+    python bench/tuning_batch.py --objects cup --trials 20 --max-policy-iter 150
+    python bench/tuning_batch.py --objects cup --first 4 --trials 1 --noise-offsets 0 1 2 3 --reflex-burst 5
 
 Seeds: experiment.trial_seed(object, strategy, trial, --seed-base), default 5000 (cup 5000-5009,
 bottle 5100-5109), disjoint from the evaluation seeds. --set overrides LearnerSettings fields (floats).
@@ -20,6 +23,22 @@ from argparse import Namespace
 import numpy as np
 
 
+def _bursty_reflex(controller, burst: int) -> None:
+    """Let the reactive controller run on every burst-th tick only (on that tick's reading) and hand
+    back its last output on the ticks in between, as a sim_hand that runs `burst` ticks in one late
+    timer callback makes the graph's reactive_node do."""
+    step = controller.step
+    held = {"tick": 0, "out": None}
+
+    def bursty(*args, **kwargs):
+        if held["out"] is None or held["tick"] % burst == 0:
+            held["out"] = step(*args, **kwargs)
+        held["tick"] += 1
+        return held["out"]
+
+    controller.step = bursty
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--objects", nargs="+", default=["cup"])
@@ -32,6 +51,12 @@ def main(argv=None) -> int:
     p.add_argument("--max-policy-iter", type=int, default=40)
     p.add_argument("--set", nargs="*", default=[], help="LearnerSettings overrides name=value")
     p.add_argument("--out", default=None, help="JSON file for all rows")
+    p.add_argument("--reflex-burst", type=int, default=1,
+                   help="step the reflex once per N simulator ticks and hold its command in between, as when the "
+                        "graph's sim_hand runs N ticks in one late timer callback (1 = every tick, the default)")
+    p.add_argument("--noise-offsets", type=int, nargs="*", default=[0],
+                   help="run each trial again with the simulator's and camera's noise drawn from seed + offset "
+                        "(the same hand, object and random first actions): how much an outcome owes to the noise")
     a = p.parse_args(argv)
     from tic_bringup import learning
     from tic_bringup.experiment import trial_seed
@@ -50,24 +75,60 @@ def main(argv=None) -> int:
         return policy
 
     learning.TicLearner.update = update
+
+    from tic_bringup import sim_env
+    details = []
+    run_rollout = sim_env.InProcessHandEnv.run_rollout
+
+    def rollout(self, policy, request):   # what each rollout looked like (why learned policies slip)
+        record, outcome = run_rollout(self, policy, request)
+        if record.length > 0:
+            yaw = np.degrees(record.states[:, 0])
+            grip = record.states[:, 1:4].sum(axis=1)
+            details.append(dict(
+                outcome=outcome.name, yaw0=round(float(yaw[0]), 1), policy_end=round(float(yaw[-1]), 1),
+                steps=int(record.length), rate=round(float(np.max(np.abs(np.diff(yaw)))) / record.dt, 1),
+                grip_min=round(float(grip[1:].min()), 2), grip0=round(float(grip[0]), 2),
+                du=round(float(np.max(np.abs(np.diff(record.actions, axis=0)))) if record.length > 1 else 0.0, 3),
+                ermax=round(float(np.nanmax(record.reactive_energy[1:])), 3) if record.length > 0 else None,
+                slip_mm=round(1000.0 * record.slip_displacement, 2)))
+        return record, outcome
+
+    sim_env.InProcessHandEnv.run_rollout = rollout
+    noise = {"offset": 0}
+    env_init = sim_env.InProcessHandEnv.__init__
+
+    def init(self, object_name, seed, config=None, calibration=None):   # other noise, same hand and object
+        env_init(self, object_name, seed, config, calibration)
+        if a.reflex_burst > 1:
+            _bursty_reflex(self.controller, a.reflex_burst)
+        if noise["offset"]:
+            from tic_hand_driver.hand_model import HandModel
+            self.model = HandModel(self.params, seed=seed + noise["offset"])
+            self._rng = np.random.default_rng([seed + noise["offset"], 0xCA3])
+
+    sim_env.InProcessHandEnv.__init__ = init
     args = Namespace(dt=0.25, horizon=16, hold_time=10.0, max_rollouts=a.max_rollouts,
                      max_policy_iter=a.max_policy_iter, additions=tuple(a.additions),
                      learner_overrides={k: float(v) for k, v in (x.split("=") for x in a.set)})
     rows = []
     for obj in a.objects:
         for name in a.strategies:
-            for trial in range(a.first, a.first + a.trials):
+            for trial, offset in ((t, o) for t in range(a.first, a.first + a.trials) for o in a.noise_offsets):
                 seed = trial_seed(obj, Strategy(name), trial, a.seed_base)
+                noise["offset"] = offset
                 started = time.monotonic()
                 updates.clear()
+                details.clear()
                 r = run_inprocess_trial(args, obj, Strategy(name), trial, seed)
-                row = dict(object=obj, strategy=name, additions=a.additions, trial=trial, seed=seed, status=r.status,
-                           n=len(r.rollouts), secs=round(time.monotonic() - started, 1),
+                row = dict(object=obj, strategy=name, additions=a.additions, trial=trial, seed=seed,
+                           noise_offset=offset, status=r.status, n=len(r.rollouts),
+                           secs=round(time.monotonic() - started, 1),
                            yaws=[round(x.final_yaw_deg, 1) for x in r.rollouts],
                            reactions=[x.reactions for x in r.rollouts], opt=list(updates),
                            er=[round(x.mean_reactive_energy, 3) for x in r.rollouts],
                            ermax=[round(x.max_reactive_energy, 3) for x in r.rollouts],
-                           costs=[round(x.cost, 3) for x in r.rollouts])
+                           costs=[round(x.cost, 3) for x in r.rollouts], detail=list(details))
                 print("ROW " + json.dumps(row), flush=True)
                 rows.append(row)
     for obj in a.objects:
@@ -76,7 +137,7 @@ def main(argv=None) -> int:
             secs = [r["secs"] for r in rows if r["object"] == obj and r["strategy"] == name]
             print(f"SUMMARY {obj} {'+'.join([name, *a.additions])} {a.set}: learned {status.count('learned')}/"
                   f"{len(status)} slipped {status.count('slipped')} not {status.count('not learned')} "
-                  f"seconds per trial median {np.median(secs):.0f}")
+                  f"seconds per trial median {np.median(secs):.0f} (noise offsets {a.noise_offsets})")
     if a.out:
         with open(a.out, "w") as f:
             json.dump(rows, f)
