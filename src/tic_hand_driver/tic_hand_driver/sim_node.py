@@ -114,7 +114,9 @@ class SimHandNode(Node):
         self._ticks = 0                     # ticks run (or skipped) since the origin
         self.lagged_ticks = 0               # ticks skipped because the machine could not keep up
         self._command = self.model.command
-        self._truth = self.model.truth      # snapshot the camera callback reads (replaced, never mutated)
+        # what the camera thread reads: the latest physics state and the time it holds for (one tuple,
+        # replaced whole, never mutated; None: the time of the first frame itself)
+        self._exposure = (self.model.truth, None)
         self._reported = set()              # one warning per kind of bad command, not one per message
 
         physics_group = MutuallyExclusiveCallbackGroup()   # model access: tick, command, reset
@@ -213,10 +215,12 @@ class SimHandNode(Node):
         return super().destroy_node()
 
     def _on_camera(self):
-        truth = self._truth
+        truth, exposed = self._exposure
         height = DROPPED_HEIGHT_M if truth.dropped else -truth.slip_displacement
         frame = self._camera.render(truth.yaw, height, self._camera_rng)
-        stamp = self.get_clock().now().to_msg()
+        # Stamped with the time of the state it shows (the exposure), not the end of the render: a
+        # consumer can then tell how old the picture is (render and transfer take 10-60 ms).
+        stamp = exposed if exposed is not None else self.get_clock().now().to_msg()
         image = Image()
         image.header.stamp = stamp
         image.header.frame_id = self._info.header.frame_id
@@ -268,7 +272,7 @@ class SimHandNode(Node):
         self.model.step(self._command, self._period)
         reading = self.model.read_tactile()
         truth = self.model.truth
-        self._truth = truth
+        self._exposure = (truth, stamp)
 
         tactile = Tactile()
         tactile.header.stamp = stamp
@@ -305,7 +309,7 @@ class SimHandNode(Node):
             self.get_logger().warning(f"hand/reset_grasp {response.message}")
             return response
         self._command = self.model.command
-        self._truth = self.model.truth
+        self._exposure = (self.model.truth, None)
         self._publish_bounds()
         response.success = True
         response.message = ("object put back by the operator; hand at the registered grasp" if was_dropped
