@@ -162,23 +162,20 @@ class SimHandNode(Node):
         except ImportError as error:
             self.get_logger().warning(f"camera model not available ({error}): no camera/image_raw")
             return
-        from tic_hand_driver.camera_process import RenderProcess
         from tic_hand_driver.sim_camera import camera_params_for
 
         # Markers and camera placement from the object file (tic_objects), the trial's true radius.
-        params = camera_params_for(self.config.object, self.sim_params)
-        self._camera = CameraModel(params)               # here for camera_info; frames come from the child
-        self._renderer = RenderProcess(params, self.config.seed)
+        self._camera = CameraModel(camera_params_for(self.config.object, self.sim_params))
+        self._camera_rng = np.random.default_rng([self.config.seed, 0xCA3])
         self._info = self._camera_info_msg(self._camera.camera_info())
         self._image_pub = self.create_publisher(Image, "camera/image_raw", qos_profile_sensor_data)
         self._info_pub = self.create_publisher(CameraInfo, "camera/camera_info", qos_profile_sensor_data)
-        # The camera is paced by a thread of its own, not an executor callback, and renders in a child
-        # process (camera_process): as a callback a frame (12-60 ms, more under load) held up the
-        # physics tick behind it, which then published its late ticks in bursts of up to 10 into
-        # subscribers' depth-10 queues (an in-process subscriber received 17 of 100 tactile samples per
-        # second); rendered in a thread of this process it took the GIL from the tick at every
-        # hand-over and its frames came out tens of milliseconds late. The thread waits on the pipe
-        # without the GIL.
+        # The camera renders in a thread of its own, not in an executor callback: a frame (12-60 ms,
+        # more under load) would otherwise hold up the physics tick behind it, which then published
+        # its late ticks in bursts of up to 10 into subscribers' depth-10 queues (an in-process
+        # subscriber received 17 of 100 tactile samples per second while the executor rendered).
+        # Rendering is mostly OpenCV and numpy work on whole images, which releases the GIL, and a
+        # Python thread holding it yields within the 5 ms switch interval, so the tick stays on time.
         self._camera_stop = threading.Event()
         self._camera_thread = threading.Thread(target=self._camera_loop, name="sim_camera", daemon=True)
         self._camera_thread.start()
@@ -215,24 +212,23 @@ class SimHandNode(Node):
         if getattr(self, "_camera_thread", None) is not None:
             self._camera_stop.set()
             self._camera_thread.join(timeout=2.0)
-            self._renderer.close()
         return super().destroy_node()
 
     def _on_camera(self):
         truth, exposed = self._exposure
         height = DROPPED_HEIGHT_M if truth.dropped else -truth.slip_displacement
-        data = self._renderer.render(truth.yaw, height)
+        frame = self._camera.render(truth.yaw, height, self._camera_rng)
         # Stamped with the time of the state it shows (the exposure), not the end of the render: a
         # consumer can then tell how old the picture is (render and transfer take 10-60 ms).
         stamp = exposed if exposed is not None else self.get_clock().now().to_msg()
         image = Image()
         image.header.stamp = stamp
         image.header.frame_id = self._info.header.frame_id
-        image.height, image.width = self._info.height, self._info.width
+        image.height, image.width = frame.shape[0], frame.shape[1]
         image.encoding = "bgr8"
         image.is_bigendian = 0
-        image.step = self._info.width * 3
-        image.data = data
+        image.step = frame.shape[1] * 3
+        image.data = frame.tobytes()
         self._info.header.stamp = stamp
         self._image_pub.publish(image)
         self._info_pub.publish(self._info)
