@@ -118,6 +118,22 @@ def print_steps(path: str) -> None:
               f"  strokes {np.round(truth[i, 3:], 3)}")
 
 
+def state_ages(path: str) -> np.ndarray:
+    """How old each /object/state was when it was logged [s]: log time minus its header stamp, i.e. the
+    camera frame's stamp (sim_hand stamps a frame with the time of the state it shows)."""
+    from mcap.reader import make_reader
+    from rclpy.serialization import deserialize_message
+
+    from tic_msgs.msg import ObjectState
+
+    ages = []
+    with open(path, "rb") as f:
+        for _, _, message in make_reader(f).iter_messages(topics=["/object/state"]):
+            stamp = deserialize_message(message.data, ObjectState).header.stamp
+            ages.append(message.log_time * 1e-9 - (stamp.sec + 1e-9 * stamp.nanosec))
+    return np.array(ages)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("patterns", nargs="+", help="MCAP files or glob patterns (quote them)")
@@ -126,7 +142,7 @@ def main(argv=None) -> int:
                    help="also print, per recording, each policy step (a change of policy/command): the commanded "
                         "u_p, the true yaw, summed normal force and strokes then (compare with an in-process record)")
     a = p.parse_args(argv)
-    errors, turning, rollouts = [], [], 0
+    errors, turning, ages, rollouts = [], [], [], 0
     for pattern in a.patterns:
         for path in sorted(glob.glob(pattern)) or [pattern]:
             tracker_t, tracker_yaw, truth_t, truth_yaw, truth_rate = read_recording(path)
@@ -138,6 +154,7 @@ def main(argv=None) -> int:
             errors.append(e)
             turning.append(moving)
             rollouts += 1
+            ages.append(state_ages(path))
             gaps, bursts = np.diff(truth_t), tick_bursts(truth_t)
             print(f"{path}: sim/truth {truth_t.size} samples in {truth_t[-1] - truth_t[0]:.2f} s of wall time; "
                   f"gap between samples p99 {1000 * np.percentile(gaps, 99):.0f} ms, max {1000 * gaps.max():.0f} ms; "
@@ -151,6 +168,10 @@ def main(argv=None) -> int:
     print(f"{rollouts} rollouts, {s.n} detected tracker messages: |tracker - truth| median {s.median_deg:.2f} deg, "
           f"p90 {s.p90_deg:.2f} deg; while turning faster than {a.turning_deg_s:g} deg/s ({s.n_turning} "
           f"messages): median {s.turning_median_deg:.2f} deg, p90 {s.turning_p90_deg:.2f} deg")
+    age = 1000 * np.concatenate(ages)
+    if age.size:
+        print(f"object/state age when logged (log time - frame stamp): median {np.median(age):.0f} ms, "
+              f"p90 {np.percentile(age, 90):.0f} ms")
     return 0
 
 
