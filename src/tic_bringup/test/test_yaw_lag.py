@@ -43,3 +43,29 @@ def test_tick_bursts_counts_samples_published_together():
     # Evenly paced 100 Hz ticks are bursts of one.
     np.testing.assert_array_equal(tick_bursts(np.arange(0, 1, 0.01)), np.ones(100))
     assert tick_bursts([]).size == 0
+
+
+def test_state_ages_are_log_time_minus_the_frame_stamp(tmp_path):
+    # A recording written with the mcap library's own writer (not the project's): ObjectState messages
+    # stamped at t and logged at t + age, ages known exactly (to the nanosecond of the log time).
+    pytest.importorskip("rclpy")
+    from mcap.writer import Writer
+    from rclpy.serialization import serialize_message
+
+    from tic_bringup.yaw_lag import state_ages
+    from tic_msgs.msg import ObjectState
+
+    ages_ns = [5_000_000, 93_000_000, 173_000_000]
+    path = tmp_path / "ages.mcap"
+    with open(path, "wb") as f:
+        writer = Writer(f)
+        writer.start()
+        schema = writer.register_schema("tic_msgs/msg/ObjectState", "ros2msg", b"")
+        channel = writer.register_channel("/object/state", "cdr", schema)
+        for k, age in enumerate(ages_ns):
+            msg = ObjectState()
+            msg.header.stamp.sec, msg.header.stamp.nanosec = 100 + k, 250_000_000
+            stamp_ns = (100 + k) * 1_000_000_000 + 250_000_000
+            writer.add_message(channel, log_time=stamp_ns + age, data=serialize_message(msg), publish_time=stamp_ns)
+        writer.finish()
+    np.testing.assert_allclose(state_ages(str(path)), np.array(ages_ns) * 1e-9, atol=1e-6)
