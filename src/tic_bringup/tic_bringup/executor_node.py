@@ -30,7 +30,6 @@ from rclpy.node import Node
 from std_srvs.srv import SetBool
 
 from tic_bringup.outcome import GoalSpec, RolloutOutcome, SlipRule, judge_rollout
-from tic_bringup.parameters import declare
 from tic_bringup.policy_io import policy_from_msg
 from tic_bringup.rollout import (
     FULL_STATE_NAMES,
@@ -42,6 +41,7 @@ from tic_bringup.rollout import (
     state_indices,
 )
 from tic_common.node_main import run_node
+from tic_common.parameters import declare
 from tic_msgs.action import ExecuteRollout
 from tic_msgs.msg import ObjectState, PolicyCommand, ReactiveState, SimTruth, Tactile
 from tic_recording.mcap_writer import RecordingError, RecordingStorageError, prepare_output_dir
@@ -73,16 +73,16 @@ class RolloutExecutor(Node):
         self.config = ExecutorConfig(
             slip_source=declare(self, "slip_source", "truth", "where slip is judged: 'truth' (sim) or 'vision'"),
             slip_displacement=declare(self, "slip_displacement", 0.005, "[m] slip beyond this ends a rollout",
-                                       0.0005, 0.1),
-            goal_yaw=declare(self, "goal_yaw", math.radians(70.0), "[rad] phi_des", -math.pi, math.pi),
-            goal_tolerance=declare(self, "goal_tolerance", math.radians(5.0), "[rad] goal half-width", 0.001, 1.0),
+                                       (0.0005, 0.1)),
+            goal_yaw=declare(self, "goal_yaw", math.radians(70.0), "[rad] phi_des", (-math.pi, math.pi)),
+            goal_tolerance=declare(self, "goal_tolerance", math.radians(5.0), "[rad] goal half-width", (0.001, 1.0)),
             state_timeout=declare(self, "state_timeout", 15.0,
-                                   "[s] wait for tracker, tactile and the reactive node before failing", 0.1, 120.0),
+                                   "[s] wait for tracker, tactile and the reactive node before failing", (0.1, 120.0)),
             stream_timeout=declare(self, "stream_timeout", 2.0,
                                     "[s] a sensor stream silent this long mid-rollout aborts the rollout (a node "
-                                    "died); well above the slowest stream's period (camera 33 ms)", 0.05, 60.0),
+                                    "died); well above the slowest stream's period (camera 33 ms)", (0.05, 60.0)),
             policy_publish_rate=declare(self, "policy_publish_rate", 50.0, "[Hz] policy/command re-publish rate",
-                                         1.0, 1000.0),
+                                         (1.0, 1000.0)),
             record=declare(self, "record", True, "record every rollout to MCAP"),
             record_dir=declare(self, "record_dir", "runs/recordings", "folder for the rollout recordings"),
         )

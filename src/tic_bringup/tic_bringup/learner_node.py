@@ -11,6 +11,7 @@ learned or slipped), 1 when the graph failed (the JSON then says "aborted").
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
 import threading
@@ -22,18 +23,17 @@ from rclpy.node import Node
 from tic_bringup.graph_env import GraphEnvironment, GraphError
 from tic_bringup.learning import LearnerSettings, TicLearner
 from tic_bringup.outcome import GoalSpec, TrialStatus
-from tic_bringup.parameters import declare as declare_parameter
 from tic_bringup.rollout import Addition, RolloutSettings, Strategy
 from tic_bringup.trial import TrialResult, run_trial
 from tic_common.node_main import run_node
+from tic_common.parameters import declare as declare_parameter
 
 
 class LearnerNode(Node):
     def __init__(self, **kwargs):
         super().__init__("learner", **kwargs)
 
-        def declare(name, default, description, lo=None, hi=None):
-            return declare_parameter(self, name, default, description, lo, hi)
+        declare = functools.partial(declare_parameter, self)   # (name, default, description, bounds)
 
         strategy = declare("strategy", "tic", "visual | visuo_tactile | tic (paper sec. V)")
         try:
@@ -41,26 +41,26 @@ class LearnerNode(Node):
         except ValueError:
             raise ValueError(f"parameter strategy={strategy!r}: use one of {[s.value for s in Strategy]}") from None
         self.object_name = declare("object_name", "cup", "object preset (names the results)")
-        self.trial = declare("trial", 0, "trial index", 0, 9999)
-        self.seed = declare("seed", 0, "seed of the random first policy and the policy initialisation", 0, 2**31 - 1)
-        self.max_rollouts = declare("max_rollouts", 11, "rollouts per trial (paper: 11)", 1, 100)
+        self.trial = declare("trial", 0, "trial index", (0, 9999))
+        self.seed = declare("seed", 0, "seed of the random first policy and the policy initialisation", (0, 2**31 - 1))
+        self.max_rollouts = declare("max_rollouts", 11, "rollouts per trial (paper: 11)", (1, 100))
         self.experiment = declare("experiment", "tic_cup", "experiment name (recordings, results)")
         self.output = declare("output", "", "JSON file for the trial result ('' = do not write)")
         self.rollout = RolloutSettings(
-            dt=declare("dt", 0.25, "[s] control period", 0.01, 5.0),
-            horizon=declare("horizon", 16, "control steps per rollout", 1, 1000),
-            hold_time=declare("hold_time", 10.0, "[s] hold after the policy (paper: 10 s)", 0.0, 120.0))
-        goal = GoalSpec(declare("goal_yaw", math.radians(70.0), "[rad] phi_des", -math.pi, math.pi),
-                        declare("goal_tolerance", math.radians(5.0), "[rad] goal half-width", 0.001, 1.0))
+            dt=declare("dt", 0.25, "[s] control period", (0.01, 5.0)),
+            horizon=declare("horizon", 16, "control steps per rollout", (1, 1000)),
+            hold_time=declare("hold_time", 10.0, "[s] hold after the policy (paper: 10 s)", (0.0, 120.0)))
+        goal = GoalSpec(declare("goal_yaw", math.radians(70.0), "[rad] phi_des", (-math.pi, math.pi)),
+                        declare("goal_tolerance", math.radians(5.0), "[rad] goal half-width", (0.001, 1.0)))
         self.goal = goal
         self.learner_settings = LearnerSettings(
             horizon=self.rollout.horizon, phi_des=goal.phi_des,
             policy_kind=declare("policy", "linear", "linear (paper eq. 4) | rbf"),
-            max_policy_iter=declare("max_policy_iter", 40, "L-BFGS-B iterations per policy update", 1, 1000),
+            max_policy_iter=declare("max_policy_iter", 40, "L-BFGS-B iterations per policy update", (1, 1000)),
             force_scale=declare("force_scale", 5.0, "[N] force normalisation of alpha_slip in the TIC cost",
-                                0.01, 100.0),
+                                (0.01, 100.0)),
             additions=self._declare_additions())
-        self.env = GraphEnvironment(self, timeout=declare("timeout", 30.0, "[s] wait for other nodes", 1.0, 600.0))
+        self.env = GraphEnvironment(self, timeout=declare("timeout", 30.0, "[s] wait for other nodes", (1.0, 600.0)))
         self.result: TrialResult | None = None
         self.failed = False
 

@@ -18,6 +18,7 @@ raise it. The recorder node answers its stop service with success=false and the 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib
 import os
 import threading
@@ -674,8 +675,7 @@ class RecorderNode(Node):
             )
 
     def _read_parameters(self) -> RecorderNodeConfig:
-        def declare(name, default, description, bounds=None):
-            return declare_parameter(self, name, default, description, bounds)
+        declare = functools.partial(declare_parameter, self)   # (name, default, description, bounds)
 
         out_dir = declare("out_dir", "recordings", "folder of the rollout files (created if missing)")
         topics = declare("topics", list(DEFAULT_TOPICS),

@@ -13,6 +13,7 @@ reliable deliveries complete.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import threading
 import time
 from pathlib import Path
@@ -133,8 +134,7 @@ class ReplayNode(Node):
         self._thread.start()
 
     def _read_parameters(self) -> ReplayConfig:
-        def declare(name, default, description, bounds=None):
-            return declare_parameter(self, name, default, description, bounds)
+        declare = functools.partial(declare_parameter, self)   # (name, default, description, bounds)
 
         bag = declare("bag", "", "the .mcap file to replay")
         rate = declare("rate", 1.0, "playback speed factor (2 = twice as fast)",
