@@ -45,14 +45,14 @@ def test_tick_bursts_counts_samples_published_together():
     assert tick_bursts([]).size == 0
 
 
-def test_state_ages_are_log_time_minus_the_frame_stamp(tmp_path):
+def test_recorded_state_ages_are_log_time_minus_the_frame_stamp(tmp_path):
     # A recording written with the mcap library's own writer (not the project's): ObjectState messages
     # stamped at t and logged at t + age, ages known exactly (to the nanosecond of the log time).
     pytest.importorskip("rclpy")
     from mcap.writer import Writer
     from rclpy.serialization import serialize_message
 
-    from tic_bringup.yaw_lag import state_ages
+    from tic_bringup.yaw_lag import read_recording
     from tic_msgs.msg import ObjectState
 
     ages_ns = [5_000_000, 93_000_000, 173_000_000]
@@ -68,4 +68,4 @@ def test_state_ages_are_log_time_minus_the_frame_stamp(tmp_path):
             stamp_ns = (100 + k) * 1_000_000_000 + 250_000_000
             writer.add_message(channel, log_time=stamp_ns + age, data=serialize_message(msg), publish_time=stamp_ns)
         writer.finish()
-    np.testing.assert_allclose(state_ages(str(path)), np.array(ages_ns) * 1e-9, atol=1e-6)
+    np.testing.assert_allclose(read_recording(str(path))[5], np.array(ages_ns) * 1e-9, atol=1e-6)

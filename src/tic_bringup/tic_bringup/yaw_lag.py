@@ -68,17 +68,21 @@ def tick_bursts(times, gap: float = 0.005) -> np.ndarray:
 
 
 def read_recording(path: str):
-    """(tracker_t, tracker_yaw) of detected /object/state and (truth_t, yaw, rate) of /sim/truth."""
+    """(tracker_t, tracker_yaw) of detected /object/state, (truth_t, yaw, rate) of /sim/truth, and the
+    age of every /object/state when it was logged [s]: log time minus its header stamp, i.e. the camera
+    frame's stamp (sim_hand stamps a frame with the time of the state it shows)."""
     from mcap.reader import make_reader
     from rclpy.serialization import deserialize_message
 
     from tic_msgs.msg import ObjectState, SimTruth
 
-    tracker, truth = [], []
+    tracker, truth, ages = [], [], []
     with open(path, "rb") as f:
         for _, channel, message in make_reader(f).iter_messages(topics=["/object/state", "/sim/truth"]):
             if channel.topic == "/object/state":
                 state = deserialize_message(message.data, ObjectState)
+                stamp = state.header.stamp
+                ages.append(message.log_time * 1e-9 - (stamp.sec + 1e-9 * stamp.nanosec))
                 if state.detected:   # a lost marker holds the last yaw: not a measurement
                     tracker.append((message.log_time * 1e-9, state.yaw))
             else:
@@ -88,7 +92,7 @@ def read_recording(path: str):
     # Messages logged in the same nanosecond (or out of order across topics' queues): one truth per time.
     _, first = np.unique(truth[:, 0], return_index=True)
     truth = truth[first]
-    return tracker[:, 0], tracker[:, 1], truth[:, 0], truth[:, 1], truth[:, 2]
+    return tracker[:, 0], tracker[:, 1], truth[:, 0], truth[:, 1], truth[:, 2], np.array(ages)
 
 
 def print_steps(path: str) -> None:
@@ -118,22 +122,6 @@ def print_steps(path: str) -> None:
               f"  strokes {np.round(truth[i, 3:], 3)}")
 
 
-def state_ages(path: str) -> np.ndarray:
-    """How old each /object/state was when it was logged [s]: log time minus its header stamp, i.e. the
-    camera frame's stamp (sim_hand stamps a frame with the time of the state it shows)."""
-    from mcap.reader import make_reader
-    from rclpy.serialization import deserialize_message
-
-    from tic_msgs.msg import ObjectState
-
-    ages = []
-    with open(path, "rb") as f:
-        for _, _, message in make_reader(f).iter_messages(topics=["/object/state"]):
-            stamp = deserialize_message(message.data, ObjectState).header.stamp
-            ages.append(message.log_time * 1e-9 - (stamp.sec + 1e-9 * stamp.nanosec))
-    return np.array(ages)
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("patterns", nargs="+", help="MCAP files or glob patterns (quote them)")
@@ -145,7 +133,7 @@ def main(argv=None) -> int:
     errors, turning, ages, rollouts = [], [], [], 0
     for pattern in a.patterns:
         for path in sorted(glob.glob(pattern)) or [pattern]:
-            tracker_t, tracker_yaw, truth_t, truth_yaw, truth_rate = read_recording(path)
+            tracker_t, tracker_yaw, truth_t, truth_yaw, truth_rate, state_age = read_recording(path)
             if truth_t.size < 2:
                 continue
             # One rollout at a time: the truth is interpolated within its own recording only.
@@ -154,7 +142,7 @@ def main(argv=None) -> int:
             errors.append(e)
             turning.append(moving)
             rollouts += 1
-            ages.append(state_ages(path))
+            ages.append(state_age)
             gaps, bursts = np.diff(truth_t), tick_bursts(truth_t)
             print(f"{path}: sim/truth {truth_t.size} samples in {truth_t[-1] - truth_t[0]:.2f} s of wall time; "
                   f"gap between samples p99 {1000 * np.percentile(gaps, 99):.0f} ms, max {1000 * gaps.max():.0f} ms; "
