@@ -90,7 +90,7 @@ def main(argv=None) -> int:
                 steps=int(record.length), rate=round(float(np.max(np.abs(np.diff(yaw)))) / record.dt, 1),
                 grip_min=round(float(grip[1:].min()), 2), grip0=round(float(grip[0]), 2),
                 du=round(float(np.max(np.abs(np.diff(record.actions, axis=0)))) if record.length > 1 else 0.0, 3),
-                ermax=round(float(np.nanmax(record.reactive_energy[1:])), 3) if record.length > 0 else None,
+                ermax=round(float(np.nanmax(record.reactive_energy[1:])), 3),
                 slip_mm=round(1000.0 * record.slip_displacement, 2)))
         return record, outcome
 
@@ -104,8 +104,9 @@ def main(argv=None) -> int:
             _bursty_reflex(self.controller, a.reflex_burst)
         if noise["offset"]:
             from tic_hand_driver.hand_model import HandModel
+            from tic_hand_driver.sim_camera import camera_rng
             self.model = HandModel(self.params, seed=seed + noise["offset"])
-            self._rng = np.random.default_rng([seed + noise["offset"], 0xCA3])
+            self._rng = camera_rng(seed + noise["offset"])
 
     sim_env.InProcessHandEnv.__init__ = init
     args = Namespace(dt=0.25, horizon=16, hold_time=10.0, max_rollouts=a.max_rollouts,

@@ -52,6 +52,7 @@ class InProcessConfig:
 class InProcessHandEnv:
     def __init__(self, object_name: str, seed: int, config: InProcessConfig | None = None, calibration=None):
         from tic_hand_driver.hand_model import HandModel, randomized_params
+        from tic_hand_driver.sim_camera import camera_rng
         from tic_objects.objects import load_object
         from tic_reactive.calibration import SlipCalibration
         from tic_reactive.reactive_node import DEFAULT_GAIN
@@ -67,7 +68,7 @@ class InProcessHandEnv:
         self.controller = ReactiveController(ControllerConfig(
             law=SlipLaw(gain=gain, calibration=self.calibration), tactile_timeout=0.05, policy_timeout=1e9,
             policy_slew_rate=self.config.policy_slew_rate))
-        self._rng = np.random.default_rng([seed, 0xCA3])
+        self._rng = camera_rng(seed)
         self._camera = self._tracker = None
         if self.config.use_camera:
             from tic_hand_driver.camera_model import CameraModel

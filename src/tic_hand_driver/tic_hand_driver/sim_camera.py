@@ -9,6 +9,17 @@ measured the real object would tell it.
 
 from __future__ import annotations
 
+import numpy as np
+
+# The camera noise's own random stream of a trial seed: sim_hand and the in-process experiment draw
+# the same frames' noise from it (and nothing else draws from it).
+CAMERA_NOISE_STREAM = 0xCA3
+
+
+def camera_rng(seed: int) -> np.random.Generator:
+    """The random generator of the simulated camera's noise for a trial seed."""
+    return np.random.default_rng([seed, CAMERA_NOISE_STREAM])
+
 
 def camera_params_for(object_name, sim_params):
     """CameraParams for the object file `object_name` (a name or a path) and the trial's SimParams."""

@@ -162,11 +162,11 @@ class SimHandNode(Node):
         except ImportError as error:
             self.get_logger().warning(f"camera model not available ({error}): no camera/image_raw")
             return
-        from tic_hand_driver.sim_camera import camera_params_for
+        from tic_hand_driver.sim_camera import camera_params_for, camera_rng
 
         # Markers and camera placement from the object file (tic_objects), the trial's true radius.
         self._camera = CameraModel(camera_params_for(self.config.object, self.sim_params))
-        self._camera_rng = np.random.default_rng([self.config.seed, 0xCA3])
+        self._camera_rng = camera_rng(self.config.seed)
         self._info = self._camera_info_msg(self._camera.camera_info())
         self._image_pub = self.create_publisher(Image, "camera/image_raw", qos_profile_sensor_data)
         self._info_pub = self.create_publisher(CameraInfo, "camera/camera_info", qos_profile_sensor_data)
