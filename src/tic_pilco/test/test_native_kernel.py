@@ -3,8 +3,9 @@
 Plain pytest, no ROS. The numpy path of moment_matching.gaussian_moments is the oracle: the kernel
 does the same n x n work of every output pair in another way (one fused pass per pair, its own
 exp/expm1, symmetric diagonal pairs visited half, sums in another order), so any slip in it shows as
-a difference far above round-off. Tolerance, per array (max-norm): 1e-10
-relative, or, where the sums cancel, 10 times the numpy path's own round-off, measured by running it
+a difference far above round-off. Tolerance, per array (max-norm): 1e-9
+relative (issue 12's requirement; 1e-10 failed on an AVX2 build, whose 4-lane sums are ordered otherwise
+than the AVX-512 build's 8: dS_dm 4.7e-10 at D = 3, n = 120, a broad input), or, where the sums cancel, 10 times the numpy path's own round-off, measured by running it
 on the same data in another order (a permutation of the support points changes every summation
 order, not the mathematics). Cancellation is real: near-deterministic inputs make cov[f_a, f_b] a
 difference of O(M^2) terms of size O(Sigma), and on the issue-12 workload the output pairs' weights
@@ -42,7 +43,7 @@ def _random_summary(D, E, n, rng):
 
 
 def _assert_agree(ref, other, got, what):
-    """got within 1e-10 relative of ref, or (where the sums cancel) within 10x numpy's own round-off."""
+    """got within 1e-9 relative of ref, or (where the sums cancel) within 10x numpy's own round-off."""
     for name in FIELDS:
         a, b, c = getattr(ref, name), getattr(other, name), getattr(got, name)
         if a is None:
@@ -51,7 +52,7 @@ def _assert_agree(ref, other, got, what):
         scale = max(float(np.max(np.abs(a))), 1e-300)
         own = float(np.max(np.abs(a - b)))
         err = float(np.max(np.abs(a - c)))
-        assert err <= max(1e-10 * scale, 10 * own), \
+        assert err <= max(1e-9 * scale, 10 * own), \
             f"{name} ({what}): {err / scale:.3g} relative, numpy's own round-off {own / scale:.3g}"
 
 

@@ -414,6 +414,7 @@ def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: b
         T = VL.transpose(0, 2, 1)                                 # v_i = T_a nu_i
         Lm, Rm = np.empty((2, n_pairs, D, D))
         Ql, Qr = np.empty((2, n_pairs, D, D))
+        Lb, Rb = np.zeros((2, n_pairs, D, D))                    # balanced cross factors, off-diagonal pairs only
         am, bm = np.empty((2, n_pairs, D))                       # A_i = am o nu_i, Bm_j = bm o nu_j
         cl, cr = np.zeros((2, n_pairs))
         sa, sb = np.ones((2, n_pairs, n))
@@ -442,6 +443,14 @@ def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: b
             d_inv = 1.0 / (sq_len[oa] + sq_len[ob])
             Lm[E:] = -B_ab_inv[E:] * pa[:, None, :] + (1.0 / sq_len[oa])[:, :, None] * eye
             Rm[E:] = pb[:, :, None] * eye
+            # for the series form (mm_pairs.c, series_pair) the same cross term nu_i^T Lm^T Rm nu_j from balanced
+            # factors, the SVD Lm^T Rm = U diag(sv) V^T: Lb = diag(sv)^1/2 U^T, Rb = diag(sv)^1/2 V^T. The kernel's
+            # bound on |l_i . r_j|, which picks the series degree, is then close to the true maximum. (Only the
+            # series uses them: forming Lm^T Rm cancels for broad inputs, where the pass keeps the factors.)
+            U, sv, Vt = np.linalg.svd(Lm[E:].transpose(0, 2, 1) @ Rm[E:])
+            root = np.sqrt(sv)[:, :, None]
+            Lb[E:] = root * U.transpose(0, 2, 1)
+            Rb[E:] = root * Vt
             Ql[E:] = -0.5 * (pa[:, :, None] * B_ab_inv[E:] * pa[:, None, :] + d_inv[:, :, None] * eye)
             Qr[E:] = -0.5 * (pb[:, :, None] * B_ab_inv[E:] * pb[:, None, :] + d_inv[:, :, None] * eye)
             cl[E:] = log_c_off + np.log(sf2[oa] * sf2[ob])
@@ -456,7 +465,7 @@ def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: b
         else:
             diag_w = weights[:E]
         S_pairs, sum_G, sum_u, U2 = native_kernel.moments(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, diag_w, sa, sb,
-                                                          flags, grad)
+                                                          flags, grad, balanced=(Lb, Rb))
     else:
         if weights is None:
             weights = pair_weights(X, gp.beta, gp.W, gp.lengthscales, gp.signal_var)

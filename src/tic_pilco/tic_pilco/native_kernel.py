@@ -19,7 +19,8 @@ import warnings
 
 import numpy as np
 
-__all__ = ["Backend", "set_backend", "resolve_backend", "library_path", "available", "moments"]
+__all__ = ["Backend", "set_backend", "resolve_backend", "library_path", "available", "moments", "set_series",
+           "series_enabled"]
 
 
 class Backend(enum.StrEnum):
@@ -28,7 +29,7 @@ class Backend(enum.StrEnum):
 
 
 _LIB_NAME = "libtic_mm.so"
-_state = {"lib": None, "tried": False, "warned": False, "backend": None}
+_state = {"lib": None, "tried": False, "warned": False, "backend": None, "series": None}
 
 
 def library_path() -> str:
@@ -51,7 +52,7 @@ def _load():
     # arrays are passed as plain addresses (c_void_p from ndarray.ctypes.data): ctypes' typed
     # pointers (data_as) cost ~10 us each, 14 per call, which showed in the profile at n = 176
     lib.tic_mm_moments.restype = ctypes.c_int
-    lib.tic_mm_moments.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 17
+    lib.tic_mm_moments.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 20
     _state["lib"] = lib
     return lib
 
@@ -98,11 +99,24 @@ def _ptr(a: np.ndarray) -> int:
     return a.ctypes.data
 
 
-# flags of native_kernel.moments (bits, as in native/mm_pairs.c)
-RATIO, SYMMETRIC, UNWEIGHTED = 1, 2, 8
+# flags of native_kernel.moments (bits, as in native/mm_pairs.c); DIRECT: never the series form
+RATIO, SYMMETRIC, UNWEIGHTED, DIRECT = 1, 2, 8, 16
 
 
-def moments(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, weights, s, s_col, flags, grad: bool):
+def set_series(enabled: bool | None) -> None:
+    """Allow (True) or forbid (False) the series form of the exp pairs (native/mm_pairs.c, series_pair) in
+    later calls; None: back to the environment (TIC_PILCO_SERIES=0 forbids it) / default (allowed)."""
+    _state["series"] = None if enabled is None else bool(enabled)
+
+
+def series_enabled() -> bool:
+    if _state["series"] is not None:
+        return _state["series"]
+    return os.environ.get("TIC_PILCO_SERIES", "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+def moments(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, weights, s, s_col, flags, grad: bool, series: bool | None = None,
+            balanced=None, degrees_out: np.ndarray | None = None):
     """Every output pair of one moment-matching call (native/mm_pairs.c, tic_mm_moments).
 
     nu (n, D); per pair p the D x D matrices Lm, Ql, Rm, Qr, the D-vectors am, bm and constants cl, cr
@@ -112,12 +126,28 @@ def moments(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, weights, s, s_col, flags, grad: 
     UNWEIGHTED (no matrix). Returns S (P,) and, with grad,
     sum_ij G_ij (P,), sum_ij G_ij u_ij (P, D), sum_ij G_ij u_ij u_ij^T (P, D, D), u_ij = A_i + Bm_j
     (else None three times).
+
+    An exp pair without weights (neither RATIO nor weighted) is summed in its series form when the kernel
+    finds that cheaper and exact to rounding (mm_pairs.c, series_pair): balanced = (Lb, Rb), (P, D, D) each,
+    factors of the same cross term (Lb^T Rb = Lm^T Rm) for the series' bound and features (default: Lm, Rm);
+    series=False (default: series_enabled()) forbids the series, i.e. sets DIRECT on every pair (which
+    also keeps the ratio pairs on the full exp routine). degrees_out, an int array (P,) if
+    given, receives each pair's series degree (-1: the entry-by-entry pass).
     """
     lib = _load()
     n, D = nu.shape
     P = cl.shape[0]
     arrs = [np.ascontiguousarray(a, dtype=float) for a in (nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, weights, s, s_col)]
     flags = np.ascontiguousarray(flags, dtype=np.intc)
+    if not (series_enabled() if series is None else series):
+        flags = flags | DIRECT
+    if degrees_out is not None and (degrees_out.dtype != np.intc or degrees_out.shape != (P,)
+                                    or not degrees_out.flags.c_contiguous):
+        raise ValueError(f"degrees_out must be a C-contiguous int32 array of shape ({P},), "
+                         f"got {degrees_out.dtype} {degrees_out.shape}")
+    Lb, Rb = (arrs[1], arrs[4]) if balanced is None else (np.ascontiguousarray(m, dtype=float) for m in balanced)
+    if Lb.shape != (P, D, D) or Rb.shape != (P, D, D):
+        raise ValueError(f"native moments kernel: balanced factors must be ({P}, {D}, {D}), got {Lb.shape}, {Rb.shape}")
     n_weighted = int(np.count_nonzero((flags & UNWEIGHTED) == 0))
     small = (P, D, D)
     if (any(arrs[k].shape != small for k in (1, 2, 4, 5)) or any(arrs[k].shape != (P, D) for k in (7, 8))
@@ -133,7 +163,8 @@ def moments(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, weights, s, s_col, flags, grad: 
     else:
         sum_G = sum_u = U2 = None
         out = (None, None, None)
-    rc = lib.tic_mm_moments(P, n, D, int(bool(grad)), *(_ptr(a) for a in arrs), _ptr(flags), _ptr(S), *out)
+    rc = lib.tic_mm_moments(P, n, D, int(bool(grad)), *(_ptr(a) for a in arrs), _ptr(flags), _ptr(S), *out,
+                            _ptr(Lb), _ptr(Rb), None if degrees_out is None else _ptr(degrees_out))
     if rc != 0:
         raise MemoryError("native moments kernel could not allocate its scratch memory")
     return S, sum_G, sum_u, U2

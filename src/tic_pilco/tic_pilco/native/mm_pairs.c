@@ -32,6 +32,7 @@
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
+#include <math.h>
 
 #define LN2_HI 6.93147180369123816490e-01 /* ln 2, high part with trailing zero bits */
 #define LN2_LO 1.90821492927058770002e-10 /* ln 2 - LN2_HI */
@@ -87,8 +88,8 @@ static inline double hsum(vd v) {
 /* One pair. RT (K, n + LANES) and RgT (Dg, n + LANES) are the transposed right factors, zero-padded to a
  * multiple of LANES; buf 3 padded rows of scratch; GBT (Dg, n) the transposed GB accumulator. */
 static inline __attribute__((always_inline)) void
-one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col, int weighted,
-                     const double *left, const double *RT, const double *Wt, const double *s,
+one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col, int weighted, int poly,
+                     const double *pc, const double *left, const double *RT, const double *Wt, const double *s,
                      const double *sc, const double *RgT, double *S_out, double *GBT, double *colw,
                      double *buf) {
     const int np = n + LANES;
@@ -126,7 +127,15 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col, int weigh
             vd z = Li[0] * loadv(RT + j);
             for (int c = 1; c < K; ++c) z += Li[c] * loadv(RT + (size_t)c * np + j);
             vd ev, mv = {0.0};
-            exp_expm1(z, &ev, &mv, ratio);
+            if (ratio && poly) {
+                /* |z| <= delta small (short_series_degree): expm1 by its Taylor polynomial, Horner */
+                vd h = (vd){0.0} + pc[poly];
+                for (int k = poly - 1; k >= 1; --k) h = h * z + pc[k];
+                mv = h * z;
+                ev = mv + 1.0;
+            } else {
+                exp_expm1(z, &ev, &mv, ratio);
+            }
             vd src = ratio ? mv : ev;
             if (weighted) {
                 vd w = loadv(wrow + j);
@@ -185,6 +194,193 @@ static inline double dot3(const double *x, const double *y, const double *z, int
     return out;
 }
 
+/* ---- The series form of an exp pair (no weight matrix, not the ratio form) ----------------------------
+ * The exponent of such a pair is z_ij = row_i + col_j + l_i . r_j (row_i = left_i[D], col_j = right_j[D+1],
+ * l_i, r_j the first D columns of the factors). When the input is narrow against the lengthscales the cross
+ * term is tiny (|l_i . r_j| <= 1e-4 at most steps of the issue-12 workload), and
+ *     exp(l . r) = sum_{|alpha| <= p} l^alpha r^alpha / alpha! + remainder,  |remainder| <= delta^(p+1)/(p+1)! e^delta
+ * for |l . r| <= delta (Taylor's theorem for e^t, t = l . r, and the multinomial theorem for t^k). With p the
+ * smallest degree for which the remainder is below 2^-53 of e^(l . r) >= e^-delta, every entry is what the
+ * exp routine above gives to within its own rounding, and every sum over i and j factorises:
+ *     sum_ij a_i e^z_ij b_j = sum_alpha (1/alpha!) (sum_i a_i e^row_i l_i^alpha) (sum_j b_j e^col_j r_j^alpha),
+ * O(n M) work for M = C(D + p, p) monomials instead of O(n^2 D) (the n x n sum is never formed; it also
+ * cancels less: the weights beta alternate in sign, and each factor's sum is one dot product). The pair's
+ * factors are balanced by the caller (l, r from the SVD of the cross matrix), which keeps delta close to the
+ * true max |l . r|. */
+#define SERIES_MAX_DEGREE 10
+#define SERIES_MAX_TERMS 4096
+
+/* The ratio pairs' expm1 when every |z_ij| <= delta is small: the Taylor polynomial of degree p,
+ * |expm1(z) - sum_{k=1}^p z^k/k!| <= |z|^(p+1)/(p+1)! e^|z| and |expm1(z)| >= |z| e^-|z|, so the smallest p
+ * with delta^p/(p+1)! e^(2 delta) <= 2^-53 is exact to rounding (p FMAs instead of the ~25 operations of
+ * exp_expm1's range reduction and degree-13 series); 0 when p would exceed SHORT_MAX_DEGREE (no gain). */
+#define SHORT_MAX_DEGREE 8
+static int short_series_degree(double delta) {
+    if (!(delta < 0.25)) return 0;
+    const double e2 = 1.0 + 2.0 * delta * (1.0 + delta * (1.0 + delta * (2.0 / 3.0 + delta)));
+    double t = 1.0;                                     /* delta^p / (p+1)! at p = 0 */
+    for (int p = 1; p <= SHORT_MAX_DEGREE; ++p) {
+        t *= delta / (p + 1);
+        if (t * e2 <= 0x1p-53) return p;
+    }
+    return 0;
+}
+
+/* max_i |left_i . right_j| bound: min(Cauchy-Schwarz, sum_c max|L_c| max|R_c|) over the first Kc columns */
+static double cross_bound(int n, int Kc, const double *LT, const double *RT, int np) {
+    double l2 = 0.0, r2 = 0.0, dabs = 0.0;
+    for (int i = 0; i < n; ++i) {
+        double sl = 0.0, sr = 0.0;
+        for (int c = 0; c < Kc; ++c) {
+            sl += LT[(size_t)c * np + i] * LT[(size_t)c * np + i];
+            sr += RT[(size_t)c * np + i] * RT[(size_t)c * np + i];
+        }
+        if (sl > l2) l2 = sl;
+        if (sr > r2) r2 = sr;
+    }
+    for (int c = 0; c < Kc; ++c) {
+        double ml = 0.0, mr = 0.0;
+        for (int i = 0; i < n; ++i) {
+            const double x = fabs(LT[(size_t)c * np + i]), y = fabs(RT[(size_t)c * np + i]);
+            if (x > ml) ml = x;
+            if (y > mr) mr = y;
+        }
+        dabs += ml * mr;
+    }
+    const double cs = sqrt(l2 * r2);
+    return dabs < cs ? dabs : cs;
+}
+
+/* smallest p with delta^(p+1)/(p+1)! e^(2 delta) <= 2^-53 (the remainder relative to e^-delta), -1 if none <= max */
+static int series_degree(double delta) {
+    if (!(delta < 0.5)) return -1;                      /* also NaN */
+    const double e2 = 1.0 + 2.0 * delta * (1.0 + delta * (1.0 + delta * (2.0 / 3.0 + delta))); /* >= e^(2 delta) for delta < 0.5 */
+    double t = delta;                                   /* delta^(p+1) / (p+1)! */
+    for (int p = 0; p <= SERIES_MAX_DEGREE; ++p) {
+        if (t * e2 <= 0x1p-53) return p;
+        t *= delta / (p + 2);
+    }
+    return -1;
+}
+
+/* number of monomials of total degree <= p in D variables, C(D + p, p), or SERIES_MAX_TERMS + 1 when larger */
+static int series_terms(int D, int p) {
+    double m = 1.0;
+    for (int k = 1; k <= p; ++k) m = m * (D + k) / k;
+    return m > SERIES_MAX_TERMS ? SERIES_MAX_TERMS + 1 : (int)(m + 0.5);
+}
+
+/* The monomials graded by degree, each the product of an earlier one (parent) with one variable (var), the
+ * variables of a monomial non-decreasing; coef = 1 / alpha!. Returns the count. */
+static int series_monomials(int D, int p, int *parent, int *var, double *coef, int *lastv, int *mult) {
+    int m = 1, start = 0, end = 1;
+    parent[0] = -1; var[0] = 0; coef[0] = 1.0; lastv[0] = 0; mult[0] = 0;
+    for (int k = 1; k <= p; ++k) {
+        for (int idx = start; idx < end; ++idx) {
+            for (int d = lastv[idx]; d < D; ++d) {
+                parent[m] = idx; var[m] = d; lastv[m] = d;
+                mult[m] = (k > 1 && lastv[idx] == d) ? mult[idx] + 1 : 1;
+                coef[m] = coef[idx] / mult[m];
+                ++m;
+            }
+        }
+        start = end;
+        end = m;
+    }
+    return m;
+}
+
+/* Would the series do this pair for less than the entry-by-entry pass? Returns its degree or -1. The bound
+ * on |l_i . r_j| is the smaller of Cauchy-Schwarz (max |l| max |r|) and sum_c max|l_c| max|r_c|. The cost
+ * rule compares vector operations: the pass does ~37 (J) or ~45 (with derivatives) per 4 entries, the series
+ * 3 (J) or 2 Dg + 5 per monomial and 4 rows; a factor 2 margin for the series' memory traffic. */
+static int series_choice(int n, int D, int Dg, const double *LT, const double *RT, int np) {
+    const double delta = cross_bound(n, D, LT, RT, np);
+    const int p = series_degree(delta);
+    if (p < 0) return -1;
+    const double M = series_terms(D, p);
+    if (M > SERIES_MAX_TERMS || Dg > 16) return -1;
+    const double cost_series = M * (Dg ? 2.0 * Dg + 5.0 : 3.0) * 2.0, cost_pass = (double)n * (Dg ? 45.0 : 37.0);
+    return cost_series < cost_pass ? p : -1;
+}
+
+/* The series form of one exp pair: the same outputs as one_pair (S; with Dg the transposed GB sums
+ * GBT[d][i] = sum_j e^z_ij RgT[d][j] and colw[j] = sum_i a_i e^z_ij). scratch holds series_scratch(...)
+ * doubles, mono 4 M ints. */
+static size_t series_scratch(int n, int M, int Dg) {
+    const size_t np = (size_t)n + LANES;
+    return (size_t)M * (1 + (Dg > 0 ? Dg : 1)) + (2 * (size_t)M + 2 + (Dg > 0 ? Dg : 1)) * np;
+}
+
+static void series_pair(int n, int D, int Dg, int p, const double *LT, const double *RT, const double *a,
+                        const double *b, const double *RgT, double *S_out, double *GBT, double *colw,
+                        double *scratch, int *mono) {
+    const int np = n + LANES;
+    const int M = series_terms(D, p);
+    int *parent = mono, *var = mono + M, *lastv = mono + 2 * M, *mult = mono + 3 * M;
+    double *coef = scratch;
+    double *PL = scratch + M, *PR = PL + (size_t)M * np, *er = PR + (size_t)M * np, *ec = er + np;
+    double *G = ec + np, *wl = G + (size_t)(Dg > 0 ? Dg : 1) * np;
+    series_monomials(D, p, parent, var, coef, lastv, mult);
+    const double *row = LT + (size_t)D * np, *col = RT + (size_t)(D + 1) * np;
+    double rmax = row[0], cmax = col[0];
+    for (int i = 1; i < n; ++i) {
+        if (row[i] > rmax) rmax = row[i];
+        if (col[i] > cmax) cmax = col[i];
+    }
+    const double scale = exp(rmax + cmax);
+    for (int i = 0; i < n; ++i) { er[i] = exp(row[i] - rmax); ec[i] = exp(col[i] - cmax); }
+    for (int i = n; i < np; ++i) er[i] = ec[i] = 0.0;
+    /* monomial features, column-major over the support points: PL[alpha] = PL[parent] o l[var] */
+    for (int i = 0; i < np; ++i) PL[i] = PR[i] = 1.0;
+    for (int m = 1; m < M; ++m) {
+        const double *pl = PL + (size_t)parent[m] * np, *pr = PR + (size_t)parent[m] * np;
+        const double *x = LT + (size_t)var[m] * np, *y = RT + (size_t)var[m] * np;
+        double *ol = PL + (size_t)m * np, *orr = PR + (size_t)m * np;
+        for (int i = 0; i < n; ++i) { ol[i] = pl[i] * x[i]; orr[i] = pr[i] * y[i]; }
+        for (int i = n; i < np; ++i) ol[i] = orr[i] = 0.0;
+    }
+    /* row side: wl[alpha] = sum_i a_i e^(row_i - rmax) l_i^alpha; column side the same with b */
+    for (int i = 0; i < n; ++i) G[i] = a[i] * er[i];
+    for (int m = 0; m < M; ++m) wl[m] = dot3(G, PL + (size_t)m * np, NULL, n);
+    double S = 0.0;
+    for (int i = 0; i < n; ++i) G[i] = b[i] * ec[i];
+    for (int m = 0; m < M; ++m) S += coef[m] * wl[m] * dot3(G, PR + (size_t)m * np, NULL, n);
+    *S_out = scale * S;
+    if (!Dg) return;
+    /* colw_j = e^(col_j - cmax) scale sum_alpha coef r_j^alpha wl[alpha] */
+    memset(colw, 0, sizeof(double) * (size_t)n);
+    for (int m = 0; m < M; ++m) {
+        const double w = scale * coef[m] * wl[m];
+        const double *pr = PR + (size_t)m * np;
+        for (int j = 0; j < n; ++j) colw[j] += w * pr[j];
+    }
+    for (int j = 0; j < n; ++j) colw[j] *= ec[j];
+    /* WR[alpha][d] = sum_j e^(col_j - cmax) r_j^alpha RgT[d][j], then GBT[d][i] = e^(row_i - rmax) scale
+     * sum_alpha coef WR[alpha][d] l_i^alpha (WR kept in the wl buffer, M x Dg) */
+    for (int d = 0; d < Dg; ++d)
+        for (int j = 0; j < n; ++j) G[(size_t)d * np + j] = ec[j] * RgT[(size_t)d * np + j];
+    double *WR = wl;
+    for (int m = 0; m < M; ++m) {
+        const double *pr = PR + (size_t)m * np;
+        for (int d = 0; d < Dg; ++d) WR[(size_t)m * Dg + d] = scale * coef[m] * dot3(pr, G + (size_t)d * np, NULL, n);
+    }
+    for (int i0 = 0; i0 < n; i0 += LANES) {
+        vd acc[16];
+        for (int d = 0; d < Dg; ++d) acc[d] = (vd){0.0};
+        for (int m = 0; m < M; ++m) {
+            const vd ph = loadv(PL + (size_t)m * np + i0);
+            const double *w = WR + (size_t)m * Dg;
+            for (int d = 0; d < Dg; ++d) acc[d] += w[d] * ph;
+        }
+        const vd e = loadv(er + i0);
+        for (int d = 0; d < Dg; ++d) {
+            const vd v = acc[d] * e;
+            for (int l = 0; l < LANES && i0 + l < n; ++l) GBT[(size_t)d * n + i0 + l] = v[l];
+        }
+    }
+}
+
 /* The whole per-pair work of one moment-matching call from small per-pair matrices: the factors
  * left/right/right_g built here from nu (n, D), the pair loop above, and the reductions the
  * derivatives need, so that nothing of size n passes through Python (at n = 176 the ~30 numpy calls
@@ -203,7 +399,8 @@ __attribute__((target_clones("arch=x86-64-v4", "arch=x86-64-v3", "default")))
 int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double *Lm, const double *Ql,
                    const double *cl, const double *Rm, const double *Qr, const double *cr, const double *am,
                    const double *bm, const double *weights, const double *s, const double *s_col,
-                   const int *flags, double *S, double *sumG, double *sumu, double *U2) {
+                   const int *flags, double *S, double *sumG, double *sumu, double *U2, const double *Lb,
+                   const double *Rb, int *series_degree_out) {
     const int K = D + 2, Dg = grad ? D + 1 : 0, np = n + LANES;
     double *left = malloc(sizeof(double) * (size_t)n * K);
     double *LT = malloc(sizeof(double) * (size_t)np * K);
@@ -214,12 +411,17 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
     double *buf = calloc((size_t)3 * np, sizeof(double));
     double *nuT = calloc((size_t)np * D, sizeof(double));
     double *work = calloc((size_t)np * 4, sizeof(double));
-    if (!left || !LT || !RT || !RgT || !GBT || !colw || !buf || !nuT || !work) {
+    double *bl = calloc((size_t)np * K, sizeof(double)), *br = calloc((size_t)np * K, sizeof(double));
+    if (!left || !LT || !RT || !RgT || !GBT || !colw || !buf || !nuT || !work || !bl || !br) {
         free(left); free(LT); free(RT); free(RgT); free(GBT); free(colw); free(buf); free(nuT); free(work);
+        free(bl); free(br);
         return -1;
     }
     for (int i = 0; i < n; ++i)
         for (int d = 0; d < D; ++d) nuT[(size_t)d * np + i] = nu[(size_t)i * D + d];
+    double pc[SHORT_MAX_DEGREE + 1];                 /* 1/k!, the short expm1 polynomial's coefficients */
+    pc[0] = 1.0;
+    for (int k = 1; k <= SHORT_MAX_DEGREE; ++k) pc[k] = pc[k - 1] / k;
     double *tmp = work, *quad = work + np, *rowv = work + 2 * np, *colv = work + 3 * np;
     size_t w_next = 0;
     for (int p = 0; p < P; ++p) {
@@ -267,7 +469,46 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
         const double *Wp = weighted ? weights + w_next * n * n : NULL;
         w_next += (size_t)weighted;
         const int want_col = grad && !symmetric;
-#define MOM_PAIR(KK, RR, DG, WW) one_pair(n, KK, DG, RR, symmetric, want_col, WW, left, RT, Wp, a, b, RgT, \
+        /* an exp pair without weights may take the series form (series_pair above) unless the caller
+         * asked for the entry-by-entry pass (flag bit 4) */
+        const int direct = (f >> 4) & 1;
+        const int poly = ((f & 1) && !direct) ? short_series_degree(cross_bound(n, K, LT, RT, np)) : 0;
+        int sp = -1;
+        if (!weighted && !(f & 1) && !symmetric && !direct) {
+            /* the balanced cross factors l = Lb nu, r = Rb nu (rows 0..D-1 of bl, br; rows D, D+1 the pair's
+             * own row and column terms, as in LT and RT) */
+            for (int side = 0; side < 2; ++side) {
+                const double *B = (side ? Rb : Lb) + pd;
+                double *out = side ? br : bl;
+                for (int c = 0; c < D; ++c) {
+                    double *col = out + (size_t)c * np;
+                    for (int i = 0; i < np; ++i) col[i] = 0.0;
+                    for (int d = 0; d < D; ++d) {
+                        const double m = B[c * D + d], *x = nuT + (size_t)d * np;
+                        for (int i = 0; i < n; ++i) col[i] += m * x[i];
+                    }
+                }
+            }
+            memcpy(bl + (size_t)D * np, LT + (size_t)D * np, sizeof(double) * (size_t)np);
+            memcpy(br + (size_t)(D + 1) * np, RT + (size_t)(D + 1) * np, sizeof(double) * (size_t)np);
+            sp = series_choice(n, D, Dg, bl, br, np);
+        }
+        if (sp >= 0) {
+            const int M = series_terms(D, sp);
+            double *scratch = malloc(sizeof(double) * series_scratch(n, M, Dg));
+            int *mono = malloc(sizeof(int) * 4 * (size_t)M);
+            if (!scratch || !mono) {
+                free(scratch); free(mono);
+                free(left); free(LT); free(RT); free(RgT); free(GBT); free(colw); free(buf); free(nuT); free(work);
+                free(bl); free(br);
+                return -1;
+            }
+            series_pair(n, D, Dg, sp, bl, br, a, b, RgT, S + p, GBT, colw, scratch, mono);
+            free(scratch); free(mono);
+            if (series_degree_out) series_degree_out[p] = sp;
+        } else {
+        if (series_degree_out) series_degree_out[p] = poly ? -1 - poly : -1;
+#define MOM_PAIR(KK, RR, DG, WW) one_pair(n, KK, DG, RR, symmetric, want_col, WW, poly, pc, left, RT, Wp, a, b, RgT, \
                                           S + p, GBT, colw, buf)
 #define MOM_W(KK, RR, WW) (Dg == 0 ? MOM_PAIR(KK, RR, 0, WW) : MOM_PAIR(KK, RR, KK - 1, WW))
 #define MOM(KK) (weighted ? ((f & 1) ? MOM_W(KK, 1, 1) : MOM_W(KK, 0, 1)) \
@@ -286,6 +527,7 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
 #undef MOM
 #undef MOM_W
 #undef MOM_PAIR
+        }
         if (!grad) continue;
         /* row_i = a_i GBT[D][i] (GBT[D][i] = sum_j Wt_ij e_ij b_j); col_j = b_j colw_j, = row_j for a
          * symmetric pair; U2 = A^T diag(row) A + Bm^T diag(col) Bm + X + X^T, X = sum_i a_i A_i GB_i[:D]^T */
@@ -324,5 +566,6 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
         }
     }
     free(left); free(LT); free(RT); free(RgT); free(GBT); free(colw); free(buf); free(nuT); free(work);
+    free(bl); free(br);
     return 0;
 }
