@@ -1,6 +1,6 @@
 """Benchmark of tic_pilco's prediction: J and J + dJ/dtheta against data size and horizon, a hand update.
 
-Standalone: python bench/bench_pilco.py [--repeats N] [--quick] [--profile] [--backend numpy|compiled|both]
+Standalone: python bench/bench_pilco.py [--repeats N] [--quick] [--profile] [--backend numpy|compiled|direct|both|all]
     [--sections 12345] [--steps]
 1. The issue-12 workload (tic_pilco.benchmarks.workload): n = 440 transitions, 4 states + 3 actions
    (D = 7), 4 output GPs, horizon 40, linear policy with gSat, saturating cost on the yaw, m0 = 0,
@@ -59,21 +59,28 @@ def workload_model(n: int) -> GPDynamicsModel:
     return GPDynamicsModel.from_hyperparameters(X[:n], Y[:n], LOG_HYP, prior_mean="zero")
 
 
+def use(b: str | None) -> None:
+    """Select a configuration: numpy, compiled, or direct (the compiled kernel without its series forms:
+    every pair by the entry-by-entry pass with the full exp routine, as before the series; issue 12)."""
+    native_kernel.set_backend(None if b is None else ("compiled" if b == "direct" else b))
+    native_kernel.set_series(None if b is None else b != "direct")
+
+
 def side_by_side(backends, fns, repeats: int) -> dict:
     """Median CPU seconds of every (backend, name), the backends' calls alternating (same load)."""
     times = {}
     for b in backends:                                            # warm-up of each
-        native_kernel.set_backend(b)
+        use(b)
         for fn in fns.values():
             fn()
     for _ in range(repeats):
         for name, fn in fns.items():
             for b in backends:
-                native_kernel.set_backend(b)
+                use(b)
                 t0 = time.process_time()
                 fn()
                 times.setdefault((b, name), []).append(time.process_time() - t0)
-    native_kernel.set_backend(None)
+    use(None)
     return {k: statistics.median(v) for k, v in times.items()}
 
 
@@ -124,16 +131,16 @@ def _c_call_args(summary, mu, Sigma, grad):
     args = {}
     original = native_kernel.moments
 
-    def record(*a):
-        args["a"] = a
-        return original(*a)
+    def record(*a, **k):
+        args["a"], args["k"] = a, k
+        return original(*a, **k)
 
     native_kernel.moments = record
     try:
         moment_matching.gaussian_moments(summary, mu, Sigma, grad, "compiled")
     finally:
         native_kernel.moments = original
-    return args["a"]
+    return args["a"], args["k"]
 
 
 def step_times(model, policy, cost, backends):
@@ -142,12 +149,16 @@ def step_times(model, policy, cost, backends):
     summary = model._summary
     for grad in (False, True):
         def call(b, grad=grad):
-            return moment_matching.gaussian_moments(summary, mu, Sigma, grad, b)
+            use(b)
+            return moment_matching.gaussian_moments(summary, mu, Sigma, grad)
 
         row = [f"{b} {min_ms(lambda b=b: call(b)):.3f} ms" for b in backends]
-        if "compiled" in backends:
-            c_args = _c_call_args(summary, mu, Sigma, grad)
-            row.append(f"of which the C call {min_ms(lambda c_args=c_args: native_kernel.moments(*c_args)):.3f} ms")
+        for b in ("direct", "compiled"):
+            if b in backends:
+                use(b)
+                c_args, c_kw = _c_call_args(summary, mu, Sigma, grad)
+                row.append(f"{b}'s C call {min_ms(lambda: native_kernel.moments(*c_args, **c_kw)):.3f} ms")
+        use(None)
         print(f"  one step, {'J + dJ' if grad else 'J     '}: " + ", ".join(row))
 
 
@@ -201,10 +212,11 @@ def main():
     parser.add_argument("--repeats", type=int, default=5, help="timed calls per configuration (default 5)")
     parser.add_argument("--quick", action="store_true", help="2 repeats, n <= 440, 2 hand updates (a smoke run)")
     parser.add_argument("--profile", action="store_true", help="print a cProfile of one J + dJ on the workload")
-    parser.add_argument("--backend", choices=("numpy", "compiled", "both"), default="both",
+    parser.add_argument("--backend", choices=("numpy", "compiled", "direct", "both", "all"), default="both",
                         help="moment matching's n x n work: the numpy path, the compiled kernel "
-                             "(native/mm_pairs.c, built by scripts/setup.sh), or both side by side in "
-                             "section 1 (alternating calls; the later sections then use compiled). Default both")
+                             "(native/mm_pairs.c, built by scripts/setup.sh), direct (that kernel without its "
+                             "series forms), both (numpy and compiled) or all three side by side in section 1 "
+                             "(alternating calls; the later sections then use the last). Default both")
     parser.add_argument("--sections", default="12345", help="which sections to run, e.g. 13 (default 12345)")
     parser.add_argument("--steps", action="store_true", help="section 1: also time one moment-matching call alone")
     args = parser.parse_args()
@@ -212,8 +224,8 @@ def main():
     print(f"load average {os.getloadavg()[0]:.1f} (2 cores); BLAS threads {os.environ['OPENBLAS_NUM_THREADS']}; "
           "process CPU seconds, medians")
 
-    backends = ["numpy", "compiled"] if args.backend == "both" else [args.backend]
-    if "compiled" in backends and not native_kernel.available():
+    backends = {"both": ["numpy", "compiled"], "all": ["numpy", "direct", "compiled"]}.get(args.backend, [args.backend])
+    if ("compiled" in backends or "direct" in backends) and not native_kernel.available():
         raise SystemExit(f"the compiled kernel {native_kernel.library_path()} is not built: run scripts/setup.sh "
                          "(needs gcc), or pass --backend numpy")
     policy, cost = workload_policy(), workload_cost()
@@ -225,13 +237,13 @@ def main():
         for what, goal in (("J", 0.05), ("J + dJ", 0.15)):
             row = "  ".join(f"{b} {times[b, what]:6.3f} s" for b in backends)
             best = min(times[b, what] for b in backends)
-            ratio = (f"  (numpy / compiled {times['numpy', what] / times['compiled', what]:.2f}x)"
-                     if len(backends) == 2 else "")
+            ratio = "".join(f"  ({b} / compiled {times[b, what] / times['compiled', what]:.2f}x)"
+                            for b in ("numpy", "direct") if b in backends and "compiled" in backends)
             print(f"{what:7s} {row}{ratio}  goal <= {goal} s: {'met' if best <= goal else 'NOT met'}")
     if args.steps:
         print("\n== one moment-matching call at the workload's step-20 input (minimum of 40 calls, wall) ==")
         step_times(model, policy, cost, backends)
-    native_kernel.set_backend(backends[-1])
+    use(backends[-1])
     if args.profile:
         prof = cProfile.Profile()
         prof.enable()

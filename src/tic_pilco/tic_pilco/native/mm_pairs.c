@@ -124,8 +124,17 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col, int weigh
         const int fused = Dg > 0 && Dg <= 9;
         vd acc[9] = {{0.0}};
         for (int j = j0; j < n; j += LANES) {
-            vd z = Li[0] * loadv(RT + j);
-            for (int c = 1; c < K; ++c) z += Li[c] * loadv(RT + (size_t)c * np + j);
+            /* the rank-K product in three independent partial sums: one chain of K dependent FMAs
+             * made the loop latency-bound (measured 1.6x slower at K = 9) */
+            vd z0 = Li[0] * loadv(RT + j), z1 = {0.0}, z2 = {0.0};
+            if (K > 1) z1 = Li[1] * loadv(RT + (size_t)np + j);
+            if (K > 2) z2 = Li[2] * loadv(RT + (size_t)2 * np + j);
+            for (int c = 3; c < K; c += 3) {
+                z0 += Li[c] * loadv(RT + (size_t)c * np + j);
+                if (c + 1 < K) z1 += Li[c + 1] * loadv(RT + (size_t)(c + 1) * np + j);
+                if (c + 2 < K) z2 += Li[c + 2] * loadv(RT + (size_t)(c + 2) * np + j);
+            }
+            vd z = z0 + (z1 + z2);
             vd ev, mv = {0.0};
             if (ratio && poly) {
                 /* |z| <= delta small (short_series_degree): expm1 by its Taylor polynomial, Horner */
