@@ -59,7 +59,10 @@ def image_msg(pixels, stamp):
 def tracker_parameters(camera):
     p = camera.params
     return [Parameter("marker_dictionary", value=p.marker_dictionary), Parameter("marker_id", value=p.marker_id),
-            Parameter("marker_side", value=p.marker_side), Parameter("cylinder_radius", value=p.cylinder_radius)]
+            Parameter("marker_side", value=p.marker_side), Parameter("cylinder_radius", value=p.cylinder_radius),
+            # both trackers must process every frame to be compared frame by frame (the live default, 1,
+            # keeps only the newest frame, and which frames a loaded tracker skips is a matter of timing)
+            Parameter("image_queue_depth", value=20)]
 
 
 class Collector:

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
@@ -60,6 +60,10 @@ _NODE_PARAMETERS = {
                            "marker_dictionary, marker_id, marker_side and cylinder_radius; empty = one marker", None),
     "camera_info_warn_period": (5.0, "[s] period of the warning while no valid CameraInfo has arrived",
                                 (0.5, 600.0)),
+    "image_queue_depth": (1, "[frames] depth of the camera/image_raw subscription (best effort, keep last): 1 = "
+                          "always the newest frame, so a tracker slower than the camera drops stale frames "
+                          "instead of reporting them late; larger to process every frame, e.g. when "
+                          "replaying a recording into a tracker that must see what the live one saw", (1, 100)),
 }
 
 
@@ -67,6 +71,7 @@ _NODE_PARAMETERS = {
 class NodeConfig:
     tracker: TrackerConfig
     camera_info_warn_period: float
+    image_queue_depth: int
 
 
 class TrackerNode(Node):
@@ -81,7 +86,13 @@ class TrackerNode(Node):
         self._pose_pub = self.create_publisher(
             PoseStamped, "object/pose", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         self.create_subscription(CameraInfo, "camera/camera_info", self._on_camera_info, qos_profile_sensor_data)
-        self.create_subscription(Image, "camera/image_raw", self._on_image, qos_profile_sensor_data)
+        # sensor-data QoS with the configured depth: at the default 1 an image is never older than one frame
+        # when it is processed (with sensor data's depth 5 a tracker at 20 Hz behind a 30 Hz camera reported
+        # object states 93 ms old, median, in the demo graph: tic_bringup.yaw_lag)
+        self.create_subscription(Image, "camera/image_raw", self._on_image,
+                                 QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.config.image_queue_depth,
+                                            reliability=ReliabilityPolicy.BEST_EFFORT,
+                                            durability=DurabilityPolicy.VOLATILE))
         self.create_service(Trigger, "object/rezero", self._on_rezero)
         self._info_timer = self.create_timer(self.config.camera_info_warn_period, self._warn_no_camera_info)
         layout = self._tracker.layout
@@ -102,7 +113,8 @@ class TrackerNode(Node):
         # TrackerConfig validates the combination (dictionary name, id within it, radius vs side) and
         # raises ValueError naming the parameter, its value and the allowed range.
         return NodeConfig(tracker=TrackerConfig(layout=layout, **values),
-                          camera_info_warn_period=float(node_values["camera_info_warn_period"]))
+                          camera_info_warn_period=float(node_values["camera_info_warn_period"]),
+                          image_queue_depth=int(node_values["image_queue_depth"]))
 
     # ------------------------------------------------------------------ callbacks
     def _warn_no_camera_info(self):
