@@ -202,6 +202,14 @@ def check_gaussian_input(m, s, dim: int) -> tuple[np.ndarray, np.ndarray]:
     # Round-off in a propagated covariance (S itself carries ~1e-8 sf^2, see the docs) may leave tiny
     # negative eigenvalues; the formulas only need Sigma + Lam/2 positive definite, so those pass
     # unchanged. Anything beyond 1e-6 of the largest entry is a real error upstream.
+    # Tested by a Cholesky factorisation of s + 1e-6 scale I (it exists exactly when the smallest eigenvalue
+    # is above -1e-6 scale; ~10x cheaper than eigvalsh, which was 0.1 ms of every predicted step); the
+    # eigenvalue is computed for the message only.
+    try:
+        np.linalg.cholesky(s + (1e-6 * scale) * np.eye(dim))
+        return m, s
+    except np.linalg.LinAlgError:
+        pass
     min_eig = float(np.linalg.eigvalsh(s)[0])
     if min_eig < -1e-6 * scale:
         raise ValueError(
@@ -443,14 +451,13 @@ def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: b
             d_inv = 1.0 / (sq_len[oa] + sq_len[ob])
             Lm[E:] = -B_ab_inv[E:] * pa[:, None, :] + (1.0 / sq_len[oa])[:, :, None] * eye
             Rm[E:] = pb[:, :, None] * eye
-            # for the series form (mm_pairs.c, series_pair) the same cross term nu_i^T Lm^T Rm nu_j from balanced
-            # factors, the SVD Lm^T Rm = U diag(sv) V^T: Lb = diag(sv)^1/2 U^T, Rb = diag(sv)^1/2 V^T. The kernel's
-            # bound on |l_i . r_j|, which picks the series degree, is then close to the true maximum. (Only the
-            # series uses them: forming Lm^T Rm cancels for broad inputs, where the pass keeps the factors.)
-            U, sv, Vt = np.linalg.svd(Lm[E:].transpose(0, 2, 1) @ Rm[E:])
-            root = np.sqrt(sv)[:, :, None]
-            Lb[E:] = root * U.transpose(0, 2, 1)
-            Rb[E:] = root * Vt
+            # for the series form (mm_pairs.c, series_pair) the same cross term nu_i^T Lm^T Rm nu_j as nu_i . (C nu_j),
+            # C = Lm^T Rm: l_i = nu_i, r_j = C nu_j. The kernel's bound on |l_i . r_j|, which picks the series
+            # degree, is then within a few times the true maximum (Lm nu_i, Rm nu_j themselves: 2-1000x; an SVD
+            # balance gave the same degrees as this, 217 against 210 of 240 at degree 2, at 0.25 ms per call).
+            # Only the series uses them: forming C cancels for broad inputs, where the pass keeps the factors.
+            Lb[E:] = eye
+            Rb[E:] = Lm[E:].transpose(0, 2, 1) @ Rm[E:]
             Ql[E:] = -0.5 * (pa[:, :, None] * B_ab_inv[E:] * pa[:, None, :] + d_inv[:, :, None] * eye)
             Qr[E:] = -0.5 * (pb[:, :, None] * B_ab_inv[E:] * pb[:, None, :] + d_inv[:, :, None] * eye)
             cl[E:] = log_c_off + np.log(sf2[oa] * sf2[ob])
