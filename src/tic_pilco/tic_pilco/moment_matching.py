@@ -202,14 +202,6 @@ def check_gaussian_input(m, s, dim: int) -> tuple[np.ndarray, np.ndarray]:
     # Round-off in a propagated covariance (S itself carries ~1e-8 sf^2, see the docs) may leave tiny
     # negative eigenvalues; the formulas only need Sigma + Lam/2 positive definite, so those pass
     # unchanged. Anything beyond 1e-6 of the largest entry is a real error upstream.
-    # Tested by a Cholesky factorisation of s + 1e-6 scale I (it exists exactly when the smallest eigenvalue
-    # is above -1e-6 scale; ~10x cheaper than eigvalsh, which was 0.1 ms of every predicted step); the
-    # eigenvalue is computed for the message only.
-    try:
-        np.linalg.cholesky(s + (1e-6 * scale) * np.eye(dim))
-        return m, s
-    except np.linalg.LinAlgError:
-        pass
     min_eig = float(np.linalg.eigvalsh(s)[0])
     if min_eig < -1e-6 * scale:
         raise ValueError(
