@@ -23,6 +23,14 @@ def test_additions_parse_in_a_fixed_order_and_reject_unknown_names():
         LearnerSettings(additions=("fast",))
 
 
+def test_policy_kind_is_checked_not_silently_linear():
+    from tic_bringup.learning import PolicyKind
+    assert LearnerSettings(policy_kind="rbf").policy_kind is PolicyKind.RBF
+    assert LearnerSettings().policy_kind is PolicyKind.LINEAR
+    with pytest.raises(ValueError, match=r"unknown policy kind 'gaussian'; allowed: \['linear', 'rbf'\]"):
+        LearnerSettings(policy_kind="gaussian")
+
+
 def test_visuo_tactile_f_des_is_the_force_at_alpha_des():
     """The oracle is the reactive law's own alpha_slip (tic_reactive), evaluated at the returned force."""
     from tic_reactive.slip_law import slipping_coefficient

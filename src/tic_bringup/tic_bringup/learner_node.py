@@ -55,7 +55,7 @@ class LearnerNode(Node):
         self.goal = goal
         self.learner_settings = LearnerSettings(
             horizon=self.rollout.horizon, phi_des=goal.phi_des,
-            policy_kind=declare("policy", "linear", "linear (paper eq. 4) | rbf"),
+            policy_kind=declare("policy", "linear", "linear (paper eq. 4) | rbf; anything else is refused"),
             max_policy_iter=declare("max_policy_iter", 40, "L-BFGS-B iterations per policy update", (1, 1000)),
             force_scale=declare("force_scale", 5.0, "[N] force normalisation of alpha_slip in the TIC cost",
                                 (0.01, 100.0)),

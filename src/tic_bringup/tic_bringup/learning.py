@@ -15,6 +15,7 @@ Choices the paper leaves open (docs/experiment.md):
 
 from __future__ import annotations
 
+import enum
 import logging
 import math
 from dataclasses import dataclass
@@ -34,10 +35,15 @@ from tic_pilco.policies import LinearPolicy, RandomActionPolicy, RBFPolicy
 MIN_GP_TRANSITIONS = 2
 
 
+class PolicyKind(enum.StrEnum):
+    LINEAR = "linear"  # the paper's eq. 4
+    RBF = "rbf"  # PILCO's radial-basis-function policy (an option; not in the paper)
+
+
 @dataclass(frozen=True)
 class LearnerSettings:
     horizon: int = 16
-    policy_kind: str = "linear"  # "linear" (paper eq. 4) or "rbf"
+    policy_kind: PolicyKind = PolicyKind.LINEAR  # a PolicyKind or its name
     n_basis: int = 10  # RBF policy only
     max_policy_iter: int = 40  # L-BFGS-B iterations per update (bounded: a few seconds)
     gp_restarts: int = 1
@@ -51,6 +57,11 @@ class LearnerSettings:
 
     def __post_init__(self):
         object.__setattr__(self, "additions", Addition.parse(self.additions))
+        try:
+            object.__setattr__(self, "policy_kind", PolicyKind(self.policy_kind))
+        except ValueError:
+            raise ValueError(f"unknown policy kind {self.policy_kind!r}; allowed: "
+                             f"{[k.value for k in PolicyKind]}") from None
 
 
 def force_at_alpha(force_scale: float, alpha: float) -> float:
@@ -121,7 +132,7 @@ class TicLearner:
 
     def _new_policy(self, lower, upper, rng):
         kwargs = dict(state_offset=0.0, state_scale=self._state_scale())
-        if self.settings.policy_kind == "rbf":
+        if self.settings.policy_kind is PolicyKind.RBF:
             policy = RBFPolicy(self._dim, 3, lower, upper, n_basis=self.settings.n_basis, **kwargs)
         else:
             policy = LinearPolicy(self._dim, 3, lower, upper, **kwargs)
