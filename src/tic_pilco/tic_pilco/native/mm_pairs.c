@@ -18,9 +18,9 @@
  * quadratic form) and into a, b (beta): nothing n x n is read for them. One pass over the rows
  * (one_pair) does the n x n part with one exp per entry and no n x n temporary; with derivatives
  * it accumulates the D + 1 sums GB_i = sum_j G_ij Rg_j in registers. A symmetric pair (the
- * diagonal pairs: z and Wt symmetric) visits only j >= i (half the exps and half the matrix read; the
- * mirrored entry counted twice in S); with derivatives the mirrored entries' share of GB goes into a
- * column accumulator (a vector load and store per block and direction).
+ * diagonal pairs: z and Wt symmetric) visits only j >= i for J alone (half the exps; the mirrored
+ * entry counted twice); with derivatives it is visited whole (scattering the mirrored entries into
+ * GB would cost a store per entry and direction, more than the exp saved).
  *
  * exp and expm1: one branch-free routine (range reduction x = k ln2 + r, |r| <= ln2/2, Taylor
  * series of expm1(r) to degree 13 (Estrin's scheme), truncation below 1.2e-17 relative; exp = 2^k (p + 1),
@@ -91,7 +91,7 @@ static inline __attribute__((always_inline)) void
 one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col, int weighted, int poly,
                      const double *pc, const double *left, const double *RT, const double *Wt, const double *s,
                      const double *sc, const double *RgT, double *S_out, double *GBT, double *colw,
-                     double *buf, double *colT) {
+                     double *buf) {
     const int np = n + LANES;
     double *e = buf, *wlast = buf + np, *srow = buf + 2 * np;
     /* the column scale, zero-padded to whole blocks (the padding lanes then add nothing); s is the
@@ -99,15 +99,10 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col, int weigh
     memcpy(srow, sc, sizeof(double) * (size_t)n);
     for (int j = n; j < np; ++j) srow[j] = 0.0;
     double S = 0.0;
-    /* fused: GB's Dg sums accumulate in registers (Dg a compile-time constant <= 9 here) */
-    const int fused = Dg > 0 && Dg <= 9;
-    /* A symmetric pair visits j >= i only. With derivatives the mirrored entry's share of GB goes to
-     * the column accumulator colT (Dg, np): GB_j += G_ij Rg_i for j > i, one vector load, FMA and store
-     * per direction and block, in exchange for half the exps and half the pair matrix read. */
-    symmetric = symmetric && (Dg == 0 || (fused && colT != NULL));
-    const int symgrad = symmetric && Dg > 0;
+    /* With derivatives the mirrored entries would have to be scattered into GB (a store per
+     * entry and direction, dearer than the exp it saves): symmetry is used for S alone. */
+    symmetric = symmetric && Dg == 0;
     if (Dg) memset(GBT, 0, sizeof(double) * (size_t)Dg * n);
-    if (symgrad) memset(colT, 0, sizeof(double) * (size_t)Dg * np);
     if (want_col) memset(colw, 0, sizeof(double) * (size_t)n);
     for (int i = 0; i < n; ++i) {
         const int j0 = symmetric ? (i & ~(LANES - 1)) : 0;              /* lane-aligned start */
@@ -125,16 +120,9 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col, int weigh
             srow[i] = 0.5 * s[i];                           /* the diagonal once after x2 */
         }
         vd racc = {0.0};
+        /* fused: GB's Dg sums accumulate in registers (Dg a compile-time constant <= 9 here) */
+        const int fused = Dg > 0 && Dg <= 9;
         vd acc[9] = {{0.0}};
-        /* lanes of the first block: mrow keeps j >= i (the row's own entries), mcol j > i (the mirrored) */
-        vd mrow = {0.0}, mcol = {0.0}, rgi[9];
-        if (symgrad) {
-            for (int l = 0; l < LANES; ++l) {
-                mrow[l] = j0 + l >= i ? 1.0 : 0.0;
-                mcol[l] = j0 + l > i ? 1.0 : 0.0;
-            }
-            for (int d = 0; d < Dg; ++d) rgi[d] = (vd){0.0} + RgT[(size_t)d * np + i];
-        }
         for (int j = j0; j < n; j += LANES) {
             /* the rank-K product in three independent partial sums: one chain of K dependent FMAs
              * made the loop latency-bound (measured 1.6x slower at K = 9) */
@@ -165,14 +153,7 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col, int weigh
             } else {
                 racc += src * loadv(srow + j);
             }
-            if (symgrad) {
-                const vd er = j == j0 ? ev * mrow : ev, ec = j == j0 ? ev * mcol : ev;
-                for (int d = 0; d < Dg; ++d) {
-                    acc[d] += er * loadv(RgT + (size_t)d * np + j);
-                    double *ct = colT + (size_t)d * np + j;
-                    storev(ct, loadv(ct) + ec * rgi[d]);
-                }
-            } else if (fused) {
+            if (fused) {
                 for (int d = 0; d < Dg; ++d) acc[d] += ev * loadv(RgT + (size_t)d * np + j);
             }
             if (!fused || want_col) storev(e + j, ev);
@@ -206,9 +187,6 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col, int weigh
             for (int j = 0; j < n; ++j) colw[j] += si * e[j];
         }
     }
-    if (symgrad)
-        for (int d = 0; d < Dg; ++d)
-            for (int i = 0; i < n; ++i) GBT[(size_t)d * n + i] += colT[(size_t)d * np + i];
     *S_out = S;
 }
 
@@ -443,10 +421,9 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
     double *nuT = calloc((size_t)np * D, sizeof(double));
     double *work = calloc((size_t)np * 4, sizeof(double));
     double *bl = calloc((size_t)np * K, sizeof(double)), *br = calloc((size_t)np * K, sizeof(double));
-    double *colT = Dg > 0 ? malloc(sizeof(double) * (size_t)np * Dg) : NULL;
-    if (!left || !LT || !RT || !RgT || !GBT || !colw || !buf || !nuT || !work || !bl || !br || (Dg > 0 && !colT)) {
+    if (!left || !LT || !RT || !RgT || !GBT || !colw || !buf || !nuT || !work || !bl || !br) {
         free(left); free(LT); free(RT); free(RgT); free(GBT); free(colw); free(buf); free(nuT); free(work);
-        free(bl); free(br); free(colT);
+        free(bl); free(br);
         return -1;
     }
     for (int i = 0; i < n; ++i)
@@ -532,7 +509,7 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
             if (!scratch || !mono) {
                 free(scratch); free(mono);
                 free(left); free(LT); free(RT); free(RgT); free(GBT); free(colw); free(buf); free(nuT); free(work);
-                free(bl); free(br); free(colT);
+                free(bl); free(br);
                 return -1;
             }
             series_pair(n, D, Dg, sp, bl, br, a, b, RgT, S + p, GBT, colw, scratch, mono);
@@ -541,7 +518,7 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
         } else {
         if (series_degree_out) series_degree_out[p] = poly ? -1 - poly : -1;
 #define MOM_PAIR(KK, RR, DG, WW) one_pair(n, KK, DG, RR, symmetric, want_col, WW, poly, pc, left, RT, Wp, a, b, RgT, \
-                                          S + p, GBT, colw, buf, colT)
+                                          S + p, GBT, colw, buf)
 #define MOM_W(KK, RR, WW) (Dg == 0 ? MOM_PAIR(KK, RR, 0, WW) : MOM_PAIR(KK, RR, KK - 1, WW))
 #define MOM(KK) (weighted ? ((f & 1) ? MOM_W(KK, 1, 1) : MOM_W(KK, 0, 1)) \
                           : ((f & 1) ? MOM_W(KK, 1, 0) : MOM_W(KK, 0, 0)))
@@ -598,6 +575,6 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
         }
     }
     free(left); free(LT); free(RT); free(RgT); free(GBT); free(colw); free(buf); free(nuT); free(work);
-    free(bl); free(br); free(colT);
+    free(bl); free(br);
     return 0;
 }
