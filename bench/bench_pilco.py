@@ -143,6 +143,37 @@ def _c_call_args(summary, mu, Sigma, grad):
     return args["a"], args["k"]
 
 
+def series_degrees(model, policy, cost) -> None:
+    """Which form each output pair took at each of the 40 steps of one J (native_kernel.moments' degrees_out):
+    counts of the off-diagonal pairs' series degree (-1: the entry-by-entry pass) and of the ratio pairs'
+    short expm1 degree (0: the full exp routine)."""
+    original = native_kernel.moments
+    off, ratio = {}, {}
+
+    def record(*a, **k):
+        deg = np.zeros(len(a[3]), dtype=np.intc)
+        out = original(*a, **k, degrees_out=deg)
+        for p, flag in enumerate(a[12]):
+            if flag & native_kernel.UNWEIGHTED:
+                off[int(deg[p])] = off.get(int(deg[p]), 0) + 1
+            elif flag & native_kernel.RATIO:
+                short = -1 - int(deg[p])
+                ratio[short] = ratio.get(short, 0) + 1
+        return out
+
+    use("compiled")
+    native_kernel.moments = record
+    try:
+        predict(model, policy, cost, 40, False)()
+    finally:
+        native_kernel.moments = original
+        use(None)
+    print("  off-diagonal pairs, series degree (-1: pass) x count over 40 steps:",
+          ", ".join(f"{d}: {c}" for d, c in sorted(off.items())))
+    print("  ratio pairs, short expm1 degree (0: full exp routine) x count:",
+          ", ".join(f"{d}: {c}" for d, c in sorted(ratio.items())))
+
+
 def step_times(model, policy, cost, backends):
     """One moment-matching call alone at the step-20 input: minima over 40 calls, wall ms."""
     mu, Sigma = step_input(model, policy, cost)
@@ -243,6 +274,8 @@ def main():
     if args.steps:
         print("\n== one moment-matching call at the workload's step-20 input (minimum of 40 calls, wall) ==")
         step_times(model, policy, cost, backends)
+        if "compiled" in backends:
+            series_degrees(model, policy, cost)
     use(backends[-1])
     if args.profile:
         prof = cProfile.Profile()
