@@ -69,7 +69,11 @@ def test_recorder_process_sigint_closes_a_complete_file(ros_context, wait, tmp_p
     process = start_recorder(tmp_path, name)
     try:
         publish_tactile(ros_context, wait, 150, process)
-        time.sleep(0.5)  # reliable delivery of the tail
+        # reliable delivery of the tail: a sample lost in its first transmission is resent only after
+        # the writer's next heartbeat (Fast DDS: every 3 s by default). On an idle VM 0.5 s lost 5-146
+        # of the 150 in 4 of 5 runs (2026-12-18; none under load, where the receiving threads never
+        # sleep); 4 s passed 6 of 6. The signal then closes a file with everything received.
+        time.sleep(4.0)
     finally:
         out, err = stop(process, signum)
     assert process.returncode == 0, err
@@ -86,7 +90,9 @@ def test_recorder_process_sigkill_leaves_everything_before_the_last_chunk(ros_co
     process = start_recorder(tmp_path, "sigkill", "-p", "max_chunk_age:=0.2", "-p", "reorder_window:=0.1")
     try:
         publish_tactile(ros_context, wait, 150, process)
-        time.sleep(1.0)  # > reorder_window + max_chunk_age: the last messages are in a written chunk
+        # > reorder_window + max_chunk_age (the last messages are in a written chunk) and > the 3 s
+        # heartbeat period after which DDS resends a sample lost in its first transmission
+        time.sleep(4.0)
     finally:
         stop(process, signal.SIGKILL)
     assert process.returncode == -signal.SIGKILL
