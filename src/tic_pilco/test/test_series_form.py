@@ -55,14 +55,14 @@ def _pair(rng, n, D, cross, signed):
     return nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, a, b
 
 
-def _kernel(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, a, b, flag, grad, W=None, series=True, balanced=None):
+def _kernel(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, a, b, flag, grad, W=None, series=True, series_factors=None):
     n, D = nu.shape
     weights = np.zeros((0, n, n)) if W is None else W[None]
     deg = np.zeros(1, dtype=np.intc)
     out = native_kernel.moments(nu, Lm[None], Ql[None], np.array([cl]), Rm[None], Qr[None], np.array([cr]),
                                 am[None], bm[None], weights, a[None], b[None], np.array([flag]), grad,
                                 series=series, degrees_out=deg,
-                                balanced=None if balanced is None else (balanced[0][None], balanced[1][None]))
+                                series_factors=None if series_factors is None else (series_factors[0][None], series_factors[1][None]))
     S, sumG, sumu, U2 = out
     return (S[0],) if not grad else (S[0], sumG[0], sumu[0], U2[0]), int(deg[0])
 
@@ -105,17 +105,17 @@ def test_series_degree_grows_with_the_cross_term_and_stops_where_it_would_not_pa
     _check(got, ref, ref_abs, "order-1 cross term")
 
 
-def test_balanced_factors_give_the_same_sums():
+def test_any_factors_of_the_cross_term_give_the_same_sums():
     """Any Lb = T Lm, Rb = T^-T Rm has Lb^T Rb = Lm^T Rm: the series must not depend on the choice."""
     rng = np.random.default_rng(9)
     f = _pair(rng, 300, 6, 1e-6, True)
     nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, a, b = f
     T = rng.normal(size=(6, 6)) + 3 * np.eye(6)
-    balanced = (T @ Lm, np.linalg.solve(T.T, Rm))
+    series_factors = (T @ Lm, np.linalg.solve(T.T, Rm))
     ref, ref_abs = _oracle(*f)
-    got, deg = _kernel(*f, native_kernel.UNWEIGHTED, True, balanced=balanced)
+    got, deg = _kernel(*f, native_kernel.UNWEIGHTED, True, series_factors=series_factors)
     assert deg >= 0
-    _check(got, ref, ref_abs, "balanced factors")
+    _check(got, ref, ref_abs, "other factors")
 
 
 @pytest.mark.parametrize("n, D, scale, seed", [(77, 3, 1e-8, 0), (150, 7, 1e-5, 1), (96, 5, 3e-3, 2)])

@@ -414,7 +414,7 @@ def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: b
         T = VL.transpose(0, 2, 1)                                 # v_i = T_a nu_i
         Lm, Rm = np.empty((2, n_pairs, D, D))
         Ql, Qr = np.empty((2, n_pairs, D, D))
-        Lb, Rb = np.zeros((2, n_pairs, D, D))                    # balanced cross factors, off-diagonal pairs only
+        Lb, Rb = np.zeros((2, n_pairs, D, D))                    # the series' factors of the cross term, off-diagonal pairs only
         am, bm = np.empty((2, n_pairs, D))                       # A_i = am o nu_i, Bm_j = bm o nu_j
         cl, cr = np.zeros((2, n_pairs))
         sa, sb = np.ones((2, n_pairs, n))
@@ -464,7 +464,7 @@ def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: b
         else:
             diag_w = weights[:E]
         S_pairs, sum_G, sum_u, U2 = native_kernel.moments(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, diag_w, sa, sb,
-                                                          flags, grad, balanced=(Lb, Rb))
+                                                          flags, grad, series_factors=(Lb, Rb))
     else:
         if weights is None:
             weights = pair_weights(X, gp.beta, gp.W, gp.lengthscales, gp.signal_var)

@@ -116,7 +116,7 @@ def series_enabled() -> bool:
 
 
 def moments(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, weights, s, s_col, flags, grad: bool, series: bool | None = None,
-            balanced=None, degrees_out: np.ndarray | None = None):
+            series_factors=None, degrees_out: np.ndarray | None = None):
     """Every output pair of one moment-matching call (native/mm_pairs.c, tic_mm_moments).
 
     nu (n, D); per pair p the D x D matrices Lm, Ql, Rm, Qr, the D-vectors am, bm and constants cl, cr
@@ -128,7 +128,7 @@ def moments(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, weights, s, s_col, flags, grad: 
     (else None three times).
 
     An exp pair without weights (neither RATIO nor weighted) is summed in its series form when the kernel
-    finds that cheaper and exact to rounding (mm_pairs.c, series_pair): balanced = (Lb, Rb), (P, D, D) each,
+    finds that cheaper and exact to rounding (mm_pairs.c, series_pair): series_factors = (Lb, Rb), (P, D, D) each,
     factors of the same cross term (Lb^T Rb = Lm^T Rm) for the series' bound and features (default: Lm, Rm);
     series=False (default: series_enabled()) forbids the series, i.e. sets DIRECT on every pair (which
     also keeps the ratio pairs on the full exp routine). degrees_out, an int array (P,) if
@@ -145,9 +145,9 @@ def moments(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, weights, s, s_col, flags, grad: 
                                     or not degrees_out.flags.c_contiguous):
         raise ValueError(f"degrees_out must be a C-contiguous int32 array of shape ({P},), "
                          f"got {degrees_out.dtype} {degrees_out.shape}")
-    Lb, Rb = (arrs[1], arrs[4]) if balanced is None else (np.ascontiguousarray(m, dtype=float) for m in balanced)
+    Lb, Rb = (arrs[1], arrs[4]) if series_factors is None else (np.ascontiguousarray(m, dtype=float) for m in series_factors)
     if Lb.shape != (P, D, D) or Rb.shape != (P, D, D):
-        raise ValueError(f"native moments kernel: balanced factors must be ({P}, {D}, {D}), got {Lb.shape}, {Rb.shape}")
+        raise ValueError(f"native moments kernel: series_factors must be ({P}, {D}, {D}), got {Lb.shape}, {Rb.shape}")
     n_weighted = int(np.count_nonzero((flags & UNWEIGHTED) == 0))
     small = (P, D, D)
     if (any(arrs[k].shape != small for k in (1, 2, 4, 5)) or any(arrs[k].shape != (P, D) for k in (7, 8))

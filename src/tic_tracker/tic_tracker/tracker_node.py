@@ -86,9 +86,9 @@ class TrackerNode(Node):
         self._pose_pub = self.create_publisher(
             PoseStamped, "object/pose", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         self.create_subscription(CameraInfo, "camera/camera_info", self._on_camera_info, qos_profile_sensor_data)
-        # sensor-data QoS with the configured depth: at the default 1 an image is never older than one frame
-        # when it is processed (with sensor data's depth 5 a tracker at 20 Hz behind a 30 Hz camera reported
-        # object states 93 ms old, median, in the demo graph: tic_bringup.yaw_lag)
+        # sensor-data QoS with the configured depth: at the default 1 a frame waits behind no older one (in
+        # the demo graph object states were 93 ms old, median, with sensor data's depth 5, and 86 ms with 1:
+        # tic_bringup.yaw_lag; most of the age is rendering and detection, not the queue)
         self.create_subscription(Image, "camera/image_raw", self._on_image,
                                  QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.config.image_queue_depth,
                                             reliability=ReliabilityPolicy.BEST_EFFORT,

@@ -213,9 +213,9 @@ static inline double dot3(const double *x, const double *y, const double *z, int
  * exp routine above gives to within its own rounding, and every sum over i and j factorises:
  *     sum_ij a_i e^z_ij b_j = sum_alpha (1/alpha!) (sum_i a_i e^row_i l_i^alpha) (sum_j b_j e^col_j r_j^alpha),
  * O(n M) work for M = C(D + p, p) monomials instead of O(n^2 D) (the n x n sum is never formed; it also
- * cancels less: the weights beta alternate in sign, and each factor's sum is one dot product). The pair's
- * factors are balanced by the caller (l, r from the SVD of the cross matrix), which keeps delta close to the
- * true max |l . r|. */
+ * cancels less: the weights beta alternate in sign, and each factor's sum is one dot product). The caller
+ * passes factors Lb, Rb of the same cross term (Lb^T Rb = Lm^T Rm; moment_matching: nu_i and C nu_j) whose
+ * bound delta is closer to the true max |l . r| than that of the pass's own factors. */
 #define SERIES_MAX_DEGREE 10
 #define SERIES_MAX_TERMS 4096
 
@@ -224,9 +224,15 @@ static inline double dot3(const double *x, const double *y, const double *z, int
  * with delta^p/(p+1)! e^(2 delta) <= 2^-53 is exact to rounding (p FMAs instead of the ~25 operations of
  * exp_expm1's range reduction and degree-13 series); 0 when p would exceed SHORT_MAX_DEGREE (no gain). */
 #define SHORT_MAX_DEGREE 8
+/* an upper bound of e^(2 delta) for 0 <= delta < 0.5: its Taylor series to degree 3 plus 2 delta^4, which
+ * exceeds the series' terms from degree 4 on (< (2 delta)^4 / 24 / (1 - 2 delta / 5) < delta^4) */
+static double exp_2delta_bound(double delta) {
+    return 1.0 + 2.0 * delta * (1.0 + delta * (1.0 + delta * (2.0 / 3.0 + delta)));
+}
+
 static int short_series_degree(double delta) {
     if (!(delta < 0.25)) return 0;
-    const double e2 = 1.0 + 2.0 * delta * (1.0 + delta * (1.0 + delta * (2.0 / 3.0 + delta)));
+    const double e2 = exp_2delta_bound(delta);
     double t = 1.0;                                     /* delta^p / (p+1)! at p = 0 */
     for (int p = 1; p <= SHORT_MAX_DEGREE; ++p) {
         t *= delta / (p + 1);
@@ -263,7 +269,7 @@ static double cross_bound(int n, int Kc, const double *LT, const double *RT, int
 /* smallest p with delta^(p+1)/(p+1)! e^(2 delta) <= 2^-53 (the remainder relative to e^-delta), -1 if none <= max */
 static int series_degree(double delta) {
     if (!(delta < 0.5)) return -1;                      /* also NaN */
-    const double e2 = 1.0 + 2.0 * delta * (1.0 + delta * (1.0 + delta * (2.0 / 3.0 + delta))); /* >= e^(2 delta) for delta < 0.5 */
+    const double e2 = exp_2delta_bound(delta);
     double t = delta;                                   /* delta^(p+1) / (p+1)! */
     for (int p = 0; p <= SERIES_MAX_DEGREE; ++p) {
         if (t * e2 <= 0x1p-53) return p;
@@ -484,7 +490,7 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
         const int poly = ((f & 1) && !direct) ? short_series_degree(cross_bound(n, K, LT, RT, np)) : 0;
         int sp = -1;
         if (!weighted && !(f & 1) && !symmetric && !direct) {
-            /* the balanced cross factors l = Lb nu, r = Rb nu (rows 0..D-1 of bl, br; rows D, D+1 the pair's
+            /* the series' cross factors l = Lb nu, r = Rb nu (rows 0..D-1 of bl, br; rows D, D+1 the pair's
              * own row and column terms, as in LT and RT) */
             for (int side = 0; side < 2; ++side) {
                 const double *B = (side ? Rb : Lb) + pd;
