@@ -15,6 +15,13 @@
   before ``rclpy.init`` raises ``Terminated`` in the main thread, and rclpy, which installs its own
   handler over it, shuts its context down and then calls it (measured: a node busy in a loop
   outlived SIGTERM with rclpy's handler alone).
+* The interrupt is never raised inside rclpy's own Python code. Raised there (say between the first
+  and the third line of a ``Future.__init__`` that the executor was running in the main thread) it
+  leaves half-built objects behind, whose ``__del__`` then prints a traceback at exit (seen in CI:
+  "AttributeError: 'Task' object has no attribute '_exception'"). When the main thread is inside
+  rclpy, the handler only notes the signal (rclpy has already shut its context down, which ends
+  its spin) and asks again 5 ms later (``_thread.interrupt_main``), until the main thread is in
+  our code, where the raise is harmless, or the node has stopped.
 * Shut-down (destroy the node, rclpy.shutdown) runs once, with further SIGINT/SIGTERM ignored so
   that a second signal cannot cut it short with a traceback (our supervisor escalates to SIGKILL);
   the previous handlers are restored afterwards.
@@ -28,10 +35,12 @@ Exit codes: 0 after a normal end or a signal (``interrupted_code`` to change it)
 
 from __future__ import annotations
 
+import _thread
 import os
 import re
 import signal
 import sys
+import sysconfig
 import tempfile
 import threading
 from collections.abc import Callable
@@ -57,19 +66,85 @@ class Terminated(KeyboardInterrupt):
 _signalled = threading.Event()
 
 
-def _raise_terminated(signum, frame):
+_RCLPY_DIR = os.path.dirname(rclpy.__file__) + os.sep
+_STDLIB_DIR = os.path.realpath(sysconfig.get_paths()["stdlib"]) + os.sep
+
+# A handler that found the main thread inside rclpy re-asks through this timer; cancelled (and
+# joined) before run_node restores the previous handlers, so no retry reaches someone else's.
+_retry_lock = threading.Lock()
+_retry: threading.Timer | None = None
+_retries_allowed = True
+RETRY_PERIOD_S = 0.005
+
+
+def _inside_rclpy(frame) -> bool:
+    """The innermost frame that is not the standard library's (rclpy calls inspect, threading,
+    enum, ...) belongs to rclpy."""
+    while frame is not None:
+        filename = frame.f_code.co_filename
+        if filename.startswith(_RCLPY_DIR):
+            return True
+        if not os.path.realpath(filename).startswith(_STDLIB_DIR):
+            return False
+        frame = frame.f_back
+    return False
+
+
+def _ask_again(signum: int) -> None:
+    global _retry
+    with _retry_lock:
+        if not _retries_allowed or (_retry is not None and _retry.is_alive()):
+            return
+        _retry = threading.Timer(RETRY_PERIOD_S, _reraise, args=(signum,))
+        _retry.daemon = True
+        _retry.start()
+
+
+def _reraise(signum: int) -> None:
+    with _retry_lock:
+        if not _retries_allowed:
+            return
+        _thread.interrupt_main(signum)     # runs the Python handler of signum in the main thread
+
+
+def _stop_retries() -> None:
+    global _retries_allowed
+    with _retry_lock:
+        _retries_allowed = False
+        pending = _retry
+    if pending is not None:
+        pending.cancel()
+        pending.join()
+
+
+def _signal_main_thread(error: type[KeyboardInterrupt], signum: int, frame) -> None:
     _signalled.set()
-    raise Terminated()
+    if _inside_rclpy(frame):
+        _ask_again(signum)
+        return
+    raise error()
+
+
+def _raise_terminated(signum, frame):
+    _signal_main_thread(Terminated, signum, frame)
 
 
 def _raise_interrupt(signum, frame):
-    _signalled.set()
-    raise KeyboardInterrupt()
+    _signal_main_thread(KeyboardInterrupt, signum, frame)
 
 
 def install_sigterm_handler() -> None:
     """SIGTERM raises Terminated in the main thread. Call before rclpy.init (rclpy chains to it)."""
+    global _retries_allowed
+    with _retry_lock:
+        _retries_allowed = True
     signal.signal(signal.SIGTERM, _raise_terminated)
+
+
+def restore_sigterm_handler(previous) -> None:
+    """Undo install_sigterm_handler: no retry pending, then the previous handler (None: default)."""
+    _stop_retries()
+    signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
 
 
 def install_signal_handlers() -> None:
@@ -176,6 +251,7 @@ def run_node(name: str, make_node: Callable[[], object], body: Callable[[object]
     finally:
         for sig in previous:
             signal.signal(sig, signal.SIG_IGN)
+        _stop_retries()
         try:
             if node is not None:
                 node.destroy_node()
