@@ -15,7 +15,7 @@ def test_additions_parse_in_a_fixed_order_and_reject_unknown_names():
     assert Addition.parse(["no_Er_cost", "slew_limit"]) == (Addition.SLEW_LIMIT, Addition.NO_ER_COST)
     assert Addition.parse("paper_fdes_2N") == (Addition.PAPER_FDES_2N,)
     with pytest.raises(ValueError, match=r"unknown addition 'slew'.*allowed: \['no_Er_cost', 'paper_fdes_2N', "
-                                         r"'slew_limit'\]"):
+                                         r"'prev_command', 'slew_limit'\]"):
         Addition.parse(["slew"])
     assert policy_slew_rate(()) == 0.0                 # the paper's law: no slew limit
     assert policy_slew_rate(["slew_limit"]) == pytest.approx(0.15)
@@ -125,3 +125,33 @@ def test_slip_is_judged_per_rollout_while_the_creep_adds_up():
     record, _ = env.run_rollout(lambda x: env.model.hold_stroke, request)
     assert not record.slipped and record.slip_displacement < 0.001
     assert env.model.truth.slip_displacement >= 0.006
+
+
+def test_prev_command_gives_the_gp_the_command_of_the_step_before_from_the_rollouts_own_start():
+    """The in-process environment records the hold stroke the rollout started from; with the addition
+    the GP's inputs are (x_t, u_{t-1}, u_t), u_{-1} that hold stroke, and the prediction starts there."""
+    from tic_bringup.outcome import GoalSpec
+    from tic_bringup.rollout import RolloutSettings
+    from tic_bringup.sim_env import InProcessConfig, InProcessHandEnv
+    from tic_bringup.trial import RolloutRequest
+
+    env = InProcessHandEnv("cup", 1000, InProcessConfig(use_camera=False))
+    bounds = env.reset(operator_confirmed=True)
+    request = RolloutRequest(Strategy.TIC, RolloutSettings(dt=0.25, horizon=6, hold_time=0.0), "t", 0, 1,
+                             {"goal_yaw": GoalSpec().phi_des})
+    learner = TicLearner(Strategy.TIC, LearnerSettings(horizon=4, max_policy_iter=2, additions=("prev_command",)))
+    record, _ = env.run_rollout(learner.initial_policy(bounds, np.random.default_rng(0)), request)
+    np.testing.assert_array_equal(record.initial_command, env.model.hold_stroke)
+    learner.update([record], bounds)
+    X, _ = learner._pilco.training_data()
+    valid = record.measured_transitions()
+    previous = np.vstack([record.initial_command, record.actions[:-1]])[valid]
+    np.testing.assert_array_equal(X[:, 4:7], previous)
+    np.testing.assert_array_equal(X[:, 7:], record.actions[valid])
+    np.testing.assert_array_equal(learner._pilco.initial_action, env.model.hold_stroke)
+    assert learner.last_report.prediction.means.shape == (5, 7)      # (x, u_{t-1}) over the horizon
+    # A record without its start command (an environment that does not set it) is refused by name.
+    record.initial_command = None
+    fresh = TicLearner(Strategy.TIC, LearnerSettings(horizon=4, max_policy_iter=2, additions=("prev_command",)))
+    with pytest.raises(ValueError, match="initial_command"):
+        fresh.update([record], bounds)

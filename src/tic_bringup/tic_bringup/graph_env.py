@@ -42,6 +42,7 @@ class GraphEnvironment:
         self.node = node
         self.timeout = timeout
         self._bounds: tuple[np.ndarray, np.ndarray] | None = None
+        self._hold: np.ndarray | None = None
         self._bounds_event = threading.Event()
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                              reliability=ReliabilityPolicy.RELIABLE)
@@ -52,6 +53,7 @@ class GraphEnvironment:
 
     def _on_bounds(self, msg: GraspBounds):
         self._bounds = (np.array(msg.lower, dtype=float), np.array(msg.upper, dtype=float))
+        self._hold = np.array(msg.hold, dtype=float)   # the command until a policy speaks
         self._bounds_event.set()
 
     def reset(self, operator_confirmed: bool = False):
@@ -93,7 +95,9 @@ class GraphEnvironment:
             raise GraphError("execute_rollout rejected the goal (see the executor's log)")
         budget = self.timeout + request.settings.horizon * request.settings.dt + request.settings.hold_time
         result = _wait(handle.get_result_async(), budget, "execute_rollout result").result
-        return record_from_result(result), RolloutOutcome(result.outcome.outcome)
+        record = record_from_result(result)
+        record.initial_command = None if self._hold is None else self._hold.copy()
+        return record, RolloutOutcome(result.outcome.outcome)
 
 
 def record_from_result(result) -> RolloutRecord:

@@ -146,16 +146,23 @@ class TicLearner:
             self.explorations += 1
             return self.initial_policy(bounds, self._rng)
         mean, cov = self._initial_state(usable)
+        carry = Addition.PREV_COMMAND in self.settings.additions
         if self._pilco is None:
             self._pilco = PilcoLearner(
                 self._new_policy(lower, upper, self._rng), self.cost,
                 lambda: GPDynamicsModel(n_restarts=self.settings.gp_restarts, random_state=0),
-                self.settings.horizon, mean, cov, max_policy_iter=self.settings.max_policy_iter)
+                self.settings.horizon, mean, cov, max_policy_iter=self.settings.max_policy_iter,
+                carry_previous_action=carry)
         for record in records[self._seen:]:
             if record.length > 0:
                 states = record.states[:, state_indices(self.state_names)]
+                if carry and record.initial_command is None:
+                    raise ValueError(f"addition {Addition.PREV_COMMAND.value!r}: the rollout record has no "
+                                     "initial_command (the hold stroke the rollout started from); its environment "
+                                     "must set it (sim_env and graph_env do)")
                 # Transitions into a step where the marker was not seen hold a stale yaw: left out.
-                self._pilco.add_rollout(states, record.actions, valid=record.measured_transitions())
+                self._pilco.add_rollout(states, record.actions, valid=record.measured_transitions(),
+                                        initial_action=record.initial_command)
         self._seen = len(records)
         n_data = self._pilco.training_data()[0].shape[0] if self._pilco.n_rollouts else 0
         if n_data < MIN_GP_TRANSITIONS:
@@ -165,6 +172,8 @@ class TicLearner:
             self.explorations += 1
             return self.initial_policy(bounds, self._rng)
         self._pilco.initial_mean, self._pilco.initial_cov = mean, cov
+        if carry:   # the re-grasp's hold stroke: the same in every rollout of a trial, up to round-off
+            self._pilco.initial_action = np.mean([r.initial_command for r in usable], axis=0)
         self.last_report = self._pilco.update()
         # GP fit (iterations, NLML), optimiser (iterations, status, J) and PSD repairs of this update
         self.last_update_line = self.last_report.summary()

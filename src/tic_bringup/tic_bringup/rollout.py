@@ -62,6 +62,11 @@ class Addition(enum.Enum):
     PAPER_FDES_2N = "paper_fdes_2N"
     # TIC's cost without E_r (lambda2 = 0, so c = E_p): the paper's Fig. 8 ablation.
     NO_ER_COST = "no_Er_cost"
+    # The GP also sees the previous policy command, (x_t, u_{t-1}, u_t) -> x_{t+1} - x_t, carried as a
+    # state in the prediction (tic_pilco.propagation.propagate_step_carried). Not in the paper: the
+    # actuators lag their command (50 ms, at most 0.4 stroke/s), so the command of the step before is
+    # where the fingers are still going, which the state (yaw, forces) shows only in part.
+    PREV_COMMAND = "prev_command"
 
     @classmethod
     def parse(cls, values) -> tuple[Addition, ...]:
@@ -226,6 +231,9 @@ class RolloutRecord:
     notes: list[str] = field(default_factory=list)
     hold_end_seen: bool | None = None  # the marker was detected at the end of the hold (None: not observed)
     policy_end_yaw: float = float("nan")  # [rad] the last state's yaw, at the end of the policy phase
+    # (3,) the command in force when the rollout started (the hold stroke of the re-grasp: the command
+    # equals it until a policy speaks); the previous action of step 0 for Addition.PREV_COMMAND
+    initial_command: np.ndarray | None = None
 
     def end_hold(self, yaw: float, seen: bool) -> None:
         """The yaw the tracker gave at the end of the hold: what the goal is judged on.

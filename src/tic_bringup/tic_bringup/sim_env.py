@@ -132,6 +132,8 @@ class InProcessHandEnv:
         ticks_per_step = max(1, round(settings.dt * self.config.tactile_rate))
         assembler, buffer = StateAssembler(), RolloutBuffer(settings.dt)
         stats = [0.0, 0, 0, self.model.command]
+        # u_p until a policy speaks is the re-grasp's hold stroke (controller.new_grasp in reset)
+        initial_command = np.array(self.model.hold_stroke, dtype=float)
         # Settle at the grasp until the tracker has a detection (as the executor waits for a fresh
         # state): at most `ready_timeout` of simulated time, one camera frame at a time.
         frame_ticks = max(1, round(self.config.tactile_rate / self.config.camera_rate))
@@ -192,6 +194,7 @@ class InProcessHandEnv:
                 end.yaw_fresh = False   # seen = detected in the last frame of the hold
                 self._observe(end)
         record = buffer.finish(slipped, max_slip)
+        record.initial_command = initial_command
         if hold_ticks and not slipped:
             record.end_hold(end.yaw, end.yaw_fresh)
         return record, judge_rollout(record.final_yaw, slipped, request_goal(request),

@@ -49,3 +49,38 @@ def test_sigterm_inside_rclpy_code_stops_the_loop_and_leaves_no_half_built_objec
     assert int(stopped) == 30, proc.stdout
     assert int(unraisable) == 0, f"half-built objects after a signal: {examples}"
     assert "Traceback" not in proc.stderr, proc.stderr
+
+
+_SPIN_WITHOUT_RCLPY_HANDLER = r"""
+import os, signal, sys, threading, time
+import rclpy
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from tic_common.node_main import Terminated, install_signal_handlers
+
+install_signal_handlers()
+rclpy.init(signal_handler_options=SignalHandlerOptions.NO)   # nobody shuts the context down
+node = Node("probe_spinner")
+node.create_timer(0.01, lambda: None)                        # the executor wakes every 10 ms
+threading.Timer(0.5, os.kill, args=(os.getpid(), signal.SIGTERM)).start()
+sent = time.monotonic() + 0.5
+try:
+    rclpy.spin(node)
+    print("spin returned")
+except Terminated:
+    print(f"stopped {time.monotonic() - sent:.2f}")
+finally:
+    node.destroy_node()
+    rclpy.shutdown()
+"""
+
+
+@pytest.mark.graph
+def test_a_main_thread_that_never_leaves_rclpy_is_still_stopped():
+    # Without rclpy's handler its spin never ends on its own: the deferral must give up (after
+    # node_main.MAX_DEFERRAL_S, 1 s) and raise inside rclpy rather than leave the node running.
+    proc = subprocess.run([sys.executable, "-c", _SPIN_WITHOUT_RCLPY_HANDLER], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("stopped "), (proc.stdout, proc.stderr)
+    assert float(proc.stdout.split()[1]) >= 0.9, "raised before the deferral's bound: was it deferred at all?"

@@ -11,11 +11,10 @@ References and tolerances:
   small the step can be; see the report.
 """
 
-from types import SimpleNamespace
-
 import numpy as np
 import pytest
 
+from tic_pilco.benchmarks.linear_model import LinearGaussianModel as _LinearModel
 from tic_pilco.benchmarks.toy_hand import ToyHand, hand_initial_state
 from tic_pilco.costs import CostKind, make_cost, tic_cost
 from tic_pilco.gp import GPDynamicsModel
@@ -29,26 +28,11 @@ OFFSET = np.array([0.5, 3.0, 3.0, 3.0])
 SCALE = np.array([0.5, 3.0, 3.0, 3.0])
 
 
-class LinearGaussianModel:
-    """Delta = F z + g + w, w ~ N(0, Q): exact moments for Gaussian z, with the GP's derivative layout."""
-
-    def __init__(self, F, g, Q):
-        self.F, self.g, self.Q = F, g, Q
-
-    def predict_moments(self, m, s, grad=True):
-        F = self.F
-        E, Dz = F.shape
-        r = SimpleNamespace(M=F @ m + self.g, S=F @ s @ F.T + self.Q, C=s @ F.T)
-        if grad:
-            r.dM_dm, r.dM_ds = F, np.zeros((E, Dz, Dz))
-            r.dS_dm, r.dS_ds = np.zeros((E, E, Dz)), np.einsum("ea,fb->efab", F, F)
-            r.dC_dm, r.dC_ds = np.zeros((Dz, E, Dz)), np.einsum("ac,eb->aecb", np.eye(Dz), F)
-        return r
+class LinearGaussianModel(_LinearModel):
+    """Delta = F z + g + w on z = (x, u) (tic_pilco.benchmarks.linear_model), sampled as x + Delta."""
 
     def sample_step(self, x, u, rng):
-        z = np.hstack([x, u])
-        noise = rng.multivariate_normal(np.zeros(self.Q.shape[0]), self.Q, size=x.shape[0])
-        return x + z @ self.F.T + self.g + noise
+        return x + self.sample_delta(np.hstack([x, u]), rng)
 
 
 def make_policy(kind, state_dim, rng):

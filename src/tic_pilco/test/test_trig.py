@@ -28,6 +28,7 @@ import math
 import numpy as np
 import pytest
 
+from tic_pilco.benchmarks.linear_model import LinearGaussianModel
 from tic_pilco.benchmarks.pendulum import PendulumScenario
 from tic_pilco.costs import AngleSaturatingCost
 from tic_pilco.gp import GPDynamicsModel
@@ -167,29 +168,13 @@ def test_gp_mean_gradient_covariance_derivative_matches_finite_differences(pendu
     np.testing.assert_allclose(np.tensordot(r.dMdm_ds, V, axes=([-2, -1], [0, 1])), fd, atol=1e-6)
 
 
-class _LinearAugmentedModel:
-    """Delta = F z + g + w, w ~ N(0, Q), on z = (dtheta, sin theta, cos theta, u): exact moments for any z."""
-
-    def __init__(self, F, g, Q):
-        self.F, self.g, self.Q = F, g, Q
-
-    def predict_moments(self, m, s, grad=True):
-        from types import SimpleNamespace
-        F = self.F
-        E, Dz = F.shape
-        return SimpleNamespace(M=F @ m + self.g, S=F @ s @ F.T + self.Q, C=s @ F.T, dM_dm=F,
-                               dM_ds=np.zeros((E, Dz, Dz)), dS_dm=np.zeros((E, E, Dz)),
-                               dS_ds=np.einsum("ea,fb->efab", F, F), dC_dm=np.zeros((Dz, E, Dz)),
-                               dC_ds=np.einsum("ac,eb->aecb", np.eye(Dz), F), dMdm_ds=np.zeros((E, Dz, Dz, Dz)))
-
-
 def test_augmented_step_matches_monte_carlo_where_it_is_exact():
     """A model linear in (dtheta, sin, cos, u) and a constant action: the next state's moments are
     exact, including cov[theta, Delta] for theta, which neither the policy nor the model sees (2e5
     samples, 5 standard errors)."""
     F = np.array([[0.1, -1.2, 0.4, 0.3], [0.1, 0.5, -0.8, 0.0]])
     g, Q = np.array([0.05, -0.02]), np.diag([0.01, 0.002])
-    model = _LinearAugmentedModel(F, g, Q)
+    model = LinearGaussianModel(F, g, Q)   # on z = (dtheta, sin theta, cos theta, u)
     policy = LinearPolicy(3, 1, -2.5, 2.5, A=np.zeros((1, 3)), b=[0.4])            # u = gSat(0.4), certain
     m, s = np.array([0.4, 2.2]), np.array([[0.3, 0.1], [0.1, 0.4]])
     traj = predict_trajectory(policy, model, SCENARIO.cost(), m, s, 1, grad=False,

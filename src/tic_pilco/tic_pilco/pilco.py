@@ -11,6 +11,12 @@ With angle_indices (PILCO's plant.angi) the state is augmented by (sin, cos) of 
 (tic_pilco.trig): the GP inputs are (v[model_inputs], u), the policy sees v[policy_inputs] (a
 rollout executor gets that vector from learner.policy_input(x)), the targets stay the differences
 of the raw state, and the cost acts on the raw state.
+
+With carry_previous_action the GP also sees the action of the step before, (x_t, u_{t-1}, u_t) ->
+x_{t+1} - x_t, and the prediction carries it as a state (tic_pilco.propagation.propagate_step_carried):
+for actuators that lag their command it is where the fingers are still going. Each rollout then
+needs the command in force when it starts (add_rollout's initial_action), and the prediction starts
+from initial_action (set it like initial_mean). Not combined with angle_indices.
 """
 
 from __future__ import annotations
@@ -71,7 +77,7 @@ class PilcoLearner:
 
     def __init__(self, policy, cost, model_factory, horizon: int, initial_mean, initial_cov,
                  max_policy_iter: int = 50, add_observation_noise_to_predictions: bool = False, angle_indices=None,
-                 policy_inputs=None, model_inputs=None):
+                 policy_inputs=None, model_inputs=None, carry_previous_action: bool = False, initial_action=None):
         self.policy = policy
         self.cost = cost
         self.model_factory = model_factory
@@ -80,6 +86,8 @@ class PilcoLearner:
             raise ValueError(f"horizon must be >= 1, got {horizon}")
         self.initial_mean = np.asarray(initial_mean, dtype=float)
         self.initial_cov = np.asarray(initial_cov, dtype=float)
+        if carry_previous_action and angle_indices is not None:
+            raise ValueError("carry_previous_action with angle_indices is not supported: use one of them")
         if angle_indices is None:
             if policy_inputs is not None or model_inputs is not None:
                 raise ValueError("policy_inputs/model_inputs select entries of the augmented state; "
@@ -103,14 +111,24 @@ class PilcoLearner:
             raise ValueError(f"cost acts on {cost.state_dim} state dimensions, the policy on {D}")
         if int(max_policy_iter) < 1:
             raise ValueError(f"max_policy_iter must be >= 1, got {max_policy_iter}")
+        self.carry_previous_action = bool(carry_previous_action)
+        self.initial_action = None if initial_action is None else self._action_vector(initial_action, "initial_action")
         self.max_policy_iter = int(max_policy_iter)
         self.add_observation_noise_to_predictions = bool(add_observation_noise_to_predictions)
         self._inputs: list[np.ndarray] = []
         self._targets: list[np.ndarray] = []
         self.model_ = None
 
+    def _action_vector(self, value, name: str) -> np.ndarray:
+        F = self.policy.action_dim
+        value = np.asarray(value, dtype=float)
+        if value.shape != (F,) or not np.all(np.isfinite(value)):
+            raise ValueError(f"{name} must be {F} finite numbers (the command in force when a rollout starts), "
+                             f"got {value.tolist()}")
+        return value
+
     # ------------------------------------------------------------------------------- data
-    def add_rollout(self, states, actions, valid=None) -> None:
+    def add_rollout(self, states, actions, valid=None, initial_action=None) -> None:
         """Add one rollout: states (T+1, D) x_0..x_T and the actions (T, F) u_0..u_{T-1}.
 
         valid (T,) bool, optional: which transitions x_t, u_t -> x_{t+1} are measurements. The
@@ -119,6 +137,9 @@ class PilcoLearner:
 
         Which action the model should see in the TIC configuration (the policy's u_p or the
         corrected u = u_p + u_r of eq. (7)) is the caller's choice; the learner takes what it is given.
+
+        initial_action (F,): the command in force when the rollout starts (u_{-1}); required with
+        carry_previous_action, ignored otherwise.
 
         A malformed rollout is rejected whole with a message, and the data already held are kept.
         """
@@ -141,6 +162,12 @@ class PilcoLearner:
                 raise ValueError(f"valid must be ({actions.shape[0]},) for {actions.shape[0]} transitions, "
                                  f"got {keep.shape}")
         model_states = states[:-1] if self.augmentation is None else self.augmentation.model_input(states[:-1])
+        if self.carry_previous_action:
+            if initial_action is None:
+                raise ValueError("carry_previous_action: give add_rollout the command in force when the rollout "
+                                 "started (initial_action), the previous action of its first step")
+            previous = np.vstack([self._action_vector(initial_action, "initial_action")[None], actions[:-1]])
+            model_states = np.hstack([model_states, previous])
         self._inputs.append(np.hstack([model_states, actions])[keep])
         self._targets.append(np.diff(states, axis=0)[keep])
 
@@ -154,7 +181,8 @@ class PilcoLearner:
         return len(self._inputs)
 
     def training_data(self):
-        """(X, Y): X (N, D+F) state-action pairs (augmented: (model inputs, action)), Y (N, D) state differences."""
+        """(X, Y): X (N, D+F) state-action pairs (augmented: (model inputs, action); carried: (x, u_{t-1}, u_t)),
+        Y (N, D) state differences."""
         if not self._inputs:
             raise RuntimeError("no rollouts yet: call add_rollout with at least one (random) rollout first")
         return np.vstack(self._inputs), np.vstack(self._targets)
@@ -165,21 +193,34 @@ class PilcoLearner:
         self.model_ = self.model_factory().fit(X, Y)
         return self.model_
 
+    def _start(self):
+        """The prediction's start: N(initial_mean, initial_cov), with the carried action appended (certain)."""
+        if not self.carry_previous_action:
+            return self.initial_mean, self.initial_cov, 0
+        if self.initial_action is None:
+            raise RuntimeError("carry_previous_action: set initial_action (the command in force when a rollout "
+                               "starts) before predicting")
+        D, F = self.state_dim, self.policy.action_dim
+        s0 = np.zeros((D + F, D + F))
+        s0[:D, :D] = self.initial_cov
+        return np.concatenate([self.initial_mean, self._action_vector(self.initial_action, "initial_action")]), s0, F
+
     def predict(self, grad: bool = False) -> PredictedTrajectory:
         if self.model_ is None:
             raise RuntimeError("no dynamics model yet: call fit_model() (or update()) first")
-        return predict_trajectory(self.policy, self.model_, self.cost, self.initial_mean, self.initial_cov,
+        m0, s0, carried = self._start()
+        return predict_trajectory(self.policy, self.model_, self.cost, m0, s0,
                                   self.horizon, grad=grad,
                                   add_observation_noise_to_predictions=self.add_observation_noise_to_predictions,
-                                  augmentation=self.augmentation)
+                                  augmentation=self.augmentation, carried_actions=carried)
 
     def improve_policy(self) -> PolicyOptimResult:
         if self.model_ is None:
             raise RuntimeError("no dynamics model yet: call fit_model() first")
-        objective = PolicyObjective(self.policy, self.model_, self.cost, self.initial_mean, self.initial_cov,
-                                    self.horizon,
+        m0, s0, carried = self._start()
+        objective = PolicyObjective(self.policy, self.model_, self.cost, m0, s0, self.horizon,
                                     add_observation_noise_to_predictions=self.add_observation_noise_to_predictions,
-                                    augmentation=self.augmentation)
+                                    augmentation=self.augmentation, carried_actions=carried)
         result = optimize_policy(objective, self.policy.get_theta(), max_iter=self.max_policy_iter)
         self.policy.set_theta(result.theta)
         return result

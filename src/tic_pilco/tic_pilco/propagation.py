@@ -40,6 +40,12 @@ matching makes anyway. A3 uses T_d = dM/dm directly, so a degenerate joint (e.g.
 gains, u deterministic) needs no inversion; A2 solves with the covariance of the policy's inputs,
 which is positive definite whenever s is. The derivatives of every block's moments and of T are
 chained forward exactly as in steps 1-4.
+The previous action as a state (propagate_step_carried): with actuators that lag their command, the
+command of the step before is where the fingers are still going, a state the measured x does not
+show. The carried state is (x, u_{t-1}); A2-A3 run on that joint (the policy on x, the GP on
+(x, u_{t-1}, u_t)), and the next state is the linear map (x + Delta, u_t) of the joint, whose
+covariances are all exact in it (u_t is an input of the GP, so cov[Delta, u_t] comes from T_d).
+The cost acts on x.
 Pure numpy, no rclpy.
 """
 
@@ -187,6 +193,63 @@ class _JointGaussian:
         return np.arange(n, n + K)
 
 
+def _policy_then_model(joint, policy_inputs, state_inputs, policy, model, n_raw, noise_var):
+    """A2-A3 on a joint Gaussian: the policy on v[policy_inputs], then the GP on (v[state_inputs], u).
+
+    Appends u and Delta to the joint; returns their indices in it. n_raw: how many state differences
+    the model must predict.
+    """
+    want_grad = joint.want_grad
+    # A2: the policy on its inputs; gradient form by a solve with their (positive-definite) covariance.
+    m_p, s_p, _, ds_p = joint.inputs(policy_inputs)
+    pol = policy.moments(m_p, s_p)
+    chol = cholesky(s_p, "covariance of the policy inputs")
+    T_u = cho_solve(chol, pol.C)                                                     # s_PP^-1 cov[v_P, u]
+    if want_grad:
+        dMu = joint.total(pol.dM_dm, pol.dM_ds, policy_inputs, pol.dM_dp)
+        dSu = joint.total(pol.dS_dm, pol.dS_ds, policy_inputs, pol.dS_dp)
+        dCu = joint.total(pol.dC_dm, pol.dC_ds, policy_inputs, pol.dC_dp)
+        # d(s^-1 C) = s^-1 (dC - ds s^-1 C)
+        dT_u = cho_solve(chol, (dCu - np.einsum("ijp,jk->ikp", ds_p, T_u)).reshape(len(policy_inputs), -1))
+        u_idx = joint.append(policy_inputs, pol.M, pol.S, T_u, dMu, dSu, dT_u.reshape(dCu.shape))
+    else:
+        u_idx = joint.append(policy_inputs, pol.M, pol.S, T_u)
+    # A3: the GP on (state inputs, u); T_d = E[df/dz] = dM/dm (Stein), exact without any inversion.
+    zin = np.concatenate([state_inputs, u_idx])
+    m_z, s_z, _, _ = joint.inputs(zin)
+    gp = model.predict_moments(m_z, s_z, grad=True)
+    E = gp.M.shape[0]
+    if E != n_raw:
+        raise ValueError(f"the dynamics model predicts {E} state differences for a state of dimension {n_raw}")
+    noise = np.zeros(E) if noise_var is None else noise_var
+    S_d = gp.S + np.diag(noise)
+    T_d = gp.dM_dm.T                                                                   # (Dz, E)
+    if want_grad:
+        dMdm_ds = getattr(gp, "dMdm_ds", None)
+        if dMdm_ds is None:
+            raise ValueError("the dynamics model's predict_moments returned no dMdm_ds (d(dM/dm)/ds); the "
+                             "augmented propagation needs it: use tic_pilco.gp.GPDynamicsModel or add it")
+        dMd = joint.total(gp.dM_dm, gp.dM_ds, zin)
+        dSd = joint.total(gp.dS_dm, gp.dS_ds, zin)
+        # dT_d[j, e] = d(dM_e/dm_j): m-part d^2M/dm_j dm_k = 2 dM_ds[e, j, k] (heat equation), s-part dMdm_ds
+        dT_d = joint.total(2.0 * gp.dM_ds, dMdm_ds, zin).transpose(1, 0, 2)
+        d_idx = joint.append(zin, gp.M, S_d, T_d, dMd, dSd, dT_d)
+    else:
+        d_idx = joint.append(zin, gp.M, S_d, T_d)
+    return u_idx, d_idx
+
+
+def _linear_map(joint, A):
+    """Moments (and sensitivities) of y = A v for the joint's v: the next state as a selection."""
+    m_next = A @ joint.m
+    s_next = A @ joint.S @ A.T
+    s_next = 0.5 * (s_next + s_next.T)
+    if not joint.want_grad:
+        return m_next, s_next, None, None
+    ds_next = np.einsum("ij,jkp,lk->ilp", A, joint.dS, A, optimize=True)
+    return m_next, s_next, A @ joint.dm, 0.5 * (ds_next + ds_next.transpose(1, 0, 2))
+
+
 def propagate_step_augmented(m, s, policy, model, augmentation, dm=None, ds=None, noise_var=None):
     """One step x_t -> x_{t+1} with the trigonometric augmentation (module docstring, A1-A4).
 
@@ -206,60 +269,43 @@ def propagate_step_augmented(m, s, policy, model, augmentation, dm=None, ds=None
                      joint.total(tr.dT_dm, tr.dT_ds, raw))
     else:
         joint.append(raw, tr.M, tr.S, tr.T)
-    # A2: the policy on its inputs; gradient form by a solve with their (positive-definite) covariance.
-    pin = augmentation.policy_inputs
-    m_p, s_p, _, ds_p = joint.inputs(pin)
-    pol = policy.moments(m_p, s_p)
-    chol = cholesky(s_p, "covariance of the policy inputs")
-    T_u = cho_solve(chol, pol.C)                                                     # s_PP^-1 cov[v_P, u]
-    if want_grad:
-        dMu = joint.total(pol.dM_dm, pol.dM_ds, pin, pol.dM_dp)
-        dSu = joint.total(pol.dS_dm, pol.dS_ds, pin, pol.dS_dp)
-        dCu = joint.total(pol.dC_dm, pol.dC_ds, pin, pol.dC_dp)
-        # d(s^-1 C) = s^-1 (dC - ds s^-1 C)
-        dT_u = cho_solve(chol, (dCu - np.einsum("ijp,jk->ikp", ds_p, T_u)).reshape(len(pin), -1))
-        u_idx = joint.append(pin, pol.M, pol.S, T_u, dMu, dSu, dT_u.reshape(dCu.shape))
-    else:
-        u_idx = joint.append(pin, pol.M, pol.S, T_u)
-    # A3: the GP on (model inputs, u); T_d = E[df/dz] = dM/dm (Stein), exact without any inversion.
-    zin = np.concatenate([augmentation.model_inputs, u_idx])
-    m_z, s_z, _, _ = joint.inputs(zin)
-    gp = model.predict_moments(m_z, s_z, grad=True)
-    E = gp.M.shape[0]
-    if E != D:
-        raise ValueError(f"the dynamics model predicts {E} state differences for a state of dimension {D}")
-    noise = np.zeros(D) if noise_var is None else noise_var
-    S_d = gp.S + np.diag(noise)
-    T_d = gp.dM_dm.T                                                                   # (Dz, E)
-    if want_grad:
-        dMdm_ds = getattr(gp, "dMdm_ds", None)
-        if dMdm_ds is None:
-            raise ValueError("the dynamics model's predict_moments returned no dMdm_ds (d(dM/dm)/ds); the "
-                             "trigonometric augmentation needs it: use tic_pilco.gp.GPDynamicsModel or add it")
-        dMd = joint.total(gp.dM_dm, gp.dM_ds, zin)
-        dSd = joint.total(gp.dS_dm, gp.dS_ds, zin)
-        # dT_d[j, e] = d(dM_e/dm_j): m-part d^2M/dm_j dm_k = 2 dM_ds[e, j, k] (heat equation), s-part dMdm_ds
-        dT_d = joint.total(2.0 * gp.dM_ds, dMdm_ds, zin).transpose(1, 0, 2)
-        d_idx = joint.append(zin, gp.M, S_d, T_d, dMd, dSd, dT_d)
-    else:
-        d_idx = joint.append(zin, gp.M, S_d, T_d)
+    _, d_idx = _policy_then_model(joint, augmentation.policy_inputs, augmentation.model_inputs, policy, model, D,
+                                  noise_var)
     # A4: x_{t+1} = x_t + Delta_t.
-    C_xd = joint.S[np.ix_(raw, d_idx)]
-    m_next = m + gp.M
-    s_next = s + S_d + C_xd + C_xd.T
-    s_next = 0.5 * (s_next + s_next.T)
-    if not want_grad:
-        return m_next, s_next, None, None
-    dC_xd = joint.dS[np.ix_(raw, d_idx)]
-    dm_next = dm + joint.dm[d_idx]
-    ds_next = ds + joint.dS[np.ix_(d_idx, d_idx)] + dC_xd + dC_xd.transpose(1, 0, 2)
-    ds_next = 0.5 * (ds_next + ds_next.transpose(1, 0, 2))
-    return m_next, s_next, dm_next, ds_next
+    A = np.zeros((D, joint.m.shape[0]))
+    A[raw, raw] = 1.0
+    A[raw, d_idx] = 1.0
+    return _linear_map(joint, A)
+
+
+def propagate_step_carried(m, s, policy, model, n_actions: int, dm=None, ds=None, noise_var=None):
+    """One step of the state carried with the previous action, (x_t, u_{t-1}) -> (x_{t+1}, u_t).
+
+    The policy sees x (policy.state_dim = D), the GP (x, u_{t-1}, u_t) and predicts the D differences
+    of x: with slow actuators the command of the step before is part of where the fingers are going,
+    a state the measured x does not show. m (D + F,), s (D + F, D + F), F = n_actions. Steps A2-A3 of
+    the module docstring on the joint over (x, u_{t-1}), then x_{t+1} = x_t + Delta_t and the carried
+    action becomes u_t: cov[x_{t+1}, u_t] = cov[x_t, u_t] + cov[Delta_t, u_t], both exact in the
+    joint (u_t is an input of the GP). Same returns as propagate_step.
+    """
+    n = m.shape[0]
+    D = n - int(n_actions)
+    if D < 1 or policy.action_dim != int(n_actions):
+        raise ValueError(f"a carried state of {n} entries with the policy's {policy.action_dim} actions "
+                         f"(n_actions={n_actions}) leaves no state")
+    joint = _JointGaussian(m, s, dm, ds)
+    raw = np.arange(D)
+    u_idx, d_idx = _policy_then_model(joint, raw, np.arange(n), policy, model, D, noise_var)
+    A = np.zeros((n, joint.m.shape[0]))
+    A[raw, raw] = 1.0
+    A[raw, d_idx] = 1.0
+    A[np.arange(D, n), u_idx] = 1.0
+    return _linear_map(joint, A)
 
 
 def predict_trajectory(policy, model, cost, m0, s0, horizon: int, grad: bool = True,
                        add_observation_noise_to_predictions: bool = False,
-                       augmentation=None) -> PredictedTrajectory:
+                       augmentation=None, carried_actions: int = 0) -> PredictedTrajectory:
     """J(theta) = sum_{t=0}^{T} E[c(x_t)] (eq. (5)) for the policy's current theta, with dJ/dtheta.
 
     add_observation_noise_to_predictions: add the GP's observation-noise variances diag(sn^2) to every
@@ -270,6 +316,10 @@ def predict_trajectory(policy, model, cost, m0, s0, horizon: int, grad: bool = T
     augmentation: None (the policy and the model see x itself), or a tic_pilco.trig.TrigAugmentation
     (the policy sees v[policy_inputs], the model (v[model_inputs], u); module docstring A1-A4). The
     cost always acts on the raw state x.
+
+    carried_actions: F > 0 carries the previous action in the state (propagate_step_carried): m0, s0
+    are over (x_0, u_{-1}), the command in force when the rollout starts; the policy and the cost see
+    x, the model (x, u_{t-1}, u_t). The returned means and covs are over (x, u_{t-1}).
     """
     m = np.asarray(m0, dtype=float).copy()
     s = np.asarray(s0, dtype=float).copy()
@@ -278,7 +328,15 @@ def predict_trajectory(policy, model, cost, m0, s0, horizon: int, grad: bool = T
         raise ValueError(f"initial covariance must be a finite symmetric ({D},{D}) matrix, got shape {s.shape}")
     if int(horizon) < 1:
         raise ValueError(f"horizon must be >= 1 step, got {horizon}")
-    if augmentation is None:
+    carried = int(carried_actions)
+    if carried:
+        if augmentation is not None:
+            raise ValueError("carried_actions with a trigonometric augmentation is not supported: use one of them")
+        if policy.action_dim != carried or policy.state_dim != D - carried or cost.state_dim != D - carried:
+            raise ValueError(f"a carried state of {D} = state + {carried} previous actions: the policy takes "
+                             f"{policy.state_dim} inputs and {policy.action_dim} actions, the cost "
+                             f"{cost.state_dim} states; both must see the {D - carried} states")
+    elif augmentation is None:
         if policy.state_dim != D or cost.state_dim != D:
             raise ValueError(f"state dimension mismatch: m0 has {D}, policy {policy.state_dim}, cost {cost.state_dim}")
     else:
@@ -289,19 +347,22 @@ def predict_trajectory(policy, model, cost, m0, s0, horizon: int, grad: bool = T
             raise ValueError(f"the policy takes {policy.state_dim} inputs but the augmentation gives it "
                              f"{augmentation.policy_inputs.size} (policy_inputs {augmentation.policy_inputs.tolist()})")
     P = policy.n_params
-    noise = observation_noise_variance(model, D) if add_observation_noise_to_predictions else None
+    noise = observation_noise_variance(model, D - carried) if add_observation_noise_to_predictions else None
     dm = np.zeros((D, P)) if grad else None
     ds = np.zeros((D, D, P)) if grad else None
     means, covs, costs = [m], [s], []
     total_grad = np.zeros(P) if grad else None
+    x = np.arange(D - carried)                   # what the cost sees
     for t in range(int(horizon) + 1):
-        c = cost.expected(m, s)
+        c = cost.expected(m[x], s[np.ix_(x, x)])
         costs.append(c.value)
         if grad:
-            total_grad += c.d_m @ dm + _contract_s(c.d_s, ds)
+            total_grad += c.d_m @ dm[x] + _contract_s(c.d_s, ds[np.ix_(x, x)])
         if t == int(horizon):
             break
-        if augmentation is None:
+        if carried:
+            m, s, dm, ds = propagate_step_carried(m, s, policy, model, carried, dm, ds, noise)
+        elif augmentation is None:
             m, s, dm, ds = propagate_step(m, s, policy, model, dm, ds, noise)
         else:
             m, s, dm, ds = propagate_step_augmented(m, s, policy, model, augmentation, dm, ds, noise)
@@ -318,11 +379,12 @@ class PolicyObjective:
     """
 
     def __init__(self, policy, model, cost, m0, s0, horizon: int, add_observation_noise_to_predictions: bool = False,
-                 augmentation=None):
+                 augmentation=None, carried_actions: int = 0):
         self.policy, self.model, self.cost = policy, model, cost
         self.m0, self.s0, self.horizon = m0, s0, int(horizon)
         self.add_observation_noise_to_predictions = bool(add_observation_noise_to_predictions)
         self.augmentation = augmentation
+        self.carried_actions = int(carried_actions)
         self.n_evaluations = 0
 
     def __call__(self, theta):
@@ -331,5 +393,5 @@ class PolicyObjective:
         traj = predict_trajectory(self.policy, self.model, self.cost, self.m0, self.s0, self.horizon,
                                   grad=True,
                                   add_observation_noise_to_predictions=self.add_observation_noise_to_predictions,
-                                  augmentation=self.augmentation)
+                                  augmentation=self.augmentation, carried_actions=self.carried_actions)
         return traj.J, traj.grad
