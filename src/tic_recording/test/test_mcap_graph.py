@@ -18,9 +18,20 @@ from rclpy.serialization import serialize_message  # noqa: E402
 
 from tic_msgs.msg import Tactile  # noqa: E402
 from tic_recording.bag_reader import read_bag  # noqa: E402
-from tic_recording.mcap_writer import START_METADATA_NAME, BagWriter, TopicSpec  # noqa: E402
+from tic_recording.mcap_writer import END_METADATA_NAME, START_METADATA_NAME, BagWriter, TopicSpec  # noqa: E402
 
 pytestmark = pytest.mark.graph
+
+WARMUP_S = 3.0   # [s] published (as -1) before the counted messages, while discovery completes
+
+
+def assert_all_counted(bag, count):
+    """The file holds every counted message, in order, after warm-up messages only; if it does not
+    start at the publisher's first message, its metadata says the start is not proven complete."""
+    values = bag["tactile"].array("force")[:, 0].tolist()
+    assert values[-count:] == [float(i) for i in range(count)], values[-count:][:10]
+    assert set(values[:-count]) <= {-1.0}
+    return values
 
 
 def resolve_executable(package: str, executable: str):
@@ -44,8 +55,13 @@ def publish_tactile(ros_context, wait, count, process):
     assert process.poll() is None, process.communicate()
     # The publisher sees the match before the recorder has matched the publisher; samples sent in
     # that window are dropped by DDS (volatile durability). A recorder is up long before a rollout
-    # in use; here give discovery a moment.
-    time.sleep(1.0)
+    # in use; here discovery gets WARMUP_S of messages marked -1 first (a fixed 1 s pause was not
+    # enough once in CI: the recorder matched 1.6 s late and its file began at message 128).
+    for _ in range(int(WARMUP_S * 200)):
+        msg = Tactile()
+        msg.force = [-1.0, 0.0, 0.0]
+        publisher.publish(msg)
+        time.sleep(1 / 200)
     for i in range(count):
         msg = Tactile()
         msg.force = [float(i), 0.0, 0.0]
@@ -80,7 +96,10 @@ def test_recorder_process_sigint_closes_a_complete_file(ros_context, wait, tmp_p
     assert "Traceback" not in err + out
     bag = read_bag(tmp_path / f"{name}_trial01_rollout02.mcap")
     assert bag.complete
-    assert bag.counts == {"/tactile": 150}
+    assert set(bag.counts) == {"/tactile"}
+    values = assert_all_counted(bag, 150)
+    if len(values) < 150 + int(WARMUP_S * 200):      # the recorder matched after the first warm-up message
+        assert bag.metadata[END_METADATA_NAME]["head_unverified"] == ["/tactile"]
     assert bag.metadata[START_METADATA_NAME]["experiment"] == name
 
 
@@ -98,8 +117,8 @@ def test_recorder_process_sigkill_leaves_everything_before_the_last_chunk(ros_co
     assert process.returncode == -signal.SIGKILL
     bag = read_bag(tmp_path / "sigkill_trial01_rollout02.mcap")
     assert not bag.complete and bag.problem
-    assert bag.counts == {"/tactile": 150}
-    assert bag["tactile"].array("force")[:, 0].tolist() == [float(i) for i in range(150)]
+    assert set(bag.counts) == {"/tactile"}
+    assert_all_counted(bag, 150)
 
 
 def test_replay_process_plays_a_bag_and_exits(ros_context, wait, tmp_path):
