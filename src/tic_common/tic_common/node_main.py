@@ -152,29 +152,31 @@ def _no_new_frames(frame, event, arg):
 _deferral = _Deferral()
 
 
-def _is_library(frame) -> bool:
-    filename = frame.f_code.co_filename
-    return filename.startswith(_RCLPY_DIR) or os.path.realpath(filename).startswith(_STDLIB_DIR)
+def _is_rclpy(frame) -> bool:
+    return frame.f_code.co_filename.startswith(_RCLPY_DIR)
+
+
+def _is_stdlib(frame) -> bool:
+    return os.path.realpath(frame.f_code.co_filename).startswith(_STDLIB_DIR)
+
+
+def _innermost(frame, skip):
+    """The innermost frame from `frame` outwards for which skip(frame) is false, or None."""
+    while frame is not None and skip(frame):
+        frame = frame.f_back
+    return frame
 
 
 def _our_frame(frame):
     """The innermost frame that is neither rclpy's nor the standard library's, or None."""
-    while frame is not None and _is_library(frame):
-        frame = frame.f_back
-    return frame
+    return _innermost(frame, lambda f: _is_rclpy(f) or _is_stdlib(f))
 
 
 def _inside_rclpy(frame) -> bool:
     """The innermost frame that is not the standard library's (rclpy calls inspect, threading,
     enum, ...) belongs to rclpy."""
-    while frame is not None:
-        filename = frame.f_code.co_filename
-        if filename.startswith(_RCLPY_DIR):
-            return True
-        if not os.path.realpath(filename).startswith(_STDLIB_DIR):
-            return False
-        frame = frame.f_back
-    return False
+    first = _innermost(frame, lambda f: _is_stdlib(f) and not _is_rclpy(f))
+    return first is not None and _is_rclpy(first)
 
 
 def _signal_main_thread(error: type[KeyboardInterrupt], signum: int, frame) -> None:

@@ -352,12 +352,12 @@ def predict_trajectory(policy, model, cost, m0, s0, horizon: int, grad: bool = T
     ds = np.zeros((D, D, P)) if grad else None
     means, covs, costs = [m], [s], []
     total_grad = np.zeros(P) if grad else None
-    x = np.arange(D - carried)                   # what the cost sees
+    x = slice(0, D - carried)                    # what the cost sees (views: no copy without carried actions)
     for t in range(int(horizon) + 1):
-        c = cost.expected(m[x], s[np.ix_(x, x)])
+        c = cost.expected(m[x], s[x, x])
         costs.append(c.value)
         if grad:
-            total_grad += c.d_m @ dm[x] + _contract_s(c.d_s, ds[np.ix_(x, x)])
+            total_grad += c.d_m @ dm[x] + _contract_s(c.d_s, ds[x, x])
         if t == int(horizon):
             break
         if carried:
