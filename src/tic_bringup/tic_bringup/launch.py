@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from tic_bringup.cli import resolve_executable
-from tic_common.node_main import Terminated, install_sigterm_handler, restore_sigterm_handler
+from tic_common.node_main import Terminated, install_sigterm_handler
 
 _PR_SET_PDEATHSIG = 1                     # linux/prctl.h
 _LIBC = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)   # loaded before any fork
@@ -175,7 +175,7 @@ class Graph:
             self.stop()
         finally:
             if self._previous_sigterm is not None:
-                restore_sigterm_handler(self._previous_sigterm)
+                signal.signal(signal.SIGTERM, self._previous_sigterm)
 
 
 def stops_cleanly(command: str):
@@ -198,6 +198,6 @@ def stops_cleanly(command: str):
                 print(f"{command}: interrupted by {how}: {stopped} (a rerun resumes)", file=sys.stderr, flush=True)
                 return 143 if isinstance(stop, Terminated) else 130
             finally:
-                restore_sigterm_handler(previous)
+                signal.signal(signal.SIGTERM, previous)
         return wrapper
     return wrap

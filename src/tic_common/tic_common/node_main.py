@@ -15,14 +15,6 @@
   before ``rclpy.init`` raises ``Terminated`` in the main thread, and rclpy, which installs its own
   handler over it, shuts its context down and then calls it (measured: a node busy in a loop
   outlived SIGTERM with rclpy's handler alone).
-* The interrupt is never raised inside rclpy's own Python code. Raised there (say between the first
-  and the third line of a ``Future.__init__`` that the executor was running in the main thread) it
-  leaves half-built objects behind, whose ``__del__`` then prints a traceback at exit (seen in CI:
-  "AttributeError: 'Task' object has no attribute '_exception'"). When the main thread is inside
-  rclpy, the handler defers it (rclpy has already shut its context down, which ends its spin):
-  our frame that called into rclpy gets a trace function that raises at its next line or at the
-  exception rclpy ends with, i.e. as soon as the main thread is back in our code. After 1 s
-  (``MAX_DEFERRAL_S``) without that, it is raised wherever the main thread is.
 * Shut-down (destroy the node, rclpy.shutdown) runs once, with further SIGINT/SIGTERM ignored so
   that a second signal cannot cut it short with a traceback (our supervisor escalates to SIGKILL);
   the previous handlers are restored afterwards.
@@ -36,12 +28,10 @@ Exit codes: 0 after a normal end or a signal (``interrupted_code`` to change it)
 
 from __future__ import annotations
 
-import _thread
 import os
 import re
 import signal
 import sys
-import sysconfig
 import tempfile
 import threading
 from collections.abc import Callable
@@ -67,145 +57,19 @@ class Terminated(KeyboardInterrupt):
 _signalled = threading.Event()
 
 
-_RCLPY_DIR = os.path.dirname(rclpy.__file__) + os.sep
-_STDLIB_DIR = os.path.realpath(sysconfig.get_paths()["stdlib"]) + os.sep
-
-MAX_DEFERRAL_S = 1.0        # [s] then the interrupt is raised wherever the main thread is
-
-
-class _Deferral:
-    """An interrupt that arrived while the main thread ran rclpy's code, raised when it is back in ours.
-
-    The innermost of our frames on the main thread's stack (the one that called into rclpy) gets a
-    local trace function, which raises at that frame's next event: the next line once rclpy returns
-    into it, or the exception rclpy ends its spin with. A timer raises it wherever the main thread is
-    after MAX_DEFERRAL_S, should that frame never run again (rclpy's handler disabled, so that nothing
-    ends the spin). All state is the main thread's except the timer, which takes the lock.
-    """
-
-    def __init__(self):
-        self.lock = threading.Lock()
-        self.error: type[KeyboardInterrupt] | None = None   # the deferred interrupt
-        self.force = False            # the timer fired: raise wherever the main thread is
-        self.timer: threading.Timer | None = None
-        self.frame = None             # the frame that carries our trace function
-        self.previous_trace = None
-        self.tracing = False
-
-    def defer(self, error: type[KeyboardInterrupt], signum: int, frame) -> None:
-        with self.lock:
-            if self.error is None:
-                self.error = error
-            if self.timer is None:
-                self.timer = threading.Timer(MAX_DEFERRAL_S, self._give_up, args=(signum,))
-                self.timer.daemon = True
-                self.timer.start()
-        target = _our_frame(frame)
-        if target is not None and target is not self.frame:
-            target.f_trace = self._trace
-            target.f_trace_lines = True
-            self.frame = target
-            if not self.tracing:        # a frame's f_trace is called only while the thread traces
-                self.previous_trace, self.tracing = sys.gettrace(), True
-                sys.settrace(_no_new_frames)
-
-    def _trace(self, frame, event, arg):
-        error = self.take()
-        if error is not None:
-            raise error()               # CPython then ends the thread's tracing itself
-        return None
-
-    def _give_up(self, signum: int) -> None:
-        with self.lock:
-            if self.error is None:
-                return
-            self.force = True
-        _thread.interrupt_main(signum)  # runs our handler in the main thread, which now raises
-
-    def take(self) -> type[KeyboardInterrupt] | None:
-        """The deferred interrupt (None: none), and no more of it: no timer, no trace."""
-        with self.lock:
-            error, self.error, self.force = self.error, None, False
-            timer, self.timer = self.timer, None
-        if timer is not None:
-            timer.cancel()
-        if self.frame is not None:
-            self.frame.f_trace, self.frame = None, None
-        if self.tracing:
-            self.tracing = False
-            sys.settrace(self.previous_trace)
-        return error
-
-    def clear(self) -> None:
-        """Before the previous handlers come back: nothing deferred reaches them."""
-        with self.lock:
-            timer = self.timer
-        self.take()
-        if timer is not None and timer is not threading.current_thread():
-            timer.join()
-
-
-def _no_new_frames(frame, event, arg):
-    return None                         # tracing on (for our one frame), but no other frame traced
-
-
-_deferral = _Deferral()
-
-
-def _is_rclpy(frame) -> bool:
-    return frame.f_code.co_filename.startswith(_RCLPY_DIR)
-
-
-def _is_stdlib(frame) -> bool:
-    return os.path.realpath(frame.f_code.co_filename).startswith(_STDLIB_DIR)
-
-
-def _innermost(frame, skip):
-    """The innermost frame from `frame` outwards for which skip(frame) is false, or None."""
-    while frame is not None and skip(frame):
-        frame = frame.f_back
-    return frame
-
-
-def _our_frame(frame):
-    """The innermost frame that is neither rclpy's nor the standard library's, or None."""
-    return _innermost(frame, lambda f: _is_rclpy(f) or _is_stdlib(f))
-
-
-def _inside_rclpy(frame) -> bool:
-    """The innermost frame that is not the standard library's (rclpy calls inspect, threading,
-    enum, ...) belongs to rclpy."""
-    first = _innermost(frame, lambda f: _is_stdlib(f) and not _is_rclpy(f))
-    return first is not None and _is_rclpy(first)
-
-
-def _signal_main_thread(error: type[KeyboardInterrupt], signum: int, frame) -> None:
-    _signalled.set()
-    with _deferral.lock:
-        forced = _deferral.force
-    if not forced and _inside_rclpy(frame):
-        _deferral.defer(error, signum, frame)
-        return
-    raise (_deferral.take() or error)()
-
-
 def _raise_terminated(signum, frame):
-    _signal_main_thread(Terminated, signum, frame)
+    _signalled.set()
+    raise Terminated()
 
 
 def _raise_interrupt(signum, frame):
-    _signal_main_thread(KeyboardInterrupt, signum, frame)
+    _signalled.set()
+    raise KeyboardInterrupt()
 
 
 def install_sigterm_handler() -> None:
     """SIGTERM raises Terminated in the main thread. Call before rclpy.init (rclpy chains to it)."""
     signal.signal(signal.SIGTERM, _raise_terminated)
-
-
-def restore_sigterm_handler(previous) -> None:
-    """Undo install_sigterm_handler: nothing deferred pending, then the previous handler (None: default)."""
-    _deferral.clear()
-    signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
 
 
 def install_signal_handlers() -> None:
@@ -312,7 +176,6 @@ def run_node(name: str, make_node: Callable[[], object], body: Callable[[object]
     finally:
         for sig in previous:
             signal.signal(sig, signal.SIG_IGN)
-        _deferral.clear()
         try:
             if node is not None:
                 node.destroy_node()
