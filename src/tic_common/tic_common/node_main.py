@@ -15,6 +15,13 @@
   before ``rclpy.init`` raises ``Terminated`` in the main thread, and rclpy, which installs its own
   handler over it, shuts its context down and then calls it (measured: a node busy in a loop
   outlived SIGTERM with rclpy's handler alone).
+* While the body runs, a signal that lands in rclpy's own Python code (an executor building a
+  ``Task``, taking a message) is only recorded: raising there can leave a half-built rclpy object
+  whose ``__del__`` prints a traceback at exit (seen in CI). rclpy's handler has already shut the
+  context down, which ends its spin, and ``run_node`` then returns ``interrupted_code``. Should the
+  main thread stay in rclpy's code for ``MAX_WAIT_FOR_RCLPY_S`` (a loop that never asks
+  ``rclpy.ok()``, rclpy's handler disabled), the interrupt is raised wherever it is. Once the body
+  has returned nothing is raised any more (the shut-down below must not be cut short).
 * Shut-down (destroy the node, rclpy.shutdown) runs once, with further SIGINT/SIGTERM ignored so
   that a second signal cannot cut it short with a traceback (our supervisor escalates to SIGKILL);
   the previous handlers are restored afterwards.
@@ -28,10 +35,13 @@ Exit codes: 0 after a normal end or a signal (``interrupted_code`` to change it)
 
 from __future__ import annotations
 
+import _thread
+import enum
 import os
 import re
 import signal
 import sys
+import sysconfig
 import tempfile
 import threading
 from collections.abc import Callable
@@ -57,14 +67,82 @@ class Terminated(KeyboardInterrupt):
 _signalled = threading.Event()
 
 
+MAX_WAIT_FOR_RCLPY_S = 0.5    # [s] a signal recorded inside rclpy's code is raised after this
+
+_RCLPY_DIR = os.path.dirname(rclpy.__file__) + os.sep
+_STDLIB_DIR = os.path.realpath(sysconfig.get_paths()["stdlib"]) + os.sep
+
+
+class _Phase(enum.Enum):
+    OUTSIDE = "outside run_node"      # a signal raises where it lands (our supervisor, a test)
+    BODY = "make_node and the body"   # inside rclpy's code: record it, let the context end the spin
+    CLEANUP = "destroy and shutdown"  # nothing is raised: the shut-down runs to its end
+
+
+class _Interrupts:
+    """What the handlers do, by run_node's phase; the phase is the main thread's (the handlers run
+    there), the lock guards it against the fallback timer's thread."""
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.phase = _Phase.OUTSIDE
+        self.forced = False                     # the timer fired: raise wherever the main thread is
+        self.timer: threading.Timer | None = None
+
+    def enter(self, phase: _Phase) -> None:
+        with self.lock:
+            self.phase, self.forced = phase, False
+            timer, self.timer = self.timer, None
+        if timer is not None:
+            timer.cancel()
+
+    def handle(self, error: type[KeyboardInterrupt], signum: int, frame) -> None:
+        _signalled.set()
+        with self.lock:
+            phase, forced = self.phase, self.forced
+            if phase is _Phase.BODY and not forced and _inside_rclpy(frame):
+                if self.timer is None:
+                    self.timer = threading.Timer(MAX_WAIT_FOR_RCLPY_S, self._force, args=(signum,))
+                    self.timer.daemon = True
+                    self.timer.start()
+                return
+        if phase is _Phase.CLEANUP:
+            return
+        raise error()
+
+    def _force(self, signum: int) -> None:
+        with self.lock:
+            if self.phase is not _Phase.BODY:
+                return
+            self.forced = True
+        _thread.interrupt_main(signum)          # runs the handler in the main thread, which raises
+
+
+_interrupts = _Interrupts()
+
+
+def _is_rclpy(frame) -> bool:
+    return frame.f_code.co_filename.startswith(_RCLPY_DIR)
+
+
+def _is_stdlib(frame) -> bool:
+    return os.path.realpath(frame.f_code.co_filename).startswith(_STDLIB_DIR)
+
+
+def _inside_rclpy(frame) -> bool:
+    """The innermost frame that is not the standard library's (rclpy calls threading, inspect,
+    enum, ...) belongs to rclpy. A callback of ours that rclpy runs is ours: it may be interrupted."""
+    while frame is not None and _is_stdlib(frame) and not _is_rclpy(frame):
+        frame = frame.f_back
+    return frame is not None and _is_rclpy(frame)
+
+
 def _raise_terminated(signum, frame):
-    _signalled.set()
-    raise Terminated()
+    _interrupts.handle(Terminated, signum, frame)
 
 
 def _raise_interrupt(signum, frame):
-    _signalled.set()
-    raise KeyboardInterrupt()
+    _interrupts.handle(KeyboardInterrupt, signum, frame)
 
 
 def install_sigterm_handler() -> None:
@@ -127,10 +205,13 @@ def _warn_unknown_parameters(node) -> None:
                                   f"its parameters: {', '.join(sorted(declared))}")
 
 
-def _stopping() -> bool:
-    """A signal arrived, or the default context was shut down, while work was running."""
+def _stopping(initialised: bool) -> bool:
+    """A signal arrived, or the default context was shut down after rclpy.init had succeeded (before
+    it, the context is not ok either, and an error there is an error, not an interruption)."""
     if _signalled.is_set():
         return True
+    if not initialised:
+        return False
     try:
         return not rclpy.ok()
     except Exception:  # noqa: BLE001 - no context at all: nothing is running either
@@ -146,6 +227,8 @@ def run_node(name: str, make_node: Callable[[], object], body: Callable[[object]
     if main_thread:
         install_signal_handlers()
     node = None
+    initialised = False
+    _signalled.clear()
     try:
         try:
             check_params_files(list(sys.argv if args is None else args))
@@ -153,27 +236,35 @@ def run_node(name: str, make_node: Callable[[], object], body: Callable[[object]
         except (RCLError, ValueError) as error:
             print(f"[{name}] error: {describe(error)}", file=sys.stderr, flush=True)
             return bad_input_code
+        initialised = True
+        if main_thread:
+            _interrupts.enter(_Phase.BODY)
         node = make_node()
         _warn_unknown_parameters(node)
         if body is None:
             rclpy.spin(node)
-            return 0
-        return body(node)
+            code = 0
+        else:
+            code = body(node)
+        # a signal recorded inside rclpy's code ended the spin through the context, not by a raise
+        return interrupted_code if _signalled.is_set() else code
     except (KeyboardInterrupt, ExternalShutdownException):
         return interrupted_code
     except (ValueError, ParameterException, OSError, *errors) as error:
         # (a ValueError after a signal is the interrupt surfacing from inside rclpy, see _signalled)
-        if _stopping():
+        if _stopping(initialised):
             return interrupted_code
         print(f"[{name}] error: {describe(error)}", file=sys.stderr, flush=True)
         return bad_input_code
     except Exception:
         # a callback that ran into the context a signal had just shut down (e.g. publishing on it), or
         # the interrupt itself surfacing from inside rclpy as another exception (see _signalled)
-        if _stopping():
+        if _stopping(initialised):
             return interrupted_code
         raise
     finally:
+        if main_thread:
+            _interrupts.enter(_Phase.CLEANUP)
         for sig in previous:
             signal.signal(sig, signal.SIG_IGN)
         try:
@@ -184,3 +275,5 @@ def run_node(name: str, make_node: Callable[[], object], body: Callable[[object]
                 rclpy.shutdown()
             for sig, handler in previous.items():     # as before (a test may call main in-process)
                 signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+            if main_thread:
+                _interrupts.enter(_Phase.OUTSIDE)

@@ -1,0 +1,176 @@
+"""A signal that lands while the main thread runs rclpy's own Python code leaves nothing half-built.
+
+Seen in CI: SIGTERM raised Terminated between the first lines of a ``Task.__init__`` that the rollout
+executor's MultiThreadedExecutor was running in the main thread; at exit the half-built Task's
+``__del__`` printed "AttributeError: 'Task' object has no attribute '_exception'" with a traceback.
+run_node now only records a signal that lands in rclpy's code (rclpy's handler has shut the context
+down, which ends the spin) and returns ``interrupted_code``; a main thread that stays in rclpy's code
+is interrupted after ``MAX_WAIT_FOR_RCLPY_S``; nothing is raised once the body has returned (a first
+fix, reverted, raised a deferred interrupt in run_node's clean-up).
+
+Tiers: the frame classification is plain Python (no context); the rest are whole processes, each
+running run_node many times in a row with a real spinning executor.
+"""
+
+import contextlib
+import subprocess
+import sys
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from rclpy.task import Task  # noqa: E402
+
+from tic_common import node_main  # noqa: E402
+
+
+def test_a_frame_of_rclpy_is_rclpy_and_our_code_is_ours_also_under_the_stdlib():
+    seen = {}
+
+    @contextlib.contextmanager
+    def ours():
+        frame = sys._getframe()
+        seen["stdlib over ours"] = node_main._inside_rclpy(frame.f_back)   # contextlib's __enter__
+        yield
+
+    def callback():
+        frame = sys._getframe()
+        seen["our callback"] = node_main._inside_rclpy(frame)
+        seen["its caller"] = node_main._inside_rclpy(frame.f_back)         # Task.__call__, rclpy's
+        with ours():
+            pass
+
+    Task(callback)()
+    assert seen == {"our callback": False, "its caller": True, "stdlib over ours": False}
+
+
+def test_an_unexpected_error_in_rclpy_init_is_raised_not_taken_for_an_interruption(monkeypatch):
+    # Before rclpy.init the context is not ok either; that once made any such error a silent exit 0.
+    def broken_init(args):
+        raise RuntimeError("Context.init() must only be called once")
+    monkeypatch.setattr(node_main, "_init_quietly", broken_init)
+    with pytest.raises(RuntimeError, match="only be called once"):
+        node_main.run_node("probe", lambda: None, args=[])
+
+
+# One round per process (rclpy's default context cannot be initialised again after a signal shut it
+# down): run_node with a MultiThreadedExecutor spinning ten 0.1 ms timers in the main thread (it
+# builds a Task per callback there, as the rollout executor does), SIGTERM at a different moment of
+# the spin in every round. Every round must end in run_node's interrupted code, within a bounded
+# time, with no interrupt raised inside rclpy's code (where the innermost frame of the interrupt's
+# traceback is rclpy's: where a half-built object comes from; the old handler raised there in most
+# rounds), no object left half-built (Python's unraisable hook sees every failing __del__) and no
+# traceback.
+_ROUND = r"""
+import os, signal, sys, threading, time
+import rclpy
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.node import Node
+from tic_common.node_main import run_node
+
+RCLPY = os.path.dirname(rclpy.__file__)
+unraisable, sent, raised_in_rclpy = [], [], []
+sys.unraisablehook = lambda u: unraisable.append(repr(u.exc_value))
+
+def make():
+    node = Node("probe_spinner")
+    for _ in range(10):
+        node.create_timer(0.0001, lambda: None)
+    return node
+
+def body(node):
+    executor = MultiThreadedExecutor(num_threads=2)
+    executor.add_node(node)
+    threading.Timer(float(sys.argv[1]), lambda: (sent.append(time.monotonic()),
+                                                 os.kill(os.getpid(), signal.SIGTERM))).start()
+    try:
+        executor.spin()
+    except BaseException as error:
+        tb, landed = error.__traceback__, None
+        while tb is not None:                   # the innermost frame before the handler's own
+            if not tb.tb_frame.f_code.co_filename.endswith("node_main.py"):
+                landed = tb.tb_frame
+            tb = tb.tb_next
+        raised_in_rclpy.append(landed.f_code.co_filename.startswith(RCLPY))
+        raise
+    finally:
+        executor.shutdown(timeout_sec=2.0)
+    return 0
+
+code = run_node("probe_spinner", make, body, interrupted_code=143)
+import gc; gc.collect()
+print(code, time.monotonic() - sent[0], sum(raised_in_rclpy), len(unraisable), unraisable[:3])
+"""
+
+
+@pytest.mark.graph
+def test_sigterm_during_a_multithreaded_spin_ends_every_round_cleanly():
+    results = []
+    delays = [0.2 + 0.0037 * k for k in range(24)]
+    for batch in range(0, len(delays), 3):         # three at a time: the 2 cores stay busy
+        procs = [subprocess.Popen([sys.executable, "-c", _ROUND, str(d)], stdout=subprocess.PIPE,
+                                  stderr=subprocess.PIPE, text=True) for d in delays[batch:batch + 3]]
+        for proc in procs:
+            out, err = proc.communicate(timeout=60)
+            results.append((proc.returncode, out, err))
+    for returncode, out, err in results:
+        assert returncode == 0, err
+        code, stop_s, raised_in_rclpy, unraisable = out.split(" ", 3)
+        assert code == "143", out                      # the round saw the signal
+        assert float(stop_s) < 3.0, out                # bounded, not a speed figure
+        assert raised_in_rclpy == "0", f"an interrupt raised inside rclpy's code: {out}"
+        assert unraisable.startswith("0 "), f"half-built objects after a signal: {out}"
+        assert "Traceback" not in err and "Exception ignored" not in err, err
+
+
+# A body that stays in rclpy's code and never asks rclpy.ok(): only the fallback stops it. And a
+# clean-up that outlasts the fallback's bound: nothing may be raised in it.
+_STUCK = r"""
+import os, signal, sys, threading, time
+from rclpy.node import Node
+from rclpy.task import Task
+from tic_common.node_main import MAX_WAIT_FOR_RCLPY_S, run_node
+
+class SlowToDestroy(Node):
+    def destroy_node(self):
+        time.sleep(2 * MAX_WAIT_FOR_RCLPY_S)    # the fallback timer, were it armed, would fire now
+        print("destroyed", flush=True)
+        return super().destroy_node()
+
+def stuck(node):
+    threading.Timer(0.2, os.kill, args=(os.getpid(), signal.SIGTERM)).start()
+    sent = time.monotonic() + 0.2
+    try:
+        while True:
+            Task(lambda: None)
+    finally:
+        print(f"left the loop after {time.monotonic() - sent:.2f}", flush=True)
+
+def returns_after_signal(node):
+    os.kill(os.getpid(), signal.SIGTERM)
+    deadline = time.monotonic() + 2.0
+    while node.context.ok() and time.monotonic() < deadline:
+        node.get_clock().now()                  # rclpy's code, until the context is shut down
+    return 0
+
+body = stuck if sys.argv[1] == "stuck" else returns_after_signal
+print("code", run_node("probe_stuck", lambda: SlowToDestroy("probe_stuck"), body, interrupted_code=143))
+"""
+
+
+@pytest.mark.graph
+@pytest.mark.parametrize("mode", ["stuck", "returns"])
+def test_a_body_stuck_in_rclpy_is_stopped_and_the_clean_up_is_never_interrupted(mode):
+    proc = subprocess.run([sys.executable, "-c", _STUCK, mode], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.split("\n")
+    assert "destroyed" in lines and "code 143" in lines, (proc.stdout, proc.stderr)
+    if mode == "stuck":
+        left = float(next(line for line in lines if line.startswith("left")).split()[-1])
+        assert left < 3.0, proc.stdout        # the fallback's bound (0.5 s) plus load, not a speed figure
+        # (the fallback raises wherever the main thread is, possibly inside Task.__init__: a
+        # half-built Task's __del__ may then print at exit; that is the residual risk of a loop
+        # that never leaves rclpy's code, documented in docs/hardware.md)
+    else:
+        assert "Traceback" not in proc.stderr, proc.stderr
