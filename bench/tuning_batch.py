@@ -8,6 +8,7 @@ per (object, row). What docs/experiment.md's tuning tables were measured with:
     python bench/tuning_batch.py --objects cup --strategies tic --additions slew_limit --set angle_width=0.35
     python bench/tuning_batch.py --objects cup --trials 20 --max-policy-iter 150
     python bench/tuning_batch.py --objects cup --first 4 --trials 1 --noise-offsets 0 1 2 3 --reflex-burst 5
+    python bench/tuning_batch.py --objects cup --trials 20 --camera-latency 0.07
 
 Seeds: experiment.trial_seed(object, strategy, trial, --seed-base), default 5000 (cup 5000-5009,
 bottle 5100-5109), disjoint from the evaluation seeds. --set overrides LearnerSettings fields (floats).
@@ -54,6 +55,9 @@ def main(argv=None) -> int:
     p.add_argument("--reflex-burst", type=int, default=1,
                    help="step the reflex once per N simulator ticks and hold its command in between, as when the "
                         "graph's sim_hand runs N ticks in one late timer callback (1 = every tick, the default)")
+    p.add_argument("--camera-latency", type=float, default=0.0,
+                   help="[s] age of the yaw at each step (InProcessConfig.camera_latency; the graph's is about "
+                        "0.07 s): whether the graph's older yaw explains its lower learning rate")
     p.add_argument("--noise-offsets", type=int, nargs="*", default=[0],
                    help="run each trial again with the simulator's and camera's noise drawn from seed + offset "
                         "(the same hand, object and random first actions): how much an outcome owes to the noise")
@@ -110,7 +114,7 @@ def main(argv=None) -> int:
 
     sim_env.InProcessHandEnv.__init__ = init
     args = Namespace(dt=0.25, horizon=16, hold_time=10.0, max_rollouts=a.max_rollouts,
-                     max_policy_iter=a.max_policy_iter, additions=tuple(a.additions),
+                     max_policy_iter=a.max_policy_iter, additions=tuple(a.additions), camera_latency=a.camera_latency,
                      learner_overrides={k: float(v) for k, v in (x.split("=") for x in a.set)})
     rows = []
     for obj in a.objects:

@@ -155,3 +155,37 @@ def test_prev_command_gives_the_gp_the_command_of_the_step_before_from_the_rollo
     fresh = TicLearner(Strategy.TIC, LearnerSettings(horizon=4, max_policy_iter=2, additions=("prev_command",)))
     with pytest.raises(ValueError, match="initial_command"):
         fresh.update([record], bounds)
+
+
+@pytest.mark.parametrize("latency, lag_ticks", [(0.0, 0), (0.07, 7)])
+def test_camera_latency_takes_each_steps_yaw_that_long_before_the_boundary(latency, lag_ticks):
+    """InProcessConfig.camera_latency: the yaw of step t is the truth lag_ticks ticks before step t's
+    boundary, as the graph's executor reads a yaw about 70 ms old. Checked against the simulator's
+    own truth yaw at every tick (recorded here, not by sim_env)."""
+    from tic_bringup.outcome import GoalSpec
+    from tic_bringup.rollout import RolloutSettings
+    from tic_bringup.sim_env import InProcessConfig, InProcessHandEnv
+    from tic_bringup.trial import RolloutRequest
+
+    env = InProcessHandEnv("cup", 1000, InProcessConfig(use_camera=False, camera_latency=latency))
+    lower, _ = env.reset(operator_confirmed=True)
+    truth_after_tick = []
+    tick = env._tick
+
+    def recording_tick(assembler, stats):
+        tick(assembler, stats)
+        truth_after_tick.append(env.model.truth.yaw)
+    env._tick = recording_tick
+    ticks_per_step = 25
+    request = RolloutRequest(Strategy.VISUAL_RL, RolloutSettings(dt=0.25, horizon=3, hold_time=0.0), "t", 0, 1,
+                             {"goal_yaw": GoalSpec().phi_des})
+    record, _ = env.run_rollout(lambda x: lower + np.array([0.42, 0.22, 0.22]), request)
+    assert record.length == 3
+    # settle ticks, then (horizon + 1) steps of 25 ticks; state t > 0 is observed at the end of step t's
+    # ticks minus the lag
+    settle = len(truth_after_tick) - (request.settings.horizon + 1) * ticks_per_step
+    for t in range(1, 4):
+        observed_at = settle + (t + 1) * ticks_per_step - lag_ticks - 1
+        assert record.states[t][0] == pytest.approx(truth_after_tick[observed_at], abs=1e-12)
+    # the object turns: a lag of 7 ticks is a different yaw, so the check above can tell them apart
+    assert abs(truth_after_tick[settle + 2 * ticks_per_step - 1] - truth_after_tick[settle + 2 * ticks_per_step - 8]) > 1e-4

@@ -47,6 +47,10 @@ class InProcessConfig:
     # lock over a slow hold, and each frame of the 8-marker ring costs about 0.1 s to render.
     hold_frame_period: float = 2.0
     use_camera: bool = True  # False: yaw from the truth (only for fast unit tests of the loop)
+    # [s] age of the yaw at each step: the camera frame the step uses is taken this long before the
+    # step's boundary (the graph's executor reads a yaw about 70 ms old, median, p90 0.1 s, measured
+    # with tic_bringup.yaw_lag). 0 = the in-process default, a frame at the boundary. Rounded to ticks.
+    camera_latency: float = 0.0
 
 
 class InProcessHandEnv:
@@ -155,9 +159,16 @@ class InProcessHandEnv:
             return record, RolloutOutcome.ABORTED
         assembler.sample()
         stats[:3] = [0.0, 0, 0]
-        for _ in range(ticks_per_step):
-            self._tick(assembler, stats)
-        self._observe(assembler)
+        lag_ticks = min(ticks_per_step - 1, max(0, round(self.config.camera_latency * self.config.tactile_rate)))
+
+        def run_step():   # the step's ticks, with its camera frame lag_ticks before the boundary
+            for _ in range(ticks_per_step - lag_ticks):
+                self._tick(assembler, stats)
+            self._observe(assembler)
+            for _ in range(lag_ticks):
+                self._tick(assembler, stats)
+
+        run_step()
         u_p = None
         for step in range(settings.horizon + 1):
             x, detected = assembler.sample()
@@ -175,9 +186,7 @@ class InProcessHandEnv:
                 break
             u_p = np.asarray(policy(x[index]), dtype=float)
             self.controller.set_policy(u_p, now=self.model.time)
-            for _ in range(ticks_per_step):
-                self._tick(assembler, stats)
-            self._observe(assembler)
+            run_step()
         hold_ticks = int(settings.hold_time * self.config.tactile_rate)
         frame_every = max(1, round(self.config.hold_frame_period * self.config.tactile_rate))
         end = StateAssembler()   # the tracker during the hold: the goal is judged at its end
@@ -210,7 +219,8 @@ def run_inprocess_trial(args, object_name: str, strategy: Strategy, trial: int, 
     from tic_bringup.experiment import goal_yaw
 
     additions = Addition.parse(getattr(args, "additions", ()))
-    env = InProcessHandEnv(object_name, seed, InProcessConfig(policy_slew_rate=policy_slew_rate(additions)))
+    env = InProcessHandEnv(object_name, seed, InProcessConfig(policy_slew_rate=policy_slew_rate(additions),
+                                                              camera_latency=getattr(args, "camera_latency", 0.0)))
     goal = GoalSpec(goal_yaw(object_name))
     settings = RolloutSettings(args.dt, args.horizon, args.hold_time)
     learner = TicLearner(strategy, LearnerSettings(horizon=args.horizon, phi_des=goal.phi_des,

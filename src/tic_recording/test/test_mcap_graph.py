@@ -27,9 +27,18 @@ WARMUP_S = 3.0   # [s] published (as -1) before the counted messages, while disc
 
 def assert_all_counted(bag, count):
     """The file holds every counted message, in order, after warm-up messages only; if it does not
-    start at the publisher's first message, its metadata says the start is not proven complete."""
+    start at the publisher's first message, its metadata says the start is not proven complete.
+    A failure shows the recorder's own accounting (received, lost before the recorder, dropped,
+    tail unverified), which says where missing messages went."""
     values = bag["tactile"].array("force")[:, 0].tolist()
-    assert values[-count:] == [float(i) for i in range(count)], values[-count:][:10]
+    counted = [v for v in values if v >= 0]
+    accounting = {key: bag.metadata.get(END_METADATA_NAME, {}).get(key) for key in (
+        "message_counts", "received_counts", "lost_before_recorder_counts", "dropped_counts",
+        "decimated_counts", "tail_unverified", "head_unverified", "stopped_by")}
+    missing = sorted(set(range(count)) - {int(v) for v in counted})
+    assert values[-count:] == [float(i) for i in range(count)], (
+        f"{len(missing)} counted messages missing (first {missing[:3]}, last {missing[-3:]}), "
+        f"{len(values) - len(counted)} warm-up; recorder's accounting: {accounting}")
     assert set(values[:-count]) <= {-1.0}
     return values
 
