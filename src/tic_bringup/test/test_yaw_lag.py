@@ -69,3 +69,16 @@ def test_recorded_state_ages_are_log_time_minus_the_frame_stamp(tmp_path):
             writer.add_message(channel, log_time=stamp_ns + age, data=serialize_message(msg), publish_time=stamp_ns)
         writer.finish()
     np.testing.assert_allclose(read_recording(str(path))[5], np.array(ages_ns) * 1e-9, atol=1e-6)
+
+
+def test_the_age_at_a_step_is_from_the_newest_state_logged_before_it():
+    from tic_bringup.yaw_lag import ages_at_steps
+
+    state_t = np.array([1.00, 1.05, 1.10])         # logged
+    stamps = np.array([0.93, 0.99, 1.02])          # their frames' exposure
+    steps = np.array([0.90, 1.00, 1.07, 1.10, 2.0])
+    ages = ages_at_steps(steps, state_t, stamps)
+    assert np.isnan(ages[0])                        # nothing logged yet
+    np.testing.assert_allclose(ages[1:], [1.00 - 0.93, 1.07 - 0.99, 1.10 - 1.02, 2.0 - 1.02], atol=1e-12)
+    with pytest.raises(ValueError, match="sorted"):
+        ages_at_steps(steps, state_t[::-1], stamps)

@@ -95,29 +95,75 @@ def read_recording(path: str):
     return tracker[:, 0], tracker[:, 1], truth[:, 0], truth[:, 1], truth[:, 2], np.array(ages)
 
 
-def print_steps(path: str) -> None:
-    """Per change of policy/command: time, u_p, and the truth (yaw, summed normal force, strokes) then."""
+def ages_at_steps(step_t, state_t, state_stamp) -> np.ndarray:
+    """Age of the yaw each policy step acted on [s]: step time minus the frame stamp of the newest
+    detected state logged before it (what the executor had then); NaN before the first state. All
+    times on the recording's clock in s; state_t sorted."""
+    step_t, state_t, state_stamp = (np.asarray(a, float) for a in (step_t, state_t, state_stamp))
+    if state_t.shape != state_stamp.shape or np.any(np.diff(state_t) < 0):
+        raise ValueError("state log times and stamps must be arrays of one length, log times sorted")
+    newest = np.searchsorted(state_t, step_t, side="right") - 1
+    ages = np.full(step_t.shape, np.nan)
+    seen = newest >= 0
+    ages[seen] = step_t[seen] - state_stamp[newest[seen]]
+    return ages
+
+
+def policy_steps(path: str) -> tuple[np.ndarray, np.ndarray]:
+    """(log time [s], u_p) of each policy step in a recording: a change of /policy/command (the executor
+    re-publishes the same command at 50 Hz, so a new value marks a step)."""
     from mcap.reader import make_reader
     from rclpy.serialization import deserialize_message
 
-    from tic_msgs.msg import PolicyCommand, SimTruth
+    from tic_msgs.msg import PolicyCommand
 
-    commands, truth = [], []
+    commands = []
     with open(path, "rb") as f:
-        for _, channel, message in make_reader(f).iter_messages(topics=["/policy/command", "/sim/truth"]):
-            if channel.topic == "/policy/command":
-                commands.append([message.log_time * 1e-9, *deserialize_message(message.data, PolicyCommand).stroke])
-            else:
-                t = deserialize_message(message.data, SimTruth)
-                truth.append([message.log_time * 1e-9, t.yaw, float(np.sum(t.normal_force)), *t.stroke])
-    commands, truth = np.array(commands).reshape(-1, 4), np.array(truth).reshape(-1, 6)
-    if not len(commands) or not len(truth):
-        return
-    # The executor re-publishes the same command at 50 Hz; a new value marks a policy step.
+        for _, _, message in make_reader(f).iter_messages(topics=["/policy/command"]):
+            commands.append([message.log_time * 1e-9, *deserialize_message(message.data, PolicyCommand).stroke])
+    commands = np.array(commands).reshape(-1, 4)
+    if not len(commands):
+        return np.zeros(0), np.zeros((0, 3))
     new = np.r_[True, np.any(np.abs(np.diff(commands[:, 1:], axis=0)) > 1e-12, axis=1)]
-    for row in commands[new]:
-        i = min(int(np.searchsorted(truth[:, 0], row[0])), len(truth) - 1)
-        print(f"  t {row[0] - commands[0, 0]:5.2f} s  u_p {np.round(row[1:], 3)}"
+    return commands[new, 0], commands[new, 1:]
+
+
+def detected_state_stamps(path: str) -> tuple[np.ndarray, np.ndarray]:
+    """(log time, header stamp) [s] of every detected /object/state, in log order."""
+    from mcap.reader import make_reader
+    from rclpy.serialization import deserialize_message
+
+    from tic_msgs.msg import ObjectState
+
+    rows = []
+    with open(path, "rb") as f:
+        for _, _, message in make_reader(f).iter_messages(topics=["/object/state"], log_time_order=True):
+            state = deserialize_message(message.data, ObjectState)
+            if state.detected:
+                rows.append((message.log_time * 1e-9, state.header.stamp.sec + 1e-9 * state.header.stamp.nanosec))
+    rows = np.array(rows).reshape(-1, 2)
+    return rows[:, 0], rows[:, 1]
+
+
+def print_steps(path: str) -> None:
+    """Per policy step: time, u_p, and the truth (yaw, summed normal force, strokes) then."""
+    from mcap.reader import make_reader
+    from rclpy.serialization import deserialize_message
+
+    from tic_msgs.msg import SimTruth
+
+    truth = []
+    with open(path, "rb") as f:
+        for _, _, message in make_reader(f).iter_messages(topics=["/sim/truth"]):
+            t = deserialize_message(message.data, SimTruth)
+            truth.append([message.log_time * 1e-9, t.yaw, float(np.sum(t.normal_force)), *t.stroke])
+    truth = np.array(truth).reshape(-1, 6)
+    step_t, step_u = policy_steps(path)
+    if not len(step_t) or not len(truth):
+        return
+    for when, u_p in zip(step_t, step_u):
+        i = min(int(np.searchsorted(truth[:, 0], when)), len(truth) - 1)
+        print(f"  t {when - step_t[0]:5.2f} s  u_p {np.round(u_p, 3)}"
               f"  yaw {math.degrees(truth[i, 1]):6.1f} deg  sum f {truth[i, 2]:5.2f} N"
               f"  strokes {np.round(truth[i, 3:], 3)}")
 
@@ -130,7 +176,7 @@ def main(argv=None) -> int:
                    help="also print, per recording, each policy step (a change of policy/command): the commanded "
                         "u_p, the true yaw, summed normal force and strokes then (compare with an in-process record)")
     a = p.parse_args(argv)
-    errors, turning, ages, rollouts = [], [], [], 0
+    errors, turning, ages, step_ages, rollouts = [], [], [], [], 0
     for pattern in a.patterns:
         for path in sorted(glob.glob(pattern)) or [pattern]:
             tracker_t, tracker_yaw, truth_t, truth_yaw, truth_rate, state_age = read_recording(path)
@@ -143,6 +189,7 @@ def main(argv=None) -> int:
             turning.append(moving)
             rollouts += 1
             ages.append(state_age)
+            step_ages.append(ages_at_steps(policy_steps(path)[0], *detected_state_stamps(path)))
             gaps, bursts = np.diff(truth_t), tick_bursts(truth_t)
             print(f"{path}: sim/truth {truth_t.size} samples in {truth_t[-1] - truth_t[0]:.2f} s of wall time; "
                   f"gap between samples p99 {1000 * np.percentile(gaps, 99):.0f} ms, max {1000 * gaps.max():.0f} ms; "
@@ -160,6 +207,13 @@ def main(argv=None) -> int:
     if age.size:
         print(f"object/state age when logged (log time - frame stamp): median {np.median(age):.0f} ms, "
               f"p90 {np.percentile(age, 90):.0f} ms")
+    at_steps = 1000 * np.concatenate(step_ages)
+    at_steps = at_steps[np.isfinite(at_steps)]
+    if at_steps.size:
+        # what the in-process backend's camera_latency stands for (tic_bringup.sim_env.InProcessConfig)
+        print(f"yaw age at the {at_steps.size} policy steps (step time - stamp of the newest detected frame): "
+              f"median {np.median(at_steps):.0f} ms, p10 {np.percentile(at_steps, 10):.0f} ms, "
+              f"p90 {np.percentile(at_steps, 90):.0f} ms")
     return 0
 
 
