@@ -252,7 +252,7 @@ class RolloutExecutor(Node):
             metadata = {**metadata, **self._rollout_metadata(goal, settings, metadata)}
             try:
                 self._recorder.start(goal.experiment or "rollout", goal.trial, goal.rollout, metadata)
-            except RecordingError as failure:
+            except (RecordingError, ValueError) as failure:   # ValueError: a name the file cannot carry
                 error = f"cannot record the rollout: {failure}"
         error = error or self._set_reactive(goal.reactive_enabled) or self._wait_ready()
         buffer = RolloutBuffer(settings.dt)

@@ -10,6 +10,7 @@ import threading
 import time
 
 import numpy as np
+from action_msgs.msg import GoalStatus
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
@@ -94,10 +95,22 @@ class GraphEnvironment:
         if not handle.accepted:
             raise GraphError("execute_rollout rejected the goal (see the executor's log)")
         budget = self.timeout + request.settings.horizon * request.settings.dt + request.settings.hold_time
-        result = _wait(handle.get_result_async(), budget, "execute_rollout result").result
+        response = _wait(handle.get_result_async(), budget, "execute_rollout result")
+        result = response.result
         record = record_from_result(result)
         record.initial_command = None if self._hold is None else self._hold.copy()
+        if response.status != GoalStatus.STATUS_SUCCEEDED:
+            # An executor that failed inside its callback leaves a default result, whose outcome
+            # field reads IN_GOAL (0): never trust an outcome the executor did not finish.
+            record.notes.append(unfinished_rollout_note(response.status, result))
+            return record, RolloutOutcome.ABORTED
         return record, RolloutOutcome(result.outcome.outcome)
+
+
+def unfinished_rollout_note(status: int, result) -> str:
+    names = {GoalStatus.STATUS_ABORTED: "aborted", GoalStatus.STATUS_CANCELED: "canceled"}
+    said = result.outcome.message or "no result: the executor failed inside its callback (see its log)"
+    return f"execute_rollout ended {names.get(status, f'with goal status {status}')}: {said}"
 
 
 def record_from_result(result) -> RolloutRecord:

@@ -389,6 +389,8 @@ def test_truncation_at_any_byte_gives_a_clean_prefix(tmp_path, typestore):
 def test_rollout_file_names():
     assert rollout_file_name("tic", 3, 10) == "tic_trial03_rollout10.mcap"
     assert re.fullmatch(r"visual-rl_trial00_rollout00\.mcap", rollout_file_name("visual-rl", 0, 0))
+    # a row's additions are joined by '+', as in the experiment's trial JSONs
+    assert rollout_file_name("tic+prev_command_cup", 0, 1) == "tic+prev_command_cup_trial00_rollout01.mcap"
     for bad in ("", "../escape", "a b", "/abs"):
         with pytest.raises(ValueError, match="experiment name"):
             rollout_file_name(bad, 0, 0)

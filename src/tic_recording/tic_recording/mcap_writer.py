@@ -628,11 +628,12 @@ class BagWriter:
 
 
 def rollout_file_name(experiment: str, trial: int, rollout: int) -> str:
-    """<experiment>_trial<NN>_rollout<NN>.mcap; the experiment name must be file-name safe."""
-    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", experiment or ""):
+    """<experiment>_trial<NN>_rollout<NN>.mcap; the experiment name must be file-name safe ('+' joins a
+    row's additions, e.g. tic+prev_command_cup, as in the trial JSONs' names)."""
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.+-]*", experiment or ""):
         raise ValueError(
             f"experiment name {experiment!r} must start with a letter or digit and contain only "
-            "letters, digits, '_', '.', '-' (it becomes part of a file name)"
+            "letters, digits, '_', '.', '+', '-' (it becomes part of a file name)"
         )
     for label, value in (("trial", trial), ("rollout", rollout)):
         if not isinstance(value, int) or value < 0:
