@@ -1,6 +1,7 @@
 """The trial loop: its protocol with a scripted environment, and a short real trial in-process
 (the simulator model, the reactive controller, real ArUco tracking on rendered images, PILCO)."""
 
+import json
 import math
 import types
 
@@ -107,6 +108,12 @@ def test_demo_summary_says_what_was_learned_and_where_the_files_are(tmp_path):
     text = summarise(tmp_path)
     assert "LEARNED the turn after 3 rollouts" in text and "12, 68, 71" in text
     assert "3 MCAP files" in text and str(tmp_path / "REPORT.md") in text and "costs_cup_tic.png" in text
+    assert "tic on the cup" in text
+    # a row with additions is named as the row, not as its strategy alone
+    data = json.loads(result.to_json())
+    data["additions"] = ["prev_command"]
+    (tmp_path / "tic_cup_trial00.json").write_text(json.dumps(data))
+    assert "tic+prev_command on the cup" in summarise(tmp_path)
 
 
 def test_an_object_that_fell_between_rollouts_ends_the_trial_slipped_not_in_an_error():

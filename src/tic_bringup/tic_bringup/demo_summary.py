@@ -21,7 +21,8 @@ def summarise(out: Path) -> str:
         data = json.loads(path.read_text())
         rollouts = data.get("rollouts", [])
         status = data.get("status", "?")
-        what = f"{data.get('strategy', '?')} on the {data.get('object_name', '?')}"
+        row = "+".join([data.get("strategy", "?"), *data.get("additions", [])])   # e.g. tic+prev_command
+        what = f"{row} on the {data.get('object_name', '?')}"
         if rollouts:
             last = rollouts[-1]
             yaws = ", ".join(f"{r['final_yaw_deg']:.0f}" for r in rollouts)
