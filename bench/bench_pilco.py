@@ -15,7 +15,7 @@ Standalone: python bench/bench_pilco.py [--repeats N] [--quick] [--profile] [--b
 5. Accuracy of the compiled kernel on the workload: J, dJ/dtheta and the predicted trajectory against
    the numpy path, beside numpy's own round-off (the same GP with its support points permuted).
 --steps times one moment-matching call alone at the workload's step-20 input (its input from the
-numpy path; numpy, compiled, and the compiled kernel's C call by itself: minima of 40 calls, wall ms).
+numpy path; numpy and compiled, the latter one C call (native/mm_step.c): minima of 40 calls, wall ms).
 Times are process CPU seconds (time.process_time, one BLAS thread), medians over repeats; the
 machine is shared, so quote medians and the load printed at the start.
 """
@@ -126,34 +126,18 @@ def min_ms(fn, calls: int = 40) -> float:
     return best * 1e3
 
 
-def _c_call_args(summary, mu, Sigma, grad):
-    """The arguments gaussian_moments passes to the kernel's C call (native_kernel.moments)."""
-    args = {}
-    original = native_kernel.moments
-
-    def record(*a, **k):
-        args["a"], args["k"] = a, k
-        return original(*a, **k)
-
-    native_kernel.moments = record
-    try:
-        moment_matching.gaussian_moments(summary, mu, Sigma, grad, "compiled")
-    finally:
-        native_kernel.moments = original
-    return args["a"], args["k"]
-
-
 def series_degrees(model, policy, cost) -> None:
-    """Which form each output pair took at each of the 40 steps of one J (native_kernel.moments' degrees_out):
-    counts of the off-diagonal pairs' series degree (-1: the entry-by-entry pass) and of the ratio pairs'
-    short expm1 degree (0: the full exp routine)."""
-    original = native_kernel.moments
+    """Which form each output pair took at each of the 40 steps of one J (native_kernel.gaussian_moments'
+    degrees_out and flags_out): counts of the off-diagonal pairs' series degree (-1: the entry-by-entry pass)
+    and of the ratio pairs' short expm1 degree (0: the full exp routine)."""
+    original = native_kernel.gaussian_moments
     off, ratio = {}, {}
 
-    def record(*a, **k):
-        deg = np.zeros(len(a[3]), dtype=np.intc)
-        out = original(*a, **k, degrees_out=deg)
-        for p, flag in enumerate(a[12]):
+    def record(gp, mu, Sigma, grad, **k):
+        P = gp.beta.shape[0] * (gp.beta.shape[0] + 1) // 2
+        deg, flags = np.zeros(P, dtype=np.intc), np.zeros(P, dtype=np.intc)
+        out = original(gp, mu, Sigma, grad, degrees_out=deg, flags_out=flags)
+        for p, flag in enumerate(flags):
             if flag & native_kernel.UNWEIGHTED:
                 off[int(deg[p])] = off.get(int(deg[p]), 0) + 1
             elif flag & native_kernel.RATIO:
@@ -162,11 +146,11 @@ def series_degrees(model, policy, cost) -> None:
         return out
 
     use("compiled")
-    native_kernel.moments = record
+    native_kernel.gaussian_moments = record
     try:
         predict(model, policy, cost, 40, False)()
     finally:
-        native_kernel.moments = original
+        native_kernel.gaussian_moments = original
         use(None)
     print("  off-diagonal pairs, series degree (-1: pass) x count over 40 steps:",
           ", ".join(f"{d}: {c}" for d, c in sorted(off.items())))
@@ -184,11 +168,6 @@ def step_times(model, policy, cost, backends):
             return moment_matching.gaussian_moments(summary, mu, Sigma, grad)
 
         row = [f"{b} {min_ms(lambda b=b: call(b)):.3f} ms" for b in backends]
-        for b in ("direct", "compiled"):
-            if b in backends:
-                use(b)
-                c_args, c_kw = _c_call_args(summary, mu, Sigma, grad)
-                row.append(f"{b}'s C call {min_ms(lambda: native_kernel.moments(*c_args, **c_kw)):.3f} ms")
         use(None)
         print(f"  one step, {'J + dJ' if grad else 'J     '}: " + ", ".join(row))
 

@@ -111,8 +111,9 @@ if [[ $FORCE == 1 || "$(cat "$BUILD_STAMP" 2>/dev/null)" != "$BUILD_HASH" ]]; th
     echo "$BUILD_HASH" >"$BUILD_STAMP"
 fi
 # --- 5. tic_pilco's compiled moment-matching kernel ------------------------------------------
-# C99, libc only, loaded by ctypes (tic_pilco/native_kernel.py); without it tic_pilco falls back to
-# numpy (slower, same results) with one warning. Rebuilt when the source or the flags change. The ISA
+# native/mm_pairs.c (the output pairs' n x n work) and native/mm_step.c (the rest of a moment-matching
+# call) in one library. C99, libc and libm only, loaded by ctypes (tic_pilco/native_kernel.py); without
+# it tic_pilco falls back to numpy (slower, same results) with one warning. Rebuilt when the source or the flags change. The ISA
 # level is the highest x86-64 level this CPU supports (v4: AVX-512, v3: AVX2 + FMA, else v2), because
 # the library is built on, and for, the machine that runs it; TIC_NATIVE_MARCH overrides it.
 NATIVE_DIR="$ROOT/src/tic_pilco/tic_pilco/native"
@@ -133,7 +134,8 @@ if [[ -f "$NATIVE_DIR/mm_pairs.c" ]]; then
     # No -ffast-math: the exp is the kernel's own (vectorised without it); -ffp-contract=fast only
     # fuses a*b+c into FMAs (one rounding fewer), -std=c99 would otherwise turn that off.
     CFLAGS_NATIVE="-std=c99 -O3 $MARCH -ffp-contract=fast -fno-math-errno -DTIC_NO_CLONES -fPIC -shared -Wall"
-    NATIVE_HASH="$( (cat "$NATIVE_DIR/mm_pairs.c"; echo "$CFLAGS_NATIVE") | sha256sum | cut -d' ' -f1)"
+    NATIVE_SRC=("$NATIVE_DIR/mm_pairs.c" "$NATIVE_DIR/mm_step.c")
+    NATIVE_HASH="$( (cat "${NATIVE_SRC[@]}"; echo "$CFLAGS_NATIVE") | sha256sum | cut -d' ' -f1)"
     NATIVE_STAMP="$NATIVE_DIR/.libtic_mm.hash"
     if [[ $FORCE == 1 || ! -f "$NATIVE_LIB" || "$(cat "$NATIVE_STAMP" 2>/dev/null)" != "$NATIVE_HASH" ]]; then
         CC_NATIVE="${CC:-gcc}"
@@ -143,8 +145,8 @@ if [[ -f "$NATIVE_DIR/mm_pairs.c" ]]; then
             say "         (e.g. 'apt-get install gcc') and run scripts/setup.sh again."
         else
             say "compiling tic_pilco's moment-matching kernel ($CC_NATIVE $MARCH)"
-            "$CC_NATIVE" $CFLAGS_NATIVE -o "$NATIVE_LIB.tmp" "$NATIVE_DIR/mm_pairs.c" -lm \
-                || die "compiling $NATIVE_DIR/mm_pairs.c failed (see above)"
+            "$CC_NATIVE" $CFLAGS_NATIVE -o "$NATIVE_LIB.tmp" "${NATIVE_SRC[@]}" -lm \
+                || die "compiling ${NATIVE_SRC[*]} failed (see above)"
             mv -f "$NATIVE_LIB.tmp" "$NATIVE_LIB"
             echo "$NATIVE_HASH" >"$NATIVE_STAMP"
         fi

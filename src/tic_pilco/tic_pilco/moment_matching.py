@@ -347,10 +347,17 @@ def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: b
     matrix and, with grad, one rank-(D+1) product each); everything of size D x D is batched over
     the outputs and pairs.
 
-    backend: "numpy" (the code below), "compiled" (the same n x n work in native/mm_pairs.c, one
-    fused pass per pair), or None for the default (tic_pilco.native_kernel: compiled when built,
+    backend: "numpy" (the code below), "compiled" (the whole call in C, one ctypes call: native/mm_step.c
+    does what the code below does around the pairs, native/mm_pairs.c the pairs' n x n work, one fused
+    pass or series per pair), or None for the default (tic_pilco.native_kernel: compiled when built,
     else numpy with one warning).
     """
+    if native_kernel.resolve_backend(backend) is native_kernel.Backend.COMPILED:
+        # native/mm_step.c: the whole call in C (the formulas below, in the same order; the pairs' n x n
+        # work in native/mm_pairs.c); None only where a factorisation below fails and raises its error
+        out = native_kernel.gaussian_moments(gp, mu, Sigma, grad)
+        if out is not None:
+            return MomentResult(**out)
     X = gp.support
     n, D = X.shape
     E = gp.beta.shape[0]
@@ -407,69 +414,10 @@ def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: b
         pa, pb = p_inv / sq_len[oa], p_inv / sq_len[ob]          # A_i = diag(pa) nu_i, Bm_j = diag(pb) nu_j
         extra[E:] = -M[oa] * M[ob]
     weights = gp.pair_weights
-    if native_kernel.resolve_backend(backend) is native_kernel.Backend.COMPILED:
-        # native/mm_pairs.c: every pair's factors, its n x n pass and the derivative reductions in C,
-        # from the D x D matrices below (nothing of size n is built here)
-        eye = np.eye(D)
-        T = VL.transpose(0, 2, 1)                                 # v_i = T_a nu_i
-        Lm, Rm = np.empty((2, n_pairs, D, D))
-        Ql, Qr = np.empty((2, n_pairs, D, D))
-        Lb, Rb = np.zeros((2, n_pairs, D, D))                    # the series' factors of the cross term, off-diagonal pairs only
-        am, bm = np.empty((2, n_pairs, D))                       # A_i = am o nu_i, Bm_j = bm o nu_j
-        cl, cr = np.zeros((2, n_pairs))
-        sa, sb = np.ones((2, n_pairs, n))
-        Lm[:E] = kappa[:, :, None] * T
-        Rm[:E] = T
-        # r_i = nu_i^T T^T diag(rho) T nu_i (rho <= 0: semi-definite, no cancellation)
-        Ql[:E] = Qr[:E] = (T.transpose(0, 2, 1) * rho[:, None, :]) @ T
-        cl[:E] = c0
-        # bounded-exponent diagonal pairs: log q_i = log sf^2 - 1/2 sum log1p(lam) - 1/2 v_i^T diag(inv1) v_i
-        # on both sides (the exponent of Q itself); ratio pairs: q in the scales
-        quad_q = (T.transpose(0, 2, 1) * (-0.5 * inv1)[:, None, :]) @ T
-        const_q = np.log(sf2) - 0.5 * log1p_lam.sum(1)
-        for a in range(E):
-            if ratio[a]:
-                sa[a] = sb[a] = q[a]
-            else:
-                Ql[a] += quad_q[a]
-                Qr[a] += quad_q[a]
-                cl[a] += const_q[a]
-                cr[a] += const_q[a]
-        am[:E] = bm[:E] = 0.5
-        if n_pairs > E:
-            # without their n x n matrices: beta_a beta_b^T o sf_a^2 sf_b^2 exp(-1/2 (nu_i - nu_j)^T (Lam_a +
-            # Lam_b)^-1 (nu_i - nu_j)) is folded into the exponent (its cross term nu_i^T (Lam_a + Lam_b)^-1 nu_j =
-            # (Lam_a^-1 nu_i) . Bm_j, as Bm_j = Lam_a (Lam_a + Lam_b)^-1 nu_j) and beta into the scales
-            d_inv = 1.0 / (sq_len[oa] + sq_len[ob])
-            Lm[E:] = -B_ab_inv[E:] * pa[:, None, :] + (1.0 / sq_len[oa])[:, :, None] * eye
-            Rm[E:] = pb[:, :, None] * eye
-            # for the series form (mm_pairs.c, series_pair) the same cross term nu_i^T Lm^T Rm nu_j as nu_i . (C nu_j),
-            # C = Lm^T Rm: l_i = nu_i, r_j = C nu_j. The kernel's bound on |l_i . r_j|, which picks the series
-            # degree, is then within a few times the true maximum (Lm nu_i, Rm nu_j themselves: 2-1000x; an SVD
-            # balance gave the same degrees as this, 217 against 210 of 240 at degree 2, at 0.25 ms per call).
-            # Only the series uses them: forming C cancels for broad inputs, where the pass keeps the factors.
-            Lb[E:] = eye
-            Rb[E:] = Lm[E:].transpose(0, 2, 1) @ Rm[E:]
-            Ql[E:] = -0.5 * (pa[:, :, None] * B_ab_inv[E:] * pa[:, None, :] + d_inv[:, :, None] * eye)
-            Qr[E:] = -0.5 * (pb[:, :, None] * B_ab_inv[E:] * pb[:, None, :] + d_inv[:, :, None] * eye)
-            cl[E:] = log_c_off + np.log(sf2[oa] * sf2[ob])
-            am[E:] = pa
-            bm[E:] = pb
-            sa[E:] = gp.beta[oa]
-            sb[E:] = gp.beta[ob]
-        flags = ratio.astype(np.intc) | np.where(np.arange(n_pairs) < E, native_kernel.SYMMETRIC,
-                                                 native_kernel.UNWEIGHTED).astype(np.intc)
-        if weights is None:
-            diag_w = np.stack([np.outer(gp.beta[a], gp.beta[a]) - gp.W[a] for a in range(E)])
-        else:
-            diag_w = weights[:E]
-        S_pairs, sum_G, sum_u, U2 = native_kernel.moments(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, diag_w, sa, sb,
-                                                          flags, grad, series_factors=(Lb, Rb))
-    else:
-        if weights is None:
-            weights = pair_weights(X, gp.beta, gp.W, gp.lengthscales, gp.signal_var)
-        S_pairs, sum_G, sum_u, U2 = _pairs_numpy(nu, v, q, log_q, kappa, rho, c0, ratio, B_ab_inv,
-                                                 (log_c_off, pa, pb) if n_pairs > E else None, weights, grad)
+    if weights is None:
+        weights = pair_weights(X, gp.beta, gp.W, gp.lengthscales, gp.signal_var)
+    S_pairs, sum_G, sum_u, U2 = _pairs_numpy(nu, v, q, log_q, kappa, rho, c0, ratio, B_ab_inv,
+                                             (log_c_off, pa, pb) if n_pairs > E else None, weights, grad)
     S = np.empty((E, E))
     S[ia, ib] = S[ib, ia] = S_pairs + extra
 

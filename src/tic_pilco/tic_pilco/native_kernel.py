@@ -1,8 +1,9 @@
-"""The compiled kernel of moment matching's output pairs (native/mm_pairs.c), loaded with ctypes.
+"""The compiled kernel of moment matching (native/mm_pairs.c, native/mm_step.c), loaded with ctypes.
 
-scripts/setup.sh compiles native/mm_pairs.c with the machine's gcc into native/libtic_mm.so (no new
-Python dependency). `moment_matching.gaussian_moments` uses it when it is there and falls back to
-its numpy code otherwise; the numpy code is also the kernel's test oracle.
+scripts/setup.sh compiles native/mm_pairs.c (the output pairs' n x n work, `moments`) and
+native/mm_step.c (the rest of a moment-matching call, `gaussian_moments`) with the machine's gcc into
+native/libtic_mm.so (no new Python dependency). `moment_matching.gaussian_moments` uses it when it is
+there and falls back to its numpy code otherwise; the numpy code is also the kernel's test oracle.
 
 Backend choice, in this order: the `backend` argument of gaussian_moments; `set_backend(...)`; the
 environment variable TIC_PILCO_BACKEND (`numpy` or `compiled`); else compiled when the library
@@ -16,11 +17,12 @@ import ctypes
 import enum
 import os
 import warnings
+import weakref
 
 import numpy as np
 
 __all__ = ["Backend", "set_backend", "resolve_backend", "library_path", "available", "moments", "set_series",
-           "series_enabled"]
+           "series_enabled", "gaussian_moments"]
 
 
 class Backend(enum.StrEnum):
@@ -53,6 +55,10 @@ def _load():
     # pointers (data_as) cost ~10 us each, 14 per call, which showed in the profile at n = 176
     lib.tic_mm_moments.restype = ctypes.c_int
     lib.tic_mm_moments.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 20
+    lib.tic_mm_gaussian_moments.restype = ctypes.c_int
+    lib.tic_mm_gaussian_moments.argtypes = [ctypes.c_int] * 5 + [ctypes.c_void_p] * 23
+    lib.tic_policy_linear.restype = ctypes.c_int
+    lib.tic_policy_linear.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 16
     _state["lib"] = lib
     return lib
 
@@ -168,3 +174,123 @@ def moments(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, weights, s, s_col, flags, grad: 
     if rc != 0:
         raise MemoryError("native moments kernel could not allocate its scratch memory")
     return S, sum_G, sum_u, U2
+
+
+# What the whole-call entry point reads from a GP summary, prepared once per summary (contiguous arrays and
+# the addresses of the W factors); keyed by id, checked against a weak reference (the summary is frozen and
+# holds arrays, so it is not hashable).
+_prepared: dict = {}
+
+
+def _prepare(gp):
+    key = id(gp)
+    hit = _prepared.get(key)
+    if hit is not None and hit[0]() is gp:
+        return hit[1]
+    n, D = gp.support.shape
+    E = gp.beta.shape[0]
+    keep = {k: np.ascontiguousarray(getattr(gp, k), dtype=float)
+            for k in ("support", "beta", "lengthscales", "signal_var", "W")}
+    if gp.pair_weights is not None:
+        diag_w = np.ascontiguousarray(gp.pair_weights[:E], dtype=float)
+    else:
+        diag_w = np.stack([np.outer(gp.beta[a], gp.beta[a]) - gp.W[a] for a in range(E)])
+    nf = np.zeros(E, dtype=np.intc)
+    fac = np.zeros(2 * E, dtype=np.int64)
+    ford = np.zeros(2 * E, dtype=np.intc)
+    factors = []
+    if gp.W_factors is not None:
+        for a, fa in enumerate(gp.W_factors):
+            nf[a] = len(fa)
+            for k, L in enumerate(fa[:2]):
+                L = np.asarray(L, dtype=float)
+                if not (L.flags.c_contiguous or L.flags.f_contiguous):
+                    L = np.ascontiguousarray(L)
+                factors.append(L)
+                fac[2 * a + k] = L.ctypes.data
+                ford[2 * a + k] = int(not L.flags.c_contiguous)
+    prep = dict(keep, diag_w=diag_w, nf=nf, fac=fac, ford=ford, factors=factors, n=n, D=D, E=E)
+    if len(_prepared) > 64:
+        _prepared.clear()
+    _prepared[key] = (weakref.ref(gp), prep)
+    return prep
+
+
+def gaussian_moments(gp, mu, Sigma, grad: bool, degrees_out: np.ndarray | None = None,
+                     flags_out: np.ndarray | None = None):
+    """One whole moment-matching call in C (native/mm_step.c, tic_mm_gaussian_moments): the same outputs as
+    moment_matching.gaussian_moments, as a dict of its MomentResult fields; None when a matrix that must be
+    positive definite is not (the caller's numpy code then raises its own error). degrees_out, flags_out:
+    int32 arrays (E(E+1)/2,) that receive each pair's series degree and flags (as in `moments`)."""
+    lib = _load()
+    prep = _prepare(gp)
+    n, D, E = prep["n"], prep["D"], prep["E"]
+    mu = np.ascontiguousarray(mu, dtype=float)
+    Sigma = np.ascontiguousarray(Sigma, dtype=float)
+    if mu.shape != (D,) or Sigma.shape != (D, D):
+        raise ValueError(f"native gaussian_moments: mu ({D},), Sigma ({D}, {D}) expected, got {mu.shape}, {Sigma.shape}")
+    P = E * (E + 1) // 2
+    for arr in (degrees_out, flags_out):
+        if arr is not None and (arr.dtype != np.intc or arr.shape != (P,) or not arr.flags.c_contiguous):
+            raise ValueError(f"degrees_out and flags_out must be C-contiguous int32 arrays of shape ({P},)")
+    out = {"M": np.empty(E), "S": np.empty((E, E)), "C": np.empty((D, E))}
+    if grad:
+        out.update(dM_dm=np.empty((E, D)), dM_ds=np.empty((E, D, D)), dS_dm=np.empty((E, E, D)),
+                   dS_ds=np.empty((E, E, D, D)), dC_dm=np.empty((D, E, D)), dC_ds=np.empty((D, E, D, D)),
+                   dMdm_ds=np.empty((E, D, D, D)))
+        dptr = [_ptr(out[k]) for k in ("dM_dm", "dM_ds", "dS_dm", "dS_ds", "dC_dm", "dC_ds", "dMdm_ds")]
+    else:
+        dptr = [None] * 7
+    rc = lib.tic_mm_gaussian_moments(
+        n, D, E, int(bool(grad)), int(not series_enabled()), *(_ptr(prep[k]) for k in (
+            "support", "beta", "lengthscales", "signal_var", "diag_w", "W", "nf", "fac", "ford")),
+        _ptr(mu), _ptr(Sigma), _ptr(out["M"]), _ptr(out["S"]), _ptr(out["C"]), *dptr,
+        None if flags_out is None else _ptr(flags_out), None if degrees_out is None else _ptr(degrees_out))
+    if rc == -1:
+        raise MemoryError("native gaussian_moments could not allocate its scratch memory")
+    return None if rc != 0 else out
+
+
+def _policy_arrays(policy):
+    """What tic_policy_linear reads of a LinearPolicy: A, b, the bounds, contiguous; the squashing's code."""
+    from tic_pilco.policies import Squashing
+
+    kind = {Squashing.SINE: 0, Squashing.GSAT: 1}[policy.squashing]
+    return kind, [np.ascontiguousarray(a, dtype=float) for a in (policy.A, policy.b, policy.action_lower,
+                                                                  policy.action_upper)]
+
+
+def linear_policy_moments(policy, m, s):
+    """policies.LinearPolicy.moments in C (native/mm_step.c, tic_policy_linear): the same PolicyMoments
+    fields (partials with respect to m, s and theta), as a dict. The propagation uses the C function with
+    theta-directions directly (tic_step); this form is its test against the numpy code."""
+    lib = _load()
+    F, D = policy.action_dim, policy.state_dim
+    P = policy.n_params
+    X = D + D * D + P
+    sc = policy.state_scale
+    m_n = np.ascontiguousarray((np.asarray(m, dtype=float) - policy.state_offset) / sc)
+    s_n = np.ascontiguousarray(np.asarray(s, dtype=float) / np.outer(sc, sc))
+    dm = np.zeros((D, X))
+    dm[:, :D] = np.eye(D)
+    ds = np.zeros((D, D, X))
+    ds.reshape(D * D, X)[:, D:D + D * D] = np.eye(D * D)
+    dA = np.zeros((F, D, X))
+    dA.reshape(F * D, X)[:, D + D * D:D + D * D + F * D] = np.eye(F * D)
+    db = np.zeros((F, X))
+    db[:, D + D * D + F * D:] = np.eye(F)
+    kind, (A, b, lo, up) = _policy_arrays(policy)
+    M, S, V = np.empty(F), np.empty((F, F)), np.empty((D, F))
+    dM, dS, dV = np.empty((F, X)), np.empty((F, F, X)), np.empty((D, F, X))
+    if lib.tic_policy_linear(F, D, X, kind, *map(_ptr, (A, b, lo, up, m_n, s_n, dm, ds, dA, db, M, S, V, dM, dS,
+                                                         dV))) != 0:
+        raise MemoryError("native tic_policy_linear could not allocate its scratch memory")
+    inv_m, inv_s, row = 1.0 / sc, 1.0 / np.outer(sc, sc), sc[:, None]
+    k_m, k_s = slice(0, D), slice(D, D + D * D)
+    k_p = slice(D + D * D, X)
+    return dict(M=M, S=S, C=row * V,
+                dM_dm=dM[:, k_m] * inv_m, dM_ds=dM[:, k_s].reshape(F, D, D) * inv_s,
+                dS_dm=dS[:, :, k_m] * inv_m, dS_ds=dS[:, :, k_s].reshape(F, F, D, D) * inv_s,
+                dC_dm=row[:, :, None] * dV[:, :, k_m] * inv_m,
+                dC_ds=row[:, :, None, None] * dV[:, :, k_s].reshape(D, F, D, D) * inv_s,
+                dM_dp=dM[:, k_p], dS_dp=dS[:, :, k_p], dC_dp=row[:, :, None] * dV[:, :, k_p])

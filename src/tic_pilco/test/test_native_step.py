@@ -1,0 +1,163 @@
+"""The compiled step (tic_pilco/native/mm_step.c) against the numpy path.
+
+Plain pytest, no ROS. mm_step.c does in C what numpy does around the output pairs' n x n work: the whole
+moment-matching call (tic_mm_gaussian_moments: eigen-decompositions by Jacobi rotations, the pairs'
+factors, the stable variance's triangular solves, the derivative algebra). The numpy path is the oracle;
+tolerances as in test_native_kernel.py: 1e-9 relative per array (max-norm), or, where the sums cancel,
+10 times the numpy path's own round-off under a permutation of the support points. Here: the summaries
+test_native_kernel.py does not cover (FITC's two factors, Fortran- and C-ordered factors, no factors,
+no precomputed pair matrices) and the small linear algebra (Jacobi eigen-decomposition, Cholesky).
+"""
+
+import ctypes
+import dataclasses
+import importlib.util
+import pathlib
+
+import numpy as np
+import pytest
+
+from tic_pilco import native_kernel
+from tic_pilco.gp import GPDynamicsModel
+from tic_pilco.moment_matching import gaussian_moments
+
+# the random summaries and the agreement rule of test_native_kernel.py (pytest's importlib mode: by path)
+_spec = importlib.util.spec_from_file_location("_native_kernel_tests",
+                                               pathlib.Path(__file__).with_name("test_native_kernel.py"))
+_tnk = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_tnk)
+FIELDS, _assert_agree, _random_summaries = _tnk.FIELDS, _tnk._assert_agree, _tnk._random_summaries
+
+pytestmark = pytest.mark.skipif(not native_kernel.available(),
+                                reason="compiled kernel not built (scripts/setup.sh needs gcc)")
+
+
+def _inputs(gp, rng, scale):
+    D = gp.support.shape[1]
+    A = rng.normal(size=(D, D))
+    mu = gp.support[rng.integers(gp.support.shape[0])] + 0.3 * rng.normal(size=D)
+    return mu, scale * (A @ A.T / D + 0.1 * np.eye(D))
+
+
+def _check_all(gp, gp_perm, rng, what):
+    for scale in (1e-6, 0.05, 1.0):
+        mu, Sigma = _inputs(gp, rng, scale)
+        for grad in (False, True):
+            _assert_agree(gaussian_moments(gp, mu, Sigma, grad=grad, backend="numpy"),
+                          gaussian_moments(gp_perm, mu, Sigma, grad=grad, backend="numpy"),
+                          gaussian_moments(gp, mu, Sigma, grad=grad, backend="compiled"),
+                          f"{what}, Sigma scale {scale}, grad={grad}")
+
+
+@pytest.mark.parametrize("D, E, n, M, seed", [(2, 2, 60, 15, 0), (5, 3, 150, 40, 1), (7, 4, 200, 60, 2)])
+def test_whole_call_fitc_summary(D, E, n, M, seed):
+    """FITC: two triangular factors per output (q^T W q = |Lm^-1 q|^2 - |LA^-1 Lm^-1 q|^2)."""
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(n, D)) * rng.uniform(0.5, 2.0, D)
+    Y = np.sin(X @ rng.normal(size=(D, E))) + 0.1 * rng.normal(size=(n, E))
+    log_hyp = np.c_[np.log(rng.uniform(0.8, 3.0, (E, D))) + np.log(X.std(0)),
+                    np.log(rng.uniform(0.5, 2.0, (E, 1))), np.log(rng.uniform(0.05, 0.2, (E, 1)))]
+    Z = X[rng.choice(n, M, replace=False)]
+    perm = rng.permutation(M)
+    gp = GPDynamicsModel.from_hyperparameters(X, Y, log_hyp, inducing_inputs=Z)._summary
+    gp_perm = GPDynamicsModel.from_hyperparameters(X, Y, log_hyp, inducing_inputs=Z[perm])._summary
+    assert all(len(f) == 2 for f in gp.W_factors)
+    _check_all(gp, gp_perm, rng, f"FITC D={D} E={E} M={M}")
+
+
+@pytest.mark.parametrize("layout", ["C", "F", "none", "no pair matrices"])
+def test_whole_call_factor_layouts(layout):
+    """The factors are read in place in either memory order; without them W itself is used (q^T W q), and
+    without precomputed pair matrices the diagonal ones are formed once."""
+    rng = np.random.default_rng(7)
+    gp, gp_perm = _random_summaries(4, 3, 90, rng)
+    if layout in ("C", "F"):
+        order = np.ascontiguousarray if layout == "C" else np.asfortranarray
+        gp = dataclasses.replace(gp, W_factors=tuple(tuple(order(L) for L in f) for f in gp.W_factors))
+        gp_perm = dataclasses.replace(gp_perm, W_factors=tuple(tuple(order(L) for L in f) for f in gp_perm.W_factors))
+    elif layout == "none":
+        gp, gp_perm = dataclasses.replace(gp, W_factors=None), dataclasses.replace(gp_perm, W_factors=None)
+    else:
+        gp, gp_perm = dataclasses.replace(gp, pair_weights=None), dataclasses.replace(gp_perm, pair_weights=None)
+    _check_all(gp, gp_perm, rng, f"factors {layout}")
+
+
+def test_whole_call_reports_pair_forms():
+    """flags_out and degrees_out: each pair's form, as native_kernel.moments reports it."""
+    rng = np.random.default_rng(3)
+    gp, _ = _random_summaries(5, 3, 300, rng)
+    mu, Sigma = _inputs(gp, rng, 1e-8)
+    flags, deg = np.zeros(6, dtype=np.intc), np.zeros(6, dtype=np.intc)
+    out = native_kernel.gaussian_moments(gp, mu, Sigma, True, degrees_out=deg, flags_out=flags)
+    assert np.all(flags[:3] & native_kernel.SYMMETRIC) and np.all(flags[:3] & native_kernel.RATIO)
+    assert np.all(flags[3:] & native_kernel.UNWEIGHTED)
+    assert np.all(deg[3:] >= 0)                               # a narrow input: every off-diagonal pair by the series
+    ref = gaussian_moments(gp, mu, Sigma, grad=True, backend="numpy")
+    for name in FIELDS:
+        assert out[name].shape == getattr(ref, name).shape
+
+
+def _lib():
+    lib = native_kernel._load()
+    lib.tic_sym_eig.argtypes = [ctypes.c_int] + [ctypes.c_void_p] * 4
+    lib.tic_sym_eig.restype = None
+    lib.tic_cholesky.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p]
+    lib.tic_cholesky.restype = ctypes.c_int
+    return lib
+
+
+@pytest.mark.parametrize("D", [1, 2, 4, 7, 10])
+def test_jacobi_eigen_decomposition(D):
+    """A = V diag(lam) V^T with V orthogonal, eigenvalues as LAPACK's, also for repeated and tiny ones."""
+    lib = _lib()
+    rng = np.random.default_rng(D)
+    Q = np.linalg.qr(rng.normal(size=(D, D)))[0]
+    for spectrum in (rng.uniform(0.1, 2.0, D), np.r_[np.ones(D - D // 2), 1e-12 * np.ones(D // 2)],
+                     np.geomspace(1e-9, 1.0, D)):
+        A = np.ascontiguousarray((Q * spectrum) @ Q.T)
+        A = 0.5 * (A + A.T)
+        lam, V, work = np.empty(D), np.empty((D, D)), np.empty((D, D))
+        lib.tic_sym_eig(D, A.ctypes.data, lam.ctypes.data, V.ctypes.data, work.ctypes.data)
+        assert np.allclose(V.T @ V, np.eye(D), atol=1e-14)
+        assert np.max(np.abs((V * lam) @ V.T - A)) <= 1e-14 * np.max(np.abs(A))
+        assert np.max(np.abs(np.sort(lam) - np.linalg.eigvalsh(A))) <= 1e-14 * np.max(spectrum)
+
+
+def test_cholesky_and_its_refusal():
+    lib = _lib()
+    rng = np.random.default_rng(1)
+    for D in (1, 3, 7):
+        A = rng.normal(size=(D, D))
+        A = np.ascontiguousarray(A @ A.T + 0.1 * np.eye(D))
+        L = np.empty((D, D))
+        assert lib.tic_cholesky(D, A.ctypes.data, L.ctypes.data) == 0
+        assert np.max(np.abs(L - np.linalg.cholesky(A))) <= 1e-13 * np.max(np.abs(L))
+        B = np.ascontiguousarray(A - 2 * np.max(np.linalg.eigvalsh(A)) * np.eye(D))
+        assert lib.tic_cholesky(D, B.ctypes.data, L.ctypes.data) == -2
+
+
+@pytest.mark.parametrize("squashing", ["gsat", "sine"])
+@pytest.mark.parametrize("D, F, seed", [(1, 1, 0), (4, 3, 1), (7, 2, 2), (3, 5, 3)])
+def test_linear_policy_moments_match_numpy(squashing, D, F, seed):
+    """tic_policy_linear (the pre-squash moments, gSat's linear maps and the sine's exact moments, with the
+    derivatives along any directions) gives LinearPolicy.moments' twelve arrays within 1e-12 relative, or
+    1e-14 half^2 absolute: cov[u] = half^2 (E[sin a sin b] - E[sin a] E[sin b]) subtracts terms of order
+    half^2, so a nearly deterministic input leaves only their rounding (numpy's as well as C's)."""
+    from tic_pilco.policies import LinearPolicy
+
+    rng = np.random.default_rng(seed)
+    policy = LinearPolicy(D, F, -0.5 - rng.uniform(size=F), 0.9 + rng.uniform(size=F),
+                          state_offset=rng.normal(size=D), state_scale=rng.uniform(0.5, 3.0, D),
+                          squashing=squashing).randomize(rng, 0.7)
+    floor = 1e-14 * float(np.max(policy.action_upper - policy.action_lower)) ** 2
+    for spread in (1e-6, 0.3, 3.0):
+        m = rng.normal(size=D)
+        A = rng.normal(size=(D, D))
+        s = spread * A @ A.T
+        ref = policy.moments(m, s)
+        got = native_kernel.linear_policy_moments(policy, m, s)
+        for name, value in got.items():
+            expected = getattr(ref, name)
+            scale = max(float(np.max(np.abs(expected))), 1e-300)
+            assert value.shape == expected.shape
+            assert np.max(np.abs(value - expected)) <= max(1e-12 * scale, floor), f"{name}, spread {spread}"

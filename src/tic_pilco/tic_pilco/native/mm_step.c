@@ -1,0 +1,673 @@
+/* The rest of one moment-matching call in C: everything moment_matching.gaussian_moments does around the
+ * output pairs' n x n work (mm_pairs.c, tic_mm_moments), so that a compiled call is one ctypes call.
+ *
+ * C99 and libm only; built into the same libtic_mm.so as mm_pairs.c by scripts/setup.sh (same flags, no
+ * -ffast-math). The numpy code of moment_matching.py is the oracle (test_native_step.py). What is here,
+ * in the order of gaussian_moments (module docstring of moment_matching.py for the formulas):
+ *   - per output a: the eigen-decomposition of S~_a = Lam_a^-1/2 Sigma Lam_a^-1/2 (cyclic Jacobi: D is
+ *     small, and the moments do not depend on the eigenbasis, only the rounding does), B_a^-1, the whitened
+ *     offsets v_ai, w_ai = B_a^-1 nu_i, q_ai, M_a, g_a = dM_a/dmu and C = Sigma g^T;
+ *   - the factors of every output pair (diagonal pairs: ratio or bounded-exponent form; off-diagonal:
+ *     Cholesky of Sigma + P^-1 for the log-determinant and its inverse), the stable variance's
+ *     q^T W q = |L1^-1 q|^2 - |L2^-1 L1^-1 q|^2 (forward substitution on the caller's factors, read in
+ *     place, C- or Fortran-ordered), then tic_mm_moments;
+ *   - with derivatives: H_a, T3_a, the pairs' dS/dmu and dS/dSigma, dg/dSigma, dC/dmu and dC/dSigma.
+ * Returns 0, -1 when memory could not be allocated, -2 when a matrix that must be positive definite is not
+ * (the caller then runs the numpy path, which raises its own error). */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double *Lm, const double *Ql,
+                   const double *cl, const double *Rm, const double *Qr, const double *cr, const double *am,
+                   const double *bm, const double *weights, const double *s, const double *s_col,
+                   const int *flags, double *S, double *sumG, double *sumu, double *U2, const double *Lb,
+                   const double *Rb, int *series_degree_out);
+
+#define RATIO_FORM_MAX_EXPONENT 300.0 /* moment_matching._RATIO_FORM_MAX_EXPONENT */
+#define F_RATIO 1
+#define F_SYMMETRIC 2
+#define F_UNWEIGHTED 8
+#define F_DIRECT 16
+
+/* Symmetric eigen-decomposition A = V diag(lam) V^T of a small D x D matrix by cyclic Jacobi rotations;
+ * V column k is the k-th eigenvector (V[i * D + k]). A is read, not changed. */
+void tic_sym_eig(int D, const double *A, double *lam, double *V, double *work) {
+    double *a = work;
+    memcpy(a, A, sizeof(double) * (size_t)D * D);
+    for (int i = 0; i < D; ++i)
+        for (int j = 0; j < D; ++j) V[i * D + j] = i == j;
+    for (int sweep = 0; sweep < 60; ++sweep) {
+        double off = 0.0, diag = 0.0;
+        for (int p = 0; p < D; ++p) {
+            diag += a[p * D + p] * a[p * D + p];
+            for (int q = p + 1; q < D; ++q) off += a[p * D + q] * a[p * D + q];
+        }
+        if (off == 0.0 || off <= 1e-36 * diag) break;
+        for (int p = 0; p < D; ++p) {
+            for (int q = p + 1; q < D; ++q) {
+                const double apq = a[p * D + q];
+                if (apq == 0.0) continue;
+                const double theta = (a[q * D + q] - a[p * D + p]) / (2.0 * apq);
+                const double t = (theta >= 0.0 ? 1.0 : -1.0) / (fabs(theta) + sqrt(theta * theta + 1.0));
+                const double c = 1.0 / sqrt(t * t + 1.0), s = t * c;
+                for (int k = 0; k < D; ++k) {             /* A <- A J (columns p, q) */
+                    const double akp = a[k * D + p], akq = a[k * D + q];
+                    a[k * D + p] = c * akp - s * akq;
+                    a[k * D + q] = s * akp + c * akq;
+                }
+                for (int k = 0; k < D; ++k) {             /* A <- J^T A (rows p, q) */
+                    const double apk = a[p * D + k], aqk = a[q * D + k];
+                    a[p * D + k] = c * apk - s * aqk;
+                    a[q * D + k] = s * apk + c * aqk;
+                }
+                a[p * D + q] = a[q * D + p] = 0.0;
+                for (int k = 0; k < D; ++k) {             /* V <- V J */
+                    const double vkp = V[k * D + p], vkq = V[k * D + q];
+                    V[k * D + p] = c * vkp - s * vkq;
+                    V[k * D + q] = s * vkp + c * vkq;
+                }
+            }
+        }
+    }
+    for (int k = 0; k < D; ++k) lam[k] = a[k * D + k];
+}
+
+/* Lower Cholesky factor L (row-major, upper part zero) of a symmetric positive-definite A; -2 if it is not. */
+int tic_cholesky(int D, const double *A, double *L) {
+    for (int i = 0; i < D; ++i) {
+        for (int j = 0; j <= i; ++j) {
+            double s = A[i * D + j];
+            for (int k = 0; k < j; ++k) s -= L[i * D + k] * L[j * D + k];
+            if (i == j) {
+                if (!(s > 0.0)) return -2;
+                L[i * D + i] = sqrt(s);
+            } else {
+                L[i * D + j] = s / L[j * D + j];
+            }
+        }
+        for (int j = i + 1; j < D; ++j) L[i * D + j] = 0.0;
+    }
+    return 0;
+}
+
+/* A^-1 from its Cholesky factor L (A = L L^T), symmetrised. work: D x D. */
+static void inverse_from_cholesky(int D, const double *L, double *Ainv, double *work) {
+    double *Li = work;                                 /* L^-1, lower */
+    for (int j = 0; j < D; ++j) {
+        for (int i = 0; i < D; ++i) {
+            if (i < j) { Li[i * D + j] = 0.0; continue; }
+            double s = i == j ? 1.0 : 0.0;
+            for (int k = j; k < i; ++k) s -= L[i * D + k] * Li[k * D + j];
+            Li[i * D + j] = s / L[i * D + i];
+        }
+    }
+    for (int i = 0; i < D; ++i)
+        for (int j = 0; j <= i; ++j) {
+            double s = 0.0;
+            for (int k = i; k < D; ++k) s += Li[k * D + i] * Li[k * D + j];
+            Ainv[i * D + j] = Ainv[j * D + i] = s;
+        }
+}
+
+/* y = L^-1 b for a lower-triangular n x n L read in place (only its lower triangle): row-major when
+ * fortran == 0, else column-major (L[i][j] at j * n + i). */
+static void solve_lower(int n, const double *L, int fortran, const double *b, double *y) {
+    if (!fortran) {
+        for (int i = 0; i < n; ++i) {
+            const double *row = L + (size_t)i * n;
+            double s = b[i];
+            for (int j = 0; j < i; ++j) s -= row[j] * y[j];
+            y[i] = s / row[i];
+        }
+    } else {
+        memcpy(y, b, sizeof(double) * (size_t)n);
+        for (int j = 0; j < n; ++j) {
+            const double *col = L + (size_t)j * n;
+            const double yj = (y[j] /= col[j]);
+            for (int i = j + 1; i < n; ++i) y[i] -= col[i] * yj;
+        }
+    }
+}
+
+/* q^T W_a q: from the factors (nf = 1: |L1^-1 q|^2; nf = 2: minus |L2^-1 L1^-1 q|^2), or W itself (nf = 0). */
+static double quadratic_w(int n, int nf, const double *L1, int f1, const double *L2, int f2, const double *W,
+                          const double *q, double *y, double *z) {
+    double out = 0.0;
+    if (nf == 0) {
+        for (int i = 0; i < n; ++i) {
+            double s = 0.0;
+            for (int j = 0; j < n; ++j) s += W[(size_t)i * n + j] * q[j];
+            out += q[i] * s;
+        }
+        return out;
+    }
+    solve_lower(n, L1, f1, q, y);
+    for (int i = 0; i < n; ++i) out += y[i] * y[i];
+    if (nf > 1) {
+        solve_lower(n, L2, f2, y, z);
+        for (int i = 0; i < n; ++i) out -= z[i] * z[i];
+    }
+    return out;
+}
+
+/* One moment-matching call (gaussian_moments' compiled path), normalised units.
+ * Inputs: X (n, D) support points, beta (E, n), ell (E, D) lengthscales, sf2 (E), diag_w (E, n, n) the diagonal
+ * pairs' matrices beta beta^T - W, W (E, n, n) (read only for outputs with nf = 0), per output nf[a] factors at
+ * fac[2a], fac[2a+1] (addresses) with fortran flags ford[2a], ford[2a+1]; mu (D), Sigma (D, D); direct != 0
+ * forbids the series forms (native_kernel.DIRECT).
+ * Outputs: M (E), S (E, E), C (D, E); with grad dM_dm (E, D), dM_ds (E, D, D), dS_dm (E, E, D),
+ * dS_ds (E, E, D, D), dC_dm (D, E, D), dC_ds (D, E, D, D), dMdm_ds (E, D, D, D); flags_out, degrees_out
+ * (P = E(E+1)/2 ints each) if not NULL: each pair's flags and series degree (as native_kernel.moments). */
+int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const double *X, const double *beta,
+                            const double *ell, const double *sf2, const double *diag_w, const double *W,
+                            const int *nf, const long long *fac, const int *ford, const double *mu,
+                            const double *Sigma, double *M, double *S, double *C, double *dM_dm, double *dM_ds,
+                            double *dS_dm, double *dS_ds, double *dC_dm, double *dC_ds, double *dMdm_ds,
+                            int *flags_out, int *degrees_out) {
+    const int P = E * (E + 1) / 2, DD = D * D;
+    const size_t nD = (size_t)n * D;
+    /* per-output and per-pair scratch */
+    double *nu = malloc(sizeof(double) * nD);
+    double *v = malloc(sizeof(double) * nD * E), *w = malloc(sizeof(double) * nD * E);
+    double *q = malloc(sizeof(double) * (size_t)n * E), *bq = malloc(sizeof(double) * (size_t)n * E);
+    double *sa = malloc(sizeof(double) * (size_t)n * P), *sb = malloc(sizeof(double) * (size_t)n * P);
+    double *small = malloc(sizeof(double) * ((size_t)E * (3 * DD + 6 * D) + (size_t)P * (9 * DD + 3 * D + 6)
+                                              + 4 * DD + 4 * D + 2 * (size_t)n));
+    int *flags = malloc(sizeof(int) * (size_t)P);
+    if (!nu || !v || !w || !q || !bq || !sa || !sb || !small || !flags) {
+        free(nu); free(v); free(w); free(q); free(bq); free(sa); free(sb); free(small); free(flags);
+        return -1;
+    }
+    double *ptr = small;
+#define TAKE(name, count) double *name = ptr; ptr += (count)
+    TAKE(lam, (size_t)E * D); TAKE(VL, (size_t)E * DD); TAKE(B_inv, (size_t)E * DD); TAKE(inv1, (size_t)E * D);
+    TAKE(g, (size_t)E * D); TAKE(H, (size_t)E * DD); TAKE(kappa, (size_t)E * D); TAKE(rho, (size_t)E * D);
+    TAKE(log1p_sum, (size_t)E);
+    TAKE(Bab, (size_t)P * DD); TAKE(Lm, (size_t)P * DD); TAKE(Rm, (size_t)P * DD); TAKE(Ql, (size_t)P * DD);
+    TAKE(Qr, (size_t)P * DD); TAKE(Lb, (size_t)P * DD); TAKE(Rb, (size_t)P * DD); TAKE(U2, (size_t)P * DD);
+    TAKE(Xw, (size_t)P * DD);
+    TAKE(am, (size_t)P * D); TAKE(bm, (size_t)P * D); TAKE(cl, (size_t)P); TAKE(cr, (size_t)P);
+    TAKE(extra, (size_t)P); TAKE(Spairs, (size_t)P);
+    TAKE(sumG, (size_t)P); TAKE(sumu, (size_t)P * D);
+    TAKE(St, DD); TAKE(V, DD); TAKE(work, DD); TAKE(Lc, DD);
+    TAKE(il, D); TAKE(pinv, D); TAKE(pa, D); TAKE(pb, D);
+    TAKE(y1, n); TAKE(y2, n);
+#undef TAKE
+    int rc = 0;
+    for (size_t k = 0; k < nD; ++k) nu[k] = X[k] - mu[k % D];
+    /* ---- per output ---- */
+    for (int a = 0; a < E; ++a) {
+        double *la = lam + (size_t)a * D, *vl = VL + (size_t)a * DD, *bi = B_inv + (size_t)a * DD;
+        double *i1 = inv1 + (size_t)a * D, *ga = g + (size_t)a * D;
+        double *va = v + nD * a, *wa = w + nD * a, *qa = q + (size_t)a * n, *bqa = bq + (size_t)a * n;
+        for (int d = 0; d < D; ++d) il[d] = 1.0 / ell[(size_t)a * D + d];
+        for (int i = 0; i < D; ++i)
+            for (int j = 0; j < D; ++j) St[i * D + j] = Sigma[i * D + j] * il[i] * il[j];
+        tic_sym_eig(D, St, la, V, work);
+        for (int i = 0; i < D; ++i)
+            for (int k = 0; k < D; ++k) vl[i * D + k] = il[i] * V[i * D + k];
+        double l1s = 0.0;
+        for (int k = 0; k < D; ++k) {
+            i1[k] = 1.0 / (1.0 + la[k]);
+            l1s += log1p(la[k]);
+        }
+        log1p_sum[a] = l1s;
+        for (int i = 0; i < D; ++i)
+            for (int j = 0; j < D; ++j) {
+                double s = 0.0;
+                for (int k = 0; k < D; ++k) s += vl[i * D + k] * i1[k] * vl[j * D + k];
+                bi[i * D + j] = s;
+            }
+        const double cq = log(sf2[a]) - 0.5 * l1s;
+        double Ma = 0.0;
+        for (int d = 0; d < D; ++d) ga[d] = 0.0;
+        for (int i = 0; i < n; ++i) {
+            const double *x = nu + (size_t)i * D;
+            double *vi = va + (size_t)i * D, *wi = wa + (size_t)i * D;
+            double quad = 0.0;
+            for (int k = 0; k < D; ++k) {
+                double s = 0.0;
+                for (int d = 0; d < D; ++d) s += x[d] * vl[d * D + k];
+                vi[k] = s;
+                quad += s * s * i1[k];
+            }
+            for (int d = 0; d < D; ++d) {
+                double s = 0.0;
+                for (int k = 0; k < D; ++k) s += vi[k] * i1[k] * vl[d * D + k];
+                wi[d] = s;
+            }
+            qa[i] = exp(cq - 0.5 * quad);
+            bqa[i] = beta[(size_t)a * n + i] * qa[i];
+            Ma += bqa[i];
+            for (int d = 0; d < D; ++d) ga[d] += bqa[i] * wi[d];
+        }
+        M[a] = Ma;
+    }
+    for (int k = 0; k < D; ++k)
+        for (int a = 0; a < E; ++a) {
+            double s = 0.0;
+            for (int l = 0; l < D; ++l) s += Sigma[k * D + l] * g[(size_t)a * D + l];
+            C[k * E + a] = s;
+        }
+    /* ---- the pairs' factors: diagonal pairs first, then a < b (moment_matching.output_pairs) ---- */
+    memset(Lb, 0, sizeof(double) * (size_t)P * DD);
+    memset(Rb, 0, sizeof(double) * (size_t)P * DD);
+    for (int a = 0; a < E; ++a) {
+        const double *la = lam + (size_t)a * D, *vl = VL + (size_t)a * DD, *i1 = inv1 + (size_t)a * D;
+        const double *va = v + nD * a;
+        double *ka = kappa + (size_t)a * D, *ra = rho + (size_t)a * D;
+        double *bab = Bab + (size_t)a * DD, *lm = Lm + (size_t)a * DD, *rm = Rm + (size_t)a * DD;
+        double *ql = Ql + (size_t)a * DD, *qr = Qr + (size_t)a * DD;
+        double c0 = log1p_sum[a], kmax = 0.0;
+        for (int k = 0; k < D; ++k) {
+            ka[k] = la[k] / (1.0 + 2.0 * la[k]);
+            ra[k] = -la[k] * la[k] / (2.0 * (1.0 + 2.0 * la[k]) * (1.0 + la[k]));
+            c0 -= 0.5 * log1p(2.0 * la[k]);
+            if (ka[k] > kmax) kmax = ka[k];
+        }
+        double vmax = 0.0;
+        for (int i = 0; i < n; ++i) {
+            double s = 0.0;
+            for (int k = 0; k < D; ++k) s += va[(size_t)i * D + k] * va[(size_t)i * D + k];
+            if (s > vmax) vmax = s;
+        }
+        const int ratio = c0 + kmax * vmax < RATIO_FORM_MAX_EXPONENT;
+        const double cq = log(sf2[a]) - 0.5 * log1p_sum[a];
+        /* T = VL^T (v_i = T nu_i): Lm = diag(kappa) T, Rm = T, Ql = Qr = T^T diag(rho) T */
+        for (int k = 0; k < D; ++k)
+            for (int d = 0; d < D; ++d) {
+                lm[k * D + d] = ka[k] * vl[d * D + k];
+                rm[k * D + d] = vl[d * D + k];
+            }
+        for (int i = 0; i < D; ++i)
+            for (int j = 0; j < D; ++j) {
+                double s = 0.0, sq = 0.0, sb2 = 0.0;
+                for (int k = 0; k < D; ++k) {
+                    s += vl[i * D + k] * ra[k] * vl[j * D + k];
+                    sq += vl[i * D + k] * (-0.5 * i1[k]) * vl[j * D + k];
+                    sb2 += vl[i * D + k] / (la[k] + 0.5) * vl[j * D + k];
+                }
+                ql[i * D + j] = qr[i * D + j] = ratio ? s : s + sq;
+                bab[i * D + j] = sb2;
+            }
+        cl[a] = ratio ? c0 : c0 + cq;
+        cr[a] = ratio ? 0.0 : cq;
+        for (int d = 0; d < D; ++d) am[(size_t)a * D + d] = bm[(size_t)a * D + d] = 0.5;
+        for (int i = 0; i < n; ++i)
+            sa[(size_t)a * n + i] = sb[(size_t)a * n + i] = ratio ? q[(size_t)a * n + i] : 1.0;
+        flags[a] = (ratio ? F_RATIO : 0) | F_SYMMETRIC | (direct ? F_DIRECT : 0);
+        if (ratio) {
+            const double *L1 = (const double *)(size_t)fac[2 * a], *L2 = (const double *)(size_t)fac[2 * a + 1];
+            extra[a] = sf2[a] - quadratic_w(n, nf[a], L1, ford[2 * a], L2, ford[2 * a + 1],
+                                            W + (size_t)a * n * n, q + (size_t)a * n, y1, y2);
+        } else {
+            extra[a] = sf2[a] - M[a] * M[a];
+        }
+    }
+    int p = E;
+    for (int a = 0; a < E; ++a)
+        for (int b = a + 1; b < E; ++b, ++p) {
+            const double *ea = ell + (size_t)a * D, *eb = ell + (size_t)b * D;
+            double *bab = Bab + (size_t)p * DD, *lm = Lm + (size_t)p * DD, *rm = Rm + (size_t)p * DD;
+            double *ql = Ql + (size_t)p * DD, *qr = Qr + (size_t)p * DD;
+            double *lb = Lb + (size_t)p * DD, *rb = Rb + (size_t)p * DD;
+            double logp = 0.0;
+            for (int d = 0; d < D; ++d) {
+                const double sqa = ea[d] * ea[d], sqb = eb[d] * eb[d];
+                pinv[d] = 1.0 / (1.0 / sqa + 1.0 / sqb);
+                pa[d] = pinv[d] / sqa;
+                pb[d] = pinv[d] / sqb;
+                logp += log(pinv[d]);
+            }
+            for (int i = 0; i < D; ++i)
+                for (int j = 0; j < D; ++j) St[i * D + j] = Sigma[i * D + j] + (i == j ? pinv[i] : 0.0);
+            if (tic_cholesky(D, St, Lc) != 0) { rc = -2; goto done; }
+            double logdet = 0.0;
+            for (int d = 0; d < D; ++d) logdet += 2.0 * log(Lc[d * D + d]);
+            inverse_from_cholesky(D, Lc, bab, work);
+            const double log_c = -0.5 * (logdet - logp);
+            for (int i = 0; i < D; ++i) {
+                const double sqa = ea[i] * ea[i], sqb = eb[i] * eb[i], dinv = 1.0 / (sqa + sqb);
+                for (int j = 0; j < D; ++j) {
+                    const double bij = bab[i * D + j];
+                    lm[i * D + j] = -bij * pa[j] + (i == j ? 1.0 / sqa : 0.0);
+                    rm[i * D + j] = i == j ? pb[i] : 0.0;
+                    ql[i * D + j] = -0.5 * (pa[i] * bij * pa[j] + (i == j ? dinv : 0.0));
+                    qr[i * D + j] = -0.5 * (pb[i] * bij * pb[j] + (i == j ? dinv : 0.0));
+                    lb[i * D + j] = i == j;
+                }
+            }
+            for (int i = 0; i < D; ++i)                   /* Rb = Lm^T Rm = Lm^T diag(pb) */
+                for (int j = 0; j < D; ++j) rb[i * D + j] = lm[j * D + i] * pb[j];
+            cl[p] = log_c + log(sf2[a] * sf2[b]);
+            cr[p] = 0.0;
+            for (int d = 0; d < D; ++d) {
+                am[(size_t)p * D + d] = pa[d];
+                bm[(size_t)p * D + d] = pb[d];
+            }
+            memcpy(sa + (size_t)p * n, beta + (size_t)a * n, sizeof(double) * (size_t)n);
+            memcpy(sb + (size_t)p * n, beta + (size_t)b * n, sizeof(double) * (size_t)n);
+            flags[p] = F_UNWEIGHTED | (direct ? F_DIRECT : 0);
+            extra[p] = -M[a] * M[b];
+        }
+    if (flags_out) memcpy(flags_out, flags, sizeof(int) * (size_t)P);
+    if (tic_mm_moments(P, n, D, grad, nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, diag_w, sa, sb, flags, Spairs,
+                       grad ? sumG : NULL, grad ? sumu : NULL, grad ? U2 : NULL, Lb, Rb, degrees_out) != 0) {
+        rc = -1;
+        goto done;
+    }
+    p = 0;
+    for (int pass = 0; pass < 2; ++pass)
+        for (int a = 0; a < E; ++a)
+            for (int b = a + pass; b < (pass ? E : a + 1); ++b, ++p)
+                S[a * E + b] = S[b * E + a] = Spairs[p] + extra[p];
+    if (!grad) goto done;
+
+    /* ---- derivatives ---- */
+    for (int a = 0; a < E; ++a) {
+        const double *wa = w + nD * a, *bqa = bq + (size_t)a * n, *bi = B_inv + (size_t)a * DD;
+        const double *ga = g + (size_t)a * D;
+        double *ha = H + (size_t)a * DD, *t3 = dMdm_ds + (size_t)a * DD * D;
+        memset(ha, 0, sizeof(double) * DD);
+        memset(t3, 0, sizeof(double) * DD * D);
+        for (int i = 0; i < n; ++i) {
+            const double *wi = wa + (size_t)i * D, c = bqa[i];
+            for (int l = 0; l < D; ++l) {
+                const double cl_ = c * wi[l];
+                for (int j = 0; j < D; ++j) {
+                    const double clj = cl_ * wi[j];
+                    ha[l * D + j] += clj;
+                    double *t = t3 + (size_t)(l * D + j) * D;
+                    for (int k = 0; k < D; ++k) t[k] += clj * wi[k];
+                }
+            }
+        }
+        for (int l = 0; l < D; ++l)
+            for (int j = 0; j < D; ++j) ha[l * D + j] -= M[a] * bi[l * D + j];
+        /* dg_a/dSigma [l, j, k] = 1/2 (T3 - g_l Binv_jk - Binv_lj g_k - Binv_lk g_j) */
+        for (int l = 0; l < D; ++l)
+            for (int j = 0; j < D; ++j)
+                for (int k = 0; k < D; ++k) {
+                    double *t = t3 + (size_t)(l * D + j) * D + k;
+                    *t = 0.5 * (*t - ga[l] * bi[j * D + k] - bi[l * D + j] * ga[k] - bi[l * D + k] * ga[j]);
+                }
+        for (int d = 0; d < D; ++d) dM_dm[(size_t)a * D + d] = ga[d];
+        for (int k = 0; k < DD; ++k) dM_ds[(size_t)a * DD + k] = 0.5 * ha[k];
+    }
+    p = 0;
+    for (int pass = 0; pass < 2; ++pass)
+        for (int a = 0; a < E; ++a)
+            for (int b = a + pass; b < (pass ? E : a + 1); ++b, ++p) {
+                const double *bab = Bab + (size_t)p * DD, *u2 = U2 + (size_t)p * DD, *su = sumu + (size_t)p * D;
+                const double *ga = g + (size_t)a * D, *gb = g + (size_t)b * D;
+                const double *ha = H + (size_t)a * DD, *hb = H + (size_t)b * DD;
+                double *dmu = dS_dm + ((size_t)a * E + b) * D, *dsg = dS_ds + ((size_t)a * E + b) * DD;
+                for (int i = 0; i < D; ++i) {
+                    double s = 0.0;
+                    for (int k = 0; k < D; ++k) s += bab[i * D + k] * su[k];
+                    dmu[i] = s - (ga[i] * M[b] + M[a] * gb[i]);
+                }
+                double *xw = Xw + (size_t)p * DD;           /* B^-1 U2 B^-1 */
+                for (int i = 0; i < D; ++i)
+                    for (int j = 0; j < D; ++j) {
+                        double s = 0.0;
+                        for (int k = 0; k < D; ++k) s += u2[i * D + k] * bab[k * D + j];
+                        work[i * D + j] = s;
+                    }
+                for (int i = 0; i < D; ++i)
+                    for (int j = 0; j < D; ++j) {
+                        double s = 0.0;
+                        for (int k = 0; k < D; ++k) s += bab[i * D + k] * work[k * D + j];
+                        xw[i * D + j] = 0.5 * (s - sumG[p] * bab[i * D + j])
+                                        - 0.5 * (ha[i * D + j] * M[b] + M[a] * hb[i * D + j]);
+                    }
+                for (int i = 0; i < D; ++i)
+                    for (int j = 0; j < D; ++j) dsg[i * D + j] = 0.5 * (xw[i * D + j] + xw[j * D + i]);
+                if (a != b) {
+                    memcpy(dS_dm + ((size_t)b * E + a) * D, dmu, sizeof(double) * D);
+                    memcpy(dS_ds + ((size_t)b * E + a) * DD, dsg, sizeof(double) * DD);
+                }
+            }
+    /* dC_dm[k, a, j] = (Sigma H_a)_kj; dC_ds[k, a, i, j] = sum_l Sigma_kl dg_ds[a, l, i, j]
+     * + 1/2 (delta_ki g_aj + delta_kj g_ai) */
+    for (int k = 0; k < D; ++k)
+        for (int a = 0; a < E; ++a) {
+            const double *ha = H + (size_t)a * DD, *dg = dMdm_ds + (size_t)a * DD * D, *ga = g + (size_t)a * D;
+            double *cm = dC_dm + ((size_t)k * E + a) * D, *cs = dC_ds + ((size_t)k * E + a) * DD;
+            for (int j = 0; j < D; ++j) {
+                double s = 0.0;
+                for (int l = 0; l < D; ++l) s += Sigma[k * D + l] * ha[l * D + j];
+                cm[j] = s;
+            }
+            for (int ij = 0; ij < DD; ++ij) {
+                double s = 0.0;
+                for (int l = 0; l < D; ++l) s += Sigma[k * D + l] * dg[(size_t)l * DD + ij];
+                cs[ij] = s;
+            }
+            for (int j = 0; j < D; ++j) {
+                cs[k * D + j] += 0.5 * ga[j];
+                cs[j * D + k] += 0.5 * ga[j];
+            }
+        }
+done:
+    free(nu); free(v); free(w); free(q); free(bq); free(sa); free(sb); free(small); free(flags);
+    return rc;
+}
+
+/* ==== The linear policy's moments (policies.LinearPolicy with gSat or the sine; policies.py) ====
+ * A Gaussian block: moments M (F), S (F, F), V = cov[x, .] (D, F) of F quantities, and their derivatives along
+ * X directions (dM (F, X), dS (F, F, X), dV (D, F, X)): the partials with respect to (m, s, theta) flattened into
+ * one axis, or the total derivatives with respect to theta (the propagation's). The steps are those of
+ * policies.py: the pre-squash linear moments, _linear_map, _squash. */
+typedef struct {
+    int F, D, X;
+    double *M, *S, *V, *dM, *dS, *dV;
+} gblock;
+
+static size_t block_doubles(int F, int D, int X) {
+    return (size_t)F * (1 + F + D) * (1 + (size_t)X);
+}
+
+static void block_init(gblock *b, int F, int D, int X, double *mem) {
+    b->F = F; b->D = D; b->X = X;
+    b->M = mem; mem += F;
+    b->S = mem; mem += (size_t)F * F;
+    b->V = mem; mem += (size_t)D * F;
+    b->dM = mem; mem += (size_t)F * X;
+    b->dS = mem; mem += (size_t)F * F * X;
+    b->dV = mem;
+}
+
+/* y = T a, T (K, F): policies._linear_map */
+static void block_linear_map(const gblock *in, int K, const double *T, gblock *out) {
+    const int F = in->F, D = in->D, X = in->X;
+    for (int k = 0; k < K; ++k) {
+        double s = 0.0;
+        for (int f = 0; f < F; ++f) s += T[k * F + f] * in->M[f];
+        out->M[k] = s;
+        for (int x = 0; x < X; ++x) {
+            double t = 0.0;
+            for (int f = 0; f < F; ++f) t += T[k * F + f] * in->dM[(size_t)f * X + x];
+            out->dM[(size_t)k * X + x] = t;
+        }
+    }
+    for (int k = 0; k < K; ++k)
+        for (int l = 0; l < K; ++l) {
+            double s = 0.0;
+            for (int f = 0; f < F; ++f)
+                for (int g = 0; g < F; ++g) s += T[k * F + f] * in->S[f * F + g] * T[l * F + g];
+            out->S[k * K + l] = s;
+            double *o = out->dS + ((size_t)k * K + l) * X;
+            for (int x = 0; x < X; ++x) o[x] = 0.0;
+            for (int f = 0; f < F; ++f)
+                for (int g = 0; g < F; ++g) {
+                    const double t = T[k * F + f] * T[l * F + g];
+                    if (t == 0.0) continue;
+                    const double *d = in->dS + ((size_t)f * F + g) * X;
+                    for (int x = 0; x < X; ++x) o[x] += t * d[x];
+                }
+        }
+    for (int d = 0; d < D; ++d)
+        for (int k = 0; k < K; ++k) {
+            double s = 0.0;
+            for (int f = 0; f < F; ++f) s += in->V[d * F + f] * T[k * F + f];
+            out->V[d * K + k] = s;
+            double *o = out->dV + ((size_t)d * K + k) * X;
+            for (int x = 0; x < X; ++x) o[x] = 0.0;
+            for (int f = 0; f < F; ++f) {
+                const double t = T[k * F + f];
+                if (t == 0.0) continue;
+                const double *dv = in->dV + ((size_t)d * F + f) * X;
+                for (int x = 0; x < X; ++x) o[x] += t * dv[x];
+            }
+        }
+}
+
+/* u = mid + half sin(a) for a ~ N(M, S): policies._squash (exact Gaussian identities, Stein's lemma for C) */
+static void block_sine(const gblock *in, const double *mid, const double *half, gblock *out, double *work) {
+    const int F = in->F, D = in->D, X = in->X;
+    double *damp = work, *sn = work + F, *cs = work + 2 * F, *ms = work + 3 * F;
+    for (int a = 0; a < F; ++a) {
+        damp[a] = exp(-0.5 * in->S[a * F + a]);
+        sn[a] = sin(in->M[a]);
+        cs[a] = cos(in->M[a]);
+        ms[a] = damp[a] * sn[a];
+        out->M[a] = mid[a] + half[a] * ms[a];
+        const double c1 = half[a] * damp[a] * cs[a], c2 = -0.5 * half[a] * ms[a];
+        const double *dm = in->dM + (size_t)a * X, *dsa = in->dS + ((size_t)a * F + a) * X;
+        for (int x = 0; x < X; ++x) out->dM[(size_t)a * X + x] = c1 * dm[x] + c2 * dsa[x];
+    }
+    for (int a = 0; a < F; ++a)
+        for (int b = 0; b < F; ++b) {
+            const double va = in->S[a * F + a], vb = in->S[b * F + b], sab = in->S[a * F + b];
+            const double diff = in->M[a] - in->M[b], summ = in->M[a] + in->M[b];
+            const double Pp = exp(-0.5 * (va + vb - 2.0 * sab)), Rr = exp(-0.5 * (va + vb + 2.0 * sab));
+            const double cd = cos(diff), cm = cos(summ), sd = sin(diff), sm = sin(summ);
+            const double second = 0.5 * (Pp * cd - Rr * cm), hh = half[a] * half[b];
+            out->S[a * F + b] = hh * (second - ms[a] * ms[b]);
+            const double d_ma = 0.5 * (-Pp * sd + Rr * sm), d_mb = 0.5 * (Pp * sd + Rr * sm);
+            const double d_var = 0.5 * (-0.5 * Pp * cd + 0.5 * Rr * cm), d_sab = 0.5 * (Pp * cd + Rr * cm);
+            const double ka = hh * (d_ma - damp[a] * cs[a] * ms[b]), kb = hh * (d_mb - ms[a] * damp[b] * cs[b]);
+            const double kva = hh * (d_var + 0.5 * ms[a] * ms[b]), kvb = hh * (d_var + 0.5 * ms[a] * ms[b]);
+            const double kab = hh * d_sab;
+            const double *dma = in->dM + (size_t)a * X, *dmb = in->dM + (size_t)b * X;
+            const double *dsaa = in->dS + ((size_t)a * F + a) * X, *dsbb = in->dS + ((size_t)b * F + b) * X;
+            const double *dsab = in->dS + ((size_t)a * F + b) * X;
+            double *o = out->dS + ((size_t)a * F + b) * X;
+            for (int x = 0; x < X; ++x)
+                o[x] = ka * dma[x] + kb * dmb[x] + kva * dsaa[x] + kvb * dsbb[x] + kab * dsab[x];
+        }
+    for (int b = 0; b < F; ++b) {
+        const double factor = half[b] * damp[b] * cs[b];
+        const double dfm = -half[b] * damp[b] * sn[b], dfv = -0.5 * factor;
+        const double *dmb = in->dM + (size_t)b * X, *dsbb = in->dS + ((size_t)b * F + b) * X;
+        for (int d = 0; d < D; ++d) {
+            const double v = in->V[d * F + b];
+            out->V[d * F + b] = v * factor;
+            const double *dv = in->dV + ((size_t)d * F + b) * X;
+            double *o = out->dV + ((size_t)d * F + b) * X;
+            for (int x = 0; x < X; ++x) o[x] = dv[x] * factor + v * (dfm * dmb[x] + dfv * dsbb[x]);
+        }
+    }
+}
+
+/* The moments of u = squash(A x + b) for x ~ N(m, s) (normalised units of the policy's input), with their
+ * derivatives along X directions given by dm (D, X), ds (D, D, X), dA (F, D, X), db (F, X). kind: 0 the sine,
+ * 1 gSat (policies.Squashing). Outputs M (F), S (F, F), V = cov[x, u] (D, F), dM (F, X), dS (F, F, X),
+ * dV (D, F, X). Returns 0, or -1 when memory could not be allocated. */
+int tic_policy_linear(int F, int D, int X, int kind, const double *A, const double *b, const double *lower,
+                      const double *upper, const double *m, const double *s, const double *dm, const double *ds,
+                      const double *dA, const double *db, double *M, double *S, double *V, double *dM, double *dS,
+                      double *dV) {
+    const int F2 = 2 * F;
+    double *mem = malloc(sizeof(double) * (block_doubles(F, D, X) + 2 * block_doubles(F2, D, X)
+                                           + (size_t)F2 * (F + F2 + 4) + (size_t)D * F + 4 * (size_t)F2));
+    if (!mem) return -1;
+    gblock pre, a2, s2, out;
+    double *p = mem;
+    block_init(&pre, F, D, X, p); p += block_doubles(F, D, X);
+    block_init(&a2, F2, D, X, p); p += block_doubles(F2, D, X);
+    block_init(&s2, F2, D, X, p); p += block_doubles(F2, D, X);
+    double *T = p; p += (size_t)F2 * F;
+    double *Kt = p; p += (size_t)F * F2;
+    double *work = p; p += 4 * (size_t)F2;
+    double *sAT = p; p += (size_t)D * F;
+    double *mid = p; p += F2;
+    double *half = p; p += F2;
+    /* pre-squash: M = A m + b, S = A s A^T, V = s A^T, and their derivatives */
+    for (int d = 0; d < D; ++d)
+        for (int f = 0; f < F; ++f) {
+            double t = 0.0;
+            for (int e = 0; e < D; ++e) t += s[d * D + e] * A[f * D + e];
+            sAT[d * F + f] = t;
+            pre.V[d * F + f] = t;
+        }
+    for (int f = 0; f < F; ++f) {
+        double t = b[f];
+        for (int d = 0; d < D; ++d) t += A[f * D + d] * m[d];
+        pre.M[f] = t;
+        for (int g = 0; g < F; ++g) {
+            double u = 0.0;
+            for (int d = 0; d < D; ++d) u += A[f * D + d] * sAT[d * F + g];
+            pre.S[f * F + g] = u;
+        }
+        for (int x = 0; x < X; ++x) {
+            double u = db[(size_t)f * X + x];
+            for (int d = 0; d < D; ++d) u += A[f * D + d] * dm[(size_t)d * X + x] + dA[((size_t)f * D + d) * X + x] * m[d];
+            pre.dM[(size_t)f * X + x] = u;
+        }
+    }
+    /* dS[f, g] = dA_f s A_g^T + A_f ds A_g^T + A_f s dA_g^T; dV[d, f] = ds_d A_f^T + s_d dA_f^T */
+    for (int f = 0; f < F; ++f)
+        for (int g = 0; g < F; ++g) {
+            double *o = pre.dS + ((size_t)f * F + g) * X;
+            for (int x = 0; x < X; ++x) o[x] = 0.0;
+            for (int d = 0; d < D; ++d) {
+                const double *daf = dA + ((size_t)f * D + d) * X, *dag = dA + ((size_t)g * D + d) * X;
+                const double wf = sAT[d * F + g], wg = sAT[d * F + f];   /* (s A^T)[d, g], (A s)[f, d] = (s A^T)[d, f] */
+                for (int x = 0; x < X; ++x) o[x] += daf[x] * wf + wg * dag[x];
+                for (int e = 0; e < D; ++e) {
+                    const double t = A[f * D + d] * A[g * D + e];
+                    const double *dse = ds + ((size_t)d * D + e) * X;
+                    for (int x = 0; x < X; ++x) o[x] += t * dse[x];
+                }
+            }
+        }
+    for (int d = 0; d < D; ++d)
+        for (int f = 0; f < F; ++f) {
+            double *o = pre.dV + ((size_t)d * F + f) * X;
+            for (int x = 0; x < X; ++x) o[x] = 0.0;
+            for (int e = 0; e < D; ++e) {
+                const double af = A[f * D + e], sde = s[d * D + e];
+                const double *dse = ds + ((size_t)d * D + e) * X, *dae = dA + ((size_t)f * D + e) * X;
+                for (int x = 0; x < X; ++x) o[x] += dse[x] * af + sde * dae[x];
+            }
+        }
+    out.F = F; out.D = D; out.X = X;
+    out.M = M; out.S = S; out.V = V; out.dM = dM; out.dS = dS; out.dV = dV;
+    if (kind == 1) {
+        /* gSat: a = (u~, 3 u~), sin(a) exactly, u = mid + half (9/8 sin u~ + 1/8 sin 3u~) */
+        for (int k = 0; k < F2; ++k) {
+            for (int f = 0; f < F; ++f) T[k * F + f] = (k % F == f) ? (k < F ? 1.0 : 3.0) : 0.0;
+            mid[k] = 0.0;
+            half[k] = 1.0;
+        }
+        block_linear_map(&pre, F2, T, &a2);
+        block_sine(&a2, mid, half, &s2, work);
+        for (int f = 0; f < F; ++f)
+            for (int k = 0; k < F2; ++k)
+                Kt[f * F2 + k] = (k % F == f) ? (k < F ? 9.0 / 8.0 : 1.0 / 8.0) * (0.5 * (upper[f] - lower[f])) : 0.0;
+        block_linear_map(&s2, F, Kt, &out);
+        for (int f = 0; f < F; ++f) M[f] += 0.5 * (upper[f] + lower[f]);
+    } else {
+        for (int f = 0; f < F; ++f) {
+            mid[f] = 0.5 * (upper[f] + lower[f]);
+            half[f] = 0.5 * (upper[f] - lower[f]);
+        }
+        block_sine(&pre, mid, half, &out, work);
+    }
+    free(mem);
+    return 0;
+}
+
