@@ -161,3 +161,97 @@ def test_linear_policy_moments_match_numpy(squashing, D, F, seed):
             scale = max(float(np.max(np.abs(expected))), 1e-300)
             assert value.shape == expected.shape
             assert np.max(np.abs(value - expected)) <= max(1e-12 * scale, floor), f"{name}, spread {spread}"
+
+
+def _trajectory_case(D, F, n, seed, squashing):
+    """A fitted-from-hyperparameters GP on random transitions, a linear policy and a saturating cost; the
+    same GP with its support points permuted (numpy's own round-off)."""
+    from tic_pilco.costs import SaturatingCost
+    from tic_pilco.policies import LinearPolicy
+
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(n, D + F)) * rng.uniform(0.5, 2.0, D + F)
+    Y = 0.3 * np.tanh(X @ rng.normal(size=(D + F, D))) + 0.01 * rng.normal(size=(n, D))
+    log_hyp = np.c_[np.log(rng.uniform(1.0, 3.0, (D, D + F))) + np.log(X.std(0)),
+                    np.log(rng.uniform(0.2, 0.5, (D, 1))), np.log(rng.uniform(0.01, 0.05, (D, 1)))]
+    perm = rng.permutation(n)
+    model = GPDynamicsModel.from_hyperparameters(X, Y, log_hyp, prior_mean="zero")
+    model_perm = GPDynamicsModel.from_hyperparameters(X[perm], Y[perm], log_hyp, prior_mean="zero")
+    policy = LinearPolicy(D, F, -1.0, 1.0, state_offset=0.1 * rng.normal(size=D), state_scale=rng.uniform(0.5, 2.0, D),
+                          squashing=squashing).randomize(rng, 0.5)
+    cost = SaturatingCost(D, [0], [0.5], 1.0)
+    m0 = X[:, :D].mean(0)
+    s0 = 0.01 * np.diag(X[:, :D].var(0))
+    return model, model_perm, policy, cost, m0, s0
+
+
+def _rel(a, b):
+    return float(np.max(np.abs(np.asarray(a) - np.asarray(b))) / max(float(np.max(np.abs(a))), 1e-300))
+
+
+@pytest.mark.parametrize("D, F, n, seed, squashing, noise", [(1, 1, 30, 0, "gsat", False), (2, 1, 80, 1, "sine", True),
+                                                             (3, 2, 120, 2, "gsat", False), (4, 3, 200, 3, "gsat", True)])
+def test_compiled_step_trajectory_matches_numpy(D, F, n, seed, squashing, noise, monkeypatch):
+    """predict_trajectory with the whole step in C (tic_step) against the numpy path: J within 1e-9 relative,
+    dJ/dtheta, means and covariances within 1e-9 or 10x numpy's own round-off (support points permuted)."""
+    from tic_pilco.propagation import predict_trajectory
+
+    model, model_perm, policy, cost, m0, s0 = _trajectory_case(D, F, n, seed, squashing)
+    H = 15
+    runs = {}
+    for name, backend, mdl in (("numpy", "numpy", model), ("perm", "numpy", model_perm), ("c", "compiled", model)):
+        monkeypatch.setattr(native_kernel, "_state", dict(native_kernel._state, backend=native_kernel.Backend(backend)))
+        runs[name] = predict_trajectory(policy, mdl, cost, m0, s0, H, grad=True,
+                                        add_observation_noise_to_predictions=noise)
+        if name == "c":
+            j_only = predict_trajectory(policy, mdl, cost, m0, s0, H, grad=False,
+                                        add_observation_noise_to_predictions=noise)
+    ref, own, got = runs["numpy"], runs["perm"], runs["c"]
+    assert _rel(ref.J, got.J) <= 1e-9
+    assert _rel(got.J, j_only.J) <= 1e-9 and _rel(got.covs, j_only.covs) <= 1e-9   # J alone
+    for what in ("grad", "means", "covs"):
+        a, b, c = getattr(ref, what), getattr(own, what), getattr(got, what)
+        assert _rel(a, c) <= max(1e-9, 10 * _rel(a, b)), f"{what}: {_rel(a, c):.2g}, numpy's own {_rel(a, b):.2g}"
+
+
+def test_compiled_step_is_used_only_where_it_applies(monkeypatch):
+    """The C step runs for the plain step of a LinearPolicy with a GPDynamicsModel on the compiled backend;
+    a refused step (None) falls back to the numpy step and gives the same trajectory."""
+    from tic_pilco import propagation
+    from tic_pilco.policies import RBFPolicy
+
+    model, _, policy, cost, m0, s0 = _trajectory_case(2, 1, 60, 5, "gsat")
+    assert isinstance(propagation._compiled_step(policy, model, None, 0), native_kernel.CompiledStep)
+    assert propagation._compiled_step(policy, model, None, 1) is None
+    assert propagation._compiled_step(RBFPolicy(2, 1, -1, 1, n_basis=3), model, None, 0) is None
+    monkeypatch.setattr(native_kernel, "_state", dict(native_kernel._state, backend=native_kernel.Backend.NUMPY))
+    assert propagation._compiled_step(policy, model, None, 0) is None
+    monkeypatch.setattr(native_kernel, "_state", dict(native_kernel._state, backend=native_kernel.Backend.COMPILED))
+    in_c = propagation.predict_trajectory(policy, model, cost, m0, s0, 8)
+    monkeypatch.setattr(native_kernel.CompiledStep, "__call__", lambda self, *a: None)
+    refused = propagation.predict_trajectory(policy, model, cost, m0, s0, 8)
+    assert _rel(refused.J, in_c.J) <= 1e-9 and _rel(refused.grad, in_c.grad) <= 1e-7
+
+
+def test_compiled_step_clips_and_counts_psd_repairs_as_predict_moments_does(monkeypatch):
+    """A GP whose predicted covariance is not PSD (W scaled up, so q^T W q exceeds sf^2 and the variances go
+    negative): the C step clips it and counts the repairs as GPDynamicsModel.predict_moments does."""
+    from tic_pilco.propagation import predict_trajectory
+
+    model, _, policy, cost, m0, s0 = _trajectory_case(2, 1, 40, 6, "gsat")
+    summary = model._summary
+    model._summary = dataclasses.replace(summary, W=50.0 * summary.W, W_factors=None, pair_weights=None)
+    counts, runs = {}, {}
+    for backend in ("numpy", "compiled"):
+        monkeypatch.setattr(native_kernel, "_state", dict(native_kernel._state, backend=native_kernel.Backend(backend)))
+        model.n_psd_repairs_ = 0
+        runs[backend] = predict_trajectory(policy, model, cost, m0, s0, 1)
+        counts[backend] = model.n_psd_repairs_
+        # further on the propagated state itself loses definiteness: the C step refuses it and the numpy
+        # step raises its error
+        with pytest.raises(ValueError, match="not positive semi-definite"):
+            predict_trajectory(policy, model, cost, m0, s0, 6)
+    assert counts["numpy"] == 1 and counts["compiled"] == 1
+    assert _rel(runs["numpy"].J, runs["compiled"].J) <= 1e-9
+    assert _rel(runs["numpy"].covs, runs["compiled"].covs) <= 1e-9
+    assert _rel(runs["numpy"].grad, runs["compiled"].grad) <= 1e-9

@@ -22,7 +22,7 @@ import weakref
 import numpy as np
 
 __all__ = ["Backend", "set_backend", "resolve_backend", "library_path", "available", "moments", "set_series",
-           "series_enabled", "gaussian_moments"]
+           "series_enabled", "gaussian_moments", "linear_policy_moments", "CompiledStep"]
 
 
 class Backend(enum.StrEnum):
@@ -59,6 +59,8 @@ def _load():
     lib.tic_mm_gaussian_moments.argtypes = [ctypes.c_int] * 5 + [ctypes.c_void_p] * 23
     lib.tic_policy_linear.restype = ctypes.c_int
     lib.tic_policy_linear.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 16
+    lib.tic_step.restype = ctypes.c_int
+    lib.tic_step.argtypes = [ctypes.c_int] * 6 + [ctypes.c_void_p] * 12
     _state["lib"] = lib
     return lib
 
@@ -294,3 +296,58 @@ def linear_policy_moments(policy, m, s):
                 dC_dm=row[:, :, None] * dV[:, :, k_m] * inv_m,
                 dC_ds=row[:, :, None, None] * dV[:, :, k_s].reshape(D, F, D, D) * inv_s,
                 dM_dp=dM[:, k_p], dS_dp=dS[:, :, k_p], dC_dp=row[:, :, None] * dV[:, :, k_p])
+
+
+class CompiledStep:
+    """propagation.propagate_step in C (native/mm_step.c, tic_step) for a LinearPolicy and a fitted
+    gp.GPDynamicsModel: the policy's moments, the joint Gaussian, the GP's whole moment-matching call with
+    predict_moments' checks, PSD clip and units, and the chain rule of the sensitivities, in one ctypes call.
+
+    Built once per trajectory (theta and the model are fixed while it is used). Calling it returns
+    (m', s', dm', ds') as propagate_step does, or None where the C step refused (an input covariance not
+    positive semi-definite, a failed factorisation): the caller then runs the numpy step, which raises the
+    error that names the problem or computes the step itself.
+    """
+
+    def __init__(self, policy, model):
+        self.lib = _load()
+        self.model = model
+        self.D, self.F, self.P = policy.state_dim, policy.action_dim, policy.n_params
+        self.kind, pol = _policy_arrays(policy)
+        pol += [np.ascontiguousarray(a, dtype=float) for a in (policy.state_offset, policy.state_scale)]
+        prep = _prepare(model._summary)
+        self.n = prep["n"]
+        norm = [np.ascontiguousarray(a, dtype=float) for a in (model._x_mean, model._x_std, model._y_mean,
+                                                                model._y_std)]
+        self._keep = (pol, prep, norm)
+        self.pol = np.array([a.ctypes.data for a in pol], dtype=np.int64)
+        self.gp = np.array([prep[k].ctypes.data for k in ("support", "beta", "lengthscales", "signal_var", "diag_w",
+                                                           "W", "nf", "fac", "ford")]
+                           + [a.ctypes.data for a in norm], dtype=np.int64)
+        self.repairs = np.zeros(1, dtype=np.intc)
+
+    def __call__(self, m, s, dm=None, ds=None, noise=None):
+        D, P = self.D, self.P
+        grad = dm is not None
+        m = np.ascontiguousarray(m, dtype=float)
+        s = np.ascontiguousarray(s, dtype=float)
+        m1, s1 = np.empty(D), np.empty((D, D))
+        if grad:
+            dm = np.ascontiguousarray(dm, dtype=float)
+            ds = np.ascontiguousarray(ds, dtype=float)
+            dm1, ds1 = np.empty((D, P)), np.empty((D, D, P))
+            grads = (_ptr(dm), _ptr(ds), _ptr(m1), _ptr(s1), _ptr(dm1), _ptr(ds1))
+        else:
+            dm1 = ds1 = None
+            grads = (None, None, _ptr(m1), _ptr(s1), None, None)
+        noise = None if noise is None else np.ascontiguousarray(noise, dtype=float)
+        self.repairs[0] = 0
+        rc = self.lib.tic_step(D, self.F, self.n, int(grad), self.kind, int(not series_enabled()), _ptr(self.pol),
+                               _ptr(self.gp), None if noise is None else _ptr(noise), _ptr(m), _ptr(s), *grads,
+                               _ptr(self.repairs))
+        if rc == -1:
+            raise MemoryError("native tic_step could not allocate its scratch memory")
+        if rc != 0:
+            return None
+        self.model.n_psd_repairs_ += int(self.repairs[0])
+        return m1, s1, dm1, ds1

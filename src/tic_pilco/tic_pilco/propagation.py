@@ -55,7 +55,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tic_pilco import native_kernel
 from tic_pilco.gaussian_block import cho_solve, cholesky
+from tic_pilco.gp import GPDynamicsModel
+from tic_pilco.policies import LinearPolicy
 
 
 @dataclass(frozen=True)
@@ -303,6 +306,26 @@ def propagate_step_carried(m, s, policy, model, n_actions: int, dm=None, ds=None
     return _linear_map(joint, A)
 
 
+def _compiled_step(policy, model, augmentation, carried: int):
+    """native_kernel.CompiledStep when the whole step can run in C, else None (the numpy step).
+
+    In C: the plain step (no augmentation, no carried actions) of a LinearPolicy (either squashing) with a
+    fitted GPDynamicsModel whose predict_moments is its own, of matching sizes, on the compiled backend
+    (tic_pilco.native_kernel). Anything else, and any step the C code refuses, runs propagate_step.
+    """
+    if augmentation is not None or carried or type(policy) is not LinearPolicy:
+        return None
+    if not isinstance(model, GPDynamicsModel) or type(model).predict_moments is not GPDynamicsModel.predict_moments:
+        return None
+    summary = getattr(model, "_summary", None)
+    D, F = policy.state_dim, policy.action_dim
+    if summary is None or summary.support.shape[1] != D + F or summary.beta.shape[0] != D:
+        return None
+    if native_kernel.resolve_backend() is not native_kernel.Backend.COMPILED:
+        return None
+    return native_kernel.CompiledStep(policy, model)
+
+
 def predict_trajectory(policy, model, cost, m0, s0, horizon: int, grad: bool = True,
                        add_observation_noise_to_predictions: bool = False,
                        augmentation=None, carried_actions: int = 0) -> PredictedTrajectory:
@@ -320,6 +343,10 @@ def predict_trajectory(policy, model, cost, m0, s0, horizon: int, grad: bool = T
     carried_actions: F > 0 carries the previous action in the state (propagate_step_carried): m0, s0
     are over (x_0, u_{-1}), the command in force when the rollout starts; the policy and the cost see
     x, the model (x, u_{t-1}, u_t). The returned means and covs are over (x, u_{t-1}).
+
+    On the compiled backend the plain step of a LinearPolicy with a GPDynamicsModel runs in C
+    (native_kernel.CompiledStep, native/mm_step.c: the same formulas as propagate_step, one call per step);
+    the cost is evaluated here.
     """
     m = np.asarray(m0, dtype=float).copy()
     s = np.asarray(s0, dtype=float).copy()
@@ -353,6 +380,7 @@ def predict_trajectory(policy, model, cost, m0, s0, horizon: int, grad: bool = T
     means, covs, costs = [m], [s], []
     total_grad = np.zeros(P) if grad else None
     x = slice(0, D - carried)                    # what the cost sees (views: no copy without carried actions)
+    compiled = _compiled_step(policy, model, augmentation, carried)   # the whole step in C, or None
     for t in range(int(horizon) + 1):
         c = cost.expected(m[x], s[x, x])
         costs.append(c.value)
@@ -360,7 +388,10 @@ def predict_trajectory(policy, model, cost, m0, s0, horizon: int, grad: bool = T
             total_grad += c.d_m @ dm[x] + _contract_s(c.d_s, ds[x, x])
         if t == int(horizon):
             break
-        if carried:
+        stepped = None if compiled is None else compiled(m, s, dm, ds, noise)
+        if stepped is not None:
+            m, s, dm, ds = stepped
+        elif carried:
             m, s, dm, ds = propagate_step_carried(m, s, policy, model, carried, dm, ds, noise)
         elif augmentation is None:
             m, s, dm, ds = propagate_step(m, s, policy, model, dm, ds, noise)

@@ -30,6 +30,26 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
 #define F_UNWEIGHTED 8
 #define F_DIRECT 16
 
+/* sum_i x_i (y_i when y), in four-lane partial sums (gcc keeps a plain double reduction scalar without
+ * -ffast-math; the vector extension is GCC's, as in mm_pairs.c) */
+typedef double v4d __attribute__((vector_size(32)));
+static double vsum(const double *x, const double *y, int n) {
+    v4d acc = {0.0, 0.0, 0.0, 0.0};
+    int i = 0;
+    for (; i + 4 <= n; i += 4) {
+        v4d a, b;
+        memcpy(&a, x + i, sizeof a);
+        if (y) {
+            memcpy(&b, y + i, sizeof b);
+            a *= b;
+        }
+        acc += a;
+    }
+    double out = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+    for (; i < n; ++i) out += y ? x[i] * y[i] : x[i];
+    return out;
+}
+
 /* Symmetric eigen-decomposition A = V diag(lam) V^T of a small D x D matrix by cyclic Jacobi rotations;
  * V column k is the k-th eigenvector (V[i * D + k]). A is read, not changed. */
 void tic_sym_eig(int D, const double *A, double *lam, double *V, double *work) {
@@ -173,7 +193,7 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
     double *q = malloc(sizeof(double) * (size_t)n * E), *bq = malloc(sizeof(double) * (size_t)n * E);
     double *sa = malloc(sizeof(double) * (size_t)n * P), *sb = malloc(sizeof(double) * (size_t)n * P);
     double *small = malloc(sizeof(double) * ((size_t)E * (3 * DD + 6 * D) + (size_t)P * (9 * DD + 3 * D + 6)
-                                              + 4 * DD + 4 * D + 2 * (size_t)n));
+                                              + 4 * DD + 4 * D + 2 * (size_t)n + nD));
     int *flags = malloc(sizeof(int) * (size_t)P);
     if (!nu || !v || !w || !q || !bq || !sa || !sb || !small || !flags) {
         free(nu); free(v); free(w); free(q); free(bq); free(sa); free(sb); free(small); free(flags);
@@ -192,7 +212,7 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
     TAKE(sumG, (size_t)P); TAKE(sumu, (size_t)P * D);
     TAKE(St, DD); TAKE(V, DD); TAKE(work, DD); TAKE(Lc, DD);
     TAKE(il, D); TAKE(pinv, D); TAKE(pa, D); TAKE(pb, D);
-    TAKE(y1, n); TAKE(y2, n);
+    TAKE(y1, n); TAKE(y2, n); TAKE(wT, nD);
 #undef TAKE
     int rc = 0;
     for (size_t k = 0; k < nD; ++k) nu[k] = X[k] - mu[k % D];
@@ -369,20 +389,21 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
         const double *wa = w + nD * a, *bqa = bq + (size_t)a * n, *bi = B_inv + (size_t)a * DD;
         const double *ga = g + (size_t)a * D;
         double *ha = H + (size_t)a * DD, *t3 = dMdm_ds + (size_t)a * DD * D;
-        memset(ha, 0, sizeof(double) * DD);
-        memset(t3, 0, sizeof(double) * DD * D);
-        for (int i = 0; i < n; ++i) {
-            const double *wi = wa + (size_t)i * D, c = bqa[i];
-            for (int l = 0; l < D; ++l) {
-                const double cl_ = c * wi[l];
-                for (int j = 0; j < D; ++j) {
-                    const double clj = cl_ * wi[j];
-                    ha[l * D + j] += clj;
-                    double *t = t3 + (size_t)(l * D + j) * D;
-                    for (int k = 0; k < D; ++k) t[k] += clj * wi[k];
+        /* H_a = sum_i c_i w_i w_i^T and T3_a = sum_i c_i w_i (x) w_i (x) w_i (c = beta q) are symmetric in all
+         * their indices: each distinct entry is one dot product over i, on the columns of w (wT) */
+        for (int i = 0; i < n; ++i)
+            for (int d = 0; d < D; ++d) wT[(size_t)d * n + i] = wa[(size_t)i * D + d];
+        for (int l = 0; l < D; ++l)
+            for (int j = l; j < D; ++j) {
+                const double *xl = wT + (size_t)l * n, *xj = wT + (size_t)j * n;
+                for (int i = 0; i < n; ++i) y1[i] = bqa[i] * xl[i] * xj[i];
+                ha[l * D + j] = ha[j * D + l] = vsum(y1, NULL, n);
+                for (int k = j; k < D; ++k) {
+                    const double t = vsum(y1, wT + (size_t)k * n, n);
+                    t3[(l * D + j) * D + k] = t3[(l * D + k) * D + j] = t3[(j * D + l) * D + k] = t;
+                    t3[(j * D + k) * D + l] = t3[(k * D + l) * D + j] = t3[(k * D + j) * D + l] = t;
                 }
             }
-        }
         for (int l = 0; l < D; ++l)
             for (int j = 0; j < D; ++j) ha[l * D + j] -= M[a] * bi[l * D + j];
         /* dg_a/dSigma [l, j, k] = 1/2 (T3 - g_l Binv_jk - Binv_lj g_k - Binv_lk g_j) */
@@ -671,3 +692,197 @@ int tic_policy_linear(int F, int D, int X, int kind, const double *A, const doub
     return 0;
 }
 
+/* ==== One predicted step x_t -> x_{t+1} (propagation.propagate_step) with the linear policy and the GP ====
+ * pol: addresses of A (F, D), b (F), lower, upper (F), state_offset, state_scale (D); kind as tic_policy_linear.
+ * gp: addresses of support (n, D + F), beta (E, n), lengthscales (E, D + F), signal_var (E), diag_w (E, n, n),
+ * W (E, n, n), nf (E ints), fac (2E addresses), ford (2E ints) (tic_mm_gaussian_moments' inputs) and of the
+ * model's x_mean, x_std (D + F), y_mean, y_std (E = D) (gp.GPDynamicsModel.predict_moments' normalisation).
+ * noise: D variances added to the predicted covariance of Delta, or NULL. m (D), s (D, D) and, with grad,
+ * dm (D, P), ds (D, D, P), P = F D + F (theta = [A row-major, b]). Outputs m1, s1, dm1, ds1 likewise;
+ * *repairs is incremented when the GP's predicted covariance had to be clipped to PSD (predict_moments).
+ * Returns 0; -1 out of memory; -2 a factorisation failed; -3 the joint input covariance is not finite or not
+ * positive semi-definite beyond round-off (check_gaussian_input's rule). On a nonzero return the caller runs
+ * the numpy step, which raises the error that names the problem. */
+int tic_step(int D, int F, int n, int grad, int kind, int direct, const long long *pol, const long long *gp,
+             const double *noise, const double *m, const double *s, const double *dm, const double *ds,
+             double *m1, double *s1, double *dm1, double *ds1, int *repairs) {
+#define ADDR(arr, k) ((const double *)(size_t)(arr)[k])
+    const double *A = ADDR(pol, 0), *b = ADDR(pol, 1), *lower = ADDR(pol, 2), *upper = ADDR(pol, 3);
+    const double *offset = ADDR(pol, 4), *scale = ADDR(pol, 5);
+    const double *x_mean = ADDR(gp, 9), *x_std = ADDR(gp, 10), *y_mean = ADDR(gp, 11), *y_std = ADDR(gp, 12);
+    const int E = D, Dz = D + F, P = grad ? F * D + F : 0, X = P;
+    const int DzDz = Dz * Dz;
+    size_t need = (size_t)D * (1 + D) * (1 + (size_t)X) + (size_t)F * D * X + (size_t)F * X  /* m_n.., dA, db */
+                  + (size_t)F * (1 + F + D) * (1 + (size_t)X)                                /* the policy's block */
+                  + (size_t)Dz * (1 + Dz) * (1 + (size_t)X)                                  /* m_z, s_z, dm_z, ds_z */
+                  + 3 * (size_t)DzDz + 2 * (size_t)Dz                                        /* Sigma, V, work, mu, lam */
+                  + (size_t)E * (1 + E + Dz)                                                 /* M, S, C */
+                  + (size_t)E * Dz * (1 + Dz) * (1 + (size_t)E + Dz) + (size_t)E * Dz * DzDz;  /* derivatives */
+    double *mem = malloc(sizeof(double) * need);
+    if (!mem) return -1;
+    double *p = mem;
+#define TAKE(name, count) double *name = p; p += (count)
+    TAKE(m_n, D); TAKE(s_n, (size_t)D * D); TAKE(dm_n, (size_t)D * X); TAKE(ds_n, (size_t)D * D * X);
+    TAKE(dA, (size_t)F * D * X); TAKE(db, (size_t)F * X);
+    TAKE(Mu, F); TAKE(Su, (size_t)F * F); TAKE(Vu, (size_t)D * F); TAKE(dMu, (size_t)F * X);
+    TAKE(dSu, (size_t)F * F * X); TAKE(dVu, (size_t)D * F * X);
+    TAKE(m_z, Dz); TAKE(s_z, DzDz); TAKE(dm_z, (size_t)Dz * X); TAKE(ds_z, (size_t)DzDz * X);
+    TAKE(Sig, DzDz); TAKE(Vz, DzDz); TAKE(work, DzDz); TAKE(mu, Dz); TAKE(lam, Dz);
+    TAKE(M, E); TAKE(S, (size_t)E * E); TAKE(C, (size_t)Dz * E);
+    TAKE(gdM_dm, (size_t)E * Dz); TAKE(gdM_ds, (size_t)E * DzDz); TAKE(gdS_dm, (size_t)E * E * Dz);
+    TAKE(gdS_ds, (size_t)E * E * DzDz); TAKE(gdC_dm, (size_t)Dz * E * Dz); TAKE(gdC_ds, (size_t)Dz * E * DzDz);
+    TAKE(gdMdm_ds, (size_t)E * Dz * DzDz);
+#undef TAKE
+    int rc = 0;
+    /* 1. the policy at the normalised state, its derivatives along theta (through dm, ds and theta itself) */
+    for (int i = 0; i < D; ++i) {
+        m_n[i] = (m[i] - offset[i]) / scale[i];
+        for (int j = 0; j < D; ++j) {
+            const double k = 1.0 / (scale[i] * scale[j]);
+            s_n[i * D + j] = s[i * D + j] * k;
+            for (int x = 0; x < X; ++x) ds_n[((size_t)i * D + j) * X + x] = ds[((size_t)i * D + j) * X + x] * k;
+        }
+        for (int x = 0; x < X; ++x) dm_n[(size_t)i * X + x] = dm[(size_t)i * X + x] / scale[i];
+    }
+    memset(dA, 0, sizeof(double) * (size_t)F * D * X);
+    memset(db, 0, sizeof(double) * (size_t)F * X);
+    if (X) {
+        for (int k = 0; k < F * D; ++k) dA[(size_t)k * X + k] = 1.0;
+        for (int f = 0; f < F; ++f) db[(size_t)f * X + F * D + f] = 1.0;
+    }
+    if (tic_policy_linear(F, D, X, kind, A, b, lower, upper, m_n, s_n, dm_n, ds_n, dA, db, Mu, Su, Vu, dMu, dSu,
+                          dVu) != 0) { rc = -1; goto done; }
+    /* 2. the joint (x, u): m_z, s_z (symmetrised) and their sensitivities (cov[x, u] = diag(scale) V) */
+    for (int i = 0; i < D; ++i) m_z[i] = m[i];
+    for (int f = 0; f < F; ++f) m_z[D + f] = Mu[f];
+    for (int i = 0; i < Dz; ++i)
+        for (int j = 0; j < Dz; ++j) {
+            double v;
+            if (i < D && j < D) v = s[i * D + j];
+            else if (i < D) v = scale[i] * Vu[i * F + (j - D)];
+            else if (j < D) v = scale[j] * Vu[j * F + (i - D)];
+            else v = Su[(i - D) * F + (j - D)];
+            s_z[i * Dz + j] = v;
+        }
+    for (int i = 0; i < Dz; ++i)
+        for (int j = i + 1; j < Dz; ++j) s_z[i * Dz + j] = s_z[j * Dz + i] = 0.5 * (s_z[i * Dz + j] + s_z[j * Dz + i]);
+    /* check_gaussian_input: finite and positive semi-definite beyond round-off (1e-6 of the largest entry) */
+    double smax = 0.0;
+    for (int k = 0; k < Dz; ++k)
+        if (!isfinite(m_z[k])) { rc = -3; goto done; }
+    for (int k = 0; k < DzDz; ++k) {
+        if (!isfinite(s_z[k])) { rc = -3; goto done; }
+        if (fabs(s_z[k]) > smax) smax = fabs(s_z[k]);
+    }
+    tic_sym_eig(Dz, s_z, lam, Vz, work);
+    for (int k = 0; k < Dz; ++k)
+        if (lam[k] < -1e-6 * smax) { rc = -3; goto done; }
+    for (int i = 0; i < Dz; ++i) {
+        mu[i] = (m_z[i] - x_mean[i]) / x_std[i];
+        for (int j = 0; j < Dz; ++j) Sig[i * Dz + j] = s_z[i * Dz + j] / (x_std[i] * x_std[j]);
+    }
+    /* 3. the GP's moments (normalised units), the PSD clip of predict_moments, back to original units */
+    rc = tic_mm_gaussian_moments(n, Dz, E, grad, direct, ADDR(gp, 0), ADDR(gp, 1), ADDR(gp, 2), ADDR(gp, 3),
+                                 ADDR(gp, 4), ADDR(gp, 5), (const int *)(size_t)gp[6], (const long long *)(size_t)gp[7],
+                                 (const int *)(size_t)gp[8], mu, Sig, M, S, C, gdM_dm, gdM_ds, gdS_dm, gdS_ds, gdC_dm,
+                                 gdC_ds, gdMdm_ds, NULL, NULL);
+    if (rc != 0) goto done;
+    tic_sym_eig(E, S, lam, Vz, work);
+    int neg = 0;
+    for (int k = 0; k < E; ++k) neg |= lam[k] < 0.0;
+    if (neg) {
+        ++*repairs;
+        for (int i = 0; i < E; ++i)
+            for (int j = 0; j < E; ++j) {
+                double t = 0.0;
+                for (int k = 0; k < E; ++k) t += Vz[i * E + k] * (lam[k] > 0.0 ? lam[k] : 0.0) * Vz[j * E + k];
+                work[i * E + j] = t;
+            }
+        for (int i = 0; i < E; ++i)
+            for (int j = 0; j < E; ++j) S[i * E + j] = 0.5 * (work[i * E + j] + work[j * E + i]);
+    }
+    for (int a = 0; a < E; ++a) {
+        M[a] = y_mean[a] + y_std[a] * M[a];
+        for (int c = 0; c < E; ++c) S[a * E + c] *= y_std[a] * y_std[c];
+    }
+    for (int k = 0; k < Dz; ++k)
+        for (int a = 0; a < E; ++a) C[k * E + a] *= x_std[k] * y_std[a];
+    /* 4. x_{t+1} = x_t + Delta_t */
+    for (int i = 0; i < D; ++i) m1[i] = m[i] + M[i];
+    for (int i = 0; i < D; ++i)
+        for (int j = 0; j < D; ++j)
+            work[i * D + j] = s[i * D + j] + S[i * E + j] + (i == j && noise ? noise[i] : 0.0) + C[i * E + j] + C[j * E + i];
+    for (int i = 0; i < D; ++i)
+        for (int j = 0; j < D; ++j) s1[i * D + j] = 0.5 * (work[i * D + j] + work[j * D + i]);
+    if (!grad) goto done;
+    /* 5. the sensitivities: the joint's, then the GP's moments' (its partials in original units folded in:
+     * d/dm_j = d/dmu_j / x_std_j, d/ds_jk = d/dSigma_jk / (x_std_j x_std_k), outputs scaled by y_std, x_std) */
+    for (int i = 0; i < D; ++i) memcpy(dm_z + (size_t)i * X, dm + (size_t)i * X, sizeof(double) * X);
+    memcpy(dm_z + (size_t)D * X, dMu, sizeof(double) * (size_t)F * X);
+    for (int i = 0; i < Dz; ++i)
+        for (int j = 0; j < Dz; ++j) {
+            double *o = ds_z + ((size_t)i * Dz + j) * X;
+            if (i < D && j < D) {
+                memcpy(o, ds + ((size_t)i * D + j) * X, sizeof(double) * X);
+            } else if (i < D || j < D) {
+                const int d = i < D ? i : j, f = (i < D ? j : i) - D;
+                const double *dv = dVu + ((size_t)d * F + f) * X;
+                for (int x = 0; x < X; ++x) o[x] = scale[d] * dv[x];
+            } else {
+                const double *u1 = dSu + ((size_t)(i - D) * F + (j - D)) * X, *u2 = dSu + ((size_t)(j - D) * F + (i - D)) * X;
+                for (int x = 0; x < X; ++x) o[x] = 0.5 * (u1[x] + u2[x]);
+            }
+        }
+    /* scale the inputs' sensitivities into the GP's normalised units once: dmu = dm_z / x_std, dSigma = ds_z / (x_std x_std^T) */
+    for (int j = 0; j < Dz; ++j) {
+        for (int x = 0; x < X; ++x) dm_z[(size_t)j * X + x] /= x_std[j];
+        for (int k = 0; k < Dz; ++k) {
+            const double q = 1.0 / (x_std[j] * x_std[k]);
+            double *o = ds_z + ((size_t)j * Dz + k) * X;
+            for (int x = 0; x < X; ++x) o[x] *= q;
+        }
+    }
+    for (int a = 0; a < E; ++a) {                       /* dm1 = dm + y_std (dM/dmu dmu + dM/dSigma : dSigma) */
+        double *o = dm1 + (size_t)a * X;
+        for (int x = 0; x < X; ++x) o[x] = 0.0;
+        for (int j = 0; j < Dz; ++j) {
+            const double g = gdM_dm[a * Dz + j], *d = dm_z + (size_t)j * X;
+            for (int x = 0; x < X; ++x) o[x] += g * d[x];
+        }
+        for (int jk = 0; jk < DzDz; ++jk) {
+            const double g = gdM_ds[(size_t)a * DzDz + jk], *d = ds_z + (size_t)jk * X;
+            for (int x = 0; x < X; ++x) o[x] += g * d[x];
+        }
+        for (int x = 0; x < X; ++x) o[x] = dm[(size_t)a * X + x] + y_std[a] * o[x];
+    }
+    /* ds1 = ds + dSd + dCxd + dCxd^T, symmetrised; dSd[a, c] = y_a y_c (...), dCxd[k, a] = x_std_k y_a (...) */
+    double *acc = ds_n;                                  /* (D, D, X) scratch: ds_n is no longer needed */
+    for (int a = 0; a < D; ++a)
+        for (int c = 0; c < D; ++c) {
+            double *o = acc + ((size_t)a * D + c) * X;
+            for (int x = 0; x < X; ++x) o[x] = 0.0;
+            const double *gm = gdS_dm + ((size_t)a * E + c) * Dz, *gs = gdS_ds + ((size_t)a * E + c) * DzDz;
+            const double *cm = gdC_dm + ((size_t)a * E + c) * Dz, *cs = gdC_ds + ((size_t)a * E + c) * DzDz;
+            const double ks = y_std[a] * y_std[c], kc = 2.0 * x_std[a] * y_std[c];   /* dCxd enters twice */
+            for (int j = 0; j < Dz; ++j) {
+                const double g = ks * gm[j] + kc * cm[j], *d = dm_z + (size_t)j * X;
+                for (int x = 0; x < X; ++x) o[x] += g * d[x];
+            }
+            for (int jk = 0; jk < DzDz; ++jk) {
+                const double g = ks * gs[jk] + kc * cs[jk], *d = ds_z + (size_t)jk * X;
+                for (int x = 0; x < X; ++x) o[x] += g * d[x];
+            }
+        }
+    /* acc = dSd + 2 dCxd: ds1 = 1/2 (ds + ds^T) + 1/2 (acc + acc^T) = ds + dSd + dCxd + dCxd^T, symmetrised */
+    for (int a = 0; a < D; ++a)
+        for (int c = 0; c < D; ++c) {
+            const double *o1 = acc + ((size_t)a * D + c) * X, *o2 = acc + ((size_t)c * D + a) * X;
+            const double *d1 = ds + ((size_t)a * D + c) * X, *d2 = ds + ((size_t)c * D + a) * X;
+            double *o = ds1 + ((size_t)a * D + c) * X;
+            for (int x = 0; x < X; ++x) o[x] = 0.5 * ((d1[x] + d2[x]) + (o1[x] + o2[x]));
+        }
+done:
+    free(mem);
+    return rc;
+#undef ADDR
+}
