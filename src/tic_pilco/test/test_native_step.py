@@ -163,10 +163,11 @@ def test_linear_policy_moments_match_numpy(squashing, D, F, seed):
             assert np.max(np.abs(value - expected)) <= max(1e-12 * scale, floor), f"{name}, spread {spread}"
 
 
-def _trajectory_case(D, F, n, seed, squashing):
-    """A fitted-from-hyperparameters GP on random transitions, a linear policy and a saturating cost; the
-    same GP with its support points permuted (numpy's own round-off)."""
-    from tic_pilco.costs import SaturatingCost
+def _trajectory_case(D, F, n, seed, squashing, cost_kind="saturating"):
+    """A fitted-from-hyperparameters GP on random transitions, a linear policy and a cost (a saturating cost,
+    or the paper's TIC cost on D = 4: a CostSum with the reactive energy); the same GP with its support
+    points permuted (numpy's own round-off)."""
+    from tic_pilco.costs import SaturatingCost, tic_cost
     from tic_pilco.policies import LinearPolicy
 
     rng = np.random.default_rng(seed)
@@ -179,7 +180,7 @@ def _trajectory_case(D, F, n, seed, squashing):
     model_perm = GPDynamicsModel.from_hyperparameters(X[perm], Y[perm], log_hyp, prior_mean="zero")
     policy = LinearPolicy(D, F, -1.0, 1.0, state_offset=0.1 * rng.normal(size=D), state_scale=rng.uniform(0.5, 2.0, D),
                           squashing=squashing).randomize(rng, 0.5)
-    cost = SaturatingCost(D, [0], [0.5], 1.0)
+    cost = SaturatingCost(D, [0], [0.5], 1.0) if cost_kind == "saturating" else tic_cost(phi_des=0.5, force_scale=2.0)
     m0 = X[:, :D].mean(0)
     s0 = 0.01 * np.diag(X[:, :D].var(0))
     return model, model_perm, policy, cost, m0, s0
@@ -189,14 +190,18 @@ def _rel(a, b):
     return float(np.max(np.abs(np.asarray(a) - np.asarray(b))) / max(float(np.max(np.abs(a))), 1e-300))
 
 
-@pytest.mark.parametrize("D, F, n, seed, squashing, noise", [(1, 1, 30, 0, "gsat", False), (2, 1, 80, 1, "sine", True),
-                                                             (3, 2, 120, 2, "gsat", False), (4, 3, 200, 3, "gsat", True)])
-def test_compiled_step_trajectory_matches_numpy(D, F, n, seed, squashing, noise, monkeypatch):
-    """predict_trajectory with the whole step in C (tic_step) against the numpy path: J within 1e-9 relative,
-    dJ/dtheta, means and covariances within 1e-9 or 10x numpy's own round-off (support points permuted)."""
+@pytest.mark.parametrize("D, F, n, seed, squashing, noise, cost_kind", [
+    (1, 1, 30, 0, "gsat", False, "saturating"), (2, 1, 80, 1, "sine", True, "saturating"),
+    (3, 2, 120, 2, "gsat", False, "saturating"), (4, 3, 200, 3, "gsat", True, "saturating"),
+    (4, 3, 176, 4, "gsat", False, "tic"), (4, 2, 90, 5, "sine", True, "tic")])
+def test_compiled_trajectory_matches_numpy(D, F, n, seed, squashing, noise, cost_kind, monkeypatch):
+    """predict_trajectory in C (tic_trajectory: every step and the cost) against the numpy path: J within 1e-9
+    relative, dJ/dtheta, means and covariances within 1e-9 or 10x numpy's own round-off (support points
+    permuted)."""
     from tic_pilco.propagation import predict_trajectory
 
-    model, model_perm, policy, cost, m0, s0 = _trajectory_case(D, F, n, seed, squashing)
+    model, model_perm, policy, cost, m0, s0 = _trajectory_case(D, F, n, seed, squashing, cost_kind)
+    assert native_kernel.CostProgram.of(cost) is not None
     H = 15
     runs = {}
     for name, backend, mdl in (("numpy", "numpy", model), ("perm", "numpy", model_perm), ("c", "compiled", model)):
@@ -228,8 +233,11 @@ def test_compiled_step_is_used_only_where_it_applies(monkeypatch):
     assert propagation._compiled_step(policy, model, None, 0) is None
     monkeypatch.setattr(native_kernel, "_state", dict(native_kernel._state, backend=native_kernel.Backend.COMPILED))
     in_c = propagation.predict_trajectory(policy, model, cost, m0, s0, 8)
+    monkeypatch.setattr(native_kernel.CompiledStep, "trajectory", lambda self, *a: None)
+    by_steps = propagation.predict_trajectory(policy, model, cost, m0, s0, 8)      # C steps, the cost in Python
     monkeypatch.setattr(native_kernel.CompiledStep, "__call__", lambda self, *a: None)
-    refused = propagation.predict_trajectory(policy, model, cost, m0, s0, 8)
+    refused = propagation.predict_trajectory(policy, model, cost, m0, s0, 8)       # numpy steps
+    assert _rel(by_steps.J, in_c.J) <= 1e-13 and _rel(by_steps.grad, in_c.grad) <= 1e-12
     assert _rel(refused.J, in_c.J) <= 1e-9 and _rel(refused.grad, in_c.grad) <= 1e-7
 
 
@@ -255,3 +263,43 @@ def test_compiled_step_clips_and_counts_psd_repairs_as_predict_moments_does(monk
     assert _rel(runs["numpy"].J, runs["compiled"].J) <= 1e-9
     assert _rel(runs["numpy"].covs, runs["compiled"].covs) <= 1e-9
     assert _rel(runs["numpy"].grad, runs["compiled"].grad) <= 1e-9
+
+
+def _cost_cases():
+    from tic_pilco import costs
+
+    return [costs.SaturatingCost(4, [0], [0.5], 0.5), costs.SaturatingCost(5, [0, 3], [0.5, -1.0], [0.5, 2.0]),
+            costs.ReactiveEnergyCost(4, [1, 2, 3]), costs.visual_cost(), costs.visuo_tactile_cost(), costs.tic_cost(),
+            costs.CostSum([(0.3, costs.tic_cost()), (2.0, costs.SaturatingCost(4, [1, 2], [1.0, 1.0], 0.7))], 0.4)]
+
+
+@pytest.mark.parametrize("case", range(7))
+def test_cost_program_matches_the_python_costs(case):
+    """tic_cost_expected (the C costs of the trajectory) against Cost.expected: value and both gradients within
+    1e-12 relative (max-norm) over narrow to broad inputs: the same closed forms, a few D x D roundings apart."""
+    cost = _cost_cases()[case]
+    program = native_kernel.CostProgram.of(cost)
+    assert program is not None
+    rng = np.random.default_rng(case)
+    D = cost.state_dim
+    for spread in (1e-6, 0.1, 3.0):
+        m = 2.0 * rng.normal(size=D)
+        A = rng.normal(size=(D, D))
+        s = spread * A @ A.T
+        ref = cost.expected(m, s)
+        value, d_m, d_s = program.expected(m, s)
+        assert abs(value - ref.value) <= 1e-12 * abs(ref.value)
+        assert _rel(ref.d_m, d_m) <= 1e-12 and _rel(ref.d_s, d_s) <= 1e-12
+
+
+def test_cost_program_only_for_the_costs_it_knows():
+    from tic_pilco import costs
+
+    class Shifted(costs.SaturatingCost):
+        def expected(self, m, s):
+            return super().expected(m + 1.0, s)
+
+    assert native_kernel.CostProgram.of(costs.SaturatingCost(2, [0, 1], [0.0, 0.0], weight_matrix=np.eye(2))) is None
+    assert native_kernel.CostProgram.of(costs.AngleSaturatingCost(2, [1], [np.pi])) is None
+    assert native_kernel.CostProgram.of(Shifted(2, [0], [0.0])) is None
+    assert native_kernel.CostProgram.of(costs.CostSum([(1.0, costs.visual_cost()), (1.0, Shifted(1, [0], [0.0]))])) is None

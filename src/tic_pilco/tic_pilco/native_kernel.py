@@ -22,7 +22,8 @@ import weakref
 import numpy as np
 
 __all__ = ["Backend", "set_backend", "resolve_backend", "library_path", "available", "moments", "set_series",
-           "series_enabled", "gaussian_moments", "linear_policy_moments", "CompiledStep"]
+           "series_enabled", "gaussian_moments", "linear_policy_moments", "CompiledStep",
+           "CostProgram"]
 
 
 class Backend(enum.StrEnum):
@@ -61,6 +62,11 @@ def _load():
     lib.tic_policy_linear.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 16
     lib.tic_step.restype = ctypes.c_int
     lib.tic_step.argtypes = [ctypes.c_int] * 6 + [ctypes.c_void_p] * 12
+    lib.tic_cost_expected.restype = ctypes.c_int
+    lib.tic_cost_expected.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_int, ctypes.c_double] + [ctypes.c_void_p] * 5
+    lib.tic_trajectory.restype = ctypes.c_int
+    lib.tic_trajectory.argtypes = ([ctypes.c_int] * 7 + [ctypes.c_void_p] * 4 + [ctypes.c_int, ctypes.c_double]
+                                   + [ctypes.c_void_p] * 7)
     _state["lib"] = lib
     return lib
 
@@ -351,3 +357,87 @@ class CompiledStep:
             return None
         self.model.n_psd_repairs_ += int(self.repairs[0])
         return m1, s1, dm1, ds1
+
+    def trajectory(self, program, m0, s0, horizon: int, grad: bool, noise=None):
+        """The whole of predict_trajectory in C (tic_trajectory) with a CostProgram: (means, covs, costs,
+        total_grad or None), or None where the C code refused (the caller then runs the step-by-step path)."""
+        D, P, H = self.D, self.P, int(horizon)
+        m0 = np.ascontiguousarray(m0, dtype=float)
+        s0 = np.ascontiguousarray(s0, dtype=float)
+        means, covs, costs = np.empty((H + 1, D)), np.empty((H + 1, D, D)), np.empty(H + 1)
+        total = np.empty(P) if grad else None
+        noise = None if noise is None else np.ascontiguousarray(noise, dtype=float)
+        self.repairs[0] = 0
+        rc = self.lib.tic_trajectory(D, self.F, self.n, H, int(bool(grad)), self.kind, int(not series_enabled()),
+                                     _ptr(self.pol), _ptr(self.gp), None if noise is None else _ptr(noise),
+                                     _ptr(program.addresses), program.n_terms, program.constant, _ptr(m0), _ptr(s0),
+                                     _ptr(means), _ptr(covs), _ptr(costs), None if total is None else _ptr(total),
+                                     _ptr(self.repairs))
+        if rc == -1:
+            raise MemoryError("native tic_trajectory could not allocate its scratch memory")
+        if rc != 0:
+            return None
+        self.model.n_psd_repairs_ += int(self.repairs[0])
+        return means, covs, costs, total
+
+
+class CostProgram:
+    """A cost the C trajectory (tic_trajectory) evaluates itself: SaturatingCost with widths, ReactiveEnergyCost,
+    and CostSums of them (flattened: constants and weights multiplied out, the terms in CostSum's order).
+    `CostProgram.of(cost)` is None for any other cost (a weight matrix, angles, a subclass): the cost is then
+    evaluated in Python, one C step at a time."""
+
+    def __init__(self, terms, constant):
+        ints = [np.ascontiguousarray(a, dtype=np.intc) for a in (
+            [t[0] for t in terms], [len(t[2]) for t in terms], np.concatenate([t[2] for t in terms]))]
+        dbl = [np.ascontiguousarray(a, dtype=float) for a in (
+            [t[1] for t in terms], np.concatenate([t[3] for t in terms]), np.concatenate([t[4] for t in terms]),
+            np.concatenate([t[5] for t in terms]), [t[6] for t in terms])]
+        self._keep = ints + dbl
+        self.addresses = np.array([a.ctypes.data for a in self._keep], dtype=np.int64)
+        self.n_terms, self.constant = len(terms), float(constant)
+
+    @classmethod
+    def of(cls, cost):
+        from tic_pilco.costs import CostSum, ReactiveEnergyCost, SaturatingCost
+
+        terms = []
+
+        def walk(c, weight):
+            if type(c) is SaturatingCost and c._bump.weight_matrix is None:
+                b = c._bump
+                terms.append((0, weight, b.indices, b.target, b.widths_sq, b.widths_sq, 0.0))
+                return 0.0
+            if type(c) is ReactiveEnergyCost:
+                a, a2 = c._alpha, c._alpha_sq
+                terms.append((1, weight, a.indices, a.target, a.widths_sq, a2.widths_sq, c.alpha_des))
+                return 0.0
+            if type(c) is CostSum:
+                const = weight * c.constant
+                for w, term in c.terms:
+                    part = walk(term, weight * w)
+                    if part is None:
+                        return None
+                    const += part
+                return const
+            return None
+
+        constant = walk(cost, 1.0)
+        if constant is None or not terms:
+            return None
+        program = cls(terms, constant)
+        program.state_dim = cost.state_dim
+        return program
+
+    def expected(self, m, s):
+        """(value, d/dm, d/ds) in C (tic_cost_expected), as the cost's expected(m, s) gives them; None if a
+        width matrix plus s is not positive definite."""
+        D = self.state_dim
+        m = np.ascontiguousarray(m, dtype=float)
+        s = np.ascontiguousarray(s, dtype=float)
+        value, vm, vs = np.zeros(1), np.empty(D), np.empty((D, D))
+        rc = _load().tic_cost_expected(D, _ptr(self.addresses), self.n_terms, self.constant, _ptr(m), _ptr(s),
+                                       _ptr(value), _ptr(vm), _ptr(vs))
+        if rc == -1:
+            raise MemoryError("native tic_cost_expected could not allocate its scratch memory")
+        return None if rc != 0 else (float(value[0]), vm, vs)

@@ -346,7 +346,8 @@ def predict_trajectory(policy, model, cost, m0, s0, horizon: int, grad: bool = T
 
     On the compiled backend the plain step of a LinearPolicy with a GPDynamicsModel runs in C
     (native_kernel.CompiledStep, native/mm_step.c: the same formulas as propagate_step, one call per step);
-    the cost is evaluated here.
+    with a cost C evaluates too (native_kernel.CostProgram: saturating costs with widths, the reactive
+    energy, their sums) the whole horizon is one C call. Other costs are evaluated here.
     """
     m = np.asarray(m0, dtype=float).copy()
     s = np.asarray(s0, dtype=float).copy()
@@ -381,6 +382,12 @@ def predict_trajectory(policy, model, cost, m0, s0, horizon: int, grad: bool = T
     total_grad = np.zeros(P) if grad else None
     x = slice(0, D - carried)                    # what the cost sees (views: no copy without carried actions)
     compiled = _compiled_step(policy, model, augmentation, carried)   # the whole step in C, or None
+    program = None if compiled is None else native_kernel.CostProgram.of(cost)
+    if program is not None:                                           # and the cost too: the whole loop in C
+        out = compiled.trajectory(program, m, s, int(horizon), grad, noise)
+        if out is not None:
+            means_c, covs_c, costs_c, grad_c = out
+            return PredictedTrajectory(means_c, covs_c, costs_c, float(costs_c.sum()), grad_c)
     for t in range(int(horizon) + 1):
         c = cost.expected(m[x], s[x, x])
         costs.append(c.value)

@@ -396,6 +396,18 @@ static void series_pair(int n, int D, int Dg, int p, const double *LT, const dou
     }
 }
 
+/* The first D columns of a pass factor, out[c] = sum_d M[c, d] nuT[d] (columns of np, the first n set). */
+static void pass_columns(int n, int D, int np, const double *M, const double *nuT, double *out) {
+    for (int c = 0; c < D; ++c) {
+        double *col = out + (size_t)c * np;
+        for (int i = 0; i < n; ++i) col[i] = 0.0;
+        for (int d = 0; d < D; ++d) {
+            const double m = M[c * D + d], *x = nuT + (size_t)d * np;
+            for (int i = 0; i < n; ++i) col[i] += m * x[i];
+        }
+    }
+}
+
 /* The whole per-pair work of one moment-matching call from small per-pair matrices: the factors
  * left/right/right_g built here from nu (n, D), the pair loop above, and the reductions the
  * derivatives need, so that nothing of size n passes through Python (at n = 176 the ~30 numpy calls
@@ -446,21 +458,29 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
         const double *a = s + (size_t)p * n, *b = s_col + (size_t)p * n;
         /* columns of left and right: LT[c] = sum_d Lm[c,d] nuT[d], the quadratic forms as
          * sum_c nuT[c] o (sum_d Q[c,d] nuT[d]) */
+        const int f = flags[p];
+        const int weighted = !((f >> 3) & 1);
+        const int symmetric = (f >> 1) & 1;
+        /* an exp pair without weights may take the series form (series_pair above) unless the caller
+         * asked for the entry-by-entry pass (flag bit 4); its pass factors Lm nu, Rm nu are then only
+         * formed if the series is not chosen (the same numbers, later) */
+        const int direct = (f >> 4) & 1;
+        const int series_candidate = !weighted && !(f & 1) && !symmetric && !direct;
         for (int side = 0; side < 2; ++side) {
             const double *M = side ? rm : lm, *Q = side ? qr : ql;
             double *out = side ? RT : LT;
             for (int i = 0; i < n; ++i) quad[i] = 0.0;
             for (int c = 0; c < D; ++c) {
-                double *col = out + (size_t)c * np;
-                for (int i = 0; i < n; ++i) { col[i] = 0.0; tmp[i] = 0.0; }
+                for (int i = 0; i < n; ++i) tmp[i] = 0.0;
                 for (int d = 0; d < D; ++d) {
-                    const double m = M[c * D + d], q = Q[c * D + d];
+                    const double q = Q[c * D + d];
                     const double *x = nuT + (size_t)d * np;
-                    for (int i = 0; i < n; ++i) { col[i] += m * x[i]; tmp[i] += q * x[i]; }
+                    for (int i = 0; i < n; ++i) tmp[i] += q * x[i];
                 }
                 const double *x = nuT + (size_t)c * np;
                 for (int i = 0; i < n; ++i) quad[i] += x[i] * tmp[i];
             }
+            if (!series_candidate) pass_columns(n, D, np, M, nuT, out);
             double *c1 = out + (size_t)D * np, *c2 = out + (size_t)(D + 1) * np;
             const double cst = side ? cr[p] : cl[p];
             for (int i = 0; i < n; ++i) {
@@ -468,8 +488,6 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
                 else { c1[i] = cst + quad[i]; c2[i] = 1.0; }
             }
         }
-        for (int i = 0; i < n; ++i)
-            for (int c = 0; c < K; ++c) left[(size_t)i * K + c] = LT[(size_t)c * np + i];
         if (Dg) {
             for (int c = 0; c < D; ++c) {
                 const double *x = nuT + (size_t)c * np;
@@ -478,15 +496,9 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
             }
             for (int i = 0; i < n; ++i) RgT[(size_t)D * np + i] = b[i];
         }
-        const int f = flags[p];
-        const int weighted = !((f >> 3) & 1);
-        const int symmetric = (f >> 1) & 1;
         const double *Wp = weighted ? weights + w_next * n * n : NULL;
         w_next += (size_t)weighted;
         const int want_col = grad && !symmetric;
-        /* an exp pair without weights may take the series form (series_pair above) unless the caller
-         * asked for the entry-by-entry pass (flag bit 4) */
-        const int direct = (f >> 4) & 1;
         const int poly = ((f & 1) && !direct) ? short_series_degree(cross_bound(n, K, LT, RT, np)) : 0;
         int sp = -1;
         if (!weighted && !(f & 1) && !symmetric && !direct) {
@@ -507,6 +519,14 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
             memcpy(bl + (size_t)D * np, LT + (size_t)D * np, sizeof(double) * (size_t)np);
             memcpy(br + (size_t)(D + 1) * np, RT + (size_t)(D + 1) * np, sizeof(double) * (size_t)np);
             sp = series_choice(n, D, Dg, bl, br, np);
+        }
+        if (sp < 0) {
+            if (series_candidate) {                   /* the pass after all: its factors now */
+                pass_columns(n, D, np, lm, nuT, LT);
+                pass_columns(n, D, np, rm, nuT, RT);
+            }
+            for (int i = 0; i < n; ++i)
+                for (int c = 0; c < K; ++c) left[(size_t)i * K + c] = LT[(size_t)c * np + i];
         }
         if (sp >= 0) {
             const int M = series_terms(D, sp);

@@ -29,6 +29,7 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
 #define F_SYMMETRIC 2
 #define F_UNWEIGHTED 8
 #define F_DIRECT 16
+#define TIC_PI 3.14159265358979323846 /* M_PI is POSIX, not C99 */
 
 /* sum_i x_i (y_i when y), in four-lane partial sums (gcc keeps a plain double reduction scalar without
  * -ffast-math; the vector extension is GCC's, as in mm_pairs.c) */
@@ -885,4 +886,154 @@ done:
     free(mem);
     return rc;
 #undef ADDR
+}
+
+/* ==== Expected costs (costs.py): SaturatingCost with widths, ReactiveEnergyCost, and their CostSums ====
+ * A cost program of T terms: term t has kind[t] (0: the saturating cost 1 - G, costs.SaturatingCost; 1: the
+ * reactive energy |alpha - alpha_des| with the folded normal, costs.ReactiveEnergyCost), weight[t], nI[t]
+ * indices into the state; its indices, centres and squared widths follow the previous terms' in idx, tgt,
+ * w2a (the reactive term: alpha's widths scale^2/2; its centre 0) and w2b (alpha^2's widths scale^2/4);
+ * alpha_des[t]. value = constant + sum_t weight_t c_t, with d/dm (D) and d/ds (D, D). */
+typedef struct {
+    int T;
+    double constant;
+    const int *kind, *nI, *idx;
+    const double *weight, *tgt, *w2a, *w2b, *alpha_des;
+} cost_program;
+
+/* G = E[exp(-1/2 (x_I - c)^T diag(w2)^-1 (x_I - c))] and its full-state gradients (gaussian_block.GaussianBlock
+ * with one centre); gm (D), gs (D, D) are overwritten. Returns 0, or -2 when diag(w2) + s_II is not positive
+ * definite. work: 4 k^2 + 2 k doubles. */
+static int bump(int D, int k, const int *I, const double *c, const double *w2, const double *m, const double *s,
+                double *G, double *gm, double *gs, double *work) {
+    double *Q = work, *L = work + k * k, *Qi = work + 2 * k * k, *tmp = work + 3 * k * k;
+    double *nu = work + 4 * k * k, *a = nu + k;
+    for (int i = 0; i < k; ++i)
+        for (int j = 0; j < k; ++j) Q[i * k + j] = s[I[i] * D + I[j]] + (i == j ? w2[i] : 0.0);
+    if (tic_cholesky(k, Q, L) != 0) return -2;
+    inverse_from_cholesky(k, L, Qi, tmp);
+    double logdet = 0.0, logw = 0.0, quad = 0.0;
+    for (int i = 0; i < k; ++i) {
+        nu[i] = m[I[i]] - c[i];
+        logdet += 2.0 * log(L[i * k + i]);
+        logw += log(w2[i]);
+    }
+    for (int i = 0; i < k; ++i) {               /* a = Q^-1 nu by the two triangular solves */
+        double t = nu[i];
+        for (int j = 0; j < i; ++j) t -= L[i * k + j] * a[j];
+        a[i] = t / L[i * k + i];
+    }
+    for (int i = k - 1; i >= 0; --i) {
+        double t = a[i];
+        for (int j = i + 1; j < k; ++j) t -= L[j * k + i] * a[j];
+        a[i] = t / L[i * k + i];
+    }
+    for (int i = 0; i < k; ++i) quad += nu[i] * a[i];
+    const double g = exp(0.5 * logw - 0.5 * logdet - 0.5 * quad);
+    *G = g;
+    memset(gm, 0, sizeof(double) * D);
+    memset(gs, 0, sizeof(double) * D * D);
+    for (int i = 0; i < k; ++i) {
+        gm[I[i]] = -g * a[i];
+        for (int j = 0; j < k; ++j) gs[I[i] * D + I[j]] = 0.5 * g * (a[i] * a[j] - Qi[i * k + j]);
+    }
+    return 0;
+}
+
+/* value, dv_dm (D), dv_ds (D, D) of the program at x ~ N(m, s). work: 6 D^2 + 6 D doubles. */
+static int cost_eval(const cost_program *cp, int D, const double *m, const double *s, double *value, double *vm,
+                     double *vs, double *work) {
+    double *g1m = work, *g1s = work + D, *g2m = g1s + D * D, *g2s = g2m + D, *bw = g2s + D * D;
+    *value = cp->constant;
+    memset(vm, 0, sizeof(double) * D);
+    memset(vs, 0, sizeof(double) * D * D);
+    int off = 0;
+    for (int t = 0; t < cp->T; ++t) {
+        const int k = cp->nI[t];
+        const int *I = cp->idx + off;
+        const double w = cp->weight[t];
+        double G1, part;
+        if (bump(D, k, I, cp->tgt + off, cp->w2a + off, m, s, &G1, g1m, g1s, bw) != 0) return -2;
+        if (cp->kind[t] == 0) {                      /* 1 - G */
+            part = 1.0 - G1;
+            for (int i = 0; i < D; ++i) vm[i] += w * -g1m[i];
+            for (int i = 0; i < D * D; ++i) vs[i] += w * -g1s[i];
+        } else {                                     /* |alpha - alpha_des|, folded normal on moment-matched alpha */
+            double G2;
+            if (bump(D, k, I, cp->tgt + off, cp->w2b + off, m, s, &G2, g2m, g2s, bw) != 0) return -2;
+            const double var = G2 - G1 * G1, mu = G1 - cp->alpha_des[t];
+            const double sigma = sqrt((var > 0.0 ? var : 0.0) + 1e-12);     /* ReactiveEnergyCost.VARIANCE_FLOOR */
+            const double z = mu / sigma, pdf = exp(-0.5 * z * z) / sqrt(2.0 * TIC_PI);
+            const double cdf = 0.5 * erfc(-z / sqrt(2.0));                      /* ndtr(z) */
+            part = 2.0 * sigma * pdf + mu * (2.0 * cdf - 1.0);
+            const double d_mu = 2.0 * cdf - 1.0, d_var = var > 0.0 ? 2.0 * pdf / (2.0 * sigma) : 0.0;
+            for (int i = 0; i < D; ++i) vm[i] += w * (d_mu * g1m[i] + d_var * (g2m[i] - 2.0 * G1 * g1m[i]));
+            for (int i = 0; i < D * D; ++i) vs[i] += w * (d_mu * g1s[i] + d_var * (g2s[i] - 2.0 * G1 * g1s[i]));
+        }
+        *value += w * part;
+        off += k;
+    }
+    return 0;
+}
+
+static cost_program program_of(const long long *cost, int T, double constant) {
+    cost_program cp = {T, constant, (const int *)(size_t)cost[0], (const int *)(size_t)cost[1],
+                       (const int *)(size_t)cost[2], (const double *)(size_t)cost[3], (const double *)(size_t)cost[4],
+                       (const double *)(size_t)cost[5], (const double *)(size_t)cost[6], (const double *)(size_t)cost[7]};
+    return cp;
+}
+
+/* E[c(x)] of a cost program alone (its test): value, d/dm (D), d/ds (D, D). Returns 0, -1 (memory), -2. */
+int tic_cost_expected(int D, const long long *cost, int T, double constant, const double *m, const double *s,
+                      double *value, double *vm, double *vs) {
+    double *work = malloc(sizeof(double) * (6 * (size_t)D * D + 6 * (size_t)D));
+    if (!work) return -1;
+    const cost_program cp = program_of(cost, T, constant);
+    const int rc = cost_eval(&cp, D, m, s, value, vm, vs, work);
+    free(work);
+    return rc;
+}
+
+/* The whole trajectory (propagation.predict_trajectory): the cost at x_0 ... x_H and the H steps of tic_step
+ * between them, dJ/dtheta accumulated forward. cost: addresses of kind, nI, idx (ints), weight, tgt, w2a, w2b,
+ * alpha_des (doubles); T terms, constant. Outputs means (H+1, D), covs (H+1, D, D), costs (H+1) and, with
+ * grad, total_grad (P). Returns tic_step's codes (nothing is counted in *repairs then: the caller runs the
+ * numpy code instead). */
+int tic_trajectory(int D, int F, int n, int H, int grad, int kind, int direct, const long long *pol,
+                   const long long *gp, const double *noise, const long long *cost, int T, double constant,
+                   const double *m0, const double *s0, double *means, double *covs, double *costs,
+                   double *total_grad, int *repairs) {
+    const int P = grad ? F * D + F : 0;
+    const cost_program cp = program_of(cost, T, constant);
+    const size_t sens = (size_t)D * P + (size_t)D * D * P;
+    double *mem = calloc(2 * sens + (size_t)D * (1 + D) + 6 * (size_t)D * D + 6 * (size_t)D + 8 * (size_t)D * D + 4 * D,
+                         sizeof(double));
+    if (!mem) return -1;
+    double *dmA = mem, *dsA = dmA + (size_t)D * P, *dmB = mem + sens, *dsB = dmB + (size_t)D * P;
+    double *vm = mem + 2 * sens, *vs = vm + D, *work = vs + (size_t)D * D;
+    int rc = 0, rep = 0;
+    memcpy(means, m0, sizeof(double) * D);
+    memcpy(covs, s0, sizeof(double) * D * D);
+    for (int k = 0; k < P; ++k) total_grad[k] = 0.0;
+    for (int t = 0;; ++t) {
+        const double *m = means + (size_t)t * D, *s = covs + (size_t)t * D * D;
+        if ((rc = cost_eval(&cp, D, m, s, costs + t, vm, vs, work)) != 0) break;
+        if (grad)
+            for (int p = 0; p < P; ++p) {
+                double g = 0.0;
+                for (int i = 0; i < D; ++i) g += vm[i] * dmA[(size_t)i * P + p];
+                double h = 0.0;
+                for (int ij = 0; ij < D * D; ++ij) h += vs[ij] * dsA[(size_t)ij * P + p];
+                total_grad[p] += g + h;
+            }
+        if (t == H) break;
+        rc = tic_step(D, F, n, grad, kind, direct, pol, gp, noise, m, s, dmA, dsA, means + (size_t)(t + 1) * D,
+                      covs + (size_t)(t + 1) * D * D, dmB, dsB, &rep);
+        if (rc != 0) break;
+        double *x = dmA; dmA = dmB; dmB = x;
+        x = dsA; dsA = dsB; dsB = x;
+    }
+    if (rc == 0) *repairs += rep;
+    free(mem);
+    return rc;
 }
