@@ -15,7 +15,8 @@ Standalone: python bench/bench_pilco.py [--repeats N] [--quick] [--profile] [--b
 5. Accuracy of the compiled kernel on the workload: J, dJ/dtheta and the predicted trajectory against
    the numpy path, beside numpy's own round-off (the same GP with its support points permuted).
 --steps times one moment-matching call alone at the workload's step-20 input (its input from the
-numpy path; numpy and compiled, the latter one C call (native/mm_step.c): minima of 40 calls, wall ms).
+numpy path; numpy and compiled, the latter one C call (native/mm_step.c)) and the whole compiled step
+(policy, joint Gaussian, that call, chain rule; native_kernel.CompiledStep): minima of 40 calls, wall ms.
 Times are process CPU seconds (time.process_time, one BLAS thread), medians over repeats; the
 machine is shared, so quote medians and the load printed at the start.
 """
@@ -41,7 +42,7 @@ import tracemalloc
 import numpy as np
 
 from tic_pilco import gp as gp_module
-from tic_pilco import moment_matching, native_kernel
+from tic_pilco import moment_matching, native_kernel, propagation
 from tic_pilco.benchmarks.toy_hand import ToyHand, hand_initial_state
 from tic_pilco.benchmarks.workload import LOG_HYP, M0, S0, workload_cost, workload_data, workload_policy
 from tic_pilco.costs import tic_cost
@@ -129,7 +130,8 @@ def min_ms(fn, calls: int = 40) -> float:
 def series_degrees(model, policy, cost) -> None:
     """Which form each output pair took at each of the 40 steps of one J (native_kernel.gaussian_moments'
     degrees_out and flags_out): counts of the off-diagonal pairs' series degree (-1: the entry-by-entry pass)
-    and of the ratio pairs' short expm1 degree (0: the full exp routine)."""
+    and of the ratio pairs' short expm1 degree (0: the full exp routine). Taken on the step-by-step path
+    (propagate_step, each moment-matching call one C call), whose inputs are the C trajectory's up to round-off."""
     original = native_kernel.gaussian_moments
     off, ratio = {}, {}
 
@@ -147,10 +149,13 @@ def series_degrees(model, policy, cost) -> None:
 
     use("compiled")
     native_kernel.gaussian_moments = record
+    compiled_step = propagation._compiled_step
+    propagation._compiled_step = lambda *a: None        # the step by step path, whose calls can be watched
     try:
         predict(model, policy, cost, 40, False)()
     finally:
         native_kernel.gaussian_moments = original
+        propagation._compiled_step = compiled_step
         use(None)
     print("  off-diagonal pairs, series degree (-1: pass) x count over 40 steps:",
           ", ".join(f"{d}: {c}" for d, c in sorted(off.items())))
@@ -162,12 +167,23 @@ def step_times(model, policy, cost, backends):
     """One moment-matching call alone at the step-20 input: minima over 40 calls, wall ms."""
     mu, Sigma = step_input(model, policy, cost)
     summary = model._summary
+    use("numpy")
+    traj = predict_trajectory(policy, model, cost, M0, S0, 20, grad=False)
+    state = (traj.means[20], traj.covs[20])
     for grad in (False, True):
         def call(b, grad=grad):
             use(b)
             return moment_matching.gaussian_moments(summary, mu, Sigma, grad)
 
         row = [f"{b} {min_ms(lambda b=b: call(b)):.3f} ms" for b in backends]
+        if "compiled" in backends:
+            # the whole predicted step in C (native_kernel.CompiledStep: policy, joint, this call, chain rule)
+            use("compiled")
+            step = native_kernel.CompiledStep(policy, model)
+            m, s = state
+            P = policy.n_params
+            sens = (np.zeros((m.size, P)), np.zeros((m.size, m.size, P))) if grad else ()
+            row.append(f"compiled whole step (policy, GP, chain rule) {min_ms(lambda: step(m, s, *sens)):.3f} ms")
         use(None)
         print(f"  one step, {'J + dJ' if grad else 'J     '}: " + ", ".join(row))
 
