@@ -112,7 +112,7 @@ if [[ $FORCE == 1 || "$(cat "$BUILD_STAMP" 2>/dev/null)" != "$BUILD_HASH" ]]; th
 fi
 # --- 5. tic_pilco's compiled moment-matching kernel ------------------------------------------
 # native/mm_pairs.c (the output pairs' n x n work) and native/mm_step.c (the rest of a moment-matching
-# call) in one library. C99, libc and libm only, loaded by ctypes (tic_pilco/native_kernel.py); without
+# call, the linear policy, the costs, a predicted step and trajectory) in one library. C99, libc and libm only, loaded by ctypes (tic_pilco/native_kernel.py); without
 # it tic_pilco falls back to numpy (slower, same results) with one warning. Rebuilt when the source or the flags change. The ISA
 # level is the highest x86-64 level this CPU supports (v4: AVX-512, v3: AVX2 + FMA, else v2), because
 # the library is built on, and for, the machine that runs it; TIC_NATIVE_MARCH overrides it.
