@@ -303,3 +303,21 @@ def test_cost_program_only_for_the_costs_it_knows():
     assert native_kernel.CostProgram.of(costs.AngleSaturatingCost(2, [1], [np.pi])) is None
     assert native_kernel.CostProgram.of(Shifted(2, [0], [0.0])) is None
     assert native_kernel.CostProgram.of(costs.CostSum([(1.0, costs.visual_cost()), (1.0, Shifted(1, [0], [0.0]))])) is None
+
+
+def test_prepared_summaries_are_dropped_with_them():
+    """The per-summary arrays the C call reads are cached by summary and released when it is collected (a
+    learner builds a new GP at every update; the cache must not keep the old ones' n x n arrays alive)."""
+    import gc
+
+    rng = np.random.default_rng(9)
+    gp, _ = _random_summaries(3, 2, 40, rng)
+    mu, Sigma = _inputs(gp, rng, 0.05)
+    first = native_kernel.gaussian_moments(gp, mu, Sigma, False)
+    assert id(gp) in native_kernel._prepared
+    assert native_kernel._prepare(gp) is native_kernel._prepared[id(gp)][1]          # reused
+    assert np.array_equal(native_kernel.gaussian_moments(gp, mu, Sigma, False)["S"], first["S"])
+    key = id(gp)
+    del gp
+    gc.collect()
+    assert key not in native_kernel._prepared

@@ -186,7 +186,7 @@ def moments(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, weights, s, s_col, flags, grad: 
 
 # What the whole-call entry point reads from a GP summary, prepared once per summary (contiguous arrays and
 # the addresses of the W factors); keyed by id, checked against a weak reference (the summary is frozen and
-# holds arrays, so it is not hashable).
+# holds arrays, so it is not hashable), removed when the summary is collected.
 _prepared: dict = {}
 
 
@@ -218,10 +218,16 @@ def _prepare(gp):
                 fac[2 * a + k] = L.ctypes.data
                 ford[2 * a + k] = int(not L.flags.c_contiguous)
     prep = dict(keep, diag_w=diag_w, nf=nf, fac=fac, ford=ford, factors=factors, n=n, D=D, E=E)
-    if len(_prepared) > 64:
-        _prepared.clear()
     _prepared[key] = (weakref.ref(gp), prep)
+    # dropped with the summary: the entry holds its arrays (a learner makes a new model every update)
+    weakref.finalize(gp, _forget, key, _prepared[key][0])
     return prep
+
+
+def _forget(key, ref) -> None:
+    entry = _prepared.get(key)
+    if entry is not None and entry[0] is ref:
+        del _prepared[key]
 
 
 def gaussian_moments(gp, mu, Sigma, grad: bool, degrees_out: np.ndarray | None = None,
@@ -351,12 +357,7 @@ class CompiledStep:
         rc = self.lib.tic_step(D, self.F, self.n, int(grad), self.kind, int(not series_enabled()), _ptr(self.pol),
                                _ptr(self.gp), None if noise is None else _ptr(noise), _ptr(m), _ptr(s), *grads,
                                _ptr(self.repairs))
-        if rc == -1:
-            raise MemoryError("native tic_step could not allocate its scratch memory")
-        if rc != 0:
-            return None
-        self.model.n_psd_repairs_ += int(self.repairs[0])
-        return m1, s1, dm1, ds1
+        return (m1, s1, dm1, ds1) if self._accepted(rc, "tic_step") else None
 
     def trajectory(self, program, m0, s0, horizon: int, grad: bool, noise=None):
         """The whole of predict_trajectory in C (tic_trajectory) with a CostProgram: (means, covs, costs,
@@ -373,12 +374,17 @@ class CompiledStep:
                                      _ptr(program.addresses), program.n_terms, program.constant, _ptr(m0), _ptr(s0),
                                      _ptr(means), _ptr(covs), _ptr(costs), None if total is None else _ptr(total),
                                      _ptr(self.repairs))
+        return (means, covs, costs, total) if self._accepted(rc, "tic_trajectory") else None
+
+    def _accepted(self, rc: int, what: str) -> bool:
+        """A C step's or trajectory's return code: True (done; its PSD repairs counted on the model), False
+        (refused: the caller runs the numpy code), or MemoryError."""
         if rc == -1:
-            raise MemoryError("native tic_trajectory could not allocate its scratch memory")
+            raise MemoryError(f"native {what} could not allocate its scratch memory")
         if rc != 0:
-            return None
+            return False
         self.model.n_psd_repairs_ += int(self.repairs[0])
-        return means, covs, costs, total
+        return True
 
 
 class CostProgram:

@@ -396,11 +396,11 @@ static void series_pair(int n, int D, int Dg, int p, const double *LT, const dou
     }
 }
 
-/* The first D columns of a pass factor, out[c] = sum_d M[c, d] nuT[d] (columns of np, the first n set). */
+/* The first D columns of a factor, out[c] = sum_d M[c, d] nuT[d] (columns of np entries, the padding zero). */
 static void pass_columns(int n, int D, int np, const double *M, const double *nuT, double *out) {
     for (int c = 0; c < D; ++c) {
         double *col = out + (size_t)c * np;
-        for (int i = 0; i < n; ++i) col[i] = 0.0;
+        for (int i = 0; i < np; ++i) col[i] = 0.0;
         for (int d = 0; d < D; ++d) {
             const double m = M[c * D + d], *x = nuT + (size_t)d * np;
             for (int i = 0; i < n; ++i) col[i] += m * x[i];
@@ -504,18 +504,8 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
         if (!weighted && !(f & 1) && !symmetric && !direct) {
             /* the series' cross factors l = Lb nu, r = Rb nu (rows 0..D-1 of bl, br; rows D, D+1 the pair's
              * own row and column terms, as in LT and RT) */
-            for (int side = 0; side < 2; ++side) {
-                const double *B = (side ? Rb : Lb) + pd;
-                double *out = side ? br : bl;
-                for (int c = 0; c < D; ++c) {
-                    double *col = out + (size_t)c * np;
-                    for (int i = 0; i < np; ++i) col[i] = 0.0;
-                    for (int d = 0; d < D; ++d) {
-                        const double m = B[c * D + d], *x = nuT + (size_t)d * np;
-                        for (int i = 0; i < n; ++i) col[i] += m * x[i];
-                    }
-                }
-            }
+            pass_columns(n, D, np, Lb + pd, nuT, bl);
+            pass_columns(n, D, np, Rb + pd, nuT, br);
             memcpy(bl + (size_t)D * np, LT + (size_t)D * np, sizeof(double) * (size_t)np);
             memcpy(br + (size_t)(D + 1) * np, RT + (size_t)(D + 1) * np, sizeof(double) * (size_t)np);
             sp = series_choice(n, D, Dg, bl, br, np);
