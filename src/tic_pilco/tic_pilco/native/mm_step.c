@@ -190,14 +190,15 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
     const size_t nD = (size_t)n * D;
     /* per-output and per-pair scratch */
     double *nu = malloc(sizeof(double) * nD);
-    double *v = malloc(sizeof(double) * nD * E), *w = malloc(sizeof(double) * nD * E);
+    double *nuT = malloc(sizeof(double) * nD * 2), *wT = malloc(sizeof(double) * nD * E);
+    double *vT = nuT + nD;
     double *q = malloc(sizeof(double) * (size_t)n * E), *bq = malloc(sizeof(double) * (size_t)n * E);
     double *sa = malloc(sizeof(double) * (size_t)n * P), *sb = malloc(sizeof(double) * (size_t)n * P);
     double *small = malloc(sizeof(double) * ((size_t)E * (3 * DD + 6 * D) + (size_t)P * (9 * DD + 3 * D + 6)
-                                              + 4 * DD + 4 * D + 2 * (size_t)n + nD));
+                                              + 4 * DD + 4 * D + 2 * (size_t)n + E));
     int *flags = malloc(sizeof(int) * (size_t)P);
-    if (!nu || !v || !w || !q || !bq || !sa || !sb || !small || !flags) {
-        free(nu); free(v); free(w); free(q); free(bq); free(sa); free(sb); free(small); free(flags);
+    if (!nu || !nuT || !wT || !q || !bq || !sa || !sb || !small || !flags) {
+        free(nu); free(nuT); free(wT); free(q); free(bq); free(sa); free(sb); free(small); free(flags);
         return -1;
     }
     double *ptr = small;
@@ -213,15 +214,17 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
     TAKE(sumG, (size_t)P); TAKE(sumu, (size_t)P * D);
     TAKE(St, DD); TAKE(V, DD); TAKE(work, DD); TAKE(Lc, DD);
     TAKE(il, D); TAKE(pinv, D); TAKE(pa, D); TAKE(pb, D);
-    TAKE(y1, n); TAKE(y2, n); TAKE(wT, nD);
+    TAKE(y1, n); TAKE(y2, n); TAKE(vmax_out, E);
 #undef TAKE
     int rc = 0;
     for (size_t k = 0; k < nD; ++k) nu[k] = X[k] - mu[k % D];
+    for (int i = 0; i < n; ++i)
+        for (int d = 0; d < D; ++d) nuT[(size_t)d * n + i] = nu[(size_t)i * D + d];
     /* ---- per output ---- */
     for (int a = 0; a < E; ++a) {
         double *la = lam + (size_t)a * D, *vl = VL + (size_t)a * DD, *bi = B_inv + (size_t)a * DD;
         double *i1 = inv1 + (size_t)a * D, *ga = g + (size_t)a * D;
-        double *va = v + nD * a, *wa = w + nD * a, *qa = q + (size_t)a * n, *bqa = bq + (size_t)a * n;
+        double *wa = wT + nD * a, *qa = q + (size_t)a * n, *bqa = bq + (size_t)a * n;   /* w by columns (D, n) */
         for (int d = 0; d < D; ++d) il[d] = 1.0 / ell[(size_t)a * D + d];
         for (int i = 0; i < D; ++i)
             for (int j = 0; j < D; ++j) St[i * D + j] = Sigma[i * D + j] * il[i] * il[j];
@@ -241,28 +244,40 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
                 bi[i * D + j] = s;
             }
         const double cq = log(sf2[a]) - 0.5 * l1s;
-        double Ma = 0.0;
-        for (int d = 0; d < D; ++d) ga[d] = 0.0;
-        for (int i = 0; i < n; ++i) {
-            const double *x = nu + (size_t)i * D;
-            double *vi = va + (size_t)i * D, *wi = wa + (size_t)i * D;
-            double quad = 0.0;
-            for (int k = 0; k < D; ++k) {
-                double s = 0.0;
-                for (int d = 0; d < D; ++d) s += x[d] * vl[d * D + k];
-                vi[k] = s;
-                quad += s * s * i1[k];
-            }
+        /* by columns (loops over the n points that vectorise): v_k = sum_d VL[d, k] nu_d, the quadratic form
+         * sum_k v_k^2 / (1 + lam_k), w_d = sum_k VL[d, k] v_k / (1 + lam_k) */
+        double *quad = y1, *vv = y2;
+        for (int i = 0; i < n; ++i) quad[i] = vv[i] = 0.0;
+        for (int k = 0; k < D; ++k) {
+            double *col = vT + (size_t)k * n;
+            for (int i = 0; i < n; ++i) col[i] = 0.0;
             for (int d = 0; d < D; ++d) {
-                double s = 0.0;
-                for (int k = 0; k < D; ++k) s += vi[k] * i1[k] * vl[d * D + k];
-                wi[d] = s;
+                const double c = vl[d * D + k], *x = nuT + (size_t)d * n;
+                for (int i = 0; i < n; ++i) col[i] += c * x[i];
             }
-            qa[i] = exp(cq - 0.5 * quad);
-            bqa[i] = beta[(size_t)a * n + i] * qa[i];
-            Ma += bqa[i];
-            for (int d = 0; d < D; ++d) ga[d] += bqa[i] * wi[d];
+            for (int i = 0; i < n; ++i) {
+                const double t = col[i] * col[i];
+                quad[i] += t * i1[k];
+                vv[i] += t;
+            }
         }
+        double vm = 0.0;
+        for (int i = 0; i < n; ++i) vm = vv[i] > vm ? vv[i] : vm;
+        vmax_out[a] = vm;
+        for (int d = 0; d < D; ++d) {
+            double *col = wa + (size_t)d * n;
+            for (int i = 0; i < n; ++i) col[i] = 0.0;
+            for (int k = 0; k < D; ++k) {
+                const double c = i1[k] * vl[d * D + k], *x = vT + (size_t)k * n;
+                for (int i = 0; i < n; ++i) col[i] += c * x[i];
+            }
+        }
+        for (int i = 0; i < n; ++i) {
+            qa[i] = exp(cq - 0.5 * quad[i]);
+            bqa[i] = beta[(size_t)a * n + i] * qa[i];
+        }
+        const double Ma = vsum(bqa, NULL, n);
+        for (int d = 0; d < D; ++d) ga[d] = vsum(bqa, wa + (size_t)d * n, n);
         M[a] = Ma;
     }
     for (int k = 0; k < D; ++k)
@@ -276,7 +291,6 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
     memset(Rb, 0, sizeof(double) * (size_t)P * DD);
     for (int a = 0; a < E; ++a) {
         const double *la = lam + (size_t)a * D, *vl = VL + (size_t)a * DD, *i1 = inv1 + (size_t)a * D;
-        const double *va = v + nD * a;
         double *ka = kappa + (size_t)a * D, *ra = rho + (size_t)a * D;
         double *bab = Bab + (size_t)a * DD, *lm = Lm + (size_t)a * DD, *rm = Rm + (size_t)a * DD;
         double *ql = Ql + (size_t)a * DD, *qr = Qr + (size_t)a * DD;
@@ -287,12 +301,7 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
             c0 -= 0.5 * log1p(2.0 * la[k]);
             if (ka[k] > kmax) kmax = ka[k];
         }
-        double vmax = 0.0;
-        for (int i = 0; i < n; ++i) {
-            double s = 0.0;
-            for (int k = 0; k < D; ++k) s += va[(size_t)i * D + k] * va[(size_t)i * D + k];
-            if (s > vmax) vmax = s;
-        }
+        const double vmax = vmax_out[a];
         const int ratio = c0 + kmax * vmax < RATIO_FORM_MAX_EXPONENT;
         const double cq = log(sf2[a]) - 0.5 * log1p_sum[a];
         /* T = VL^T (v_i = T nu_i): Lm = diag(kappa) T, Rm = T, Ql = Qr = T^T diag(rho) T */
@@ -387,20 +396,18 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
 
     /* ---- derivatives ---- */
     for (int a = 0; a < E; ++a) {
-        const double *wa = w + nD * a, *bqa = bq + (size_t)a * n, *bi = B_inv + (size_t)a * DD;
+        const double *wa = wT + nD * a, *bqa = bq + (size_t)a * n, *bi = B_inv + (size_t)a * DD;
         const double *ga = g + (size_t)a * D;
         double *ha = H + (size_t)a * DD, *t3 = dMdm_ds + (size_t)a * DD * D;
         /* H_a = sum_i c_i w_i w_i^T and T3_a = sum_i c_i w_i (x) w_i (x) w_i (c = beta q) are symmetric in all
-         * their indices: each distinct entry is one dot product over i, on the columns of w (wT) */
-        for (int i = 0; i < n; ++i)
-            for (int d = 0; d < D; ++d) wT[(size_t)d * n + i] = wa[(size_t)i * D + d];
+         * their indices: each distinct entry is one dot product over i, on the columns of w */
         for (int l = 0; l < D; ++l)
             for (int j = l; j < D; ++j) {
-                const double *xl = wT + (size_t)l * n, *xj = wT + (size_t)j * n;
+                const double *xl = wa + (size_t)l * n, *xj = wa + (size_t)j * n;
                 for (int i = 0; i < n; ++i) y1[i] = bqa[i] * xl[i] * xj[i];
                 ha[l * D + j] = ha[j * D + l] = vsum(y1, NULL, n);
                 for (int k = j; k < D; ++k) {
-                    const double t = vsum(y1, wT + (size_t)k * n, n);
+                    const double t = vsum(y1, wa + (size_t)k * n, n);
                     t3[(l * D + j) * D + k] = t3[(l * D + k) * D + j] = t3[(j * D + l) * D + k] = t;
                     t3[(j * D + k) * D + l] = t3[(k * D + l) * D + j] = t3[(k * D + j) * D + l] = t;
                 }
@@ -473,7 +480,7 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
             }
         }
 done:
-    free(nu); free(v); free(w); free(q); free(bq); free(sa); free(sb); free(small); free(flags);
+    free(nu); free(nuT); free(wT); free(q); free(bq); free(sa); free(sb); free(small); free(flags);
     return rc;
 }
 
