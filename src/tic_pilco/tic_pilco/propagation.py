@@ -46,7 +46,9 @@ show. The carried state is (x, u_{t-1}); A2-A3 run on that joint (the policy on 
 (x, u_{t-1}, u_t)), and the next state is the linear map (x + Delta, u_t) of the joint, whose
 covariances are all exact in it (u_t is an input of the GP, so cov[Delta, u_t] comes from T_d).
 The cost acts on x.
-Pure numpy, no rclpy.
+Pure numpy, no rclpy; on the compiled backend the plain step of a LinearPolicy with a GPDynamicsModel (and,
+for the costs native_kernel.CostProgram knows, the whole horizon) runs in C (native/mm_step.c), this code
+being its fallback and oracle.
 """
 
 from __future__ import annotations
