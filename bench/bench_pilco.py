@@ -183,7 +183,8 @@ def step_times(model, policy, cost, backends):
             m, s = state
             P = policy.n_params
             sens = (np.zeros((m.size, P)), np.zeros((m.size, m.size, P))) if grad else ()
-            row.append(f"compiled whole step (policy, GP, chain rule) {min_ms(lambda: step(m, s, *sens)):.3f} ms")
+            ms = min_ms(lambda step=step, m=m, s=s, sens=sens: step(m, s, *sens))
+            row.append(f"compiled whole step (policy, GP, chain rule) {ms:.3f} ms")
         use(None)
         print(f"  one step, {'J + dJ' if grad else 'J     '}: " + ", ".join(row))
 

@@ -302,7 +302,8 @@ def test_cost_program_only_for_the_costs_it_knows():
     assert native_kernel.CostProgram.of(costs.SaturatingCost(2, [0, 1], [0.0, 0.0], weight_matrix=np.eye(2))) is None
     assert native_kernel.CostProgram.of(costs.AngleSaturatingCost(2, [1], [np.pi])) is None
     assert native_kernel.CostProgram.of(Shifted(2, [0], [0.0])) is None
-    assert native_kernel.CostProgram.of(costs.CostSum([(1.0, costs.visual_cost()), (1.0, Shifted(1, [0], [0.0]))])) is None
+    mixed = costs.CostSum([(1.0, costs.visual_cost()), (1.0, Shifted(1, [0], [0.0]))])
+    assert native_kernel.CostProgram.of(mixed) is None
 
 
 def test_prepared_summaries_are_dropped_with_them():

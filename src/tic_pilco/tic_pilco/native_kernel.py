@@ -63,7 +63,8 @@ def _load():
     lib.tic_step.restype = ctypes.c_int
     lib.tic_step.argtypes = [ctypes.c_int] * 6 + [ctypes.c_void_p] * 12
     lib.tic_cost_expected.restype = ctypes.c_int
-    lib.tic_cost_expected.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_int, ctypes.c_double] + [ctypes.c_void_p] * 5
+    lib.tic_cost_expected.argtypes = ([ctypes.c_int, ctypes.c_void_p, ctypes.c_int, ctypes.c_double]
+                                      + [ctypes.c_void_p] * 5)
     lib.tic_trajectory.restype = ctypes.c_int
     lib.tic_trajectory.argtypes = ([ctypes.c_int] * 7 + [ctypes.c_void_p] * 4 + [ctypes.c_int, ctypes.c_double]
                                    + [ctypes.c_void_p] * 7)
@@ -242,7 +243,8 @@ def gaussian_moments(gp, mu, Sigma, grad: bool, degrees_out: np.ndarray | None =
     mu = np.ascontiguousarray(mu, dtype=float)
     Sigma = np.ascontiguousarray(Sigma, dtype=float)
     if mu.shape != (D,) or Sigma.shape != (D, D):
-        raise ValueError(f"native gaussian_moments: mu ({D},), Sigma ({D}, {D}) expected, got {mu.shape}, {Sigma.shape}")
+        raise ValueError(f"native gaussian_moments: mu ({D},), Sigma ({D}, {D}) expected, "
+                         f"got {mu.shape}, {Sigma.shape}")
     P = E * (E + 1) // 2
     for arr in (degrees_out, flags_out):
         if arr is not None and (arr.dtype != np.intc or arr.shape != (P,) or not arr.flags.c_contiguous):
