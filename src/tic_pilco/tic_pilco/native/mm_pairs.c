@@ -126,13 +126,13 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col, int weigh
         for (int j = j0; j < n; j += LANES) {
             /* the rank-K product in three independent partial sums: one chain of K dependent FMAs
              * made the loop latency-bound (measured 1.6x slower at K = 9) */
-            vd z0 = Li[0] * loadv(RT + j), z1 = {0.0}, z2 = {0.0};
-            if (K > 1) z1 = Li[1] * loadv(RT + (size_t)np + j);
-            if (K > 2) z2 = Li[2] * loadv(RT + (size_t)2 * np + j);
-            for (int c = 3; c < K; c += 3) {
+            /* the last two columns are the row term (left_i[K-2], times right's column of ones) and the
+             * column term (right_j[K-1], times left's one): added, not multiplied */
+            vd z0 = Li[K - 2] + loadv(RT + (size_t)(K - 1) * np + j), z1 = {0.0}, z2 = {0.0};
+            for (int c = 0; c < K - 2; c += 3) {
                 z0 += Li[c] * loadv(RT + (size_t)c * np + j);
-                if (c + 1 < K) z1 += Li[c + 1] * loadv(RT + (size_t)(c + 1) * np + j);
-                if (c + 2 < K) z2 += Li[c + 2] * loadv(RT + (size_t)(c + 2) * np + j);
+                if (c + 1 < K - 2) z1 += Li[c + 1] * loadv(RT + (size_t)(c + 1) * np + j);
+                if (c + 2 < K - 2) z2 += Li[c + 2] * loadv(RT + (size_t)(c + 2) * np + j);
             }
             vd z = z0 + (z1 + z2);
             vd ev, mv = {0.0};
