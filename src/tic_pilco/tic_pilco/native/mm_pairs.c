@@ -396,16 +396,14 @@ static void series_pair(int n, int D, int Dg, int p, const double *LT, const dou
     }
 }
 
+void tic_rows_times(int R, int C, int n, const double *A, int ars, int acs, const double *x, size_t xs, double *out,
+                    size_t os, int accumulate);                                            /* mm_step.c */
+
 /* The first D columns of a factor, out[c] = sum_d M[c, d] nuT[d] (columns of np entries, the padding zero). */
 static void pass_columns(int n, int D, int np, const double *M, const double *nuT, double *out) {
-    for (int c = 0; c < D; ++c) {
-        double *col = out + (size_t)c * np;
-        for (int i = 0; i < np; ++i) col[i] = 0.0;
-        for (int d = 0; d < D; ++d) {
-            const double m = M[c * D + d], *x = nuT + (size_t)d * np;
-            for (int i = 0; i < n; ++i) col[i] += m * x[i];
-        }
-    }
+    tic_rows_times(D, D, n, M, D, 1, nuT, (size_t)np, out, (size_t)np, 0);
+    for (int c = 0; c < D; ++c)
+        for (int i = n; i < np; ++i) out[(size_t)c * np + i] = 0.0;
 }
 
 /* The whole per-pair work of one moment-matching call from small per-pair matrices: the factors

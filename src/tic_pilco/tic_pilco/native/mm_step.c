@@ -51,6 +51,28 @@ static double vsum(const double *x, const double *y, int n) {
     return out;
 }
 
+/* out[r][i] (+)= sum_{c < C} A[r * ars + c * acs] x[c][i] for r < R, i < n: a small matrix times the rows of
+ * x (rows xs apart; out's os apart), summed in the order of c; accumulate != 0 adds to out. Also used by
+ * mm_pairs.c (the pass factors' columns). */
+static inline __attribute__((always_inline)) void
+rows_times(int R, int C, int n, const double *A, int ars, int acs, const double *x, size_t xs, double *restrict out,
+           size_t os, int accumulate) {
+    for (int r = 0; r < R; ++r) {
+        double *o = out + (size_t)r * os;
+        if (!accumulate)
+            for (int i = 0; i < n; ++i) o[i] = 0.0;
+        for (int c = 0; c < C; ++c) {
+            const double a = A[(size_t)r * ars + (size_t)c * acs], *xc = x + (size_t)c * xs;
+            for (int i = 0; i < n; ++i) o[i] += a * xc[i];
+        }
+    }
+}
+
+void tic_rows_times(int R, int C, int n, const double *A, int ars, int acs, const double *x, size_t xs, double *out,
+                    size_t os, int accumulate) {
+    rows_times(R, C, n, A, ars, acs, x, xs, out, os, accumulate);
+}
+
 /* Symmetric eigen-decomposition A = V diag(lam) V^T of a small D x D matrix by cyclic Jacobi rotations;
  * V column k is the k-th eigenvector (V[i * D + k]). A is read, not changed. */
 void tic_sym_eig(int D, const double *A, double *lam, double *V, double *work) {
@@ -248,13 +270,9 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
          * sum_k v_k^2 / (1 + lam_k), w_d = sum_k VL[d, k] v_k / (1 + lam_k) */
         double *quad = y1, *vv = y2;
         for (int i = 0; i < n; ++i) quad[i] = vv[i] = 0.0;
+        rows_times(D, D, n, vl, 1, D, nuT, (size_t)n, vT, (size_t)n, 0);      /* vT[k] = sum_d VL[d, k] nuT[d] */
         for (int k = 0; k < D; ++k) {
-            double *col = vT + (size_t)k * n;
-            for (int i = 0; i < n; ++i) col[i] = 0.0;
-            for (int d = 0; d < D; ++d) {
-                const double c = vl[d * D + k], *x = nuT + (size_t)d * n;
-                for (int i = 0; i < n; ++i) col[i] += c * x[i];
-            }
+            const double *col = vT + (size_t)k * n;
             for (int i = 0; i < n; ++i) {
                 const double t = col[i] * col[i];
                 quad[i] += t * i1[k];
@@ -264,14 +282,9 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
         double vm = 0.0;
         for (int i = 0; i < n; ++i) vm = vv[i] > vm ? vv[i] : vm;
         vmax_out[a] = vm;
-        for (int d = 0; d < D; ++d) {
-            double *col = wa + (size_t)d * n;
-            for (int i = 0; i < n; ++i) col[i] = 0.0;
-            for (int k = 0; k < D; ++k) {
-                const double c = i1[k] * vl[d * D + k], *x = vT + (size_t)k * n;
-                for (int i = 0; i < n; ++i) col[i] += c * x[i];
-            }
-        }
+        for (int d = 0; d < D; ++d)
+            for (int k = 0; k < D; ++k) work[d * D + k] = i1[k] * vl[d * D + k];
+        rows_times(D, D, n, work, D, 1, vT, (size_t)n, wa, (size_t)n, 0);     /* wT[d] = sum_k VL i1 vT[k] */
         for (int i = 0; i < n; ++i) {
             qa[i] = exp(cq - 0.5 * quad[i]);
             bqa[i] = beta[(size_t)a * n + i] * qa[i];
@@ -850,36 +863,23 @@ int tic_step(int D, int F, int n, int grad, int kind, int direct, const long lon
             for (int x = 0; x < X; ++x) o[x] *= q;
         }
     }
-    for (int a = 0; a < E; ++a) {                       /* dm1 = dm + y_std (dM/dmu dmu + dM/dSigma : dSigma) */
-        double *o = dm1 + (size_t)a * X;
-        for (int x = 0; x < X; ++x) o[x] = 0.0;
-        for (int j = 0; j < Dz; ++j) {
-            const double g = gdM_dm[a * Dz + j], *d = dm_z + (size_t)j * X;
-            for (int x = 0; x < X; ++x) o[x] += g * d[x];
-        }
-        for (int jk = 0; jk < DzDz; ++jk) {
-            const double g = gdM_ds[(size_t)a * DzDz + jk], *d = ds_z + (size_t)jk * X;
-            for (int x = 0; x < X; ++x) o[x] += g * d[x];
-        }
-        for (int x = 0; x < X; ++x) o[x] = dm[(size_t)a * X + x] + y_std[a] * o[x];
-    }
+    /* dm1 = dm + y_std (dM/dmu dmu + dM/dSigma : dSigma) */
+    rows_times(E, Dz, X, gdM_dm, Dz, 1, dm_z, (size_t)X, dm1, (size_t)X, 0);
+    rows_times(E, DzDz, X, gdM_ds, DzDz, 1, ds_z, (size_t)X, dm1, (size_t)X, 1);
+    for (int a = 0; a < E; ++a)
+        for (int x = 0; x < X; ++x) dm1[(size_t)a * X + x] = dm[(size_t)a * X + x] + y_std[a] * dm1[(size_t)a * X + x];
     /* ds1 = ds + dSd + dCxd + dCxd^T, symmetrised; dSd[a, c] = y_a y_c (...), dCxd[k, a] = x_std_k y_a (...) */
     double *acc = ds_n;                                  /* (D, D, X) scratch: ds_n is no longer needed */
     for (int a = 0; a < D; ++a)
         for (int c = 0; c < D; ++c) {
             double *o = acc + ((size_t)a * D + c) * X;
-            for (int x = 0; x < X; ++x) o[x] = 0.0;
             const double *gm = gdS_dm + ((size_t)a * E + c) * Dz, *gs = gdS_ds + ((size_t)a * E + c) * DzDz;
             const double *cm = gdC_dm + ((size_t)a * E + c) * Dz, *cs = gdC_ds + ((size_t)a * E + c) * DzDz;
             const double ks = y_std[a] * y_std[c], kc = 2.0 * x_std[a] * y_std[c];   /* dCxd enters twice */
-            for (int j = 0; j < Dz; ++j) {
-                const double g = ks * gm[j] + kc * cm[j], *d = dm_z + (size_t)j * X;
-                for (int x = 0; x < X; ++x) o[x] += g * d[x];
-            }
-            for (int jk = 0; jk < DzDz; ++jk) {
-                const double g = ks * gs[jk] + kc * cs[jk], *d = ds_z + (size_t)jk * X;
-                for (int x = 0; x < X; ++x) o[x] += g * d[x];
-            }
+            for (int j = 0; j < Dz; ++j) mu[j] = ks * gm[j] + kc * cm[j];            /* mu, work: scratch now */
+            for (int jk = 0; jk < DzDz; ++jk) work[jk] = ks * gs[jk] + kc * cs[jk];
+            rows_times(1, Dz, X, mu, 0, 1, dm_z, (size_t)X, o, (size_t)X, 0);
+            rows_times(1, DzDz, X, work, 0, 1, ds_z, (size_t)X, o, (size_t)X, 1);
         }
     /* acc = dSd + 2 dCxd: ds1 = 1/2 (ds + ds^T) + 1/2 (acc + acc^T) = ds + dSd + dCxd + dCxd^T, symmetrised */
     for (int a = 0; a < D; ++a)
