@@ -322,3 +322,24 @@ def test_prepared_summaries_are_dropped_with_them():
     del gp
     gc.collect()
     assert key not in native_kernel._prepared
+
+
+def test_a_library_from_older_sources_counts_as_missing(monkeypatch):
+    """A libtic_mm.so built before mm_step.c existed (only tic_mm_moments) is not loaded: the numpy path runs,
+    with the missing-library warning, instead of an AttributeError in the middle of a prediction."""
+
+    real = ctypes.CDLL(native_kernel.library_path())
+
+    class Old:
+        def __init__(self, path):
+            self.tic_mm_moments = real.tic_mm_moments
+
+    monkeypatch.setattr(ctypes, "CDLL", Old)
+    monkeypatch.setitem(native_kernel._state, "lib", None)
+    monkeypatch.setitem(native_kernel._state, "tried", False)
+    monkeypatch.setitem(native_kernel._state, "warned", False)
+    monkeypatch.setitem(native_kernel._state, "backend", None)
+    monkeypatch.delenv("TIC_PILCO_BACKEND", raising=False)
+    assert not native_kernel.available()
+    with pytest.warns(RuntimeWarning, match="compiled moment-matching kernel not found"):
+        assert native_kernel.resolve_backend() is native_kernel.Backend.NUMPY

@@ -54,20 +54,21 @@ def _load():
         return None
     # arrays are passed as plain addresses (c_void_p from ndarray.ctypes.data): ctypes' typed
     # pointers (data_as) cost ~10 us each, 14 per call, which showed in the profile at n = 176
-    lib.tic_mm_moments.restype = ctypes.c_int
-    lib.tic_mm_moments.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 20
-    lib.tic_mm_gaussian_moments.restype = ctypes.c_int
-    lib.tic_mm_gaussian_moments.argtypes = [ctypes.c_int] * 5 + [ctypes.c_void_p] * 23
-    lib.tic_policy_linear.restype = ctypes.c_int
-    lib.tic_policy_linear.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 16
-    lib.tic_step.restype = ctypes.c_int
-    lib.tic_step.argtypes = [ctypes.c_int] * 6 + [ctypes.c_void_p] * 12
-    lib.tic_cost_expected.restype = ctypes.c_int
-    lib.tic_cost_expected.argtypes = ([ctypes.c_int, ctypes.c_void_p, ctypes.c_int, ctypes.c_double]
-                                      + [ctypes.c_void_p] * 5)
-    lib.tic_trajectory.restype = ctypes.c_int
-    lib.tic_trajectory.argtypes = ([ctypes.c_int] * 7 + [ctypes.c_void_p] * 4 + [ctypes.c_int, ctypes.c_double]
-                                   + [ctypes.c_void_p] * 7)
+    signatures = {
+        "tic_mm_moments": [ctypes.c_int] * 4 + [ctypes.c_void_p] * 20,
+        "tic_mm_gaussian_moments": [ctypes.c_int] * 5 + [ctypes.c_void_p] * 23,
+        "tic_policy_linear": [ctypes.c_int] * 4 + [ctypes.c_void_p] * 16,
+        "tic_step": [ctypes.c_int] * 6 + [ctypes.c_void_p] * 12,
+        "tic_cost_expected": [ctypes.c_int, ctypes.c_void_p, ctypes.c_int, ctypes.c_double] + [ctypes.c_void_p] * 5,
+        "tic_trajectory": ([ctypes.c_int] * 7 + [ctypes.c_void_p] * 4 + [ctypes.c_int, ctypes.c_double]
+                           + [ctypes.c_void_p] * 7),
+    }
+    try:
+        for name, argtypes in signatures.items():
+            fn = getattr(lib, name)
+            fn.restype, fn.argtypes = ctypes.c_int, argtypes
+    except AttributeError:
+        return None          # a library built from older sources (not rebuilt by setup.sh): numpy, with the warning
     _state["lib"] = lib
     return lib
 
