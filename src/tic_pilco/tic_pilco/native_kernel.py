@@ -1,8 +1,9 @@
-"""The compiled kernel of moment matching's output pairs (native/mm_pairs.c), loaded with ctypes.
+"""The compiled kernel of moment matching (native/mm_pairs.c, native/mm_step.c), loaded with ctypes.
 
-scripts/setup.sh compiles native/mm_pairs.c with the machine's gcc into native/libtic_mm.so (no new
-Python dependency). `moment_matching.gaussian_moments` uses it when it is there and falls back to
-its numpy code otherwise; the numpy code is also the kernel's test oracle.
+scripts/setup.sh compiles native/mm_pairs.c (the output pairs' n x n work, `moments`) and
+native/mm_step.c (the rest of a moment-matching call, `gaussian_moments`) with the machine's gcc into
+native/libtic_mm.so (no new Python dependency). `moment_matching.gaussian_moments` uses it when it is
+there and falls back to its numpy code otherwise; the numpy code is also the kernel's test oracle.
 
 Backend choice, in this order: the `backend` argument of gaussian_moments; `set_backend(...)`; the
 environment variable TIC_PILCO_BACKEND (`numpy` or `compiled`); else compiled when the library
@@ -16,11 +17,13 @@ import ctypes
 import enum
 import os
 import warnings
+import weakref
 
 import numpy as np
 
 __all__ = ["Backend", "set_backend", "resolve_backend", "library_path", "available", "moments", "set_series",
-           "series_enabled"]
+           "series_enabled", "gaussian_moments", "linear_policy_moments", "CompiledStep",
+           "CostProgram"]
 
 
 class Backend(enum.StrEnum):
@@ -51,8 +54,21 @@ def _load():
         return None
     # arrays are passed as plain addresses (c_void_p from ndarray.ctypes.data): ctypes' typed
     # pointers (data_as) cost ~10 us each, 14 per call, which showed in the profile at n = 176
-    lib.tic_mm_moments.restype = ctypes.c_int
-    lib.tic_mm_moments.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 20
+    signatures = {
+        "tic_mm_moments": [ctypes.c_int] * 4 + [ctypes.c_void_p] * 20,
+        "tic_mm_gaussian_moments": [ctypes.c_int] * 5 + [ctypes.c_void_p] * 23,
+        "tic_policy_linear": [ctypes.c_int] * 4 + [ctypes.c_void_p] * 16,
+        "tic_step": [ctypes.c_int] * 6 + [ctypes.c_void_p] * 12,
+        "tic_cost_expected": [ctypes.c_int, ctypes.c_void_p, ctypes.c_int, ctypes.c_double] + [ctypes.c_void_p] * 5,
+        "tic_trajectory": ([ctypes.c_int] * 7 + [ctypes.c_void_p] * 4 + [ctypes.c_int, ctypes.c_double]
+                           + [ctypes.c_void_p] * 7),
+    }
+    try:
+        for name, argtypes in signatures.items():
+            fn = getattr(lib, name)
+            fn.restype, fn.argtypes = ctypes.c_int, argtypes
+    except AttributeError:
+        return None          # a library built from older sources (not rebuilt by setup.sh): numpy, with the warning
     _state["lib"] = lib
     return lib
 
@@ -168,3 +184,269 @@ def moments(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, weights, s, s_col, flags, grad: 
     if rc != 0:
         raise MemoryError("native moments kernel could not allocate its scratch memory")
     return S, sum_G, sum_u, U2
+
+
+# What the whole-call entry point reads from a GP summary, prepared once per summary (contiguous arrays and
+# the addresses of the W factors); keyed by id, checked against a weak reference (the summary is frozen and
+# holds arrays, so it is not hashable), removed when the summary is collected.
+_prepared: dict = {}
+
+
+def _prepare(gp):
+    key = id(gp)
+    hit = _prepared.get(key)
+    if hit is not None and hit[0]() is gp:
+        return hit[1]
+    n, D = gp.support.shape
+    E = gp.beta.shape[0]
+    keep = {k: np.ascontiguousarray(getattr(gp, k), dtype=float)
+            for k in ("support", "beta", "lengthscales", "signal_var", "W")}
+    if gp.pair_weights is not None:
+        diag_w = np.ascontiguousarray(gp.pair_weights[:E], dtype=float)
+    else:
+        diag_w = np.stack([np.outer(gp.beta[a], gp.beta[a]) - gp.W[a] for a in range(E)])
+    nf = np.zeros(E, dtype=np.intc)
+    fac = np.zeros(2 * E, dtype=np.int64)
+    ford = np.zeros(2 * E, dtype=np.intc)
+    factors = []
+    if gp.W_factors is not None:
+        for a, fa in enumerate(gp.W_factors):
+            nf[a] = len(fa)
+            for k, L in enumerate(fa[:2]):
+                L = np.asarray(L, dtype=float)
+                if not (L.flags.c_contiguous or L.flags.f_contiguous):
+                    L = np.ascontiguousarray(L)
+                factors.append(L)
+                fac[2 * a + k] = L.ctypes.data
+                ford[2 * a + k] = int(not L.flags.c_contiguous)
+    prep = dict(keep, diag_w=diag_w, nf=nf, fac=fac, ford=ford, factors=factors, n=n, D=D, E=E)
+    _prepared[key] = (weakref.ref(gp), prep)
+    # dropped with the summary: the entry holds its arrays (a learner makes a new model every update)
+    weakref.finalize(gp, _forget, key, _prepared[key][0])
+    return prep
+
+
+def _forget(key, ref) -> None:
+    entry = _prepared.get(key)
+    if entry is not None and entry[0] is ref:
+        del _prepared[key]
+
+
+def gaussian_moments(gp, mu, Sigma, grad: bool, degrees_out: np.ndarray | None = None,
+                     flags_out: np.ndarray | None = None):
+    """One whole moment-matching call in C (native/mm_step.c, tic_mm_gaussian_moments): the same outputs as
+    moment_matching.gaussian_moments, as a dict of its MomentResult fields; None when a matrix that must be
+    positive definite is not (the caller's numpy code then raises its own error). degrees_out, flags_out:
+    int32 arrays (E(E+1)/2,) that receive each pair's series degree and flags (as in `moments`)."""
+    lib = _load()
+    prep = _prepare(gp)
+    n, D, E = prep["n"], prep["D"], prep["E"]
+    mu = np.ascontiguousarray(mu, dtype=float)
+    Sigma = np.ascontiguousarray(Sigma, dtype=float)
+    if mu.shape != (D,) or Sigma.shape != (D, D):
+        raise ValueError(f"native gaussian_moments: mu ({D},), Sigma ({D}, {D}) expected, "
+                         f"got {mu.shape}, {Sigma.shape}")
+    P = E * (E + 1) // 2
+    for arr in (degrees_out, flags_out):
+        if arr is not None and (arr.dtype != np.intc or arr.shape != (P,) or not arr.flags.c_contiguous):
+            raise ValueError(f"degrees_out and flags_out must be C-contiguous int32 arrays of shape ({P},)")
+    out = {"M": np.empty(E), "S": np.empty((E, E)), "C": np.empty((D, E))}
+    if grad:
+        out.update(dM_dm=np.empty((E, D)), dM_ds=np.empty((E, D, D)), dS_dm=np.empty((E, E, D)),
+                   dS_ds=np.empty((E, E, D, D)), dC_dm=np.empty((D, E, D)), dC_ds=np.empty((D, E, D, D)),
+                   dMdm_ds=np.empty((E, D, D, D)))
+        dptr = [_ptr(out[k]) for k in ("dM_dm", "dM_ds", "dS_dm", "dS_ds", "dC_dm", "dC_ds", "dMdm_ds")]
+    else:
+        dptr = [None] * 7
+    rc = lib.tic_mm_gaussian_moments(
+        n, D, E, int(bool(grad)), int(not series_enabled()), *(_ptr(prep[k]) for k in (
+            "support", "beta", "lengthscales", "signal_var", "diag_w", "W", "nf", "fac", "ford")),
+        _ptr(mu), _ptr(Sigma), _ptr(out["M"]), _ptr(out["S"]), _ptr(out["C"]), *dptr,
+        None if flags_out is None else _ptr(flags_out), None if degrees_out is None else _ptr(degrees_out))
+    if rc == -1:
+        raise MemoryError("native gaussian_moments could not allocate its scratch memory")
+    return None if rc != 0 else out
+
+
+def _policy_arrays(policy):
+    """What tic_policy_linear reads of a LinearPolicy: A, b, the bounds, contiguous; the squashing's code."""
+    from tic_pilco.policies import Squashing
+
+    kind = {Squashing.SINE: 0, Squashing.GSAT: 1}[policy.squashing]
+    return kind, [np.ascontiguousarray(a, dtype=float) for a in (policy.A, policy.b, policy.action_lower,
+                                                                  policy.action_upper)]
+
+
+def linear_policy_moments(policy, m, s):
+    """policies.LinearPolicy.moments in C (native/mm_step.c, tic_policy_linear): the same PolicyMoments
+    fields (partials with respect to m, s and theta), as a dict. The propagation uses the C function with
+    theta-directions directly (tic_step); this form is its test against the numpy code."""
+    lib = _load()
+    F, D = policy.action_dim, policy.state_dim
+    P = policy.n_params
+    X = D + D * D + P
+    sc = policy.state_scale
+    m_n = np.ascontiguousarray((np.asarray(m, dtype=float) - policy.state_offset) / sc)
+    s_n = np.ascontiguousarray(np.asarray(s, dtype=float) / np.outer(sc, sc))
+    dm = np.zeros((D, X))
+    dm[:, :D] = np.eye(D)
+    ds = np.zeros((D, D, X))
+    ds.reshape(D * D, X)[:, D:D + D * D] = np.eye(D * D)
+    dA = np.zeros((F, D, X))
+    dA.reshape(F * D, X)[:, D + D * D:D + D * D + F * D] = np.eye(F * D)
+    db = np.zeros((F, X))
+    db[:, D + D * D + F * D:] = np.eye(F)
+    kind, (A, b, lo, up) = _policy_arrays(policy)
+    M, S, V = np.empty(F), np.empty((F, F)), np.empty((D, F))
+    dM, dS, dV = np.empty((F, X)), np.empty((F, F, X)), np.empty((D, F, X))
+    if lib.tic_policy_linear(F, D, X, kind, *map(_ptr, (A, b, lo, up, m_n, s_n, dm, ds, dA, db, M, S, V, dM, dS,
+                                                         dV))) != 0:
+        raise MemoryError("native tic_policy_linear could not allocate its scratch memory")
+    inv_m, inv_s, row = 1.0 / sc, 1.0 / np.outer(sc, sc), sc[:, None]
+    k_m, k_s = slice(0, D), slice(D, D + D * D)
+    k_p = slice(D + D * D, X)
+    return dict(M=M, S=S, C=row * V,
+                dM_dm=dM[:, k_m] * inv_m, dM_ds=dM[:, k_s].reshape(F, D, D) * inv_s,
+                dS_dm=dS[:, :, k_m] * inv_m, dS_ds=dS[:, :, k_s].reshape(F, F, D, D) * inv_s,
+                dC_dm=row[:, :, None] * dV[:, :, k_m] * inv_m,
+                dC_ds=row[:, :, None, None] * dV[:, :, k_s].reshape(D, F, D, D) * inv_s,
+                dM_dp=dM[:, k_p], dS_dp=dS[:, :, k_p], dC_dp=row[:, :, None] * dV[:, :, k_p])
+
+
+class CompiledStep:
+    """propagation.propagate_step in C (native/mm_step.c, tic_step) for a LinearPolicy and a fitted
+    gp.GPDynamicsModel: the policy's moments, the joint Gaussian, the GP's whole moment-matching call with
+    predict_moments' checks, PSD clip and units, and the chain rule of the sensitivities, in one ctypes call.
+
+    Built once per trajectory (theta and the model are fixed while it is used). Calling it returns
+    (m', s', dm', ds') as propagate_step does, or None where the C step refused (an input covariance not
+    positive semi-definite, a failed factorisation): the caller then runs the numpy step, which raises the
+    error that names the problem or computes the step itself.
+    """
+
+    def __init__(self, policy, model):
+        self.lib = _load()
+        self.model = model
+        self.D, self.F, self.P = policy.state_dim, policy.action_dim, policy.n_params
+        self.kind, pol = _policy_arrays(policy)
+        pol += [np.ascontiguousarray(a, dtype=float) for a in (policy.state_offset, policy.state_scale)]
+        prep = _prepare(model._summary)
+        self.n = prep["n"]
+        norm = [np.ascontiguousarray(a, dtype=float) for a in (model._x_mean, model._x_std, model._y_mean,
+                                                                model._y_std)]
+        self._keep = (pol, prep, norm)
+        self.pol = np.array([a.ctypes.data for a in pol], dtype=np.int64)
+        self.gp = np.array([prep[k].ctypes.data for k in ("support", "beta", "lengthscales", "signal_var", "diag_w",
+                                                           "W", "nf", "fac", "ford")]
+                           + [a.ctypes.data for a in norm], dtype=np.int64)
+        self.repairs = np.zeros(1, dtype=np.intc)
+
+    def __call__(self, m, s, dm=None, ds=None, noise=None):
+        D, P = self.D, self.P
+        grad = dm is not None
+        m = np.ascontiguousarray(m, dtype=float)
+        s = np.ascontiguousarray(s, dtype=float)
+        m1, s1 = np.empty(D), np.empty((D, D))
+        if grad:
+            dm = np.ascontiguousarray(dm, dtype=float)
+            ds = np.ascontiguousarray(ds, dtype=float)
+            dm1, ds1 = np.empty((D, P)), np.empty((D, D, P))
+            grads = (_ptr(dm), _ptr(ds), _ptr(m1), _ptr(s1), _ptr(dm1), _ptr(ds1))
+        else:
+            dm1 = ds1 = None
+            grads = (None, None, _ptr(m1), _ptr(s1), None, None)
+        noise = None if noise is None else np.ascontiguousarray(noise, dtype=float)
+        self.repairs[0] = 0
+        rc = self.lib.tic_step(D, self.F, self.n, int(grad), self.kind, int(not series_enabled()), _ptr(self.pol),
+                               _ptr(self.gp), None if noise is None else _ptr(noise), _ptr(m), _ptr(s), *grads,
+                               _ptr(self.repairs))
+        return (m1, s1, dm1, ds1) if self._accepted(rc, "tic_step") else None
+
+    def trajectory(self, program, m0, s0, horizon: int, grad: bool, noise=None):
+        """The whole of predict_trajectory in C (tic_trajectory) with a CostProgram: (means, covs, costs,
+        total_grad or None), or None where the C code refused (the caller then runs the step-by-step path)."""
+        D, P, H = self.D, self.P, int(horizon)
+        m0 = np.ascontiguousarray(m0, dtype=float)
+        s0 = np.ascontiguousarray(s0, dtype=float)
+        means, covs, costs = np.empty((H + 1, D)), np.empty((H + 1, D, D)), np.empty(H + 1)
+        total = np.empty(P) if grad else None
+        noise = None if noise is None else np.ascontiguousarray(noise, dtype=float)
+        self.repairs[0] = 0
+        rc = self.lib.tic_trajectory(D, self.F, self.n, H, int(bool(grad)), self.kind, int(not series_enabled()),
+                                     _ptr(self.pol), _ptr(self.gp), None if noise is None else _ptr(noise),
+                                     _ptr(program.addresses), program.n_terms, program.constant, _ptr(m0), _ptr(s0),
+                                     _ptr(means), _ptr(covs), _ptr(costs), None if total is None else _ptr(total),
+                                     _ptr(self.repairs))
+        return (means, covs, costs, total) if self._accepted(rc, "tic_trajectory") else None
+
+    def _accepted(self, rc: int, what: str) -> bool:
+        """A C step's or trajectory's return code: True (done; its PSD repairs counted on the model), False
+        (refused: the caller runs the numpy code), or MemoryError."""
+        if rc == -1:
+            raise MemoryError(f"native {what} could not allocate its scratch memory")
+        if rc != 0:
+            return False
+        self.model.n_psd_repairs_ += int(self.repairs[0])
+        return True
+
+
+class CostProgram:
+    """A cost the C trajectory (tic_trajectory) evaluates itself: SaturatingCost with widths, ReactiveEnergyCost,
+    and CostSums of them (flattened: constants and weights multiplied out, the terms in CostSum's order).
+    `CostProgram.of(cost)` is None for any other cost (a weight matrix, angles, a subclass): the cost is then
+    evaluated in Python, one C step at a time."""
+
+    def __init__(self, terms, constant):
+        ints = [np.ascontiguousarray(a, dtype=np.intc) for a in (
+            [t[0] for t in terms], [len(t[2]) for t in terms], np.concatenate([t[2] for t in terms]))]
+        dbl = [np.ascontiguousarray(a, dtype=float) for a in (
+            [t[1] for t in terms], np.concatenate([t[3] for t in terms]), np.concatenate([t[4] for t in terms]),
+            np.concatenate([t[5] for t in terms]), [t[6] for t in terms])]
+        self._keep = ints + dbl
+        self.addresses = np.array([a.ctypes.data for a in self._keep], dtype=np.int64)
+        self.n_terms, self.constant = len(terms), float(constant)
+
+    @classmethod
+    def of(cls, cost):
+        from tic_pilco.costs import CostSum, ReactiveEnergyCost, SaturatingCost
+
+        terms = []
+
+        def walk(c, weight):
+            if type(c) is SaturatingCost and c._bump.weight_matrix is None:
+                b = c._bump
+                terms.append((0, weight, b.indices, b.target, b.widths_sq, b.widths_sq, 0.0))
+                return 0.0
+            if type(c) is ReactiveEnergyCost:
+                a, a2 = c._alpha, c._alpha_sq
+                terms.append((1, weight, a.indices, a.target, a.widths_sq, a2.widths_sq, c.alpha_des))
+                return 0.0
+            if type(c) is CostSum:
+                const = weight * c.constant
+                for w, term in c.terms:
+                    part = walk(term, weight * w)
+                    if part is None:
+                        return None
+                    const += part
+                return const
+            return None
+
+        constant = walk(cost, 1.0)
+        if constant is None or not terms:
+            return None
+        program = cls(terms, constant)
+        program.state_dim = cost.state_dim
+        return program
+
+    def expected(self, m, s):
+        """(value, d/dm, d/ds) in C (tic_cost_expected), as the cost's expected(m, s) gives them; None if a
+        width matrix plus s is not positive definite."""
+        D = self.state_dim
+        m = np.ascontiguousarray(m, dtype=float)
+        s = np.ascontiguousarray(s, dtype=float)
+        value, vm, vs = np.zeros(1), np.empty(D), np.empty((D, D))
+        rc = _load().tic_cost_expected(D, _ptr(self.addresses), self.n_terms, self.constant, _ptr(m), _ptr(s),
+                                       _ptr(value), _ptr(vm), _ptr(vs))
+        if rc == -1:
+            raise MemoryError("native tic_cost_expected could not allocate its scratch memory")
+        return None if rc != 0 else (float(value[0]), vm, vs)

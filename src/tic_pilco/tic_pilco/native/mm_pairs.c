@@ -126,13 +126,13 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col, int weigh
         for (int j = j0; j < n; j += LANES) {
             /* the rank-K product in three independent partial sums: one chain of K dependent FMAs
              * made the loop latency-bound (measured 1.6x slower at K = 9) */
-            vd z0 = Li[0] * loadv(RT + j), z1 = {0.0}, z2 = {0.0};
-            if (K > 1) z1 = Li[1] * loadv(RT + (size_t)np + j);
-            if (K > 2) z2 = Li[2] * loadv(RT + (size_t)2 * np + j);
-            for (int c = 3; c < K; c += 3) {
+            /* the last two columns are the row term (left_i[K-2], times right's column of ones) and the
+             * column term (right_j[K-1], times left's one): added, not multiplied */
+            vd z0 = Li[K - 2] + loadv(RT + (size_t)(K - 1) * np + j), z1 = {0.0}, z2 = {0.0};
+            for (int c = 0; c < K - 2; c += 3) {
                 z0 += Li[c] * loadv(RT + (size_t)c * np + j);
-                if (c + 1 < K) z1 += Li[c + 1] * loadv(RT + (size_t)(c + 1) * np + j);
-                if (c + 2 < K) z2 += Li[c + 2] * loadv(RT + (size_t)(c + 2) * np + j);
+                if (c + 1 < K - 2) z1 += Li[c + 1] * loadv(RT + (size_t)(c + 1) * np + j);
+                if (c + 2 < K - 2) z2 += Li[c + 2] * loadv(RT + (size_t)(c + 2) * np + j);
             }
             vd z = z0 + (z1 + z2);
             vd ev, mv = {0.0};
@@ -396,6 +396,16 @@ static void series_pair(int n, int D, int Dg, int p, const double *LT, const dou
     }
 }
 
+void tic_rows_times(int R, int C, int n, const double *A, int ars, int acs, const double *x, size_t xs, double *out,
+                    size_t os, int accumulate);                                            /* mm_step.c */
+
+/* The first D columns of a factor, out[c] = sum_d M[c, d] nuT[d] (columns of np entries, the padding zero). */
+static void pass_columns(int n, int D, int np, const double *M, const double *nuT, double *out) {
+    tic_rows_times(D, D, n, M, D, 1, nuT, (size_t)np, out, (size_t)np, 0);
+    for (int c = 0; c < D; ++c)
+        for (int i = n; i < np; ++i) out[(size_t)c * np + i] = 0.0;
+}
+
 /* The whole per-pair work of one moment-matching call from small per-pair matrices: the factors
  * left/right/right_g built here from nu (n, D), the pair loop above, and the reductions the
  * derivatives need, so that nothing of size n passes through Python (at n = 176 the ~30 numpy calls
@@ -446,21 +456,29 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
         const double *a = s + (size_t)p * n, *b = s_col + (size_t)p * n;
         /* columns of left and right: LT[c] = sum_d Lm[c,d] nuT[d], the quadratic forms as
          * sum_c nuT[c] o (sum_d Q[c,d] nuT[d]) */
+        const int f = flags[p];
+        const int weighted = !((f >> 3) & 1);
+        const int symmetric = (f >> 1) & 1;
+        /* an exp pair without weights may take the series form (series_pair above) unless the caller
+         * asked for the entry-by-entry pass (flag bit 4); its pass factors Lm nu, Rm nu are then only
+         * formed if the series is not chosen (the same numbers, later) */
+        const int direct = (f >> 4) & 1;
+        const int series_candidate = !weighted && !(f & 1) && !symmetric && !direct;
         for (int side = 0; side < 2; ++side) {
             const double *M = side ? rm : lm, *Q = side ? qr : ql;
             double *out = side ? RT : LT;
             for (int i = 0; i < n; ++i) quad[i] = 0.0;
             for (int c = 0; c < D; ++c) {
-                double *col = out + (size_t)c * np;
-                for (int i = 0; i < n; ++i) { col[i] = 0.0; tmp[i] = 0.0; }
+                for (int i = 0; i < n; ++i) tmp[i] = 0.0;
                 for (int d = 0; d < D; ++d) {
-                    const double m = M[c * D + d], q = Q[c * D + d];
+                    const double q = Q[c * D + d];
                     const double *x = nuT + (size_t)d * np;
-                    for (int i = 0; i < n; ++i) { col[i] += m * x[i]; tmp[i] += q * x[i]; }
+                    for (int i = 0; i < n; ++i) tmp[i] += q * x[i];
                 }
                 const double *x = nuT + (size_t)c * np;
                 for (int i = 0; i < n; ++i) quad[i] += x[i] * tmp[i];
             }
+            if (!series_candidate) pass_columns(n, D, np, M, nuT, out);
             double *c1 = out + (size_t)D * np, *c2 = out + (size_t)(D + 1) * np;
             const double cst = side ? cr[p] : cl[p];
             for (int i = 0; i < n; ++i) {
@@ -468,8 +486,6 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
                 else { c1[i] = cst + quad[i]; c2[i] = 1.0; }
             }
         }
-        for (int i = 0; i < n; ++i)
-            for (int c = 0; c < K; ++c) left[(size_t)i * K + c] = LT[(size_t)c * np + i];
         if (Dg) {
             for (int c = 0; c < D; ++c) {
                 const double *x = nuT + (size_t)c * np;
@@ -478,35 +494,27 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
             }
             for (int i = 0; i < n; ++i) RgT[(size_t)D * np + i] = b[i];
         }
-        const int f = flags[p];
-        const int weighted = !((f >> 3) & 1);
-        const int symmetric = (f >> 1) & 1;
         const double *Wp = weighted ? weights + w_next * n * n : NULL;
         w_next += (size_t)weighted;
         const int want_col = grad && !symmetric;
-        /* an exp pair without weights may take the series form (series_pair above) unless the caller
-         * asked for the entry-by-entry pass (flag bit 4) */
-        const int direct = (f >> 4) & 1;
         const int poly = ((f & 1) && !direct) ? short_series_degree(cross_bound(n, K, LT, RT, np)) : 0;
         int sp = -1;
         if (!weighted && !(f & 1) && !symmetric && !direct) {
             /* the series' cross factors l = Lb nu, r = Rb nu (rows 0..D-1 of bl, br; rows D, D+1 the pair's
              * own row and column terms, as in LT and RT) */
-            for (int side = 0; side < 2; ++side) {
-                const double *B = (side ? Rb : Lb) + pd;
-                double *out = side ? br : bl;
-                for (int c = 0; c < D; ++c) {
-                    double *col = out + (size_t)c * np;
-                    for (int i = 0; i < np; ++i) col[i] = 0.0;
-                    for (int d = 0; d < D; ++d) {
-                        const double m = B[c * D + d], *x = nuT + (size_t)d * np;
-                        for (int i = 0; i < n; ++i) col[i] += m * x[i];
-                    }
-                }
-            }
+            pass_columns(n, D, np, Lb + pd, nuT, bl);
+            pass_columns(n, D, np, Rb + pd, nuT, br);
             memcpy(bl + (size_t)D * np, LT + (size_t)D * np, sizeof(double) * (size_t)np);
             memcpy(br + (size_t)(D + 1) * np, RT + (size_t)(D + 1) * np, sizeof(double) * (size_t)np);
             sp = series_choice(n, D, Dg, bl, br, np);
+        }
+        if (sp < 0) {
+            if (series_candidate) {                   /* the pass after all: its factors now */
+                pass_columns(n, D, np, lm, nuT, LT);
+                pass_columns(n, D, np, rm, nuT, RT);
+            }
+            for (int i = 0; i < n; ++i)
+                for (int c = 0; c < K; ++c) left[(size_t)i * K + c] = LT[(size_t)c * np + i];
         }
         if (sp >= 0) {
             const int M = series_terms(D, sp);

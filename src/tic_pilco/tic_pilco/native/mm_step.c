@@ -1,0 +1,1046 @@
+/* The rest of one moment-matching call in C: everything moment_matching.gaussian_moments does around the
+ * output pairs' n x n work (mm_pairs.c, tic_mm_moments), so that a compiled call is one ctypes call.
+ *
+ * C99 and libm only; built into the same libtic_mm.so as mm_pairs.c by scripts/setup.sh (same flags, no
+ * -ffast-math). The numpy code of moment_matching.py is the oracle (test_native_step.py). What is here,
+ * in the order of gaussian_moments (module docstring of moment_matching.py for the formulas):
+ *   - per output a: the eigen-decomposition of S~_a = Lam_a^-1/2 Sigma Lam_a^-1/2 (cyclic Jacobi: D is
+ *     small, and the moments do not depend on the eigenbasis, only the rounding does), B_a^-1, the whitened
+ *     offsets v_ai, w_ai = B_a^-1 nu_i, q_ai, M_a, g_a = dM_a/dmu and C = Sigma g^T;
+ *   - the factors of every output pair (diagonal pairs: ratio or bounded-exponent form; off-diagonal:
+ *     Cholesky of Sigma + P^-1 for the log-determinant and its inverse), the stable variance's
+ *     q^T W q = |L1^-1 q|^2 - |L2^-1 L1^-1 q|^2 (forward substitution on the caller's factors, read in
+ *     place, C- or Fortran-ordered), then tic_mm_moments;
+ *   - with derivatives: H_a, T3_a, the pairs' dS/dmu and dS/dSigma, dg/dSigma, dC/dmu and dC/dSigma.
+ * Returns 0, -1 when memory could not be allocated, -2 when a matrix that must be positive definite is not
+ * (the caller then runs the numpy path, which raises its own error). */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double *Lm, const double *Ql,
+                   const double *cl, const double *Rm, const double *Qr, const double *cr, const double *am,
+                   const double *bm, const double *weights, const double *s, const double *s_col,
+                   const int *flags, double *S, double *sumG, double *sumu, double *U2, const double *Lb,
+                   const double *Rb, int *series_degree_out);
+
+#define RATIO_FORM_MAX_EXPONENT 300.0 /* moment_matching._RATIO_FORM_MAX_EXPONENT */
+#define F_RATIO 1
+#define F_SYMMETRIC 2
+#define F_UNWEIGHTED 8
+#define F_DIRECT 16
+#define TIC_PI 3.14159265358979323846 /* M_PI is POSIX, not C99 */
+
+/* sum_i x_i (y_i when y), in four-lane partial sums (gcc keeps a plain double reduction scalar without
+ * -ffast-math; the vector extension is GCC's, as in mm_pairs.c) */
+typedef double v4d __attribute__((vector_size(32)));
+static double vsum(const double *x, const double *y, int n) {
+    v4d acc = {0.0, 0.0, 0.0, 0.0};
+    int i = 0;
+    for (; i + 4 <= n; i += 4) {
+        v4d a, b;
+        memcpy(&a, x + i, sizeof a);
+        if (y) {
+            memcpy(&b, y + i, sizeof b);
+            a *= b;
+        }
+        acc += a;
+    }
+    double out = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+    for (; i < n; ++i) out += y ? x[i] * y[i] : x[i];
+    return out;
+}
+
+/* out[r][i] (+)= sum_{c < C} A[r * ars + c * acs] x[c][i] for r < R, i < n: a small matrix times the rows of
+ * x (rows xs apart; out's os apart), summed in the order of c; accumulate != 0 adds to out. Also used by
+ * mm_pairs.c (the pass factors' columns). */
+static inline __attribute__((always_inline)) void
+rows_times(int R, int C, int n, const double *A, int ars, int acs, const double *x, size_t xs, double *restrict out,
+           size_t os, int accumulate) {
+    for (int r = 0; r < R; ++r) {
+        double *o = out + (size_t)r * os;
+        if (!accumulate)
+            for (int i = 0; i < n; ++i) o[i] = 0.0;
+        for (int c = 0; c < C; ++c) {
+            const double a = A[(size_t)r * ars + (size_t)c * acs], *xc = x + (size_t)c * xs;
+            for (int i = 0; i < n; ++i) o[i] += a * xc[i];
+        }
+    }
+}
+
+void tic_rows_times(int R, int C, int n, const double *A, int ars, int acs, const double *x, size_t xs, double *out,
+                    size_t os, int accumulate) {
+    rows_times(R, C, n, A, ars, acs, x, xs, out, os, accumulate);
+}
+
+/* Symmetric eigen-decomposition A = V diag(lam) V^T of a small D x D matrix by cyclic Jacobi rotations;
+ * V column k is the k-th eigenvector (V[i * D + k]). A is read, not changed. */
+void tic_sym_eig(int D, const double *A, double *lam, double *V, double *work) {
+    double *a = work;
+    memcpy(a, A, sizeof(double) * (size_t)D * D);
+    for (int i = 0; i < D; ++i)
+        for (int j = 0; j < D; ++j) V[i * D + j] = i == j;
+    for (int sweep = 0; sweep < 60; ++sweep) {
+        double off = 0.0, diag = 0.0;
+        for (int p = 0; p < D; ++p) {
+            diag += a[p * D + p] * a[p * D + p];
+            for (int q = p + 1; q < D; ++q) off += a[p * D + q] * a[p * D + q];
+        }
+        if (off == 0.0 || off <= 1e-36 * diag) break;
+        for (int p = 0; p < D; ++p) {
+            for (int q = p + 1; q < D; ++q) {
+                const double apq = a[p * D + q];
+                if (apq == 0.0) continue;
+                const double theta = (a[q * D + q] - a[p * D + p]) / (2.0 * apq);
+                const double t = (theta >= 0.0 ? 1.0 : -1.0) / (fabs(theta) + sqrt(theta * theta + 1.0));
+                const double c = 1.0 / sqrt(t * t + 1.0), s = t * c;
+                for (int k = 0; k < D; ++k) {             /* A <- A J (columns p, q) */
+                    const double akp = a[k * D + p], akq = a[k * D + q];
+                    a[k * D + p] = c * akp - s * akq;
+                    a[k * D + q] = s * akp + c * akq;
+                }
+                for (int k = 0; k < D; ++k) {             /* A <- J^T A (rows p, q) */
+                    const double apk = a[p * D + k], aqk = a[q * D + k];
+                    a[p * D + k] = c * apk - s * aqk;
+                    a[q * D + k] = s * apk + c * aqk;
+                }
+                a[p * D + q] = a[q * D + p] = 0.0;
+                for (int k = 0; k < D; ++k) {             /* V <- V J */
+                    const double vkp = V[k * D + p], vkq = V[k * D + q];
+                    V[k * D + p] = c * vkp - s * vkq;
+                    V[k * D + q] = s * vkp + c * vkq;
+                }
+            }
+        }
+    }
+    for (int k = 0; k < D; ++k) lam[k] = a[k * D + k];
+}
+
+/* Lower Cholesky factor L (row-major, upper part zero) of a symmetric positive-definite A; -2 if it is not. */
+int tic_cholesky(int D, const double *A, double *L) {
+    for (int i = 0; i < D; ++i) {
+        for (int j = 0; j <= i; ++j) {
+            double s = A[i * D + j];
+            for (int k = 0; k < j; ++k) s -= L[i * D + k] * L[j * D + k];
+            if (i == j) {
+                if (!(s > 0.0)) return -2;
+                L[i * D + i] = sqrt(s);
+            } else {
+                L[i * D + j] = s / L[j * D + j];
+            }
+        }
+        for (int j = i + 1; j < D; ++j) L[i * D + j] = 0.0;
+    }
+    return 0;
+}
+
+/* A^-1 from its Cholesky factor L (A = L L^T), symmetrised. work: D x D. */
+static void inverse_from_cholesky(int D, const double *L, double *Ainv, double *work) {
+    double *Li = work;                                 /* L^-1, lower */
+    for (int j = 0; j < D; ++j) {
+        for (int i = 0; i < D; ++i) {
+            if (i < j) { Li[i * D + j] = 0.0; continue; }
+            double s = i == j ? 1.0 : 0.0;
+            for (int k = j; k < i; ++k) s -= L[i * D + k] * Li[k * D + j];
+            Li[i * D + j] = s / L[i * D + i];
+        }
+    }
+    for (int i = 0; i < D; ++i)
+        for (int j = 0; j <= i; ++j) {
+            double s = 0.0;
+            for (int k = i; k < D; ++k) s += Li[k * D + i] * Li[k * D + j];
+            Ainv[i * D + j] = Ainv[j * D + i] = s;
+        }
+}
+
+/* y = L^-1 b for a lower-triangular n x n L read in place (only its lower triangle): row-major when
+ * fortran == 0, else column-major (L[i][j] at j * n + i). */
+static void solve_lower(int n, const double *L, int fortran, const double *b, double *y) {
+    if (!fortran) {
+        for (int i = 0; i < n; ++i) {
+            const double *row = L + (size_t)i * n;
+            double s = b[i];
+            for (int j = 0; j < i; ++j) s -= row[j] * y[j];
+            y[i] = s / row[i];
+        }
+    } else {
+        memcpy(y, b, sizeof(double) * (size_t)n);
+        for (int j = 0; j < n; ++j) {
+            const double *col = L + (size_t)j * n;
+            const double yj = (y[j] /= col[j]);
+            for (int i = j + 1; i < n; ++i) y[i] -= col[i] * yj;
+        }
+    }
+}
+
+/* q^T W_a q: from the factors (nf = 1: |L1^-1 q|^2; nf = 2: minus |L2^-1 L1^-1 q|^2), or W itself (nf = 0). */
+static double quadratic_w(int n, int nf, const double *L1, int f1, const double *L2, int f2, const double *W,
+                          const double *q, double *y, double *z) {
+    double out = 0.0;
+    if (nf == 0) {
+        for (int i = 0; i < n; ++i) {
+            double s = 0.0;
+            for (int j = 0; j < n; ++j) s += W[(size_t)i * n + j] * q[j];
+            out += q[i] * s;
+        }
+        return out;
+    }
+    solve_lower(n, L1, f1, q, y);
+    for (int i = 0; i < n; ++i) out += y[i] * y[i];
+    if (nf > 1) {
+        solve_lower(n, L2, f2, y, z);
+        for (int i = 0; i < n; ++i) out -= z[i] * z[i];
+    }
+    return out;
+}
+
+/* One moment-matching call (gaussian_moments' compiled path), normalised units.
+ * Inputs: X (n, D) support points, beta (E, n), ell (E, D) lengthscales, sf2 (E), diag_w (E, n, n) the diagonal
+ * pairs' matrices beta beta^T - W, W (E, n, n) (read only for outputs with nf = 0), per output nf[a] factors at
+ * fac[2a], fac[2a+1] (addresses) with fortran flags ford[2a], ford[2a+1]; mu (D), Sigma (D, D); direct != 0
+ * forbids the series forms (native_kernel.DIRECT).
+ * Outputs: M (E), S (E, E), C (D, E); with grad dM_dm (E, D), dM_ds (E, D, D), dS_dm (E, E, D),
+ * dS_ds (E, E, D, D), dC_dm (D, E, D), dC_ds (D, E, D, D), dMdm_ds (E, D, D, D); flags_out, degrees_out
+ * (P = E(E+1)/2 ints each) if not NULL: each pair's flags and series degree (as native_kernel.moments). */
+int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const double *X, const double *beta,
+                            const double *ell, const double *sf2, const double *diag_w, const double *W,
+                            const int *nf, const long long *fac, const int *ford, const double *mu,
+                            const double *Sigma, double *M, double *S, double *C, double *dM_dm, double *dM_ds,
+                            double *dS_dm, double *dS_ds, double *dC_dm, double *dC_ds, double *dMdm_ds,
+                            int *flags_out, int *degrees_out) {
+    const int P = E * (E + 1) / 2, DD = D * D;
+    const size_t nD = (size_t)n * D;
+    /* per-output and per-pair scratch */
+    double *nu = malloc(sizeof(double) * nD);
+    double *nuT = malloc(sizeof(double) * nD * 2), *wT = malloc(sizeof(double) * nD * E);
+    double *vT = nuT + nD;
+    double *q = malloc(sizeof(double) * (size_t)n * E), *bq = malloc(sizeof(double) * (size_t)n * E);
+    double *sa = malloc(sizeof(double) * (size_t)n * P), *sb = malloc(sizeof(double) * (size_t)n * P);
+    double *small = malloc(sizeof(double) * ((size_t)E * (3 * DD + 6 * D) + (size_t)P * (9 * DD + 3 * D + 6)
+                                              + 4 * DD + 4 * D + 2 * (size_t)n + E));
+    int *flags = malloc(sizeof(int) * (size_t)P);
+    if (!nu || !nuT || !wT || !q || !bq || !sa || !sb || !small || !flags) {
+        free(nu); free(nuT); free(wT); free(q); free(bq); free(sa); free(sb); free(small); free(flags);
+        return -1;
+    }
+    double *ptr = small;
+#define TAKE(name, count) double *name = ptr; ptr += (count)
+    TAKE(lam, (size_t)E * D); TAKE(VL, (size_t)E * DD); TAKE(B_inv, (size_t)E * DD); TAKE(inv1, (size_t)E * D);
+    TAKE(g, (size_t)E * D); TAKE(H, (size_t)E * DD); TAKE(kappa, (size_t)E * D); TAKE(rho, (size_t)E * D);
+    TAKE(log1p_sum, (size_t)E);
+    TAKE(Bab, (size_t)P * DD); TAKE(Lm, (size_t)P * DD); TAKE(Rm, (size_t)P * DD); TAKE(Ql, (size_t)P * DD);
+    TAKE(Qr, (size_t)P * DD); TAKE(Lb, (size_t)P * DD); TAKE(Rb, (size_t)P * DD); TAKE(U2, (size_t)P * DD);
+    TAKE(Xw, (size_t)P * DD);
+    TAKE(am, (size_t)P * D); TAKE(bm, (size_t)P * D); TAKE(cl, (size_t)P); TAKE(cr, (size_t)P);
+    TAKE(extra, (size_t)P); TAKE(Spairs, (size_t)P);
+    TAKE(sumG, (size_t)P); TAKE(sumu, (size_t)P * D);
+    TAKE(St, DD); TAKE(V, DD); TAKE(work, DD); TAKE(Lc, DD);
+    TAKE(il, D); TAKE(pinv, D); TAKE(pa, D); TAKE(pb, D);
+    TAKE(y1, n); TAKE(y2, n); TAKE(vmax_out, E);
+#undef TAKE
+    int rc = 0;
+    for (size_t k = 0; k < nD; ++k) nu[k] = X[k] - mu[k % D];
+    for (int i = 0; i < n; ++i)
+        for (int d = 0; d < D; ++d) nuT[(size_t)d * n + i] = nu[(size_t)i * D + d];
+    /* ---- per output ---- */
+    for (int a = 0; a < E; ++a) {
+        double *la = lam + (size_t)a * D, *vl = VL + (size_t)a * DD, *bi = B_inv + (size_t)a * DD;
+        double *i1 = inv1 + (size_t)a * D, *ga = g + (size_t)a * D;
+        double *wa = wT + nD * a, *qa = q + (size_t)a * n, *bqa = bq + (size_t)a * n;   /* w by columns (D, n) */
+        for (int d = 0; d < D; ++d) il[d] = 1.0 / ell[(size_t)a * D + d];
+        for (int i = 0; i < D; ++i)
+            for (int j = 0; j < D; ++j) St[i * D + j] = Sigma[i * D + j] * il[i] * il[j];
+        tic_sym_eig(D, St, la, V, work);
+        for (int i = 0; i < D; ++i)
+            for (int k = 0; k < D; ++k) vl[i * D + k] = il[i] * V[i * D + k];
+        double l1s = 0.0;
+        for (int k = 0; k < D; ++k) {
+            i1[k] = 1.0 / (1.0 + la[k]);
+            l1s += log1p(la[k]);
+        }
+        log1p_sum[a] = l1s;
+        for (int i = 0; i < D; ++i)
+            for (int j = 0; j < D; ++j) {
+                double s = 0.0;
+                for (int k = 0; k < D; ++k) s += vl[i * D + k] * i1[k] * vl[j * D + k];
+                bi[i * D + j] = s;
+            }
+        const double cq = log(sf2[a]) - 0.5 * l1s;
+        /* by columns (loops over the n points that vectorise): v_k = sum_d VL[d, k] nu_d, the quadratic form
+         * sum_k v_k^2 / (1 + lam_k), w_d = sum_k VL[d, k] v_k / (1 + lam_k) */
+        double *quad = y1, *vv = y2;
+        for (int i = 0; i < n; ++i) quad[i] = vv[i] = 0.0;
+        rows_times(D, D, n, vl, 1, D, nuT, (size_t)n, vT, (size_t)n, 0);      /* vT[k] = sum_d VL[d, k] nuT[d] */
+        for (int k = 0; k < D; ++k) {
+            const double *col = vT + (size_t)k * n;
+            for (int i = 0; i < n; ++i) {
+                const double t = col[i] * col[i];
+                quad[i] += t * i1[k];
+                vv[i] += t;
+            }
+        }
+        double vm = 0.0;
+        for (int i = 0; i < n; ++i) vm = vv[i] > vm ? vv[i] : vm;
+        vmax_out[a] = vm;
+        for (int d = 0; d < D; ++d)
+            for (int k = 0; k < D; ++k) work[d * D + k] = i1[k] * vl[d * D + k];
+        rows_times(D, D, n, work, D, 1, vT, (size_t)n, wa, (size_t)n, 0);     /* wT[d] = sum_k VL i1 vT[k] */
+        for (int i = 0; i < n; ++i) {
+            qa[i] = exp(cq - 0.5 * quad[i]);
+            bqa[i] = beta[(size_t)a * n + i] * qa[i];
+        }
+        const double Ma = vsum(bqa, NULL, n);
+        for (int d = 0; d < D; ++d) ga[d] = vsum(bqa, wa + (size_t)d * n, n);
+        M[a] = Ma;
+    }
+    for (int k = 0; k < D; ++k)
+        for (int a = 0; a < E; ++a) {
+            double s = 0.0;
+            for (int l = 0; l < D; ++l) s += Sigma[k * D + l] * g[(size_t)a * D + l];
+            C[k * E + a] = s;
+        }
+    /* ---- the pairs' factors: diagonal pairs first, then a < b (moment_matching.output_pairs) ---- */
+    memset(Lb, 0, sizeof(double) * (size_t)P * DD);
+    memset(Rb, 0, sizeof(double) * (size_t)P * DD);
+    for (int a = 0; a < E; ++a) {
+        const double *la = lam + (size_t)a * D, *vl = VL + (size_t)a * DD, *i1 = inv1 + (size_t)a * D;
+        double *ka = kappa + (size_t)a * D, *ra = rho + (size_t)a * D;
+        double *bab = Bab + (size_t)a * DD, *lm = Lm + (size_t)a * DD, *rm = Rm + (size_t)a * DD;
+        double *ql = Ql + (size_t)a * DD, *qr = Qr + (size_t)a * DD;
+        double c0 = log1p_sum[a], kmax = 0.0;
+        for (int k = 0; k < D; ++k) {
+            ka[k] = la[k] / (1.0 + 2.0 * la[k]);
+            ra[k] = -la[k] * la[k] / (2.0 * (1.0 + 2.0 * la[k]) * (1.0 + la[k]));
+            c0 -= 0.5 * log1p(2.0 * la[k]);
+            if (ka[k] > kmax) kmax = ka[k];
+        }
+        const double vmax = vmax_out[a];
+        const int ratio = c0 + kmax * vmax < RATIO_FORM_MAX_EXPONENT;
+        const double cq = log(sf2[a]) - 0.5 * log1p_sum[a];
+        /* T = VL^T (v_i = T nu_i): Lm = diag(kappa) T, Rm = T, Ql = Qr = T^T diag(rho) T */
+        for (int k = 0; k < D; ++k)
+            for (int d = 0; d < D; ++d) {
+                lm[k * D + d] = ka[k] * vl[d * D + k];
+                rm[k * D + d] = vl[d * D + k];
+            }
+        for (int i = 0; i < D; ++i)
+            for (int j = 0; j < D; ++j) {
+                double s = 0.0, sq = 0.0, sb2 = 0.0;
+                for (int k = 0; k < D; ++k) {
+                    s += vl[i * D + k] * ra[k] * vl[j * D + k];
+                    sq += vl[i * D + k] * (-0.5 * i1[k]) * vl[j * D + k];
+                    sb2 += vl[i * D + k] / (la[k] + 0.5) * vl[j * D + k];
+                }
+                ql[i * D + j] = qr[i * D + j] = ratio ? s : s + sq;
+                bab[i * D + j] = sb2;
+            }
+        cl[a] = ratio ? c0 : c0 + cq;
+        cr[a] = ratio ? 0.0 : cq;
+        for (int d = 0; d < D; ++d) am[(size_t)a * D + d] = bm[(size_t)a * D + d] = 0.5;
+        for (int i = 0; i < n; ++i)
+            sa[(size_t)a * n + i] = sb[(size_t)a * n + i] = ratio ? q[(size_t)a * n + i] : 1.0;
+        flags[a] = (ratio ? F_RATIO : 0) | F_SYMMETRIC | (direct ? F_DIRECT : 0);
+        if (ratio) {
+            const double *L1 = (const double *)(size_t)fac[2 * a], *L2 = (const double *)(size_t)fac[2 * a + 1];
+            extra[a] = sf2[a] - quadratic_w(n, nf[a], L1, ford[2 * a], L2, ford[2 * a + 1],
+                                            W + (size_t)a * n * n, q + (size_t)a * n, y1, y2);
+        } else {
+            extra[a] = sf2[a] - M[a] * M[a];
+        }
+    }
+    int p = E;
+    for (int a = 0; a < E; ++a)
+        for (int b = a + 1; b < E; ++b, ++p) {
+            const double *ea = ell + (size_t)a * D, *eb = ell + (size_t)b * D;
+            double *bab = Bab + (size_t)p * DD, *lm = Lm + (size_t)p * DD, *rm = Rm + (size_t)p * DD;
+            double *ql = Ql + (size_t)p * DD, *qr = Qr + (size_t)p * DD;
+            double *lb = Lb + (size_t)p * DD, *rb = Rb + (size_t)p * DD;
+            double logp = 0.0;
+            for (int d = 0; d < D; ++d) {
+                const double sqa = ea[d] * ea[d], sqb = eb[d] * eb[d];
+                pinv[d] = 1.0 / (1.0 / sqa + 1.0 / sqb);
+                pa[d] = pinv[d] / sqa;
+                pb[d] = pinv[d] / sqb;
+                logp += log(pinv[d]);
+            }
+            for (int i = 0; i < D; ++i)
+                for (int j = 0; j < D; ++j) St[i * D + j] = Sigma[i * D + j] + (i == j ? pinv[i] : 0.0);
+            if (tic_cholesky(D, St, Lc) != 0) { rc = -2; goto done; }
+            double logdet = 0.0;
+            for (int d = 0; d < D; ++d) logdet += 2.0 * log(Lc[d * D + d]);
+            inverse_from_cholesky(D, Lc, bab, work);
+            const double log_c = -0.5 * (logdet - logp);
+            for (int i = 0; i < D; ++i) {
+                const double sqa = ea[i] * ea[i], sqb = eb[i] * eb[i], dinv = 1.0 / (sqa + sqb);
+                for (int j = 0; j < D; ++j) {
+                    const double bij = bab[i * D + j];
+                    lm[i * D + j] = -bij * pa[j] + (i == j ? 1.0 / sqa : 0.0);
+                    rm[i * D + j] = i == j ? pb[i] : 0.0;
+                    ql[i * D + j] = -0.5 * (pa[i] * bij * pa[j] + (i == j ? dinv : 0.0));
+                    qr[i * D + j] = -0.5 * (pb[i] * bij * pb[j] + (i == j ? dinv : 0.0));
+                    lb[i * D + j] = i == j;
+                }
+            }
+            for (int i = 0; i < D; ++i)                   /* Rb = Lm^T Rm = Lm^T diag(pb) */
+                for (int j = 0; j < D; ++j) rb[i * D + j] = lm[j * D + i] * pb[j];
+            cl[p] = log_c + log(sf2[a] * sf2[b]);
+            cr[p] = 0.0;
+            for (int d = 0; d < D; ++d) {
+                am[(size_t)p * D + d] = pa[d];
+                bm[(size_t)p * D + d] = pb[d];
+            }
+            memcpy(sa + (size_t)p * n, beta + (size_t)a * n, sizeof(double) * (size_t)n);
+            memcpy(sb + (size_t)p * n, beta + (size_t)b * n, sizeof(double) * (size_t)n);
+            flags[p] = F_UNWEIGHTED | (direct ? F_DIRECT : 0);
+            extra[p] = -M[a] * M[b];
+        }
+    if (flags_out) memcpy(flags_out, flags, sizeof(int) * (size_t)P);
+    if (tic_mm_moments(P, n, D, grad, nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, diag_w, sa, sb, flags, Spairs,
+                       grad ? sumG : NULL, grad ? sumu : NULL, grad ? U2 : NULL, Lb, Rb, degrees_out) != 0) {
+        rc = -1;
+        goto done;
+    }
+    p = 0;
+    for (int pass = 0; pass < 2; ++pass)
+        for (int a = 0; a < E; ++a)
+            for (int b = a + pass; b < (pass ? E : a + 1); ++b, ++p)
+                S[a * E + b] = S[b * E + a] = Spairs[p] + extra[p];
+    if (!grad) goto done;
+
+    /* ---- derivatives ---- */
+    for (int a = 0; a < E; ++a) {
+        const double *wa = wT + nD * a, *bqa = bq + (size_t)a * n, *bi = B_inv + (size_t)a * DD;
+        const double *ga = g + (size_t)a * D;
+        double *ha = H + (size_t)a * DD, *t3 = dMdm_ds + (size_t)a * DD * D;
+        /* H_a = sum_i c_i w_i w_i^T and T3_a = sum_i c_i w_i (x) w_i (x) w_i (c = beta q) are symmetric in all
+         * their indices: each distinct entry is one dot product over i, on the columns of w */
+        for (int l = 0; l < D; ++l)
+            for (int j = l; j < D; ++j) {
+                const double *xl = wa + (size_t)l * n, *xj = wa + (size_t)j * n;
+                for (int i = 0; i < n; ++i) y1[i] = bqa[i] * xl[i] * xj[i];
+                ha[l * D + j] = ha[j * D + l] = vsum(y1, NULL, n);
+                for (int k = j; k < D; ++k) {
+                    const double t = vsum(y1, wa + (size_t)k * n, n);
+                    t3[(l * D + j) * D + k] = t3[(l * D + k) * D + j] = t3[(j * D + l) * D + k] = t;
+                    t3[(j * D + k) * D + l] = t3[(k * D + l) * D + j] = t3[(k * D + j) * D + l] = t;
+                }
+            }
+        for (int l = 0; l < D; ++l)
+            for (int j = 0; j < D; ++j) ha[l * D + j] -= M[a] * bi[l * D + j];
+        /* dg_a/dSigma [l, j, k] = 1/2 (T3 - g_l Binv_jk - Binv_lj g_k - Binv_lk g_j) */
+        for (int l = 0; l < D; ++l)
+            for (int j = 0; j < D; ++j)
+                for (int k = 0; k < D; ++k) {
+                    double *t = t3 + (size_t)(l * D + j) * D + k;
+                    *t = 0.5 * (*t - ga[l] * bi[j * D + k] - bi[l * D + j] * ga[k] - bi[l * D + k] * ga[j]);
+                }
+        for (int d = 0; d < D; ++d) dM_dm[(size_t)a * D + d] = ga[d];
+        for (int k = 0; k < DD; ++k) dM_ds[(size_t)a * DD + k] = 0.5 * ha[k];
+    }
+    p = 0;
+    for (int pass = 0; pass < 2; ++pass)
+        for (int a = 0; a < E; ++a)
+            for (int b = a + pass; b < (pass ? E : a + 1); ++b, ++p) {
+                const double *bab = Bab + (size_t)p * DD, *u2 = U2 + (size_t)p * DD, *su = sumu + (size_t)p * D;
+                const double *ga = g + (size_t)a * D, *gb = g + (size_t)b * D;
+                const double *ha = H + (size_t)a * DD, *hb = H + (size_t)b * DD;
+                double *dmu = dS_dm + ((size_t)a * E + b) * D, *dsg = dS_ds + ((size_t)a * E + b) * DD;
+                for (int i = 0; i < D; ++i) {
+                    double s = 0.0;
+                    for (int k = 0; k < D; ++k) s += bab[i * D + k] * su[k];
+                    dmu[i] = s - (ga[i] * M[b] + M[a] * gb[i]);
+                }
+                double *xw = Xw + (size_t)p * DD;           /* B^-1 U2 B^-1 */
+                for (int i = 0; i < D; ++i)
+                    for (int j = 0; j < D; ++j) {
+                        double s = 0.0;
+                        for (int k = 0; k < D; ++k) s += u2[i * D + k] * bab[k * D + j];
+                        work[i * D + j] = s;
+                    }
+                for (int i = 0; i < D; ++i)
+                    for (int j = 0; j < D; ++j) {
+                        double s = 0.0;
+                        for (int k = 0; k < D; ++k) s += bab[i * D + k] * work[k * D + j];
+                        xw[i * D + j] = 0.5 * (s - sumG[p] * bab[i * D + j])
+                                        - 0.5 * (ha[i * D + j] * M[b] + M[a] * hb[i * D + j]);
+                    }
+                for (int i = 0; i < D; ++i)
+                    for (int j = 0; j < D; ++j) dsg[i * D + j] = 0.5 * (xw[i * D + j] + xw[j * D + i]);
+                if (a != b) {
+                    memcpy(dS_dm + ((size_t)b * E + a) * D, dmu, sizeof(double) * D);
+                    memcpy(dS_ds + ((size_t)b * E + a) * DD, dsg, sizeof(double) * DD);
+                }
+            }
+    /* dC_dm[k, a, j] = (Sigma H_a)_kj; dC_ds[k, a, i, j] = sum_l Sigma_kl dg_ds[a, l, i, j]
+     * + 1/2 (delta_ki g_aj + delta_kj g_ai) */
+    for (int k = 0; k < D; ++k)
+        for (int a = 0; a < E; ++a) {
+            const double *ha = H + (size_t)a * DD, *dg = dMdm_ds + (size_t)a * DD * D, *ga = g + (size_t)a * D;
+            double *cm = dC_dm + ((size_t)k * E + a) * D, *cs = dC_ds + ((size_t)k * E + a) * DD;
+            for (int j = 0; j < D; ++j) {
+                double s = 0.0;
+                for (int l = 0; l < D; ++l) s += Sigma[k * D + l] * ha[l * D + j];
+                cm[j] = s;
+            }
+            for (int ij = 0; ij < DD; ++ij) {
+                double s = 0.0;
+                for (int l = 0; l < D; ++l) s += Sigma[k * D + l] * dg[(size_t)l * DD + ij];
+                cs[ij] = s;
+            }
+            for (int j = 0; j < D; ++j) {
+                cs[k * D + j] += 0.5 * ga[j];
+                cs[j * D + k] += 0.5 * ga[j];
+            }
+        }
+done:
+    free(nu); free(nuT); free(wT); free(q); free(bq); free(sa); free(sb); free(small); free(flags);
+    return rc;
+}
+
+/* ==== The linear policy's moments (policies.LinearPolicy with gSat or the sine; policies.py) ====
+ * A Gaussian block: moments M (F), S (F, F), V = cov[x, .] (D, F) of F quantities, and their derivatives along
+ * X directions (dM (F, X), dS (F, F, X), dV (D, F, X)): the partials with respect to (m, s, theta) flattened into
+ * one axis, or the total derivatives with respect to theta (the propagation's). The steps are those of
+ * policies.py: the pre-squash linear moments, _linear_map, _squash. */
+typedef struct {
+    int F, D, X;
+    double *M, *S, *V, *dM, *dS, *dV;
+} gblock;
+
+static size_t block_doubles(int F, int D, int X) {
+    return (size_t)F * (1 + F + D) * (1 + (size_t)X);
+}
+
+static void block_init(gblock *b, int F, int D, int X, double *mem) {
+    b->F = F; b->D = D; b->X = X;
+    b->M = mem; mem += F;
+    b->S = mem; mem += (size_t)F * F;
+    b->V = mem; mem += (size_t)D * F;
+    b->dM = mem; mem += (size_t)F * X;
+    b->dS = mem; mem += (size_t)F * F * X;
+    b->dV = mem;
+}
+
+/* y = T a, T (K, F): policies._linear_map */
+static void block_linear_map(const gblock *in, int K, const double *T, gblock *out) {
+    const int F = in->F, D = in->D, X = in->X;
+    for (int k = 0; k < K; ++k) {
+        double s = 0.0;
+        for (int f = 0; f < F; ++f) s += T[k * F + f] * in->M[f];
+        out->M[k] = s;
+        for (int x = 0; x < X; ++x) {
+            double t = 0.0;
+            for (int f = 0; f < F; ++f) t += T[k * F + f] * in->dM[(size_t)f * X + x];
+            out->dM[(size_t)k * X + x] = t;
+        }
+    }
+    for (int k = 0; k < K; ++k)
+        for (int l = 0; l < K; ++l) {
+            double s = 0.0;
+            for (int f = 0; f < F; ++f)
+                for (int g = 0; g < F; ++g) s += T[k * F + f] * in->S[f * F + g] * T[l * F + g];
+            out->S[k * K + l] = s;
+            double *o = out->dS + ((size_t)k * K + l) * X;
+            for (int x = 0; x < X; ++x) o[x] = 0.0;
+            for (int f = 0; f < F; ++f)
+                for (int g = 0; g < F; ++g) {
+                    const double t = T[k * F + f] * T[l * F + g];
+                    if (t == 0.0) continue;
+                    const double *d = in->dS + ((size_t)f * F + g) * X;
+                    for (int x = 0; x < X; ++x) o[x] += t * d[x];
+                }
+        }
+    for (int d = 0; d < D; ++d)
+        for (int k = 0; k < K; ++k) {
+            double s = 0.0;
+            for (int f = 0; f < F; ++f) s += in->V[d * F + f] * T[k * F + f];
+            out->V[d * K + k] = s;
+            double *o = out->dV + ((size_t)d * K + k) * X;
+            for (int x = 0; x < X; ++x) o[x] = 0.0;
+            for (int f = 0; f < F; ++f) {
+                const double t = T[k * F + f];
+                if (t == 0.0) continue;
+                const double *dv = in->dV + ((size_t)d * F + f) * X;
+                for (int x = 0; x < X; ++x) o[x] += t * dv[x];
+            }
+        }
+}
+
+/* u = mid + half sin(a) for a ~ N(M, S): policies._squash (exact Gaussian identities, Stein's lemma for C) */
+static void block_sine(const gblock *in, const double *mid, const double *half, gblock *out, double *work) {
+    const int F = in->F, D = in->D, X = in->X;
+    double *damp = work, *sn = work + F, *cs = work + 2 * F, *ms = work + 3 * F;
+    for (int a = 0; a < F; ++a) {
+        damp[a] = exp(-0.5 * in->S[a * F + a]);
+        sn[a] = sin(in->M[a]);
+        cs[a] = cos(in->M[a]);
+        ms[a] = damp[a] * sn[a];
+        out->M[a] = mid[a] + half[a] * ms[a];
+        const double c1 = half[a] * damp[a] * cs[a], c2 = -0.5 * half[a] * ms[a];
+        const double *dm = in->dM + (size_t)a * X, *dsa = in->dS + ((size_t)a * F + a) * X;
+        for (int x = 0; x < X; ++x) out->dM[(size_t)a * X + x] = c1 * dm[x] + c2 * dsa[x];
+    }
+    for (int a = 0; a < F; ++a)
+        for (int b = 0; b < F; ++b) {
+            const double va = in->S[a * F + a], vb = in->S[b * F + b], sab = in->S[a * F + b];
+            const double diff = in->M[a] - in->M[b], summ = in->M[a] + in->M[b];
+            const double Pp = exp(-0.5 * (va + vb - 2.0 * sab)), Rr = exp(-0.5 * (va + vb + 2.0 * sab));
+            const double cd = cos(diff), cm = cos(summ), sd = sin(diff), sm = sin(summ);
+            const double second = 0.5 * (Pp * cd - Rr * cm), hh = half[a] * half[b];
+            out->S[a * F + b] = hh * (second - ms[a] * ms[b]);
+            const double d_ma = 0.5 * (-Pp * sd + Rr * sm), d_mb = 0.5 * (Pp * sd + Rr * sm);
+            const double d_var = 0.5 * (-0.5 * Pp * cd + 0.5 * Rr * cm), d_sab = 0.5 * (Pp * cd + Rr * cm);
+            const double ka = hh * (d_ma - damp[a] * cs[a] * ms[b]), kb = hh * (d_mb - ms[a] * damp[b] * cs[b]);
+            const double kva = hh * (d_var + 0.5 * ms[a] * ms[b]), kvb = hh * (d_var + 0.5 * ms[a] * ms[b]);
+            const double kab = hh * d_sab;
+            const double *dma = in->dM + (size_t)a * X, *dmb = in->dM + (size_t)b * X;
+            const double *dsaa = in->dS + ((size_t)a * F + a) * X, *dsbb = in->dS + ((size_t)b * F + b) * X;
+            const double *dsab = in->dS + ((size_t)a * F + b) * X;
+            double *o = out->dS + ((size_t)a * F + b) * X;
+            for (int x = 0; x < X; ++x)
+                o[x] = ka * dma[x] + kb * dmb[x] + kva * dsaa[x] + kvb * dsbb[x] + kab * dsab[x];
+        }
+    for (int b = 0; b < F; ++b) {
+        const double factor = half[b] * damp[b] * cs[b];
+        const double dfm = -half[b] * damp[b] * sn[b], dfv = -0.5 * factor;
+        const double *dmb = in->dM + (size_t)b * X, *dsbb = in->dS + ((size_t)b * F + b) * X;
+        for (int d = 0; d < D; ++d) {
+            const double v = in->V[d * F + b];
+            out->V[d * F + b] = v * factor;
+            const double *dv = in->dV + ((size_t)d * F + b) * X;
+            double *o = out->dV + ((size_t)d * F + b) * X;
+            for (int x = 0; x < X; ++x) o[x] = dv[x] * factor + v * (dfm * dmb[x] + dfv * dsbb[x]);
+        }
+    }
+}
+
+/* The moments of u = squash(A x + b) for x ~ N(m, s) (normalised units of the policy's input), with their
+ * derivatives along X directions given by dm (D, X), ds (D, D, X), dA (F, D, X), db (F, X). kind: 0 the sine,
+ * 1 gSat (policies.Squashing). Outputs M (F), S (F, F), V = cov[x, u] (D, F), dM (F, X), dS (F, F, X),
+ * dV (D, F, X). Returns 0, or -1 when memory could not be allocated. */
+int tic_policy_linear(int F, int D, int X, int kind, const double *A, const double *b, const double *lower,
+                      const double *upper, const double *m, const double *s, const double *dm, const double *ds,
+                      const double *dA, const double *db, double *M, double *S, double *V, double *dM, double *dS,
+                      double *dV) {
+    const int F2 = 2 * F;
+    double *mem = malloc(sizeof(double) * (block_doubles(F, D, X) + 2 * block_doubles(F2, D, X)
+                                           + (size_t)F2 * (F + F2 + 4) + (size_t)D * F + 4 * (size_t)F2));
+    if (!mem) return -1;
+    gblock pre, a2, s2, out;
+    double *p = mem;
+    block_init(&pre, F, D, X, p); p += block_doubles(F, D, X);
+    block_init(&a2, F2, D, X, p); p += block_doubles(F2, D, X);
+    block_init(&s2, F2, D, X, p); p += block_doubles(F2, D, X);
+    double *T = p; p += (size_t)F2 * F;
+    double *Kt = p; p += (size_t)F * F2;
+    double *work = p; p += 4 * (size_t)F2;
+    double *sAT = p; p += (size_t)D * F;
+    double *mid = p; p += F2;
+    double *half = p; p += F2;
+    /* pre-squash: M = A m + b, S = A s A^T, V = s A^T, and their derivatives */
+    for (int d = 0; d < D; ++d)
+        for (int f = 0; f < F; ++f) {
+            double t = 0.0;
+            for (int e = 0; e < D; ++e) t += s[d * D + e] * A[f * D + e];
+            sAT[d * F + f] = t;
+            pre.V[d * F + f] = t;
+        }
+    for (int f = 0; f < F; ++f) {
+        double t = b[f];
+        for (int d = 0; d < D; ++d) t += A[f * D + d] * m[d];
+        pre.M[f] = t;
+        for (int g = 0; g < F; ++g) {
+            double u = 0.0;
+            for (int d = 0; d < D; ++d) u += A[f * D + d] * sAT[d * F + g];
+            pre.S[f * F + g] = u;
+        }
+        for (int x = 0; x < X; ++x) {
+            double u = db[(size_t)f * X + x];
+            for (int d = 0; d < D; ++d) u += A[f * D + d] * dm[(size_t)d * X + x] + dA[((size_t)f * D + d) * X + x] * m[d];
+            pre.dM[(size_t)f * X + x] = u;
+        }
+    }
+    /* dS[f, g] = dA_f s A_g^T + A_f ds A_g^T + A_f s dA_g^T; dV[d, f] = ds_d A_f^T + s_d dA_f^T */
+    for (int f = 0; f < F; ++f)
+        for (int g = 0; g < F; ++g) {
+            double *o = pre.dS + ((size_t)f * F + g) * X;
+            for (int x = 0; x < X; ++x) o[x] = 0.0;
+            for (int d = 0; d < D; ++d) {
+                const double *daf = dA + ((size_t)f * D + d) * X, *dag = dA + ((size_t)g * D + d) * X;
+                const double wf = sAT[d * F + g], wg = sAT[d * F + f];   /* (s A^T)[d, g], (A s)[f, d] = (s A^T)[d, f] */
+                for (int x = 0; x < X; ++x) o[x] += daf[x] * wf + wg * dag[x];
+                for (int e = 0; e < D; ++e) {
+                    const double t = A[f * D + d] * A[g * D + e];
+                    const double *dse = ds + ((size_t)d * D + e) * X;
+                    for (int x = 0; x < X; ++x) o[x] += t * dse[x];
+                }
+            }
+        }
+    for (int d = 0; d < D; ++d)
+        for (int f = 0; f < F; ++f) {
+            double *o = pre.dV + ((size_t)d * F + f) * X;
+            for (int x = 0; x < X; ++x) o[x] = 0.0;
+            for (int e = 0; e < D; ++e) {
+                const double af = A[f * D + e], sde = s[d * D + e];
+                const double *dse = ds + ((size_t)d * D + e) * X, *dae = dA + ((size_t)f * D + e) * X;
+                for (int x = 0; x < X; ++x) o[x] += dse[x] * af + sde * dae[x];
+            }
+        }
+    out.F = F; out.D = D; out.X = X;
+    out.M = M; out.S = S; out.V = V; out.dM = dM; out.dS = dS; out.dV = dV;
+    if (kind == 1) {
+        /* gSat: a = (u~, 3 u~), sin(a) exactly, u = mid + half (9/8 sin u~ + 1/8 sin 3u~) */
+        for (int k = 0; k < F2; ++k) {
+            for (int f = 0; f < F; ++f) T[k * F + f] = (k % F == f) ? (k < F ? 1.0 : 3.0) : 0.0;
+            mid[k] = 0.0;
+            half[k] = 1.0;
+        }
+        block_linear_map(&pre, F2, T, &a2);
+        block_sine(&a2, mid, half, &s2, work);
+        for (int f = 0; f < F; ++f)
+            for (int k = 0; k < F2; ++k)
+                Kt[f * F2 + k] = (k % F == f) ? (k < F ? 9.0 / 8.0 : 1.0 / 8.0) * (0.5 * (upper[f] - lower[f])) : 0.0;
+        block_linear_map(&s2, F, Kt, &out);
+        for (int f = 0; f < F; ++f) M[f] += 0.5 * (upper[f] + lower[f]);
+    } else {
+        for (int f = 0; f < F; ++f) {
+            mid[f] = 0.5 * (upper[f] + lower[f]);
+            half[f] = 0.5 * (upper[f] - lower[f]);
+        }
+        block_sine(&pre, mid, half, &out, work);
+    }
+    free(mem);
+    return 0;
+}
+
+/* ==== One predicted step x_t -> x_{t+1} (propagation.propagate_step) with the linear policy and the GP ====
+ * pol: addresses of A (F, D), b (F), lower, upper (F), state_offset, state_scale (D); kind as tic_policy_linear.
+ * gp: addresses of support (n, D + F), beta (E, n), lengthscales (E, D + F), signal_var (E), diag_w (E, n, n),
+ * W (E, n, n), nf (E ints), fac (2E addresses), ford (2E ints) (tic_mm_gaussian_moments' inputs) and of the
+ * model's x_mean, x_std (D + F), y_mean, y_std (E = D) (gp.GPDynamicsModel.predict_moments' normalisation).
+ * noise: D variances added to the predicted covariance of Delta, or NULL. m (D), s (D, D) and, with grad,
+ * dm (D, P), ds (D, D, P), P = F D + F (theta = [A row-major, b]). Outputs m1, s1, dm1, ds1 likewise;
+ * *repairs is incremented when the GP's predicted covariance had to be clipped to PSD (predict_moments).
+ * Returns 0; -1 out of memory; -2 a factorisation failed; -3 the joint input covariance is not finite or not
+ * positive semi-definite beyond round-off (check_gaussian_input's rule). On a nonzero return the caller runs
+ * the numpy step, which raises the error that names the problem. */
+int tic_step(int D, int F, int n, int grad, int kind, int direct, const long long *pol, const long long *gp,
+             const double *noise, const double *m, const double *s, const double *dm, const double *ds,
+             double *m1, double *s1, double *dm1, double *ds1, int *repairs) {
+#define ADDR(arr, k) ((const double *)(size_t)(arr)[k])
+    const double *A = ADDR(pol, 0), *b = ADDR(pol, 1), *lower = ADDR(pol, 2), *upper = ADDR(pol, 3);
+    const double *offset = ADDR(pol, 4), *scale = ADDR(pol, 5);
+    const double *x_mean = ADDR(gp, 9), *x_std = ADDR(gp, 10), *y_mean = ADDR(gp, 11), *y_std = ADDR(gp, 12);
+    const int E = D, Dz = D + F, P = grad ? F * D + F : 0, X = P;
+    const int DzDz = Dz * Dz;
+    size_t need = (size_t)D * (1 + D) * (1 + (size_t)X) + (size_t)F * D * X + (size_t)F * X  /* m_n.., dA, db */
+                  + (size_t)F * (1 + F + D) * (1 + (size_t)X)                                /* the policy's block */
+                  + (size_t)Dz * (1 + Dz) * (1 + (size_t)X)                                  /* m_z, s_z, dm_z, ds_z */
+                  + 3 * (size_t)DzDz + 2 * (size_t)Dz                                        /* Sigma, V, work, mu, lam */
+                  + (size_t)E * (1 + E + Dz)                                                 /* M, S, C */
+                  + (size_t)E * Dz * (1 + Dz) * (1 + (size_t)E + Dz) + (size_t)E * Dz * DzDz;  /* derivatives */
+    double *mem = malloc(sizeof(double) * need);
+    if (!mem) return -1;
+    double *p = mem;
+#define TAKE(name, count) double *name = p; p += (count)
+    TAKE(m_n, D); TAKE(s_n, (size_t)D * D); TAKE(dm_n, (size_t)D * X); TAKE(ds_n, (size_t)D * D * X);
+    TAKE(dA, (size_t)F * D * X); TAKE(db, (size_t)F * X);
+    TAKE(Mu, F); TAKE(Su, (size_t)F * F); TAKE(Vu, (size_t)D * F); TAKE(dMu, (size_t)F * X);
+    TAKE(dSu, (size_t)F * F * X); TAKE(dVu, (size_t)D * F * X);
+    TAKE(m_z, Dz); TAKE(s_z, DzDz); TAKE(dm_z, (size_t)Dz * X); TAKE(ds_z, (size_t)DzDz * X);
+    TAKE(Sig, DzDz); TAKE(Vz, DzDz); TAKE(work, DzDz); TAKE(mu, Dz); TAKE(lam, Dz);
+    TAKE(M, E); TAKE(S, (size_t)E * E); TAKE(C, (size_t)Dz * E);
+    TAKE(gdM_dm, (size_t)E * Dz); TAKE(gdM_ds, (size_t)E * DzDz); TAKE(gdS_dm, (size_t)E * E * Dz);
+    TAKE(gdS_ds, (size_t)E * E * DzDz); TAKE(gdC_dm, (size_t)Dz * E * Dz); TAKE(gdC_ds, (size_t)Dz * E * DzDz);
+    TAKE(gdMdm_ds, (size_t)E * Dz * DzDz);
+#undef TAKE
+    int rc = 0;
+    /* 1. the policy at the normalised state, its derivatives along theta (through dm, ds and theta itself) */
+    for (int i = 0; i < D; ++i) {
+        m_n[i] = (m[i] - offset[i]) / scale[i];
+        for (int j = 0; j < D; ++j) {
+            const double k = 1.0 / (scale[i] * scale[j]);
+            s_n[i * D + j] = s[i * D + j] * k;
+            for (int x = 0; x < X; ++x) ds_n[((size_t)i * D + j) * X + x] = ds[((size_t)i * D + j) * X + x] * k;
+        }
+        for (int x = 0; x < X; ++x) dm_n[(size_t)i * X + x] = dm[(size_t)i * X + x] / scale[i];
+    }
+    memset(dA, 0, sizeof(double) * (size_t)F * D * X);
+    memset(db, 0, sizeof(double) * (size_t)F * X);
+    if (X) {
+        for (int k = 0; k < F * D; ++k) dA[(size_t)k * X + k] = 1.0;
+        for (int f = 0; f < F; ++f) db[(size_t)f * X + F * D + f] = 1.0;
+    }
+    if (tic_policy_linear(F, D, X, kind, A, b, lower, upper, m_n, s_n, dm_n, ds_n, dA, db, Mu, Su, Vu, dMu, dSu,
+                          dVu) != 0) { rc = -1; goto done; }
+    /* 2. the joint (x, u): m_z, s_z (symmetrised) and their sensitivities (cov[x, u] = diag(scale) V) */
+    for (int i = 0; i < D; ++i) m_z[i] = m[i];
+    for (int f = 0; f < F; ++f) m_z[D + f] = Mu[f];
+    for (int i = 0; i < Dz; ++i)
+        for (int j = 0; j < Dz; ++j) {
+            double v;
+            if (i < D && j < D) v = s[i * D + j];
+            else if (i < D) v = scale[i] * Vu[i * F + (j - D)];
+            else if (j < D) v = scale[j] * Vu[j * F + (i - D)];
+            else v = Su[(i - D) * F + (j - D)];
+            s_z[i * Dz + j] = v;
+        }
+    for (int i = 0; i < Dz; ++i)
+        for (int j = i + 1; j < Dz; ++j) s_z[i * Dz + j] = s_z[j * Dz + i] = 0.5 * (s_z[i * Dz + j] + s_z[j * Dz + i]);
+    /* check_gaussian_input: finite and positive semi-definite beyond round-off (1e-6 of the largest entry) */
+    double smax = 0.0;
+    for (int k = 0; k < Dz; ++k)
+        if (!isfinite(m_z[k])) { rc = -3; goto done; }
+    for (int k = 0; k < DzDz; ++k) {
+        if (!isfinite(s_z[k])) { rc = -3; goto done; }
+        if (fabs(s_z[k]) > smax) smax = fabs(s_z[k]);
+    }
+    tic_sym_eig(Dz, s_z, lam, Vz, work);
+    for (int k = 0; k < Dz; ++k)
+        if (lam[k] < -1e-6 * smax) { rc = -3; goto done; }
+    for (int i = 0; i < Dz; ++i) {
+        mu[i] = (m_z[i] - x_mean[i]) / x_std[i];
+        for (int j = 0; j < Dz; ++j) Sig[i * Dz + j] = s_z[i * Dz + j] / (x_std[i] * x_std[j]);
+    }
+    /* 3. the GP's moments (normalised units), the PSD clip of predict_moments, back to original units */
+    rc = tic_mm_gaussian_moments(n, Dz, E, grad, direct, ADDR(gp, 0), ADDR(gp, 1), ADDR(gp, 2), ADDR(gp, 3),
+                                 ADDR(gp, 4), ADDR(gp, 5), (const int *)(size_t)gp[6], (const long long *)(size_t)gp[7],
+                                 (const int *)(size_t)gp[8], mu, Sig, M, S, C, gdM_dm, gdM_ds, gdS_dm, gdS_ds, gdC_dm,
+                                 gdC_ds, gdMdm_ds, NULL, NULL);
+    if (rc != 0) goto done;
+    tic_sym_eig(E, S, lam, Vz, work);
+    int neg = 0;
+    for (int k = 0; k < E; ++k) neg |= lam[k] < 0.0;
+    if (neg) {
+        ++*repairs;
+        for (int i = 0; i < E; ++i)
+            for (int j = 0; j < E; ++j) {
+                double t = 0.0;
+                for (int k = 0; k < E; ++k) t += Vz[i * E + k] * (lam[k] > 0.0 ? lam[k] : 0.0) * Vz[j * E + k];
+                work[i * E + j] = t;
+            }
+        for (int i = 0; i < E; ++i)
+            for (int j = 0; j < E; ++j) S[i * E + j] = 0.5 * (work[i * E + j] + work[j * E + i]);
+    }
+    for (int a = 0; a < E; ++a) {
+        M[a] = y_mean[a] + y_std[a] * M[a];
+        for (int c = 0; c < E; ++c) S[a * E + c] *= y_std[a] * y_std[c];
+    }
+    for (int k = 0; k < Dz; ++k)
+        for (int a = 0; a < E; ++a) C[k * E + a] *= x_std[k] * y_std[a];
+    /* 4. x_{t+1} = x_t + Delta_t */
+    for (int i = 0; i < D; ++i) m1[i] = m[i] + M[i];
+    for (int i = 0; i < D; ++i)
+        for (int j = 0; j < D; ++j)
+            work[i * D + j] = s[i * D + j] + S[i * E + j] + (i == j && noise ? noise[i] : 0.0) + C[i * E + j] + C[j * E + i];
+    for (int i = 0; i < D; ++i)
+        for (int j = 0; j < D; ++j) s1[i * D + j] = 0.5 * (work[i * D + j] + work[j * D + i]);
+    if (!grad) goto done;
+    /* 5. the sensitivities: the joint's, then the GP's moments' (its partials in original units folded in:
+     * d/dm_j = d/dmu_j / x_std_j, d/ds_jk = d/dSigma_jk / (x_std_j x_std_k), outputs scaled by y_std, x_std) */
+    for (int i = 0; i < D; ++i) memcpy(dm_z + (size_t)i * X, dm + (size_t)i * X, sizeof(double) * X);
+    memcpy(dm_z + (size_t)D * X, dMu, sizeof(double) * (size_t)F * X);
+    for (int i = 0; i < Dz; ++i)
+        for (int j = 0; j < Dz; ++j) {
+            double *o = ds_z + ((size_t)i * Dz + j) * X;
+            if (i < D && j < D) {
+                memcpy(o, ds + ((size_t)i * D + j) * X, sizeof(double) * X);
+            } else if (i < D || j < D) {
+                const int d = i < D ? i : j, f = (i < D ? j : i) - D;
+                const double *dv = dVu + ((size_t)d * F + f) * X;
+                for (int x = 0; x < X; ++x) o[x] = scale[d] * dv[x];
+            } else {
+                const double *u1 = dSu + ((size_t)(i - D) * F + (j - D)) * X, *u2 = dSu + ((size_t)(j - D) * F + (i - D)) * X;
+                for (int x = 0; x < X; ++x) o[x] = 0.5 * (u1[x] + u2[x]);
+            }
+        }
+    /* scale the inputs' sensitivities into the GP's normalised units once: dmu = dm_z / x_std, dSigma = ds_z / (x_std x_std^T) */
+    for (int j = 0; j < Dz; ++j) {
+        for (int x = 0; x < X; ++x) dm_z[(size_t)j * X + x] /= x_std[j];
+        for (int k = 0; k < Dz; ++k) {
+            const double q = 1.0 / (x_std[j] * x_std[k]);
+            double *o = ds_z + ((size_t)j * Dz + k) * X;
+            for (int x = 0; x < X; ++x) o[x] *= q;
+        }
+    }
+    /* dm1 = dm + y_std (dM/dmu dmu + dM/dSigma : dSigma) */
+    rows_times(E, Dz, X, gdM_dm, Dz, 1, dm_z, (size_t)X, dm1, (size_t)X, 0);
+    rows_times(E, DzDz, X, gdM_ds, DzDz, 1, ds_z, (size_t)X, dm1, (size_t)X, 1);
+    for (int a = 0; a < E; ++a)
+        for (int x = 0; x < X; ++x) dm1[(size_t)a * X + x] = dm[(size_t)a * X + x] + y_std[a] * dm1[(size_t)a * X + x];
+    /* ds1 = ds + dSd + dCxd + dCxd^T, symmetrised; dSd[a, c] = y_a y_c (...), dCxd[k, a] = x_std_k y_a (...) */
+    double *acc = ds_n;                                  /* (D, D, X) scratch: ds_n is no longer needed */
+    for (int a = 0; a < D; ++a)
+        for (int c = 0; c < D; ++c) {
+            double *o = acc + ((size_t)a * D + c) * X;
+            const double *gm = gdS_dm + ((size_t)a * E + c) * Dz, *gs = gdS_ds + ((size_t)a * E + c) * DzDz;
+            const double *cm = gdC_dm + ((size_t)a * E + c) * Dz, *cs = gdC_ds + ((size_t)a * E + c) * DzDz;
+            const double ks = y_std[a] * y_std[c], kc = 2.0 * x_std[a] * y_std[c];   /* dCxd enters twice */
+            for (int j = 0; j < Dz; ++j) mu[j] = ks * gm[j] + kc * cm[j];            /* mu, work: scratch now */
+            for (int jk = 0; jk < DzDz; ++jk) work[jk] = ks * gs[jk] + kc * cs[jk];
+            rows_times(1, Dz, X, mu, 0, 1, dm_z, (size_t)X, o, (size_t)X, 0);
+            rows_times(1, DzDz, X, work, 0, 1, ds_z, (size_t)X, o, (size_t)X, 1);
+        }
+    /* acc = dSd + 2 dCxd: ds1 = 1/2 (ds + ds^T) + 1/2 (acc + acc^T) = ds + dSd + dCxd + dCxd^T, symmetrised */
+    for (int a = 0; a < D; ++a)
+        for (int c = 0; c < D; ++c) {
+            const double *o1 = acc + ((size_t)a * D + c) * X, *o2 = acc + ((size_t)c * D + a) * X;
+            const double *d1 = ds + ((size_t)a * D + c) * X, *d2 = ds + ((size_t)c * D + a) * X;
+            double *o = ds1 + ((size_t)a * D + c) * X;
+            for (int x = 0; x < X; ++x) o[x] = 0.5 * ((d1[x] + d2[x]) + (o1[x] + o2[x]));
+        }
+done:
+    free(mem);
+    return rc;
+#undef ADDR
+}
+
+/* ==== Expected costs (costs.py): SaturatingCost with widths, ReactiveEnergyCost, and their CostSums ====
+ * A cost program of T terms: term t has kind[t] (0: the saturating cost 1 - G, costs.SaturatingCost; 1: the
+ * reactive energy |alpha - alpha_des| with the folded normal, costs.ReactiveEnergyCost), weight[t], nI[t]
+ * indices into the state; its indices, centres and squared widths follow the previous terms' in idx, tgt,
+ * w2a (the reactive term: alpha's widths scale^2/2; its centre 0) and w2b (alpha^2's widths scale^2/4);
+ * alpha_des[t]. value = constant + sum_t weight_t c_t, with d/dm (D) and d/ds (D, D). */
+typedef struct {
+    int T;
+    double constant;
+    const int *kind, *nI, *idx;
+    const double *weight, *tgt, *w2a, *w2b, *alpha_des;
+} cost_program;
+
+/* G = E[exp(-1/2 (x_I - c)^T diag(w2)^-1 (x_I - c))] and its full-state gradients (gaussian_block.GaussianBlock
+ * with one centre); gm (D), gs (D, D) are overwritten. Returns 0, or -2 when diag(w2) + s_II is not positive
+ * definite. work: 4 k^2 + 2 k doubles. */
+static int bump(int D, int k, const int *I, const double *c, const double *w2, const double *m, const double *s,
+                double *G, double *gm, double *gs, double *work) {
+    double *Q = work, *L = work + k * k, *Qi = work + 2 * k * k, *tmp = work + 3 * k * k;
+    double *nu = work + 4 * k * k, *a = nu + k;
+    for (int i = 0; i < k; ++i)
+        for (int j = 0; j < k; ++j) Q[i * k + j] = s[I[i] * D + I[j]] + (i == j ? w2[i] : 0.0);
+    if (tic_cholesky(k, Q, L) != 0) return -2;
+    inverse_from_cholesky(k, L, Qi, tmp);
+    double logdet = 0.0, logw = 0.0, quad = 0.0;
+    for (int i = 0; i < k; ++i) {
+        nu[i] = m[I[i]] - c[i];
+        logdet += 2.0 * log(L[i * k + i]);
+        logw += log(w2[i]);
+    }
+    for (int i = 0; i < k; ++i) {               /* a = Q^-1 nu by the two triangular solves */
+        double t = nu[i];
+        for (int j = 0; j < i; ++j) t -= L[i * k + j] * a[j];
+        a[i] = t / L[i * k + i];
+    }
+    for (int i = k - 1; i >= 0; --i) {
+        double t = a[i];
+        for (int j = i + 1; j < k; ++j) t -= L[j * k + i] * a[j];
+        a[i] = t / L[i * k + i];
+    }
+    for (int i = 0; i < k; ++i) quad += nu[i] * a[i];
+    const double g = exp(0.5 * logw - 0.5 * logdet - 0.5 * quad);
+    *G = g;
+    memset(gm, 0, sizeof(double) * D);
+    memset(gs, 0, sizeof(double) * D * D);
+    for (int i = 0; i < k; ++i) {
+        gm[I[i]] = -g * a[i];
+        for (int j = 0; j < k; ++j) gs[I[i] * D + I[j]] = 0.5 * g * (a[i] * a[j] - Qi[i * k + j]);
+    }
+    return 0;
+}
+
+/* value, dv_dm (D), dv_ds (D, D) of the program at x ~ N(m, s). work: 6 D^2 + 6 D doubles. */
+static int cost_eval(const cost_program *cp, int D, const double *m, const double *s, double *value, double *vm,
+                     double *vs, double *work) {
+    double *g1m = work, *g1s = work + D, *g2m = g1s + D * D, *g2s = g2m + D, *bw = g2s + D * D;
+    *value = cp->constant;
+    memset(vm, 0, sizeof(double) * D);
+    memset(vs, 0, sizeof(double) * D * D);
+    int off = 0;
+    for (int t = 0; t < cp->T; ++t) {
+        const int k = cp->nI[t];
+        const int *I = cp->idx + off;
+        const double w = cp->weight[t];
+        double G1, part;
+        if (bump(D, k, I, cp->tgt + off, cp->w2a + off, m, s, &G1, g1m, g1s, bw) != 0) return -2;
+        if (cp->kind[t] == 0) {                      /* 1 - G */
+            part = 1.0 - G1;
+            for (int i = 0; i < D; ++i) vm[i] += w * -g1m[i];
+            for (int i = 0; i < D * D; ++i) vs[i] += w * -g1s[i];
+        } else {                                     /* |alpha - alpha_des|, folded normal on moment-matched alpha */
+            double G2;
+            if (bump(D, k, I, cp->tgt + off, cp->w2b + off, m, s, &G2, g2m, g2s, bw) != 0) return -2;
+            const double var = G2 - G1 * G1, mu = G1 - cp->alpha_des[t];
+            const double sigma = sqrt((var > 0.0 ? var : 0.0) + 1e-12);     /* ReactiveEnergyCost.VARIANCE_FLOOR */
+            const double z = mu / sigma, pdf = exp(-0.5 * z * z) / sqrt(2.0 * TIC_PI);
+            const double cdf = 0.5 * erfc(-z / sqrt(2.0));                      /* ndtr(z) */
+            part = 2.0 * sigma * pdf + mu * (2.0 * cdf - 1.0);
+            const double d_mu = 2.0 * cdf - 1.0, d_var = var > 0.0 ? 2.0 * pdf / (2.0 * sigma) : 0.0;
+            for (int i = 0; i < D; ++i) vm[i] += w * (d_mu * g1m[i] + d_var * (g2m[i] - 2.0 * G1 * g1m[i]));
+            for (int i = 0; i < D * D; ++i) vs[i] += w * (d_mu * g1s[i] + d_var * (g2s[i] - 2.0 * G1 * g1s[i]));
+        }
+        *value += w * part;
+        off += k;
+    }
+    return 0;
+}
+
+static cost_program program_of(const long long *cost, int T, double constant) {
+    cost_program cp = {T, constant, (const int *)(size_t)cost[0], (const int *)(size_t)cost[1],
+                       (const int *)(size_t)cost[2], (const double *)(size_t)cost[3], (const double *)(size_t)cost[4],
+                       (const double *)(size_t)cost[5], (const double *)(size_t)cost[6], (const double *)(size_t)cost[7]};
+    return cp;
+}
+
+/* E[c(x)] of a cost program alone (its test): value, d/dm (D), d/ds (D, D). Returns 0, -1 (memory), -2. */
+int tic_cost_expected(int D, const long long *cost, int T, double constant, const double *m, const double *s,
+                      double *value, double *vm, double *vs) {
+    double *work = malloc(sizeof(double) * (6 * (size_t)D * D + 6 * (size_t)D));
+    if (!work) return -1;
+    const cost_program cp = program_of(cost, T, constant);
+    const int rc = cost_eval(&cp, D, m, s, value, vm, vs, work);
+    free(work);
+    return rc;
+}
+
+/* The whole trajectory (propagation.predict_trajectory): the cost at x_0 ... x_H and the H steps of tic_step
+ * between them, dJ/dtheta accumulated forward. cost: addresses of kind, nI, idx (ints), weight, tgt, w2a, w2b,
+ * alpha_des (doubles); T terms, constant. Outputs means (H+1, D), covs (H+1, D, D), costs (H+1) and, with
+ * grad, total_grad (P). Returns tic_step's codes (nothing is counted in *repairs then: the caller runs the
+ * numpy code instead). */
+int tic_trajectory(int D, int F, int n, int H, int grad, int kind, int direct, const long long *pol,
+                   const long long *gp, const double *noise, const long long *cost, int T, double constant,
+                   const double *m0, const double *s0, double *means, double *covs, double *costs,
+                   double *total_grad, int *repairs) {
+    const int P = grad ? F * D + F : 0;
+    const cost_program cp = program_of(cost, T, constant);
+    const size_t sens = (size_t)D * P + (size_t)D * D * P;
+    double *mem = calloc(2 * sens + (size_t)D * (1 + D) + 6 * (size_t)D * D + 6 * (size_t)D + 8 * (size_t)D * D + 4 * D,
+                         sizeof(double));
+    if (!mem) return -1;
+    double *dmA = mem, *dsA = dmA + (size_t)D * P, *dmB = mem + sens, *dsB = dmB + (size_t)D * P;
+    double *vm = mem + 2 * sens, *vs = vm + D, *work = vs + (size_t)D * D;
+    int rc = 0, rep = 0;
+    memcpy(means, m0, sizeof(double) * D);
+    memcpy(covs, s0, sizeof(double) * D * D);
+    for (int k = 0; k < P; ++k) total_grad[k] = 0.0;
+    for (int t = 0;; ++t) {
+        const double *m = means + (size_t)t * D, *s = covs + (size_t)t * D * D;
+        if ((rc = cost_eval(&cp, D, m, s, costs + t, vm, vs, work)) != 0) break;
+        if (grad)
+            for (int p = 0; p < P; ++p) {
+                double g = 0.0;
+                for (int i = 0; i < D; ++i) g += vm[i] * dmA[(size_t)i * P + p];
+                double h = 0.0;
+                for (int ij = 0; ij < D * D; ++ij) h += vs[ij] * dsA[(size_t)ij * P + p];
+                total_grad[p] += g + h;
+            }
+        if (t == H) break;
+        rc = tic_step(D, F, n, grad, kind, direct, pol, gp, noise, m, s, dmA, dsA, means + (size_t)(t + 1) * D,
+                      covs + (size_t)(t + 1) * D * D, dmB, dsB, &rep);
+        if (rc != 0) break;
+        double *x = dmA; dmA = dmB; dmB = x;
+        x = dsA; dsA = dsB; dsB = x;
+    }
+    if (rc == 0) *repairs += rep;
+    free(mem);
+    return rc;
+}
