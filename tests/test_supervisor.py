@@ -20,7 +20,11 @@ pytest.importorskip("rclpy")
 pytestmark = pytest.mark.graph
 
 _SUPERVISOR = """
-import sys, time
+import faulthandler, signal, sys, time
+faulthandler.register(signal.SIGUSR1, all_threads=True)    # the test's diagnosis of a hang
+# Ctrl-C as in a terminal: a test run started in the background (nohup, &) hands its children SIGINT
+# ignored, and the supervisor then rightly ignores it (it hung the SIGINT case of a background run)
+signal.signal(signal.SIGINT, signal.default_int_handler)
 from pathlib import Path
 from tic_bringup.launch import Graph, stops_cleanly
 
@@ -44,6 +48,13 @@ def _alive(pid: int) -> bool:
     except (OSError, IndexError):
         return False
     return state != "Z"            # a zombie has exited (its new parent may not have reaped it yet)
+
+
+def _wchan(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/wchan").read_text() or "running"
+    except OSError:
+        return "gone"
 
 
 def _wait_gone(pids, timeout):
@@ -71,7 +82,17 @@ def test_a_signal_to_the_supervisor_stops_every_node_and_says_so(tmp_path, sig, 
     proc, pids = _start(tmp_path)
     try:
         proc.send_signal(sig)
-        _, err = proc.communicate(timeout=60)
+        try:
+            _, err = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            # Seen once in CI (2026-12-18, SIGINT): say where it hangs, not only that it does.
+            alive = {pid: _wchan(pid) for pid in pids if _alive(pid)}
+            proc.send_signal(signal.SIGUSR1)          # faulthandler: every thread's stack to stderr
+            time.sleep(1.0)
+            proc.kill()
+            _, err = proc.communicate(timeout=10)
+            pytest.fail(f"the supervisor did not exit within 60 s of {how}; nodes still alive (pid: kernel "
+                        f"wait channel): {alive}; its stderr with its stacks:\n{err}")
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -86,7 +86,7 @@ def body(node):
                                                  os.kill(os.getpid(), signal.SIGTERM))).start()
     try:
         executor.spin()
-    except BaseException as error:
+    except KeyboardInterrupt as error:          # (rclpy's own ExternalShutdownException is how a spin ends)
         tb, landed = error.__traceback__, None
         while tb is not None:                   # the innermost frame before the handler's own
             if not tb.tb_frame.f_code.co_filename.endswith("node_main.py"):

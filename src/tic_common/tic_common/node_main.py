@@ -84,7 +84,9 @@ class _Interrupts:
     there), the lock guards it against the fallback timer's thread."""
 
     def __init__(self):
-        self.lock = threading.Lock()
+        # Reentrant: a second signal can run its handler in the main thread while that thread holds
+        # the lock (in the first handler, or in enter()); a plain Lock would deadlock it there.
+        self.lock = threading.RLock()
         self.phase = _Phase.OUTSIDE
         self.forced = False                     # the timer fired: raise wherever the main thread is
         self.timer: threading.Timer | None = None
