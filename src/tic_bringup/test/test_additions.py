@@ -188,4 +188,5 @@ def test_camera_latency_takes_each_steps_yaw_that_long_before_the_boundary(laten
         observed_at = settle + (t + 1) * ticks_per_step - lag_ticks - 1
         assert record.states[t][0] == pytest.approx(truth_after_tick[observed_at], abs=1e-12)
     # the object turns: a lag of 7 ticks is a different yaw, so the check above can tell them apart
-    assert abs(truth_after_tick[settle + 2 * ticks_per_step - 1] - truth_after_tick[settle + 2 * ticks_per_step - 8]) > 1e-4
+    boundary = settle + 2 * ticks_per_step - 1
+    assert abs(truth_after_tick[boundary] - truth_after_tick[boundary - 7]) > 1e-4

@@ -161,7 +161,7 @@ def print_steps(path: str) -> None:
     step_t, step_u = policy_steps(path)
     if not len(step_t) or not len(truth):
         return
-    for when, u_p in zip(step_t, step_u):
+    for when, u_p in zip(step_t, step_u, strict=True):
         i = min(int(np.searchsorted(truth[:, 0], when)), len(truth) - 1)
         print(f"  t {when - step_t[0]:5.2f} s  u_p {np.round(u_p, 3)}"
               f"  yaw {math.degrees(truth[i, 1]):6.1f} deg  sum f {truth[i, 2]:5.2f} N"
