@@ -32,7 +32,9 @@ from tic_recording.mcap_writer import END_METADATA_NAME  # noqa: E402
 pytestmark = [pytest.mark.graph, pytest.mark.slow]
 
 STREAM_TIMEOUT = 1.0   # [s] the executor's stream_timeout in this test
-HORIZON, DT = 80, 0.1  # an 8 s rollout; sim_hand is killed after about 2 s of it
+HORIZON, DT = 150, 0.1  # a 15 s rollout; sim_hand is killed after about 2 s of it, so a rollout that
+# ran to its end would finish ~13 s after the kill: the bound below tells an abort from that with room
+ABORT_BOUND = STREAM_TIMEOUT + 6.0   # [s] after the kill (CI under load once took 5.4 s)
 
 
 def test_hand_killed_mid_rollout_aborts_it_and_keeps_the_recording(ros_context, tmp_path):
@@ -83,7 +85,7 @@ def test_hand_killed_mid_rollout_aborts_it_and_keeps_the_recording(ros_context, 
     assert "tactile for" in message and "hand_driver or sim_hand" in message, message
     assert "recording up to here is kept" in message
     # It ended within the stream timeout plus a few control periods, not at the end of the horizon.
-    assert answer["finished"] - killed < STREAM_TIMEOUT + 3.0, answer["finished"] - killed
+    assert answer["finished"] - killed < ABORT_BOUND, answer["finished"] - killed
     assert answer["finished"] - answer["started"] < HORIZON * DT
 
     recordings = sorted(record_dir.glob("dying_trial00_rollout01*.mcap"))

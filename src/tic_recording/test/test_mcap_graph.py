@@ -78,6 +78,22 @@ def publish_tactile(ros_context, wait, count, process):
         time.sleep(1 / 200)  # the tactile rate
 
 
+def wait_until_written(path, last_value, timeout):
+    """Until the recorder's file on disk holds the message whose force[0] is last_value (chunks are
+    written at least every max_chunk_age, 1 s), or timeout. True if it does."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if path.is_file():
+            try:
+                values = read_bag(path)["tactile"].array("force")[:, 0]
+                if values.size and values[-1] == last_value:
+                    return True
+            except (KeyError, ValueError, OSError):
+                pass                                  # no complete chunk yet
+        time.sleep(0.5)
+    return False
+
+
 def stop(process, sig):
     process.send_signal(sig)
     try:
@@ -94,15 +110,18 @@ def test_recorder_process_sigint_closes_a_complete_file(ros_context, wait, tmp_p
     process = start_recorder(tmp_path, name)
     try:
         publish_tactile(ros_context, wait, 150, process)
-        # reliable delivery of the tail: a sample lost in its first transmission is resent only after
-        # the writer's next heartbeat (Fast DDS: every 3 s by default). On an idle VM 0.5 s lost 5-146
-        # of the 150 in 4 of 5 runs (2026-12-18; none under load, where the receiving threads never
-        # sleep); 4 s passed 6 of 6. The signal then closes a file with everything received.
-        time.sleep(4.0)
+        # Signal once the recorder has taken and written the last message: a sample lost in its first
+        # transmission is resent only after the writer's next heartbeat (Fast DDS: every 3 s), and
+        # under CI load the recorder's executor fell seconds behind a 200 Hz stream (2026-12-18: 332
+        # warm-up messages taken when a fixed 4 s wait ended; on SIGINT rclpy's context is shut down
+        # and what DDS still queues is not taken). What this test checks is that the signal closes a
+        # complete file holding everything received, so it waits for "received" (bounded).
+        written = wait_until_written(tmp_path / f"{name}_trial01_rollout02.mcap", 149.0, 30.0)
     finally:
         out, err = stop(process, signum)
     assert process.returncode == 0, err
     assert "Traceback" not in err + out
+    assert written, "the recorder had not written the last of the 150 messages within 30 s"
     bag = read_bag(tmp_path / f"{name}_trial01_rollout02.mcap")
     assert bag.complete
     assert set(bag.counts) == {"/tactile"}
