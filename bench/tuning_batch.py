@@ -56,8 +56,8 @@ def main(argv=None) -> int:
                    help="step the reflex once per N simulator ticks and hold its command in between, as when the "
                         "graph's sim_hand runs N ticks in one late timer callback (1 = every tick, the default)")
     p.add_argument("--camera-latency", type=float, default=0.0,
-                   help="[s] age of the yaw at each step (InProcessConfig.camera_latency; the graph's is about "
-                        "0.07 s): whether the graph's older yaw explains its lower learning rate")
+                   help="[s] age of the yaw at each step (InProcessConfig.camera_latency; the graph's is 0.094 s, "
+                        "median): whether the graph's older yaw explains its lower learning rate")
     p.add_argument("--noise-offsets", type=int, nargs="*", default=[0],
                    help="run each trial again with the simulator's and camera's noise drawn from seed + offset "
                         "(the same hand, object and random first actions): how much an outcome owes to the noise")

@@ -48,8 +48,8 @@ class InProcessConfig:
     hold_frame_period: float = 2.0
     use_camera: bool = True  # False: yaw from the truth (only for fast unit tests of the loop)
     # [s] age of the yaw at each step: the camera frame the step uses is taken this long before the
-    # step's boundary (the graph's executor reads a yaw about 70 ms old, median, p90 0.1 s, measured
-    # with tic_bringup.yaw_lag). 0 = the in-process default, a frame at the boundary. Rounded to ticks.
+    # step's boundary (a graph policy step acts on a yaw 94 ms old, median, p90 146 ms, measured with
+    # tic_bringup.yaw_lag). 0 = the in-process default, a frame at the boundary. Rounded to ticks.
     camera_latency: float = 0.0
 
 

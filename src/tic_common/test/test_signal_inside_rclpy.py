@@ -8,8 +8,9 @@ down, which ends the spin) and returns ``interrupted_code``; a main thread that 
 is interrupted after ``MAX_WAIT_FOR_RCLPY_S``; nothing is raised once the body has returned (a first
 fix, reverted, raised a deferred interrupt in run_node's clean-up).
 
-Tiers: the frame classification is plain Python (no context); the rest are whole processes, each
-running run_node many times in a row with a real spinning executor.
+Tiers: the frame classification and the init error are plain Python (no context); the rest are
+whole processes, one signalled run_node each (rclpy's default context cannot be initialised again
+after a signal shut it down), with a real spinning executor.
 """
 
 import contextlib
