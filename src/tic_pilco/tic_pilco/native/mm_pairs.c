@@ -85,6 +85,51 @@ static inline double hsum(vd v) {
     return out;
 }
 
+/* One block of LANES entries (j .. j + LANES - 1) of row i of a pair: the exponent z_ij from the rank-K
+ * factors, exp or expm1 of it, the weighted row sum into *racc and the fused GB sums into acc. */
+static inline __attribute__((always_inline)) void
+pair_block(int j, int K, int Dg, int ratio, int weighted, int poly, int fused, int keep_e, int np, const double *pc,
+           const double *Li, const double *RT, const double *wrow, const double *srow, const double *RgT, double *e,
+           vd *racc, vd *acc) {
+    /* the rank-K product in three independent partial sums: one chain of K dependent FMAs
+     * made the loop latency-bound (measured 1.6x slower at K = 9) */
+    /* the last two columns are the row term (left_i[K-2], times right's column of ones) and the
+     * column term (right_j[K-1], times left's one): added, not multiplied */
+    vd z0 = Li[K - 2] + loadv(RT + (size_t)(K - 1) * np + j), z1 = {0.0}, z2 = {0.0};
+    for (int c = 0; c < K - 2; c += 3) {
+        z0 += Li[c] * loadv(RT + (size_t)c * np + j);
+        if (c + 1 < K - 2) z1 += Li[c + 1] * loadv(RT + (size_t)(c + 1) * np + j);
+        if (c + 2 < K - 2) z2 += Li[c + 2] * loadv(RT + (size_t)(c + 2) * np + j);
+    }
+    vd z = z0 + (z1 + z2);
+    vd ev, mv = {0.0};
+    if (ratio && poly) {
+        /* |z| <= delta small (short_series_degree): expm1 by its Taylor polynomial, Horner */
+        vd h = (vd){0.0} + pc[poly];
+        for (int k = poly - 1; k >= 1; --k) h = h * z + pc[k];
+        mv = h * z;
+        ev = mv + 1.0;
+    } else {
+        exp_expm1(z, &ev, &mv, ratio);
+    }
+    vd src = ratio ? mv : ev;
+    if (weighted) {
+        vd w = loadv(wrow + j);
+        *racc += (w * src) * loadv(srow + j);
+        ev *= w;                                      /* G_ij / (a_i b_j) */
+    } else {
+        *racc += src * loadv(srow + j);
+    }
+    if (fused) {
+        for (int d = 0; d < Dg; ++d) acc[d] += ev * loadv(RgT + (size_t)d * np + j);
+    }
+    if (keep_e) storev(e + j, ev);
+}
+
+#ifndef PREFETCH_LINES
+#define PREFETCH_LINES 16    /* 8-32 measured: 16 as good as 32 within the noise, 8 a few % slower */
+#endif
+
 /* One pair. RT (K, n + LANES) and RgT (Dg, n + LANES) are the transposed right factors, zero-padded to a
  * multiple of LANES; buf 3 padded rows of scratch; GBT (Dg, n) the transposed GB accumulator. */
 static inline __attribute__((always_inline)) void
@@ -115,49 +160,35 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col, int weigh
             memcpy(wlast, wrow, sizeof(double) * (size_t)n);
             wrow = wlast;
         }
+        if (weighted && i + 1 < n) {
+            /* the next row's segment starts a new stream (a jump past its lower part): its first lines are
+             * asked for now, so that they arrive while this row is computed */
+            const double *next = Wt + (size_t)(i + 1) * n + (symmetric ? ((i + 1) & ~(LANES - 1)) : 0);
+            for (int k = 0; k < PREFETCH_LINES; ++k) __builtin_prefetch(next + 8 * k, 0, 3);
+        }
         if (symmetric) {
             for (int j = j0; j < i; ++j) srow[j] = 0.0;       /* j < i: counted by the mirror */
             srow[i] = 0.5 * s[i];                           /* the diagonal once after x2 */
         }
-        vd racc = {0.0};
+        /* two row sums, one per block of the unrolled loop: a single one made every block wait for the
+         * previous block's FMA (a loop-carried chain of its latency) */
+        vd racc0 = {0.0}, racc1 = {0.0};
         /* fused: GB's Dg sums accumulate in registers (Dg a compile-time constant <= 9 here) */
         const int fused = Dg > 0 && Dg <= 9;
+        /* the entries e_ij are kept only where a later loop reads them (the unfused GB sums, the column
+         * sums); J alone needs none (a store per block saved) */
+        const int keep_e = (Dg > 0 && !fused) || want_col;
         vd acc[9] = {{0.0}};
-        for (int j = j0; j < n; j += LANES) {
-            /* the rank-K product in three independent partial sums: one chain of K dependent FMAs
-             * made the loop latency-bound (measured 1.6x slower at K = 9) */
-            /* the last two columns are the row term (left_i[K-2], times right's column of ones) and the
-             * column term (right_j[K-1], times left's one): added, not multiplied */
-            vd z0 = Li[K - 2] + loadv(RT + (size_t)(K - 1) * np + j), z1 = {0.0}, z2 = {0.0};
-            for (int c = 0; c < K - 2; c += 3) {
-                z0 += Li[c] * loadv(RT + (size_t)c * np + j);
-                if (c + 1 < K - 2) z1 += Li[c + 1] * loadv(RT + (size_t)(c + 1) * np + j);
-                if (c + 2 < K - 2) z2 += Li[c + 2] * loadv(RT + (size_t)(c + 2) * np + j);
-            }
-            vd z = z0 + (z1 + z2);
-            vd ev, mv = {0.0};
-            if (ratio && poly) {
-                /* |z| <= delta small (short_series_degree): expm1 by its Taylor polynomial, Horner */
-                vd h = (vd){0.0} + pc[poly];
-                for (int k = poly - 1; k >= 1; --k) h = h * z + pc[k];
-                mv = h * z;
-                ev = mv + 1.0;
-            } else {
-                exp_expm1(z, &ev, &mv, ratio);
-            }
-            vd src = ratio ? mv : ev;
-            if (weighted) {
-                vd w = loadv(wrow + j);
-                racc += (w * src) * loadv(srow + j);
-                ev *= w;                                      /* G_ij / (a_i b_j) */
-            } else {
-                racc += src * loadv(srow + j);
-            }
-            if (fused) {
-                for (int d = 0; d < Dg; ++d) acc[d] += ev * loadv(RgT + (size_t)d * np + j);
-            }
-            if (!fused || want_col) storev(e + j, ev);
+        int j = j0;
+        /* unrolled for S alone; with GB's sums the blocks share acc (no chain to break) */
+        for (; Dg == 0 && j + LANES < n; j += 2 * LANES) {
+            pair_block(j, K, Dg, ratio, weighted, poly, fused, keep_e, np, pc, Li, RT, wrow, srow, RgT, e, &racc0, acc);
+            pair_block(j + LANES, K, Dg, ratio, weighted, poly, fused, keep_e, np, pc, Li, RT, wrow, srow, RgT, e,
+                       &racc1, acc);
         }
+        for (; j < n; j += LANES)
+            pair_block(j, K, Dg, ratio, weighted, poly, fused, keep_e, np, pc, Li, RT, wrow, srow, RgT, e, &racc0, acc);
+        vd racc = racc0 + racc1;
         if (fused)
             for (int d = 0; d < Dg; ++d) GBT[(size_t)d * n + i] = hsum(acc[d]);
         if (symmetric)
@@ -534,8 +565,22 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
 #define MOM_PAIR(KK, RR, DG, WW) one_pair(n, KK, DG, RR, symmetric, want_col, WW, poly, pc, left, RT, Wp, a, b, RgT, \
                                           S + p, GBT, colw, buf)
 #define MOM_W(KK, RR, WW) (Dg == 0 ? MOM_PAIR(KK, RR, 0, WW) : MOM_PAIR(KK, RR, KK - 1, WW))
-#define MOM(KK) (weighted ? ((f & 1) ? MOM_W(KK, 1, 1) : MOM_W(KK, 0, 1)) \
-                          : ((f & 1) ? MOM_W(KK, 1, 0) : MOM_W(KK, 0, 0)))
+/* J's ratio pairs with weights (the diagonal pairs) are the pass's bulk: their short expm1 degree is made a
+ * compile-time constant too (the Horner loop unrolled, no per-block branch on it) */
+#define MOM_JP(KK, PP) (Dg == 0 ? one_pair(n, KK, 0, 1, symmetric, 0, 1, PP, pc, left, RT, Wp, a, b, RgT, S + p, GBT, \
+                                           colw, buf) \
+                                  : one_pair(n, KK, KK - 1, 1, symmetric, want_col, 1, PP, pc, left, RT, Wp, a, b, RgT, \
+                                             S + p, GBT, colw, buf))
+#define MOM_J(KK) do { switch (poly) { \
+            case 1: MOM_JP(KK, 1); break; case 2: MOM_JP(KK, 2); break; case 3: MOM_JP(KK, 3); break; \
+            case 4: MOM_JP(KK, 4); break; case 5: MOM_JP(KK, 5); break; case 6: MOM_JP(KK, 6); break; \
+            case 7: MOM_JP(KK, 7); break; case 8: MOM_JP(KK, 8); break; default: MOM_JP(KK, 0); break; } \
+        } while (0)
+#define MOM(KK) do { \
+            if (weighted && (f & 1) && poly >= 0 && poly <= SHORT_MAX_DEGREE) MOM_J(KK); \
+            else if (weighted) { if (f & 1) MOM_W(KK, 1, 1); else MOM_W(KK, 0, 1); } \
+            else { if (f & 1) MOM_W(KK, 1, 0); else MOM_W(KK, 0, 0); } \
+        } while (0)
         switch (K) {
         case 3: MOM(3); break;
         case 4: MOM(4); break;
@@ -548,6 +593,8 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
         default: MOM_PAIR(K, f & 1, Dg, weighted); break;
         }
 #undef MOM
+#undef MOM_J
+#undef MOM_JP
 #undef MOM_W
 #undef MOM_PAIR
         }

@@ -164,8 +164,33 @@ static void solve_lower(int n, const double *L, int fortran, const double *b, do
             y[i] = s / row[i];
         }
     } else {
+        /* by blocks of four columns: the block's small triangle first, then the rows below it take the
+         * four columns' updates in one visit (the same FMAs in the same order as column by column, so the
+         * same bits, with a quarter of the loads and stores of y and four streams of L in flight) */
         memcpy(y, b, sizeof(double) * (size_t)n);
-        for (int j = 0; j < n; ++j) {
+        int j0 = 0;
+        for (; j0 + 4 <= n; j0 += 4) {
+            const double *c0 = L + (size_t)j0 * n, *c1 = c0 + n, *c2 = c1 + n, *c3 = c2 + n;
+            const double y0 = (y[j0] /= c0[j0]);
+            y[j0 + 1] -= c0[j0 + 1] * y0;
+            y[j0 + 2] -= c0[j0 + 2] * y0;
+            y[j0 + 3] -= c0[j0 + 3] * y0;
+            const double y1 = (y[j0 + 1] /= c1[j0 + 1]);
+            y[j0 + 2] -= c1[j0 + 2] * y1;
+            y[j0 + 3] -= c1[j0 + 3] * y1;
+            const double y2 = (y[j0 + 2] /= c2[j0 + 2]);
+            y[j0 + 3] -= c2[j0 + 3] * y2;
+            const double y3 = (y[j0 + 3] /= c3[j0 + 3]);
+            for (int i = j0 + 4; i < n; ++i) {
+                double t = y[i];
+                t -= c0[i] * y0;
+                t -= c1[i] * y1;
+                t -= c2[i] * y2;
+                t -= c3[i] * y3;
+                y[i] = t;
+            }
+        }
+        for (int j = j0; j < n; ++j) {
             const double *col = L + (size_t)j * n;
             const double yj = (y[j] /= col[j]);
             for (int i = j + 1; i < n; ++i) y[i] -= col[i] * yj;
