@@ -48,7 +48,7 @@ def test_a_frame_of_rclpy_is_rclpy_and_our_code_is_ours_also_under_the_stdlib():
 
 def test_an_unexpected_error_in_rclpy_init_is_raised_not_taken_for_an_interruption(monkeypatch):
     # Before rclpy.init the context is not ok either; that once made any such error a silent exit 0.
-    def broken_init(args):
+    def broken_init(args, rclpy_signal_handlers=True):
         raise RuntimeError("Context.init() must only be called once")
     monkeypatch.setattr(node_main, "_init_quietly", broken_init)
     with pytest.raises(RuntimeError, match="only be called once"):

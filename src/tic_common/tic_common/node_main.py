@@ -22,6 +22,13 @@
   main thread stay in rclpy's code for ``MAX_WAIT_FOR_RCLPY_S`` (a loop that never asks
   ``rclpy.ok()``, rclpy's handler disabled), the interrupt is raised wherever it is. Once the body
   has returned nothing is raised any more (the shut-down below must not be cut short).
+* A node whose clean-up needs the middleware after a signal (the recorder: the messages DDS still holds
+  for its subscriptions are the file's tail) runs with ``rclpy_signal_handlers=False``: rclpy's
+  handlers are not installed, so a signal does not shut the context down, and its body uses
+  ``spin_until_signal``: the executor spins in a thread, the main thread waits (a signal raises there,
+  in our code), and the node's ``on_signal`` runs while the executor still takes messages, with
+  further SIGINT/SIGTERM ignored (bounded by the node's own timeout; our supervisor escalates to
+  SIGKILL after 10 s per signal).
 * Shut-down (destroy the node, rclpy.shutdown) runs once, with further SIGINT/SIGTERM ignored so
   that a second signal cannot cut it short with a traceback (our supervisor escalates to SIGKILL);
   the previous handlers are restored afterwards.
@@ -50,6 +57,7 @@ import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.signals import SignalHandlerOptions
 
 from tic_common.parameters import check_params_files
 
@@ -171,7 +179,7 @@ def describe(error: BaseException) -> str:
     return one_line(error)
 
 
-def _init_quietly(args) -> None:
+def _init_quietly(args, rclpy_signal_handlers: bool = True) -> None:
     """rclpy.init, with rcl's own "[ERROR] [rcl]: Failed to parse global arguments" line kept
     back when it fails (the one-line error says it, with the file); on success rcl's output is
     passed on unchanged."""
@@ -180,7 +188,7 @@ def _init_quietly(args) -> None:
     with tempfile.TemporaryFile() as captured:
         os.dup2(captured.fileno(), 2)
         try:
-            rclpy.init(args=args)
+            rclpy.init(args=args, signal_handler_options=None if rclpy_signal_handlers else SignalHandlerOptions.NO)
         except BaseException:
             os.dup2(saved, 2)
             raise
@@ -220,10 +228,64 @@ def _stopping(initialised: bool) -> bool:
         return True
 
 
+def spin_until_signal(executor, on_signal: Callable[[], None], poll: float = 0.2) -> int:
+    """Spin executor in a thread until SIGINT/SIGTERM (or until its spin ends, e.g. a shut-down
+    context), then run on_signal() while it still spins, and stop it.
+
+    For run_node(..., rclpy_signal_handlers=False): the context is still up when the signal arrives,
+    so on_signal can wait for messages (the recorder's drain). Further SIGINT/SIGTERM are ignored
+    while on_signal runs (run_node restores the handlers afterwards); the interrupt then goes on to
+    run_node, which returns its interrupted code. Returns 0 if the spin ended by itself.
+    """
+    failure: list[BaseException] = []
+    stop, done = threading.Event(), threading.Event()
+
+    def spin() -> None:
+        # spin_once in our own loop, not executor.spin(): the thread must have left the executor
+        # before it is shut down (rclpy's shutdown destroys the wait's guard condition without
+        # waiting, and a daemon thread still inside rclpy's C++ wait at interpreter exit aborts
+        # the process: "terminate called without an active exception")
+        try:
+            while not stop.is_set() and executor.context.ok():
+                executor.spin_once(timeout_sec=poll)
+        except ExternalShutdownException:
+            pass
+        except BaseException as error:  # noqa: BLE001 - handed to the main thread, raised there
+            failure.append(error)
+        finally:
+            done.set()
+
+    # The main thread waits on an Event, not on Thread.join: a KeyboardInterrupt raised inside join()
+    # can leave the Thread object reporting the thread finished while it still runs (measured here,
+    # Python 3.11: a later join() returned at once and the process aborted at exit as above).
+    spinner = threading.Thread(target=spin, name="executor", daemon=True)
+    spinner.start()
+    try:
+        try:
+            while not done.wait(poll):
+                pass                     # a signal raises here, in the standard library's wait
+        except KeyboardInterrupt:
+            if threading.current_thread() is threading.main_thread():
+                for sig in (signal.SIGINT, signal.SIGTERM):
+                    signal.signal(sig, signal.SIG_IGN)
+            on_signal()
+            raise
+        if failure:
+            raise failure[0]
+        return 0
+    finally:
+        stop.set()
+        done.wait()               # at most one spin_once (poll) plus the callback it runs
+        executor.shutdown(timeout_sec=2.0)
+
+
 def run_node(name: str, make_node: Callable[[], object], body: Callable[[object], int] | None = None,
              args=None, errors: tuple[type[BaseException], ...] = (), interrupted_code: int = 0,
-             bad_input_code: int = 1) -> int:
-    """rclpy.init, make_node(), then body(node) (default: spin it); see the module docstring."""
+             bad_input_code: int = 1, rclpy_signal_handlers: bool = True) -> int:
+    """rclpy.init, make_node(), then body(node) (default: spin it); see the module docstring.
+
+    rclpy_signal_handlers=False: rclpy's own signal handlers are not installed (the context outlives a
+    signal); the body must then end on the interrupt itself, e.g. with spin_until_signal."""
     main_thread = threading.current_thread() is threading.main_thread()   # signals: main thread only
     previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)} if main_thread else {}
     if main_thread:
@@ -234,7 +296,7 @@ def run_node(name: str, make_node: Callable[[], object], body: Callable[[object]
     try:
         try:
             check_params_files(list(sys.argv if args is None else args))
-            _init_quietly(args)
+            _init_quietly(args, rclpy_signal_handlers)
         except (RCLError, ValueError) as error:
             print(f"[{name}] error: {describe(error)}", file=sys.stderr, flush=True)
             return bad_input_code

@@ -7,6 +7,7 @@ traceback, a complete file) or SIGKILL (a file readable up to its last chunk).
 
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -57,9 +58,12 @@ def start_recorder(tmp_path, experiment, *extra):
     return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def publish_tactile(ros_context, wait, count, process):
+def publish_tactile(ros_context, wait, count, process, burst=False):
+    """WARMUP_S of warm-up messages (-1) at 200 Hz, then count messages 0, 1, ... at 200 Hz, or with
+    burst as fast as they can be published (from a publisher whose history holds them all, so that
+    none is lost before the recorder: they wait in the recorder's subscription until it takes them)."""
     node = ros_context.add(Node("graph_publisher", context=ros_context.context))
-    publisher = node.create_publisher(Tactile, "tactile", 10)
+    publisher = node.create_publisher(Tactile, "tactile", count if burst else 10)
     assert wait(lambda: publisher.get_subscription_count() > 0 or process.poll() is not None, 20.0)
     assert process.poll() is None, process.communicate()
     # The publisher sees the match before the recorder has matched the publisher; samples sent in
@@ -75,7 +79,8 @@ def publish_tactile(ros_context, wait, count, process):
         msg = Tactile()
         msg.force = [float(i), 0.0, 0.0]
         publisher.publish(msg)
-        time.sleep(1 / 200)  # the tactile rate
+        if not burst:
+            time.sleep(1 / 200)  # the tactile rate
 
 
 def wait_until_written(path, last_value, timeout):
@@ -129,6 +134,40 @@ def test_recorder_process_sigint_closes_a_complete_file(ros_context, wait, tmp_p
     if len(values) < 150 + int(WARMUP_S * 200):      # the recorder matched after the first warm-up message
         assert bag.metadata[END_METADATA_NAME]["head_unverified"] == ["/tactile"]
     assert bag.metadata[START_METADATA_NAME]["experiment"] == name
+
+
+@pytest.fixture
+def saturated_cores():
+    """Two busy processes beside the test (this machine has 2 cores): the recorder falls behind."""
+    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        yield
+    finally:
+        for burner in burners:
+            burner.kill()
+            burner.wait()
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_recorder_process_signalled_at_once_drains_what_it_had_not_taken(ros_context, wait, tmp_path, signum,
+                                                                          saturated_cores):
+    # The signal comes as soon as the last message is published, with both cores busy and the counted
+    # messages sent in one burst: whatever DDS still holds for the recorder's subscription is taken
+    # and written before the file is closed (its context outlives the signal). Before, rclpy's
+    # handler shut the context down at once and the tail the recorder had not taken was lost (at
+    # 98334d7: 1 of 4 runs lost the last message at 200 Hz; with the burst, every run lost most of it).
+    name = f"drain_{signal.Signals(signum).name.lower()}"
+    process = start_recorder(tmp_path, name)
+    try:
+        publish_tactile(ros_context, wait, 300, process, burst=True)
+    finally:
+        out, err = stop(process, signum)
+    assert process.returncode == 0, err
+    assert "Traceback" not in err + out
+    bag = read_bag(tmp_path / f"{name}_trial01_rollout02.mcap")
+    assert bag.complete
+    assert bag.metadata[END_METADATA_NAME]["stopped_by"] == "signal"
+    assert_all_counted(bag, 300)
 
 
 def test_recorder_process_sigkill_leaves_everything_before_the_last_chunk(ros_context, wait, tmp_path):

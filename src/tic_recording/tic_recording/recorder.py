@@ -39,6 +39,7 @@ from rclpy.qos import (
     ReliabilityPolicy,
 )
 
+from tic_common.node_main import spin_until_signal
 from tic_common.parameters import declare as declare_parameter
 
 from .mcap_writer import (
@@ -781,21 +782,36 @@ class RecorderNode(Node):
         self.get_logger().info(response.message)
         return response
 
+    def finish_after_signal(self) -> None:
+        """Close a running recording with the usual drain (the executor still spins): what was
+        published before the signal and reaches the recorder within drain_timeout is written."""
+        if not self.recorder.recording:
+            return
+        try:
+            result = self.recorder.stop({"stopped_by": "signal"})
+        except RecordingError as error:
+            self.get_logger().error(f"while closing the recording after a signal: {error}")
+            return
+        self.get_logger().info(f"closed after a signal: {result.summary()}; {result.size_bytes} bytes")
+
     def destroy_node(self):
         self.recorder.destroy()
         return super().destroy_node()
 
 
-def _spin_recorder(node) -> None:
+def _spin_recorder(node) -> int:
     # Multi-threaded: stop() (a service callback) waits while the subscriptions deliver the tail.
+    # On SIGINT/SIGTERM the executor keeps spinning while the file's tail is drained: what DDS still
+    # holds for the subscriptions (a recorder that has fallen behind under load) is taken and written
+    # (rclpy's handlers are off for this node, so the signal does not shut the context down).
     executor = MultiThreadedExecutor(num_threads=3)
     executor.add_node(node)
-    executor.spin()
+    return spin_until_signal(executor, node.finish_after_signal)
 
 
 def main(args=None) -> int:
     """Bad parameters or an unwritable folder: one line naming it, exit code 2."""
-    return run_node("recorder", RecorderNode, _spin_recorder, args)
+    return run_node("recorder", RecorderNode, _spin_recorder, args, rclpy_signal_handlers=False)
 
 
 if __name__ == "__main__":
