@@ -155,7 +155,7 @@ def test_recorder_process_signalled_at_once_drains_what_it_had_not_taken(ros_con
     # messages sent in one burst: whatever DDS still holds for the recorder's subscription is taken
     # and written before the file is closed (its context outlives the signal). Before, rclpy's
     # handler shut the context down at once and the tail the recorder had not taken was lost (at
-    # 98334d7: 1 of 4 runs lost the last message at 200 Hz; with the burst, every run lost most of it).
+    # 98334d7: 1 of 4 runs lost the last message at 200 Hz; with the burst, 4 of 4 lost 294-299 of 300).
     name = f"drain_{signal.Signals(signum).name.lower()}"
     process = start_recorder(tmp_path, name)
     try:
