@@ -37,6 +37,23 @@ HORIZON, DT = 150, 0.1  # a 15 s rollout; sim_hand is killed after about 2 s of 
 ABORT_BOUND = STREAM_TIMEOUT + 6.0   # [s] after the kill (CI under load once took 5.4 s)
 
 
+def start_long_rollout(env, policy, name):
+    """A HORIZON-step rollout in a thread, about 2 s into its steps when this returns."""
+    request = RolloutRequest(Strategy.TIC, RolloutSettings(DT, HORIZON, 1.0), name, 0, 1, {"test": True})
+    answer = {}
+
+    def run():
+        answer["started"] = time.monotonic()
+        answer["result"] = env.run_rollout(policy, request)
+        answer["finished"] = time.monotonic()
+
+    runner = threading.Thread(target=run, daemon=True)
+    runner.start()
+    time.sleep(2.0 + 1.0)   # about 1 s to accept the goal and wait for a fresh state, then 2 s of steps
+    assert runner.is_alive(), f"the rollout ended before the node was stopped: {answer}"
+    return runner, answer
+
+
 def test_hand_killed_mid_rollout_aborts_it_and_keeps_the_recording(ros_context, tmp_path):
     record_dir = tmp_path / "recordings"
     with Graph(tmp_path / "logs") as graph:
@@ -59,18 +76,7 @@ def test_hand_killed_mid_rollout_aborts_it_and_keeps_the_recording(ros_context, 
         assert healthy.yaw_detected.any(), healthy.yaw_detected
         env.reset(operator_confirmed=True)
 
-        request = RolloutRequest(Strategy.TIC, RolloutSettings(DT, HORIZON, 1.0), "dying", 0, 1, {"test": True})
-        answer = {}
-
-        def run():
-            answer["started"] = time.monotonic()
-            answer["result"] = env.run_rollout(policy, request)
-            answer["finished"] = time.monotonic()
-
-        runner = threading.Thread(target=run, daemon=True)
-        runner.start()
-        time.sleep(2.0 + 1.0)   # about 1 s to accept the goal and wait for a fresh state, then 2 s of steps
-        assert runner.is_alive(), f"the rollout ended before the hand was killed: {answer}"
+        runner, answer = start_long_rollout(env, policy, "dying")
         hand.process.send_signal(signal.SIGKILL)
         killed = time.monotonic()
         runner.join(timeout=30.0)
@@ -94,3 +100,42 @@ def test_hand_killed_mid_rollout_aborts_it_and_keeps_the_recording(ros_context, 
     assert bag.complete, bag.problem
     assert len(bag["tactile"]) > 50 and len(bag["policy/command"]) > 10   # 2 s of data before the crash
     assert bag.metadata[END_METADATA_NAME]["aborted"] is True, bag.metadata[END_METADATA_NAME]
+
+
+def test_executor_signalled_mid_rollout_aborts_it_and_closes_the_recording_with_its_outcome(ros_context, tmp_path):
+    # Ctrl-C of the graph (or SIGTERM from a supervisor) reaches the rollout executor mid-rollout: the
+    # rollout ends at once as ABORTED with a message saying why, the learner still gets that result,
+    # and the recording is drained and closed with the outcome in its end metadata (its context
+    # outlives the signal). Before, rclpy's handler shut the context down: the learner got no result
+    # and the file was closed without the rollout's outcome.
+    record_dir = tmp_path / "recordings"
+    with Graph(tmp_path / "logs") as graph:
+        start_rollout_nodes(graph, "cup", 3, True, record_dir, {"stream_timeout": STREAM_TIMEOUT})
+        executor = next(node for node in graph.nodes if node.name == "rollout_executor")
+        node = ros_context.add(Node("signalled_executor_test", context=ros_context.context))
+        env = GraphEnvironment(node, timeout=60.0)
+        lower, upper = env.reset(operator_confirmed=True)
+        policy = RandomActionPolicy(4, 3, lower + 0.25 * (upper - lower), upper - 0.25 * (upper - lower), seed=2)
+        runner, answer = start_long_rollout(env, policy, "signalled")
+        executor.process.send_signal(signal.SIGINT)
+        signalled = time.monotonic()
+        runner.join(timeout=30.0)
+        assert not runner.is_alive(), "no rollout result within 30 s of the signal"
+        assert executor.process.wait(timeout=30.0) == 0
+        graph.check(except_for=("rollout_executor",))
+
+    record, outcome = answer["result"]
+    assert outcome is RolloutOutcome.ABORTED, record.notes
+    assert "stopped by a signal" in record.notes[0], record.notes
+    # one control period plus the recording's drain (the other nodes still stream: a message
+    # published after the stop proves each topic's tail within a period or two)
+    assert answer["finished"] - signalled < ABORT_BOUND, answer["finished"] - signalled
+    recordings = sorted(record_dir.glob("signalled_trial00_rollout01*.mcap"))
+    assert len(recordings) == 1, list(record_dir.iterdir())
+    bag = read_bag(recordings[0])
+    assert bag.complete, bag.problem
+    end = bag.metadata[END_METADATA_NAME]
+    assert end["aborted"] is True and end["outcome"] == "ABORTED", end
+    assert "stopped by a signal" in end["error"], end
+    assert not end["tail_unverified"], end
+    assert len(bag["tactile"]) > 50 and len(bag["policy/command"]) > 10

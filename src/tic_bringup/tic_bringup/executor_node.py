@@ -40,7 +40,7 @@ from tic_bringup.rollout import (
     StreamWatchdog,
     state_indices,
 )
-from tic_common.node_main import run_node
+from tic_common.node_main import run_node, spin_until_signal
 from tic_common.parameters import declare
 from tic_msgs.action import ExecuteRollout
 from tic_msgs.msg import ObjectState, PolicyCommand, ReactiveState, SimTruth, Tactile
@@ -129,6 +129,9 @@ class RolloutExecutor(Node):
                                              on_error=self._on_recording_error,
                                              callback_group=MutuallyExclusiveCallbackGroup())
         self._recording_error: str | None = None
+        # set by a SIGINT/SIGTERM (stop_after_signal): a running rollout ends as ABORTED with this
+        # message and its recording is closed with its outcome; no new goal is accepted
+        self._interrupted: str | None = None
         self._busy = threading.Lock()
         self._server = ActionServer(
             self, ExecuteRollout, "execute_rollout", self._execute, goal_callback=self._on_goal,
@@ -174,6 +177,9 @@ class RolloutExecutor(Node):
 
     # --- rollout --------------------------------------------------------------------------------
     def _on_goal(self, goal):
+        if self._interrupted:
+            self.get_logger().warning(f"rejecting goal: {self._interrupted}")
+            return GoalResponse.REJECT
         if self._busy.locked():
             self.get_logger().warning("rejecting goal: a rollout is already running")
             return GoalResponse.REJECT
@@ -227,6 +233,8 @@ class RolloutExecutor(Node):
     def _wait_ready(self) -> str | None:
         deadline = time.monotonic() + self.config.state_timeout
         while time.monotonic() < deadline:
+            if self._interrupted:
+                return self._interrupted
             with self._lock:
                 if self._assembler.ready:
                     return None
@@ -277,8 +285,8 @@ class RolloutExecutor(Node):
                     buffer.add_action(self._policy_command, applied)
                 slip, displacement = self._slip_now()
                 max_slip = max(max_slip, displacement)
-                if goal_handle.is_cancel_requested or self._recording_error:
-                    aborted, error = True, self._recording_error or "cancelled"
+                if goal_handle.is_cancel_requested or self._recording_error or self._interrupted:
+                    aborted, error = True, self._recording_error or self._interrupted or "cancelled"
                     break
                 error = self._silent_streams(f"step {step} of {settings.horizon}")
                 if error:
@@ -303,7 +311,7 @@ class RolloutExecutor(Node):
                 slip, displacement = self._slip_now()
                 max_slip = max(max_slip, displacement)
                 slipped = slip
-                error = self._silent_streams("while holding the last command")
+                error = self._interrupted or self._silent_streams("while holding the last command")
                 aborted = error is not None
         result = ExecuteRollout.Result()
         if len(buffer.states) == len(buffer.actions) + 1 and buffer.states:
@@ -349,6 +357,17 @@ class RolloutExecutor(Node):
             goal_handle.succeed()
         return result
 
+    def stop_after_signal(self, timeout: float = 15.0) -> None:
+        """SIGINT/SIGTERM (spin_until_signal; the executor still spins): end a running rollout now, as
+        ABORTED with a message saying why, and wait (bounded) until its recording is closed with that
+        outcome and the learner has its result."""
+        self._interrupted = ("the rollout executor was stopped by a signal (SIGINT or SIGTERM); "
+                             "the recording up to here is kept")
+        if self._busy.acquire(timeout=timeout):
+            self._busy.release()
+        else:
+            self.get_logger().error(f"the running rollout did not end within {timeout:.0f} s of the signal")
+
     def _rollout_metadata(self, goal, settings: RolloutSettings, request_metadata: dict) -> dict:
         """What a rollout file must say about how it was run (start metadata, beside the request's)."""
         msg = goal.policy
@@ -391,15 +410,17 @@ class RolloutExecutor(Node):
 
 
 def _spin(node) -> int:
+    # On SIGINT/SIGTERM the executor keeps spinning while a running rollout ends (ABORTED, its
+    # recording drained and closed with the outcome, the result sent): rclpy's handlers are off.
     executor = MultiThreadedExecutor(num_threads=4)
     executor.add_node(node)
-    executor.spin()
-    return 0
+    return spin_until_signal(executor, node.stop_after_signal)
 
 
 def main(args=None) -> int:
     # a start error (bad parameter, a recording that cannot be set up): one line, exit 1
-    return run_node("rollout_executor", RolloutExecutor, _spin, args=args, errors=(RecordingError,))
+    return run_node("rollout_executor", RolloutExecutor, _spin, args=args, errors=(RecordingError,),
+                    rclpy_signal_handlers=False)
 
 
 if __name__ == "__main__":
