@@ -16,7 +16,8 @@ ALLOWED = {
     "tic_pilco": set(),
     "tic_recording": {"tic_msgs", "tic_common"},
     "tic_hand_driver": {"tic_objects", "tic_msgs", "tic_common"},
-    "tic_tracker": {"tic_msgs", "tic_common", "tic_objects", "tic_hand_driver"},   # accuracy tool renders with camera_model
+    # the tracker's accuracy tool renders with tic_hand_driver's camera_model
+    "tic_tracker": {"tic_msgs", "tic_common", "tic_objects", "tic_hand_driver"},
     "tic_reactive": {"tic_msgs", "tic_common"},
     "tic_bringup": {"tic_objects", "tic_hand_driver", "tic_tracker", "tic_reactive", "tic_pilco", "tic_msgs",
                     "tic_recording", "tic_common"},

@@ -5,7 +5,8 @@ does the same n x n work of every output pair in another way (one fused pass per
 exp/expm1, symmetric diagonal pairs visited half, sums in another order), so any slip in it shows as
 a difference far above round-off. Tolerance, per array (max-norm): 1e-9
 relative (issue 12's requirement; 1e-10 failed on an AVX2 build, whose 4-lane sums are ordered otherwise
-than the AVX-512 build's 8: dS_dm 4.7e-10 at D = 3, n = 120, a broad input), or, where the sums cancel, 10 times the numpy path's own round-off, measured by running it
+than the AVX-512 build's 8: dS_dm 4.7e-10 at D = 3, n = 120, a broad input), or, where the sums cancel,
+10 times the numpy path's own round-off, measured by running it
 on the same data in another order (a permutation of the support points changes every summation
 order, not the mathematics). Cancellation is real: near-deterministic inputs make cov[f_a, f_b] a
 difference of O(M^2) terms of size O(Sigma), and on the issue-12 workload the output pairs' weights

@@ -62,13 +62,14 @@ def _kernel(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, a, b, flag, grad, W=None, series
     out = native_kernel.moments(nu, Lm[None], Ql[None], np.array([cl]), Rm[None], Qr[None], np.array([cr]),
                                 am[None], bm[None], weights, a[None], b[None], np.array([flag]), grad,
                                 series=series, degrees_out=deg,
-                                series_factors=None if series_factors is None else (series_factors[0][None], series_factors[1][None]))
+                                series_factors=None if series_factors is None
+                                else (series_factors[0][None], series_factors[1][None]))
     S, sumG, sumu, U2 = out
     return (S[0],) if not grad else (S[0], sumG[0], sumu[0], U2[0]), int(deg[0])
 
 
 def _check(got, ref, ref_abs, what):
-    for k, (g, r, s) in enumerate(zip(got, ref, ref_abs)):
+    for k, (g, r, s) in enumerate(zip(got, ref, ref_abs, strict=True)):
         err = float(np.max(np.abs(np.asarray(g, dtype=LD) - r)))
         tol = 1e-13 * float(np.max(s))
         assert err <= tol, f"{what}, output {k}: error {err:.3g} against tolerance {tol:.3g}"

@@ -138,8 +138,10 @@ def test_recorder_process_sigint_closes_a_complete_file(ros_context, wait, tmp_p
 
 @pytest.fixture
 def saturated_cores():
-    """Two busy processes beside the test (this machine has 2 cores): the recorder falls behind."""
-    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    """Two busy processes beside the test (this machine has 2 cores): the recorder falls behind. Each
+    stops by itself after 120 s, should this process be killed before it can stop them."""
+    burn = "import time\nend = time.monotonic() + 120\nwhile time.monotonic() < end: pass"
+    burners = [subprocess.Popen([sys.executable, "-c", burn]) for _ in range(2)]
     try:
         yield
     finally:
