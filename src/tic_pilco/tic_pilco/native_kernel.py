@@ -161,7 +161,10 @@ def moments(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, weights, s, s_col, flags, grad: 
                                     or not degrees_out.flags.c_contiguous):
         raise ValueError(f"degrees_out must be a C-contiguous int32 array of shape ({P},), "
                          f"got {degrees_out.dtype} {degrees_out.shape}")
-    Lb, Rb = (arrs[1], arrs[4]) if series_factors is None else (np.ascontiguousarray(m, dtype=float) for m in series_factors)
+    if series_factors is None:
+        Lb, Rb = arrs[1], arrs[4]
+    else:
+        Lb, Rb = (np.ascontiguousarray(m, dtype=float) for m in series_factors)
     if Lb.shape != (P, D, D) or Rb.shape != (P, D, D):
         raise ValueError(f"native moments kernel: series_factors must be ({P}, {D}, {D}), got {Lb.shape}, {Rb.shape}")
     n_weighted = int(np.count_nonzero((flags & UNWEIGHTED) == 0))
