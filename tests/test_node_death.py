@@ -118,7 +118,7 @@ def test_executor_signalled_mid_rollout_aborts_it_and_closes_the_recording_with_
         policy = RandomActionPolicy(4, 3, lower + 0.25 * (upper - lower), upper - 0.25 * (upper - lower), seed=2)
         runner, answer = start_long_rollout(env, policy, "signalled")
         executor.process.send_signal(signal.SIGINT)
-        signalled = time.monotonic()
+        signalled, signalled_wall_ns = time.monotonic(), time.time_ns()
         runner.join(timeout=30.0)
         assert not runner.is_alive(), "no rollout result within 30 s of the signal"
         assert executor.process.wait(timeout=30.0) == 0
@@ -138,4 +138,9 @@ def test_executor_signalled_mid_rollout_aborts_it_and_closes_the_recording_with_
     assert end["aborted"] is True and end["outcome"] == "ABORTED", end
     assert "stopped by a signal" in end["error"], end
     assert not end["tail_unverified"], end
-    assert len(bag["tactile"]) > 50 and len(bag["policy/command"]) > 10
+    # Everything up to the signal is in the file (the drain waits for a message published after the
+    # stop, which comes after the signal). How much came before it depends on how long the goal took
+    # to start under load, so the test asks for the tail, not for a count.
+    assert len(bag["tactile"]) > 0 and len(bag["policy/command"]) > 0
+    last_tactile_ns = int(bag["tactile"].log_time_ns[-1])
+    assert last_tactile_ns >= signalled_wall_ns - 200_000_000, (last_tactile_ns - signalled_wall_ns) * 1e-9

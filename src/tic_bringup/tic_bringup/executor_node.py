@@ -363,10 +363,15 @@ class RolloutExecutor(Node):
         outcome and the learner has its result."""
         self._interrupted = ("the rollout executor was stopped by a signal (SIGINT or SIGTERM); "
                              "the recording up to here is kept")
-        if self._busy.acquire(timeout=timeout):
-            self._busy.release()
-        else:
+        if not self._busy.acquire(timeout=timeout):
             self.get_logger().error(f"the running rollout did not end within {timeout:.0f} s of the signal")
+            return
+        self._busy.release()
+        # The action server sends the result after the execute callback has returned, as a task of
+        # this executor, and DDS delivers it from its own threads: both need the process to live on a
+        # little (measured: with the node shut down at once, the learner got no result within 30 s
+        # under load, every time).
+        time.sleep(RESULT_DELIVERY_S)
 
     def _rollout_metadata(self, goal, settings: RolloutSettings, request_metadata: dict) -> dict:
         """What a rollout file must say about how it was run (start metadata, beside the request's)."""
@@ -407,6 +412,9 @@ class RolloutExecutor(Node):
         result.outcome.slip_displacement = float(max_slip)
         result.outcome.recording = recording
         result.outcome.message = error or outcome.name.lower()
+
+
+RESULT_DELIVERY_S = 1.0   # [s] after a signal: the rollout's result is sent and delivered meanwhile
 
 
 def _spin(node) -> int:

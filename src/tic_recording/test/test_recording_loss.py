@@ -243,3 +243,27 @@ def test_a_publisher_heard_first_mid_stream_is_reported_as_unverified_start(ros_
     recorder.destroy()
     assert result.head_unverified == ("/tactile",) and "start not proven complete" in result.summary()
     assert read_bag(result).metadata[END_METADATA_NAME]["head_unverified"] == ["/tactile"]
+
+
+def test_a_latched_topic_published_just_before_the_stop_is_not_an_unproven_tail(ros_context, wait, tmp_path):
+    # Grasp bounds are latched and published once per grasp; a grasp just before a short rollout's
+    # stop has no later message to wait for. It must neither hold the stop for drain_quiet nor be
+    # reported as a tail the file cannot prove (seen when a rollout was stopped 1-2 s after a reset).
+    from tic_msgs.msg import GraspBounds
+
+    source = ros_context.add(Node("latched_publisher", context=ros_context.context))
+    node = ros_context.add(Node("latched_recorder", context=ros_context.context))
+    latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    publisher = source.create_publisher(GraspBounds, "hand/grasp_bounds", latched)
+    recorder = RolloutRecorder(node, {"hand/grasp_bounds": "tic_msgs/msg/GraspBounds"}, tmp_path)
+    assert wait(lambda: publisher.get_subscription_count() > 0, 10.0)
+    recorder.start("latched", 0, 1)
+    publisher.publish(GraspBounds())
+    assert wait(lambda: recorder.received.get("/hand/grasp_bounds", 0) == 1, 10.0)
+    stop_called = time.monotonic()
+    result = recorder.stop()
+    stop_took = time.monotonic() - stop_called
+    recorder.destroy()
+    assert result.counts["/hand/grasp_bounds"] == 1
+    assert "/hand/grasp_bounds" not in result.tail_unverified, result.tail_unverified
+    assert stop_took < recorder.options.drain_quiet, stop_took

@@ -519,8 +519,8 @@ class RolloutRecorder:
             now = time.monotonic()
             with self._lock:
                 return [t for t, last in recording.last_arrival.items()
-                        if t not in recording.after_stop and (started - last < 2.0 or last >= started)
-                        and now - max(last, started) < quiet]
+                        if t not in recording.after_stop and t not in self._latched_topics
+                        and (started - last < 2.0 or last >= started) and now - max(last, started) < quiet]
 
         waiting = pending()
         while waiting and time.monotonic() - started < timeout:
@@ -528,8 +528,11 @@ class RolloutRecorder:
             waiting = pending()
         with self._lock:
             # Topics that went quiet without a message published after the stop: their last
-            # messages are probably all here, but nothing proves it (the file says so).
-            streaming = [t for t, last in recording.last_arrival.items() if started - last < 2.0]
+            # messages are probably all here, but nothing proves it (the file says so). A latched
+            # topic (grasp bounds) is not a stream: it publishes once per grasp, so a message that
+            # came shortly before the stop has no later one to wait for.
+            streaming = [t for t, last in recording.last_arrival.items()
+                         if started - last < 2.0 and t not in self._latched_topics]
             return tuple(sorted(set(waiting) | {t for t in streaming if t not in recording.after_stop}))
 
     def stop(self, metadata: Mapping[str, Any] | None = None, *, drain_timeout: float | None = None) -> RecordingResult:
