@@ -363,6 +363,8 @@ class RolloutExecutor(Node):
         outcome and the learner has its result."""
         self._interrupted = ("the rollout executor was stopped by a signal (SIGINT or SIGTERM); "
                              "the recording up to here is kept")
+        if not self._busy.locked():
+            return                    # no rollout: nothing to end or to deliver
         if not self._busy.acquire(timeout=timeout):
             self.get_logger().error(f"the running rollout did not end within {timeout:.0f} s of the signal")
             return
