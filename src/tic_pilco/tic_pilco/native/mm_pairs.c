@@ -576,10 +576,12 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
             case 4: MOM_JP(KK, 4); break; case 5: MOM_JP(KK, 5); break; case 6: MOM_JP(KK, 6); break; \
             case 7: MOM_JP(KK, 7); break; case 8: MOM_JP(KK, 8); break; default: MOM_JP(KK, 0); break; } \
         } while (0)
+/* poly is 0..SHORT_MAX_DEGREE (short_series_degree); MOM_J's default case is the full exp routine */
 #define MOM(KK) do { \
-            if (weighted && (f & 1) && poly >= 0 && poly <= SHORT_MAX_DEGREE) MOM_J(KK); \
-            else if (weighted) { if (f & 1) MOM_W(KK, 1, 1); else MOM_W(KK, 0, 1); } \
-            else { if (f & 1) MOM_W(KK, 1, 0); else MOM_W(KK, 0, 0); } \
+            if (weighted && (f & 1)) MOM_J(KK); \
+            else if (weighted) MOM_W(KK, 0, 1); \
+            else if (f & 1) MOM_W(KK, 1, 0); \
+            else MOM_W(KK, 0, 0); \
         } while (0)
         switch (K) {
         case 3: MOM(3); break;
