@@ -255,7 +255,7 @@ class _Recording:
         self.restarts = dict.fromkeys(topics, 0)
         self.no_sequence = set()
         self.publishers = dict(publishers)  # most publishers seen per topic (start and stop)
-        self.last_arrival: dict[str, float] = {}  # monotonic time of the last delivery
+        self.last_arrival: dict[str, float] = {}  # monotonic time of the last delivery (streams, not latched)
         self.stop_ns: int | None = None  # set when stop() begins: the source-time end of the file
         self.after_stop: set[str] = set()  # topics that delivered a message published after stop_ns
         self.first_sequence: dict[str, int | None] = {}
@@ -472,7 +472,10 @@ class RolloutRecorder:
                 return
             if self.failure is not None:
                 return
-            recording.last_arrival[topic] = time.monotonic()
+            if topic not in self._latched_topics:
+                # A latched topic (grasp bounds) is not a stream: it publishes once per grasp, so a
+                # message shortly before a stop has no later one to wait for or to prove its tail.
+                recording.last_arrival[topic] = time.monotonic()
             if topic not in recording.first_sequence:
                 # No earlier message of this publisher seen (recorder subscribed after it had
                 # published): a loss just before this first one cannot be measured.
@@ -519,8 +522,8 @@ class RolloutRecorder:
             now = time.monotonic()
             with self._lock:
                 return [t for t, last in recording.last_arrival.items()
-                        if t not in recording.after_stop and t not in self._latched_topics
-                        and (started - last < 2.0 or last >= started) and now - max(last, started) < quiet]
+                        if t not in recording.after_stop and (started - last < 2.0 or last >= started)
+                        and now - max(last, started) < quiet]
 
         waiting = pending()
         while waiting and time.monotonic() - started < timeout:
@@ -528,11 +531,8 @@ class RolloutRecorder:
             waiting = pending()
         with self._lock:
             # Topics that went quiet without a message published after the stop: their last
-            # messages are probably all here, but nothing proves it (the file says so). A latched
-            # topic (grasp bounds) is not a stream: it publishes once per grasp, so a message that
-            # came shortly before the stop has no later one to wait for.
-            streaming = [t for t, last in recording.last_arrival.items()
-                         if started - last < 2.0 and t not in self._latched_topics]
+            # messages are probably all here, but nothing proves it (the file says so).
+            streaming = [t for t, last in recording.last_arrival.items() if started - last < 2.0]
             return tuple(sorted(set(waiting) | {t for t in streaming if t not in recording.after_stop}))
 
     def stop(self, metadata: Mapping[str, Any] | None = None, *, drain_timeout: float | None = None) -> RecordingResult:
