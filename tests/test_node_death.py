@@ -37,6 +37,17 @@ HORIZON, DT = 150, 0.1  # a 15 s rollout; sim_hand is killed after about 2 s of 
 ABORT_BOUND = STREAM_TIMEOUT + 6.0   # [s] after the kill (CI under load once took 5.4 s)
 
 
+def open_graph_environment(graph, ros_context, record_dir, node_name, seed):
+    """The rollout nodes in graph, a GraphEnvironment on the test's context after a grasp, and a random
+    policy inside the middle half of the grasp bounds."""
+    start_rollout_nodes(graph, "cup", 3, True, record_dir, {"stream_timeout": STREAM_TIMEOUT})
+    node = ros_context.add(Node(node_name, context=ros_context.context))
+    env = GraphEnvironment(node, timeout=60.0)
+    lower, upper = env.reset(operator_confirmed=True)
+    policy = RandomActionPolicy(4, 3, lower + 0.25 * (upper - lower), upper - 0.25 * (upper - lower), seed=seed)
+    return env, policy
+
+
 def start_long_rollout(env, policy, name):
     """A HORIZON-step rollout in a thread, about 2 s into its steps when this returns."""
     request = RolloutRequest(Strategy.TIC, RolloutSettings(DT, HORIZON, 1.0), name, 0, 1, {"test": True})
@@ -57,14 +68,9 @@ def start_long_rollout(env, policy, name):
 def test_hand_killed_mid_rollout_aborts_it_and_keeps_the_recording(ros_context, tmp_path):
     record_dir = tmp_path / "recordings"
     with Graph(tmp_path / "logs") as graph:
-        start_rollout_nodes(graph, "cup", 3, True, record_dir, {"stream_timeout": STREAM_TIMEOUT})
+        env, policy = open_graph_environment(graph, ros_context, record_dir, "dying_node_test", seed=1)
         hand = next(node for node in graph.nodes if node.name == "sim_hand")
-        node = ros_context.add(Node("dying_node_test", context=ros_context.context))
-        env = GraphEnvironment(node, timeout=60.0)
-        lower, upper = env.reset(operator_confirmed=True)
         graph.check()
-
-        policy = RandomActionPolicy(4, 3, lower + 0.25 * (upper - lower), upper - 0.25 * (upper - lower), seed=1)
 
         # First a healthy rollout: the watchdog must not fire, and the per-step detection flags
         # must come back through the action result. How many steps see the marker depends on
@@ -110,12 +116,8 @@ def test_executor_signalled_mid_rollout_aborts_it_and_closes_the_recording_with_
     # and the file was closed without the rollout's outcome.
     record_dir = tmp_path / "recordings"
     with Graph(tmp_path / "logs") as graph:
-        start_rollout_nodes(graph, "cup", 3, True, record_dir, {"stream_timeout": STREAM_TIMEOUT})
+        env, policy = open_graph_environment(graph, ros_context, record_dir, "signalled_executor_test", seed=2)
         executor = next(node for node in graph.nodes if node.name == "rollout_executor")
-        node = ros_context.add(Node("signalled_executor_test", context=ros_context.context))
-        env = GraphEnvironment(node, timeout=60.0)
-        lower, upper = env.reset(operator_confirmed=True)
-        policy = RandomActionPolicy(4, 3, lower + 0.25 * (upper - lower), upper - 0.25 * (upper - lower), seed=2)
         runner, answer = start_long_rollout(env, policy, "signalled")
         executor.process.send_signal(signal.SIGINT)
         signalled, signalled_wall_ns = time.monotonic(), time.time_ns()
