@@ -151,8 +151,19 @@ def test_every_node_exits_on_sigterm_without_a_traceback(tmp_path):
         assert alive == set(NODES), {n: (tmp_path / f"{n}.log").read_text()[-500:] for n in set(NODES) - alive}
         for proc in procs.values():
             proc.send_signal(signal.SIGTERM)
-        for proc in procs.values():
-            proc.wait(timeout=20)
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and any(p.poll() is None for p in procs.values()):
+            time.sleep(0.1)
+        hung = {n: p for n, p in procs.items() if p.poll() is None}
+        if hung:
+            # Seen once in CI (2026-12-22, the tracker): say where each one hangs, not only that it does
+            # (run_node registers faulthandler on SIGUSR1: every thread's Python stack to the log)
+            channels = {n: _wchan(p.pid) for n, p in hung.items()}
+            for proc in hung.values():
+                proc.send_signal(signal.SIGUSR1)
+            time.sleep(2.0)
+            pytest.fail(f"node(s) {sorted(hung)} still running 20 s after SIGTERM (kernel wait channel: {channels}); "
+                        + "\n".join(f"--- {n}.log:\n{(tmp_path / f'{n}.log').read_text()[-6000:]}" for n in hung))
     finally:
         for proc in procs.values():
             if proc.poll() is None:

@@ -14,7 +14,7 @@ rclpy = pytest.importorskip("rclpy")
 from rclpy.action import ActionServer  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 
-from tic_bringup.graph_env import GraphEnvironment  # noqa: E402
+from tic_bringup.graph_env import GraphEnvironment, GraphError  # noqa: E402
 from tic_bringup.outcome import RolloutOutcome  # noqa: E402
 from tic_bringup.rollout import RolloutSettings, Strategy  # noqa: E402
 from tic_bringup.trial import RolloutRequest  # noqa: E402
@@ -65,3 +65,16 @@ def test_only_a_finished_goal_gives_its_outcome(ros_context, execute, outcome, n
             assert any(note in n for n in record.notes), record.notes
     finally:
         server.destroy()
+
+
+@pytest.mark.ros
+def test_a_missing_node_is_named_while_waited_for_and_when_given_up(ros_context, capfd):
+    # a learner started before its graph (or without one node) said nothing for its whole timeout
+    client_node = ros_context.add(Node("lonely_learner", context=ros_context.context))
+    env = GraphEnvironment(client_node, timeout=3.0)
+    policy = LinearPolicy(4, 3, np.zeros(3), np.ones(3))
+    request = RolloutRequest(Strategy.TIC, RolloutSettings(dt=0.25, horizon=1, hold_time=0.0), "x", 0, 1, {})
+    with pytest.raises(GraphError, match="execute_rollout not available: is rollout_executor running"):
+        env.run_rollout(policy, request)
+    err = capfd.readouterr().err
+    assert err.count("waiting for the execute_rollout action (up to 3 s, parameter timeout)") == 1, err

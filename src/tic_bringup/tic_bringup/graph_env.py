@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 from action_msgs.msg import GoalStatus
@@ -38,6 +39,9 @@ def _wait(future, timeout: float, what: str):
     return future.result()
 
 
+QUIET_WAIT_S = 2.0    # [s] a wait for another node longer than this is logged (a graph starting up)
+
+
 class GraphEnvironment:
     def __init__(self, node: Node, timeout: float = 30.0):
         self.node = node
@@ -52,13 +56,23 @@ class GraphEnvironment:
         self._rezero = node.create_client(Trigger, "object/rezero")
         self._action = ThreadSafeActionClient(node, ExecuteRollout, "execute_rollout")
 
+    def _wait_for(self, wait: Callable[[float], bool], what: str) -> bool:
+        """wait(timeout) for another node, saying once what it waits for when that takes a while (a
+        learner started before the graph, or with a node missing, is otherwise silent for the timeout)."""
+        if wait(min(QUIET_WAIT_S, self.timeout)):
+            return True
+        if self.timeout <= QUIET_WAIT_S:
+            return False
+        self.node.get_logger().info(f"waiting for {what} (up to {self.timeout:.0f} s, parameter timeout)")
+        return wait(self.timeout - QUIET_WAIT_S)
+
     def _on_bounds(self, msg: GraspBounds):
         self._bounds = (np.array(msg.lower, dtype=float), np.array(msg.upper, dtype=float))
         self._hold = np.array(msg.hold, dtype=float)   # the command until a policy speaks
         self._bounds_event.set()
 
     def reset(self, operator_confirmed: bool = False):
-        if not self._reset.wait_for_service(timeout_sec=self.timeout):
+        if not self._wait_for(lambda t: self._reset.wait_for_service(timeout_sec=t), "the hand/reset_grasp service"):
             raise GraphError("hand/reset_grasp not available: is sim_hand or hand_driver running?")
         self._bounds_event.clear()
         response = _wait(self._reset.call_async(ResetGrasp.Request(operator_confirmed=operator_confirmed)),
@@ -73,7 +87,7 @@ class GraphEnvironment:
         # between rollouts does not re-centre the object, so it is measured against that reference.
         if not operator_confirmed:
             return self._bounds
-        if not self._rezero.wait_for_service(timeout_sec=self.timeout):
+        if not self._wait_for(lambda t: self._rezero.wait_for_service(timeout_sec=t), "the object/rezero service"):
             raise GraphError("object/rezero not available: is the tracker running?")
         answer = _wait(self._rezero.call_async(Trigger.Request()), self.timeout, "object/rezero")
         if not answer.success:
@@ -81,7 +95,7 @@ class GraphEnvironment:
         return self._bounds
 
     def run_rollout(self, policy, request: RolloutRequest):
-        if not self._action.wait_for_server(timeout_sec=self.timeout):
+        if not self._wait_for(lambda t: self._action.wait_for_server(timeout_sec=t), "the execute_rollout action"):
             raise GraphError("execute_rollout not available: is rollout_executor running?")
         goal = ExecuteRollout.Goal()
         goal.policy = policy_to_msg(policy, request.strategy.state_names)

@@ -25,6 +25,11 @@ def make():
     node = Node("probe_node")
     node.declare_parameter("rate", 1.0)
     print("ready", flush=True)
+    timers = []
+    def spinning():                  # once spinning: after run_node's start-up warnings
+        timers.pop().cancel()
+        print("spinning", flush=True)
+    timers.append(node.create_timer(0.01, spinning))
     return node
 
 def busy(node):
@@ -60,10 +65,13 @@ def test_bad_ros_arguments_are_one_line_and_exit_1(tmp_path, ros_args, names):
     assert len(lines) == 1 and lines[0].startswith("[probe_node] error: ") and names in lines[0], err
 
 
-def _sigterm_when_ready(proc, settle):
-    """SIGTERM once the node is up; its stderr. A bounded wait, not a speed figure."""
+def _sigterm_when_ready(proc, settle, ready="ready"):
+    """SIGTERM once the node says `ready` (make_node has returned) or `spinning`; its stderr. A bounded
+    wait, not a speed figure."""
     try:
-        assert proc.stdout.readline().strip() == "ready"
+        while (line := proc.stdout.readline()) and line.strip() != ready:
+            pass
+        assert line.strip() == ready
         time.sleep(settle)
         proc.send_signal(signal.SIGTERM)
         return proc.communicate(timeout=10)[1]
@@ -84,7 +92,7 @@ def test_sigterm_stops_the_node_cleanly_even_when_its_main_thread_is_busy(mode):
 def test_a_parameter_the_node_does_not_have_is_named_in_a_warning():
     # ROS ignores it silently: a typo such as -p rtae:=2.0 would leave the default in force unseen
     proc = _start("spin", "-p", "rtae:=2.0", "-p", "rate:=3.0")
-    err = _sigterm_when_ready(proc, 0.5)
+    err = _sigterm_when_ready(proc, 0.0, ready="spinning")   # the warning is given before the spin
     warnings = [line for line in err.splitlines() if "ignored parameter" in line]
     assert len(warnings) == 1 and "['rtae']" in warnings[0] and "rate" in warnings[0], err
     assert proc.returncode == 0

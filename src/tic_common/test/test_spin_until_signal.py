@@ -42,6 +42,7 @@ def body(node):
         print(f"on_signal context_ok={rclpy.ok()}", flush=True)
         time.sleep(1.0)          # the test sends a second signal meanwhile
         print(f"ticks_during_on_signal={node.ticks - before}", flush=True)
+        print(f"context_ok_after_1s={rclpy.ok()}", flush=True)
 
     print("spinning", flush=True)
     return spin_until_signal(executor, on_signal)
@@ -82,15 +83,16 @@ def test_on_signal_runs_with_the_context_up_and_the_executor_spinning(signum):
     code, lines, err = run_probe(signum)
     assert code == 130, (lines, err)
     assert "Traceback" not in err, err
-    assert "on_signal context_ok=True" in lines, lines
+    assert "on_signal context_ok=True" in lines and "context_ok_after_1s=True" in lines, lines
     ticks = [int(line.split("=")[1]) for line in lines if line.startswith("ticks_during_on_signal")]
     # 1 s of a 100 Hz timer; a saturated machine may run it late, never not at all
     assert ticks and ticks[0] >= 10, lines
 
 
-def test_with_rclpy_handlers_the_context_is_already_down_in_on_signal():
-    # The contrast that motivates the option: rclpy's own handler shuts the context down first.
+def test_with_rclpy_handlers_the_context_goes_down_under_on_signal():
+    # The contrast that motivates the option: rclpy's own handler shuts the context down, from its own
+    # thread, so it may still be up when on_signal starts (seen under load) but is down 1 s later
     code, lines, err = run_probe(signal.SIGINT, handlers=True)
     assert code == 130, (lines, err)
     assert "Traceback" not in err, err
-    assert not any(line == "on_signal context_ok=True" for line in lines), lines
+    assert "context_ok_after_1s=False" in lines, lines

@@ -12,13 +12,14 @@
   whatever error types the node adds. The line names the node and what was wrong.
 * SIGTERM (what ``timeout``, CI, a service manager or our own supervisor sends) stops the node
   like Ctrl-C, within a second even while the main thread computes: a Python handler installed
-  before ``rclpy.init`` raises ``Terminated`` in the main thread, and rclpy, which installs its own
-  handler over it, shuts its context down and then calls it (measured: a node busy in a loop
+  before ``rclpy.init`` raises ``Terminated`` in the main thread; rclpy, which installs its own
+  handler over it, calls ours first and shuts its context down from a thread of its own, a moment
+  later (under load the context was still up in our handler; measured: a node busy in a loop
   outlived SIGTERM with rclpy's handler alone).
 * While the body runs, a signal that lands in rclpy's own Python code (an executor building a
   ``Task``, taking a message) is only recorded: raising there can leave a half-built rclpy object
-  whose ``__del__`` prints a traceback at exit (seen in CI). rclpy's handler has already shut the
-  context down, which ends its spin, and ``run_node`` then returns ``interrupted_code``. Should the
+  whose ``__del__`` prints a traceback at exit (seen in CI). rclpy's handler shuts the context down,
+  which ends its spin, and ``run_node`` then returns ``interrupted_code``. Should the
   main thread stay in rclpy's code for ``MAX_WAIT_FOR_RCLPY_S`` (a loop that never asks
   ``rclpy.ok()``, rclpy's handler disabled), the interrupt is raised wherever it is. Once the body
   has returned nothing is raised any more (the shut-down below must not be cut short).
@@ -32,6 +33,18 @@
 * Shut-down (destroy the node, rclpy.shutdown) runs once, with further SIGINT/SIGTERM ignored so
   that a second signal cannot cut it short with a traceback (our supervisor escalates to SIGKILL);
   the previous handlers are restored afterwards.
+* The end of a node process is bounded: when run_node is the process's own main (``args`` None, the
+  main thread: what ``ros2 run`` starts), an exit watchdog starts with the shut-down. A process still
+  alive ``EXIT_WATCHDOG_S`` later (seen once in CI: a tracker that never ended after SIGTERM, 20 s)
+  prints one line naming the stage it is stuck in, every thread's Python stack, and exits: with the
+  node's own code when its shut-down had finished (stuck in the interpreter's exit, e.g. the
+  middleware's teardown), with 1 when it was stuck in the shut-down itself. Should the interpreter be
+  too far into its exit to run that thread, SIGALRM ``EXIT_ALARM_MARGIN_S`` later ends the process
+  (exit status 142, with faulthandler's stacks if it can still print them).
+
+A node that hangs can be asked where: ``kill -USR1 <pid>`` writes every thread's Python stack to its
+stderr (``faulthandler``, which works while the main thread is blocked inside C++, e.g. in rclpy's wait);
+the node goes on running.
 
 Every ``--params-file`` is read before rcl sees it (``tic_common.parameters.check_params_files``), so
 a malformed one is named with the place that is wrong.
@@ -44,6 +57,7 @@ from __future__ import annotations
 
 import _thread
 import enum
+import faulthandler
 import os
 import re
 import signal
@@ -51,6 +65,7 @@ import sys
 import sysconfig
 import tempfile
 import threading
+import time
 from collections.abc import Callable
 
 import rclpy
@@ -76,6 +91,8 @@ _signalled = threading.Event()
 
 
 MAX_WAIT_FOR_RCLPY_S = 0.5    # [s] a signal recorded inside rclpy's code is raised after this
+EXIT_WATCHDOG_S = 5.0         # [s] from the start of the shut-down to the process's end (supervisor: SIGKILL at 10 s)
+EXIT_ALARM_MARGIN_S = 3       # [s] after the watchdog: SIGALRM, for an interpreter too far in its exit
 
 _RCLPY_DIR = os.path.dirname(rclpy.__file__) + os.sep
 _STDLIB_DIR = os.path.realpath(sysconfig.get_paths()["stdlib"]) + os.sep
@@ -279,6 +296,42 @@ def spin_until_signal(executor, on_signal: Callable[[], None], poll: float = 0.2
         executor.shutdown(timeout_sec=2.0)
 
 
+class ExitWatchdog:
+    """Bounds the end of a node process (see the module docstring): arm() at the start of the shut-down,
+    finished(code) once run_node has its exit code. Only for a process whose main is run_node: it ends
+    the process."""
+
+    def __init__(self, name: str, timeout: float | None = None, alarm_margin: int | None = None):
+        self.name = name
+        self.timeout = EXIT_WATCHDOG_S if timeout is None else timeout
+        self.alarm_margin = EXIT_ALARM_MARGIN_S if alarm_margin is None else alarm_margin
+        self.code: int | None = None          # None: the shut-down has not finished
+
+    def arm(self) -> None:
+        # SIGALRM's default action ends the process at any stage; faulthandler prints the stacks first
+        # while the interpreter can (chain=True: then the default action)
+        faulthandler.register(signal.SIGALRM, all_threads=True, chain=True)
+        signal.alarm(max(1, round(self.timeout + self.alarm_margin)))
+        threading.Thread(target=self._watch, name="exit-watchdog", daemon=True).start()
+
+    def finished(self, code: int) -> None:
+        self.code = code
+
+    def _watch(self) -> None:
+        time.sleep(self.timeout)              # a daemon thread: it never runs again once the process ends
+        code = self.code
+        stage = ("its shut-down (destroy_node, rclpy.shutdown)" if code is None else
+                 "the interpreter's exit after a finished shut-down (threads, the middleware's teardown)")
+        try:
+            sys.stderr.write(f"[{self.name}] warning: the process is still running {self.timeout:g} s after its "
+                             f"shut-down began, stuck in {stage}; every thread's stack follows, then it exits "
+                             f"with {1 if code is None else code}\n")
+            sys.stderr.flush()
+            faulthandler.dump_traceback(all_threads=True)
+        finally:
+            os._exit(1 if code is None else code)
+
+
 def run_node(name: str, make_node: Callable[[], object], body: Callable[[object], int] | None = None,
              args=None, errors: tuple[type[BaseException], ...] = (), interrupted_code: int = 0,
              bad_input_code: int = 1, rclpy_signal_handlers: bool = True) -> int:
@@ -287,9 +340,21 @@ def run_node(name: str, make_node: Callable[[], object], body: Callable[[object]
     rclpy_signal_handlers=False: rclpy's own signal handlers are not installed (the context outlives a
     signal); the body must then end on the interrupt itself, e.g. with spin_until_signal."""
     main_thread = threading.current_thread() is threading.main_thread()   # signals: main thread only
+    # the process's own main (ros2 run, a console script), not a call from a test: its end is bounded
+    watchdog = ExitWatchdog(name) if main_thread and args is None else None
+    code = _run_node(name, make_node, body, args, errors, interrupted_code, bad_input_code,
+                     rclpy_signal_handlers, main_thread, watchdog)
+    if watchdog is not None:
+        watchdog.finished(code)
+    return code
+
+
+def _run_node(name, make_node, body, args, errors, interrupted_code, bad_input_code, rclpy_signal_handlers,
+              main_thread, watchdog) -> int:
     previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)} if main_thread else {}
     if main_thread:
         install_signal_handlers()
+        faulthandler.register(signal.SIGUSR1, all_threads=True)   # where it hangs, see the docstring
     node = None
     initialised = False
     _signalled.clear()
@@ -327,6 +392,8 @@ def run_node(name: str, make_node: Callable[[], object], body: Callable[[object]
             return interrupted_code
         raise
     finally:
+        if watchdog is not None:
+            watchdog.arm()
         if main_thread:
             _interrupts.enter(_Phase.CLEANUP)
         for sig in previous:
@@ -335,8 +402,13 @@ def run_node(name: str, make_node: Callable[[], object], body: Callable[[object]
             if node is not None:
                 node.destroy_node()
         finally:
-            if rclpy.ok():
-                rclpy.shutdown()
+            try:
+                rclpy.try_shutdown()
+            except RCLError:
+                # rclpy's signal thread shut the context down between try_shutdown's check and its
+                # shutdown (it does so a moment after the signal); anything else is an error
+                if rclpy.ok():
+                    raise
             for sig, handler in previous.items():     # as before (a test may call main in-process)
                 signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
             if main_thread:
