@@ -172,3 +172,5 @@ def test_every_node_exits_on_sigterm_without_a_traceback(tmp_path):
         text = (tmp_path / f"{name}.log").read_text()
         assert proc.returncode in (0, 130), f"{name}: exit {proc.returncode}\n{text[-1500:]}"
         assert "Traceback" not in text and "terminate called" not in text, f"{name}:\n{text[-1500:]}"
+        # callbacks run after destroy_node (rclpy 7.1 leaves a MultiThreadedExecutor's pool running)
+        assert "never retrieved" not in text, f"{name}:\n{text[-1500:]}"

@@ -25,7 +25,7 @@ from tic_bringup.learning import LearnerSettings, TicLearner
 from tic_bringup.outcome import GoalSpec, TrialStatus
 from tic_bringup.rollout import Addition, RolloutSettings, Strategy
 from tic_bringup.trial import TrialResult, run_trial
-from tic_common.node_main import run_node
+from tic_common.node_main import run_node, shutdown_executor
 from tic_common.parameters import declare as declare_parameter
 
 
@@ -110,8 +110,7 @@ def _run(node) -> int:
     finally:
         # also when interrupted: a spinner left inside rclpy's wait at exit aborts the process
         # ("terminate called without an active exception", exit 134)
-        executor.shutdown(timeout_sec=2.0)
-        spinner.join(timeout=2.0)
+        shutdown_executor(executor, spinner=spinner)   # its pool too: no callback after destroy_node
     return 1 if node.failed else 0
 
 

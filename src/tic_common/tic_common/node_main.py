@@ -67,6 +67,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 
 import rclpy
 from rclpy.exceptions import ParameterException
@@ -245,6 +246,28 @@ def _stopping(initialised: bool) -> bool:
         return True
 
 
+def shutdown_executor(executor, timeout: float = 2.0, spinner: threading.Thread | None = None) -> bool:
+    """executor.shutdown, and for a MultiThreadedExecutor its thread pool too: callbacks it has queued but
+    not started are dropped, running ones get what is left of timeout. True if none is left running.
+    spinner: the thread running executor.spin, joined before the pool stops (it would submit to it).
+
+    rclpy 7.1's MultiThreadedExecutor does not stop its pool on shutdown: queued callbacks then ran
+    after destroy_node (at the interpreter's exit, which joins the pool), failed on the destroyed
+    handles, and each printed "The following exception was never retrieved: cannot use Destroyable
+    because destruction was requested" (4 such lines in a rollout_executor log after SIGTERM)."""
+    deadline = time.monotonic() + timeout
+    executor.shutdown(timeout_sec=timeout)
+    if spinner is not None:
+        spinner.join(max(0.0, deadline - time.monotonic()))
+    pool = getattr(executor, "_executor", None)           # rclpy's own attribute (a ThreadPoolExecutor)
+    if not isinstance(pool, ThreadPoolExecutor):
+        return True
+    pool.shutdown(wait=False, cancel_futures=True)
+    for thread in list(getattr(pool, "_threads", ())):
+        thread.join(max(0.0, deadline - time.monotonic()))
+    return not any(thread.is_alive() for thread in getattr(pool, "_threads", ()))
+
+
 def spin_until_signal(executor, on_signal: Callable[[], None], poll: float = 0.2) -> int:
     """Spin executor in a thread until SIGINT/SIGTERM (or until its spin ends, e.g. a shut-down
     context), then run on_signal() while it still spins, and stop it.
@@ -293,7 +316,7 @@ def spin_until_signal(executor, on_signal: Callable[[], None], poll: float = 0.2
     finally:
         stop.set()
         done.wait()               # at most one spin_once (poll) plus the callback it runs
-        executor.shutdown(timeout_sec=2.0)
+        shutdown_executor(executor)
 
 
 class ExitWatchdog:
