@@ -40,6 +40,7 @@ from tic_bringup.rollout import (
     StreamWatchdog,
     state_indices,
 )
+from tic_bringup.rollout_gate import RolloutGate
 from tic_common.node_main import run_node, spin_until_signal
 from tic_common.parameters import declare
 from tic_msgs.action import ExecuteRollout
@@ -132,7 +133,9 @@ class RolloutExecutor(Node):
         # set by a SIGINT/SIGTERM (stop_after_signal): a running rollout ends as ABORTED with this
         # message and its recording is closed with its outcome; no new goal is accepted
         self._interrupted: str | None = None
-        self._busy = threading.Lock()
+        # held from a goal's acceptance to the end of its execute callback (rollout_gate: a signal
+        # between the two must still wait for that rollout's result)
+        self._gate = RolloutGate()
         self._server = ActionServer(
             self, ExecuteRollout, "execute_rollout", self._execute, goal_callback=self._on_goal,
             cancel_callback=lambda _: CancelResponse.ACCEPT, callback_group=MutuallyExclusiveCallbackGroup())
@@ -180,14 +183,14 @@ class RolloutExecutor(Node):
         if self._interrupted:
             self.get_logger().warning(f"rejecting goal: {self._interrupted}")
             return GoalResponse.REJECT
-        if self._busy.locked():
-            self.get_logger().warning("rejecting goal: a rollout is already running")
-            return GoalResponse.REJECT
         try:
             RolloutSettings(goal.dt, goal.horizon, goal.hold_time)
             policy_from_msg(goal.policy)
         except ValueError as error:
             self.get_logger().error(f"rejecting goal: {error}")
+            return GoalResponse.REJECT
+        if not self._gate.try_accept():
+            self.get_logger().warning("rejecting goal: a rollout is already running")
             return GoalResponse.REJECT
         return GoalResponse.ACCEPT
 
@@ -243,7 +246,7 @@ class RolloutExecutor(Node):
                 "are the tracker and the hand driver (or sim_hand) running?")
 
     def _execute(self, goal_handle):
-        with self._busy:
+        with self._gate.running():
             return self._run(goal_handle)
 
     def _run(self, goal_handle):
@@ -363,12 +366,13 @@ class RolloutExecutor(Node):
         outcome and the learner has its result."""
         self._interrupted = ("the rollout executor was stopped by a signal (SIGINT or SIGTERM); "
                              "the recording up to here is kept")
-        if not self._busy.locked():
-            return                    # no rollout: nothing to end or to deliver
-        if not self._busy.acquire(timeout=timeout):
+        if not self._gate.busy:
+            return                    # no rollout accepted or running: nothing to end or to deliver
+        # an accepted goal whose execute callback has not begun runs now (the executor still spins),
+        # sees the signal and ends ABORTED at once
+        if not self._gate.wait_idle(timeout):
             self.get_logger().error(f"the running rollout did not end within {timeout:.0f} s of the signal")
             return
-        self._busy.release()
         # The action server sends the result after the execute callback has returned, as a task of
         # this executor, and DDS delivers it from its own threads: both need the process to live on a
         # little (measured: with the node shut down at once, the learner got no result within 30 s
