@@ -10,6 +10,8 @@ per (object, row). What docs/experiment.md's tuning tables were measured with:
     python bench/tuning_batch.py --objects cup --first 4 --trials 1 --noise-offsets 0 1 2 3 --reflex-burst 5
     python bench/tuning_batch.py --objects cup --trials 20 --camera-latency 0.07
 
+(Until session 9 the default latency was 0; it is now the graph's 94 ms, as in the experiment runner.)
+
 Seeds: experiment.trial_seed(object, strategy, trial, --seed-base), default 5000 (cup 5000-5009,
 bottle 5100-5109), disjoint from the evaluation seeds. --set overrides LearnerSettings fields (floats).
 """
@@ -22,6 +24,8 @@ import time
 from argparse import Namespace
 
 import numpy as np
+
+from tic_bringup.rollout import GRAPH_CAMERA_LATENCY_S
 
 
 def _bursty_reflex(controller, burst: int) -> None:
@@ -55,9 +59,9 @@ def main(argv=None) -> int:
     p.add_argument("--reflex-burst", type=int, default=1,
                    help="step the reflex once per N simulator ticks and hold its command in between, as when the "
                         "graph's sim_hand runs N ticks in one late timer callback (1 = every tick, the default)")
-    p.add_argument("--camera-latency", type=float, default=0.0,
-                   help="[s] age of the yaw at each step (InProcessConfig.camera_latency; the graph's is 0.094 s, "
-                        "median): whether the graph's older yaw explains its lower learning rate")
+    p.add_argument("--camera-latency", type=float, default=GRAPH_CAMERA_LATENCY_S,
+                   help="[s] age of the yaw at each step (InProcessConfig.camera_latency; default the graph's "
+                        f"measured median, {GRAPH_CAMERA_LATENCY_S} s, as the experiment runner's; 0 = none)")
     p.add_argument("--noise-offsets", type=int, nargs="*", default=[0],
                    help="run each trial again with the simulator's and camera's noise drawn from seed + offset "
                         "(the same hand, object and random first actions): how much an outcome owes to the noise")

@@ -161,3 +161,31 @@ def test_differences_are_named():
                                                 "settings.horizon: 6 -> 7"]
     assert provenance.config_hash(old) == provenance.config_hash(dict(reversed(list(old.items()))))
     assert provenance.config_hash(old) != provenance.config_hash(new)
+
+
+def test_the_in_process_trials_see_the_graphs_camera_latency_by_default(monkeypatch):
+    # Table I ran in-process with a frame at each step's boundary while the graph's yaw is 94 ms old:
+    # now the graph's measured latency is the default, recorded in each trial's settings and hash
+    from tic_bringup import sim_env
+    from tic_bringup.rollout import GRAPH_CAMERA_LATENCY_S
+
+    one = [*ARGS, "--trials", "1", "--rows", "tic"]
+    default, = experiment.make_plan(experiment.parse_args(one))
+    none, = experiment.make_plan(experiment.parse_args([*one, "--camera-latency", "0"]))
+    assert default.settings["camera_latency"] == GRAPH_CAMERA_LATENCY_S == 0.094
+    assert none.settings["camera_latency"] == 0.0 and none.config_hash != default.config_hash
+    graph, = experiment.make_plan(experiment.parse_args([*one, "--backend", "graph"]))
+    assert "camera_latency" not in graph.settings       # the graph has its own, real latency
+
+    seen = {}
+
+    class Env:
+        def __init__(self, object_name, seed, config=None, calibration=None):
+            seen["latency"] = config.camera_latency
+            raise RuntimeError("stop here")
+
+    monkeypatch.setattr(sim_env, "InProcessHandEnv", Env)
+    args = experiment.parse_args([*ARGS, "--trials", "1"])
+    with pytest.raises(RuntimeError, match="stop here"):
+        sim_env.run_inprocess_trial(args, "cup", Strategy.TIC, 0, 1)
+    assert seen["latency"] == GRAPH_CAMERA_LATENCY_S

@@ -32,7 +32,7 @@ from tic_bringup.launch import Graph, NodeDied, stops_cleanly
 from tic_bringup.outcome import TrialStatus
 from tic_bringup.plan import OBJECTS, SEED_SETS, Row, TrialSpec, result_path, seed_set_name
 from tic_bringup.plan import trial_seed as plan_trial_seed
-from tic_bringup.rollout import RolloutSettings, Strategy
+from tic_bringup.rollout import GRAPH_CAMERA_LATENCY_S, RolloutSettings, Strategy
 from tic_bringup.trial import TrialResult
 
 PAPER_ROWS = ("visual", "visuo_tactile", "tic")
@@ -152,8 +152,11 @@ def trial_config(args, object_name: str, row: Row, seed: int, files: dict, code:
 
 
 def settings_of(args) -> dict:
-    return {"dt": args.dt, "horizon": args.horizon, "hold_time": args.hold_time,
-            "max_rollouts": args.max_rollouts, "max_policy_iter": args.max_policy_iter}
+    settings = {"dt": args.dt, "horizon": args.horizon, "hold_time": args.hold_time,
+                "max_rollouts": args.max_rollouts, "max_policy_iter": args.max_policy_iter}
+    if args.backend == "inprocess":   # the graph has its own, real latency
+        settings["camera_latency"] = args.camera_latency
+    return settings
 
 
 def make_plan(args) -> list[TrialSpec]:
@@ -233,6 +236,9 @@ def parse_args(argv):
     p.add_argument("--horizon", type=int, default=RolloutSettings.horizon)
     p.add_argument("--hold-time", type=float, default=RolloutSettings.hold_time, help="paper: 10 s")
     p.add_argument("--max-policy-iter", type=int, default=40)
+    p.add_argument("--camera-latency", type=float, default=GRAPH_CAMERA_LATENCY_S, metavar="S",
+                   help="in-process backend: [s] age of the yaw each policy step acts on (default: the graph's "
+                        f"measured median, {GRAPH_CAMERA_LATENCY_S} s; 0 = a frame at the step's boundary)")
     p.add_argument("--out", type=Path, default=Path("results/experiment"))
     p.add_argument("--no-record", dest="record", action="store_false", help="graph: do not record rollouts to MCAP")
     p.add_argument("--workers", type=int, default=_cores(),

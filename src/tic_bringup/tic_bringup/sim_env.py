@@ -23,6 +23,7 @@ import numpy as np
 from tic_bringup.learning import LearnerSettings, TicLearner
 from tic_bringup.outcome import GoalSpec, RolloutOutcome, SlipRule, judge_rollout
 from tic_bringup.rollout import (
+    GRAPH_CAMERA_LATENCY_S,
     Addition,
     RolloutBuffer,
     RolloutRecord,
@@ -48,8 +49,8 @@ class InProcessConfig:
     hold_frame_period: float = 2.0
     use_camera: bool = True  # False: yaw from the truth (only for fast unit tests of the loop)
     # [s] age of the yaw at each step: the camera frame the step uses is taken this long before the
-    # step's boundary (a graph policy step acts on a yaw 94 ms old, median, p90 146 ms, measured with
-    # tic_bringup.yaw_lag). 0 = the in-process default, a frame at the boundary. Rounded to ticks.
+    # step's boundary. 0 here = a frame at the boundary (unit tests of the loop); the experiment runner
+    # gives GRAPH_CAMERA_LATENCY_S, the graph's. Rounded to tactile ticks.
     camera_latency: float = 0.0
 
 
@@ -220,7 +221,8 @@ def run_inprocess_trial(args, object_name: str, strategy: Strategy, trial: int, 
 
     additions = Addition.parse(getattr(args, "additions", ()))
     env = InProcessHandEnv(object_name, seed, InProcessConfig(policy_slew_rate=policy_slew_rate(additions),
-                                                              camera_latency=getattr(args, "camera_latency", 0.0)))
+                                                              camera_latency=getattr(args, "camera_latency",
+                                                                                     GRAPH_CAMERA_LATENCY_S)))
     goal = GoalSpec(goal_yaw(object_name))
     settings = RolloutSettings(args.dt, args.horizon, args.hold_time)
     learner = TicLearner(strategy, LearnerSettings(horizon=args.horizon, phi_des=goal.phi_des,
