@@ -14,8 +14,10 @@ after a signal shut it down), with a real spinning executor.
 """
 
 import contextlib
+import signal
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -175,3 +177,80 @@ def test_a_body_stuck_in_rclpy_is_stopped_and_the_clean_up_is_never_interrupted(
         # that never leaves rclpy's code, documented in docs/hardware.md)
     else:
         assert "Traceback" not in proc.stderr, proc.stderr
+
+
+
+# rclpy's signal thread triggers the SIGINT guard condition of every executor and shuts the contexts
+# down only after the last (rclpy/src/rclpy/signal_handler.cpp: trigger_guard_conditions, then
+# shutdown_contexts), from C++: no on_shutdown callback wakes anything. An executor woken by the first
+# trigger whose handler only records the signal finds its context still up and goes back to an
+# unbounded wait; an idle node (a subscription only: the tracker without frames) then waited for ever
+# (seen once in CI, a tracker still running 20 s after SIGTERM). That window is microseconds wide;
+# here it is widened with real rclpy: 60 000 other executors, whose guard conditions rclpy triggers
+# after the spinning one's and before the shut-down (measured: the context goes down 3-4 ms after the
+# handler ran; the code before this fix hung in 5 runs of 5). run_node's fallback delivers the signal
+# again; the spin then ends on the context that is down, through rclpy's ExternalShutdownException.
+_LATE_SHUTDOWN = r"""
+import os, signal, sys, threading, time
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from std_msgs.msg import String
+from tic_common import node_main
+
+marks, others = {}, []
+_handle = node_main._Interrupts.handle
+def handle(self, error, signum, frame):
+    marks.setdefault("context_up_in_handler", rclpy.ok())
+    return _handle(self, error, signum, frame)
+node_main._Interrupts.handle = handle
+
+_spin = rclpy.spin
+def spin(node, executor=None):
+    try:
+        _spin(node, executor)
+    except BaseException as error:
+        marks["spin_ended_by"] = type(error).__name__
+        raise
+rclpy.spin = spin
+
+def make():
+    node = Node("probe_idle")
+    node.create_subscription(String, "/probe_idle/nobody", lambda message: None, 1)
+    rclpy.get_global_executor()          # the spinning executor's guard condition first in rclpy's list
+    others.extend(SingleThreadedExecutor() for _ in range(60000))
+    def send():
+        marks["sent"] = time.monotonic()
+        os.kill(os.getpid(), signal.SIGTERM)
+    threading.Timer(0.3, send).start()
+    return node
+
+code = node_main.run_node("probe_idle", make, interrupted_code=143)
+print(code, marks["context_up_in_handler"], marks.get("spin_ended_by"), "%.3f" % (time.monotonic() - marks["sent"]), flush=True)
+"""
+
+
+@pytest.mark.graph
+def test_an_idle_spin_ends_when_rclpy_shuts_the_context_down_after_the_executor_went_back_to_its_wait():
+    raced = 0
+    for _ in range(3):                  # until the window was hit (the handler saw the context up)
+        proc = subprocess.Popen([sys.executable, "-c", _LATE_SHUTDOWN], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        try:
+            out, err = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGUSR1)      # run_node registers faulthandler: the stacks to stderr
+            time.sleep(1.0)
+            proc.kill()
+            out, err = proc.communicate()
+            pytest.fail(f"the idle node still spins 60 s after SIGTERM:\n{err[-4000:]}")
+        assert proc.returncode == 0, err
+        code, context_up, ended_by, after_s = out.split()
+        assert code == "143", (out, err)
+        assert ended_by == "ExternalShutdownException", out   # the spin ended on the context, nothing raised in it
+        assert float(after_s) < 5.0, out        # SIGNAL_AGAIN_S plus the teardown under load: bounded, not a speed figure
+        assert "Traceback" not in err, err
+        raced += context_up == "True"
+        if raced:
+            break
+    assert raced, "the handler never saw the context still up: the race this test is about was not set up"

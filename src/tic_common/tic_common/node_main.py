@@ -19,9 +19,14 @@
 * While the body runs, a signal that lands in rclpy's own Python code (an executor building a
   ``Task``, taking a message) is only recorded: raising there can leave a half-built rclpy object
   whose ``__del__`` prints a traceback at exit (seen in CI). rclpy's handler shuts the context down,
-  which ends its spin, and ``run_node`` then returns ``interrupted_code``. Should the
-  main thread stay in rclpy's code for ``MAX_WAIT_FOR_RCLPY_S`` (a loop that never asks
-  ``rclpy.ok()``, rclpy's handler disabled), the interrupt is raised wherever it is. Once the body
+  which ends its spin, and ``run_node`` then returns ``interrupted_code``. Should the main thread
+  still be in the body ``SIGNAL_AGAIN_S`` later, the signal is delivered to it again: that wakes an
+  executor that went back to an unbounded wait before the context went down (rclpy's signal thread
+  wakes the executors first and shuts the contexts down after, and nothing wakes them then: an idle
+  node, e.g. a tracker without frames, waited for ever; seen in CI, reproduced in
+  test_signal_inside_rclpy.py). Should it still be there ``MAX_WAIT_FOR_RCLPY_S`` after the first
+  signal (a loop that never asks ``rclpy.ok()``, rclpy's handler disabled), the signal is delivered
+  once more and the interrupt raised wherever it is. Once the body
   has returned nothing is raised any more (the shut-down below must not be cut short).
 * A node whose clean-up needs the middleware after a signal (the recorder: the messages DDS still holds
   for its subscriptions are the file's tail) runs with ``rclpy_signal_handlers=False``: rclpy's
@@ -55,7 +60,6 @@ Exit codes: 0 after a normal end or a signal (``interrupted_code`` to change it)
 
 from __future__ import annotations
 
-import _thread
 import enum
 import faulthandler
 import os
@@ -91,6 +95,7 @@ class Terminated(KeyboardInterrupt):
 _signalled = threading.Event()
 
 
+SIGNAL_AGAIN_S = 0.1          # [s] a signal recorded inside rclpy's code is delivered again after this
 MAX_WAIT_FOR_RCLPY_S = 0.5    # [s] a signal recorded inside rclpy's code is raised after this
 EXIT_WATCHDOG_S = 5.0         # [s] from the start of the shut-down to the process's end (supervisor: SIGKILL at 10 s)
 EXIT_ALARM_MARGIN_S = 3       # [s] after the watchdog: SIGALRM, for an interpreter too far in its exit
@@ -130,7 +135,7 @@ class _Interrupts:
             phase, forced = self.phase, self.forced
             if phase is _Phase.BODY and not forced and _inside_rclpy(frame):
                 if self.timer is None:
-                    self.timer = threading.Timer(MAX_WAIT_FOR_RCLPY_S, self._force, args=(signum,))
+                    self.timer = threading.Timer(SIGNAL_AGAIN_S, self._force, args=(signum,))
                     self.timer.daemon = True
                     self.timer.start()
                 return
@@ -139,11 +144,28 @@ class _Interrupts:
         raise error()
 
     def _force(self, signum: int) -> None:
+        # First wake the main thread: rclpy's signal thread triggers every executor's SIGINT guard
+        # condition and only then shuts the contexts down, from C++ (no on_shutdown callback runs).
+        # An executor that took the wake-up, found its context still up and went back to an
+        # unbounded wait in between is woken by nothing else (an idle node: no timer, no message;
+        # seen in CI, a tracker still running 20 s after SIGTERM). The signal delivered again to
+        # the main thread wakes every wait (rclpy's handler triggers the guard conditions again, a
+        # blocking call returns with EINTR); its handler only records it, as before, and the spin
+        # ends on the context that is now down.
+        # (sent under the lock: the main thread cannot leave the body, and later restore a default
+        # action that would kill the process, before the signal is delivered)
+        with self.lock:
+            if self.phase is not _Phase.BODY:
+                return
+            signal.pthread_kill(threading.main_thread().ident, signum)
+        time.sleep(MAX_WAIT_FOR_RCLPY_S - SIGNAL_AGAIN_S)
         with self.lock:
             if self.phase is not _Phase.BODY:
                 return
             self.forced = True
-        _thread.interrupt_main(signum)          # runs the handler in the main thread, which raises
+            # still in rclpy's code (a loop that never asks rclpy.ok(), rclpy's handler disabled):
+            # the signal again, and this time its handler raises wherever the main thread is
+            signal.pthread_kill(threading.main_thread().ident, signum)
 
 
 _interrupts = _Interrupts()
