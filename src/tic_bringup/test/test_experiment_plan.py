@@ -147,6 +147,9 @@ def test_code_version_follows_the_code_not_the_commit(tmp_path, monkeypatch):
     _git(repo, "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "results")
     after = version()
     assert after.version == clean.version and after.sha != clean.sha
+    (repo / "docs" / "results.md").write_text("results, being written\n")  # an uncommitted result is not the code
+    written = version()
+    assert not written.dirty and not written.commit.endswith("-dirty") and written.version == clean.version
     (repo / "src" / "pkg" / "pkg" / "a.py").write_text("x = 2\n")  # an edit below src/ does
     edited = version()
     assert edited.dirty and edited.version.startswith(clean.version + "+diff:") and edited.commit.endswith("-dirty")

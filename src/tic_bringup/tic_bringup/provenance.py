@@ -24,7 +24,7 @@ SRC = Path(__file__).resolve().parents[2]  # .../src (symlink-installed: resolve
 
 @dataclass(frozen=True)
 class CodeVersion:
-    commit: str  # `git describe --always --dirty --abbrev=12`, or "unknown" outside a git checkout
+    commit: str  # `git describe --always --abbrev=12`, "-dirty" appended when `dirty`; "unknown" outside a git checkout
     sha: str  # full commit hash, or ""
     dirty: bool  # uncommitted changes below src/
     version: str  # content identity of the code: "tree:<src tree>[+diff:<digest>]" or "files:<digest>"
@@ -56,7 +56,9 @@ def code_version() -> CodeVersion:
                 if name:
                     h.update(name.encode() + b"\0" + (SRC / name).read_bytes())
             version += f"+diff:{h.hexdigest()[:16]}"
-        describe = _git("describe", "--always", "--abbrev=12", "--dirty").strip()
+        # "-dirty" by the same rule as the flag (changes below src/), not git's (any file): an
+        # experiment's own docs/results files made its later trials "-dirty" on clean code.
+        describe = _git("describe", "--always", "--abbrev=12").strip() + ("-dirty" if status.strip() else "")
         return CodeVersion(describe, sha, bool(status.strip()), version)
     except (OSError, subprocess.SubprocessError, ValueError):
         # Not a git checkout (an installed copy): the content of the Python sources identifies it.
