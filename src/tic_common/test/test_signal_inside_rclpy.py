@@ -254,3 +254,57 @@ def test_an_idle_spin_ends_when_rclpy_shuts_the_context_down_after_the_executor_
         if raced:
             break
     assert raced, "the handler never saw the context still up: the race this test is about was not set up"
+
+
+# The wake-up above is the same signal delivered again, not a new one: it is recorded wherever it
+# lands. Here the first signal is recorded inside rclpy's wait, the spin ends, and the body goes on
+# with 0.3 s of its own work (longer than SIGNAL_AGAIN_S, shorter than MAX_WAIT_FOR_RCLPY_S), which
+# the wake-up must not cut short (before it was recorded only inside rclpy, it raised there).
+_WORK_AFTER_SPIN = r"""
+import os, signal, sys, threading, time
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from tic_common import node_main
+
+first = []
+_handle = node_main._Interrupts.handle
+def handle(self, error, signum, frame):
+    if not first:
+        first.append(node_main._inside_rclpy(frame))
+    return _handle(self, error, signum, frame)
+node_main._Interrupts.handle = handle
+
+def body(node):
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    threading.Timer(0.3, os.kill, args=(os.getpid(), signal.SIGTERM)).start()
+    try:
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.05)
+    except ExternalShutdownException:
+        pass
+    t = time.monotonic()
+    while time.monotonic() - t < 0.3:      # our own work after the spin, busy so it is never in rclpy
+        pass
+    print("work done", flush=True)
+    return 0
+
+code = node_main.run_node("probe_after_spin", lambda: Node("probe_after_spin"), body, interrupted_code=143)
+print("code", code, "first_inside_rclpy", first[0], flush=True)
+"""
+
+
+@pytest.mark.graph
+def test_the_wake_up_does_not_interrupt_the_bodys_own_work_after_its_spin_ended():
+    for _ in range(3):                  # until the first signal landed in rclpy's wait (not in our loop)
+        proc = subprocess.run([sys.executable, "-c", _WORK_AFTER_SPIN], capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 0, proc.stderr
+        lines = proc.stdout.split("\n")
+        last = next(line for line in lines if line.startswith("code")).split()
+        if last[3] == "True":
+            break
+    else:
+        pytest.fail(f"the first signal never landed inside rclpy's wait: the case was not set up\n{proc.stdout}")
+    assert "work done" in lines and last[1] == "143", (proc.stdout, proc.stderr)
+    assert "Traceback" not in proc.stderr, proc.stderr

@@ -20,7 +20,8 @@
   ``Task``, taking a message) is only recorded: raising there can leave a half-built rclpy object
   whose ``__del__`` prints a traceback at exit (seen in CI). rclpy's handler shuts the context down,
   which ends its spin, and ``run_node`` then returns ``interrupted_code``. Should the main thread
-  still be in the body ``SIGNAL_AGAIN_S`` later, the signal is delivered to it again: that wakes an
+  still be in the body ``SIGNAL_AGAIN_S`` later, the signal is delivered to it again (a wake-up,
+  recorded wherever it lands, so the body's own work after its spin is not cut short): that wakes an
   executor that went back to an unbounded wait before the context went down (rclpy's signal thread
   wakes the executors first and shuts the contexts down after, and nothing wakes them then: an idle
   node, e.g. a tracker without frames, waited for ever; seen in CI, reproduced in
@@ -120,11 +121,12 @@ class _Interrupts:
         self.lock = threading.RLock()
         self.phase = _Phase.OUTSIDE
         self.forced = False                     # the timer fired: raise wherever the main thread is
+        self.waking = False                     # the next signal is the timer's wake-up, not a new one
         self.timer: threading.Timer | None = None
 
     def enter(self, phase: _Phase) -> None:
         with self.lock:
-            self.phase, self.forced = phase, False
+            self.phase, self.forced, self.waking = phase, False, False
             timer, self.timer = self.timer, None
         if timer is not None:
             timer.cancel()
@@ -133,7 +135,10 @@ class _Interrupts:
         _signalled.set()
         with self.lock:
             phase, forced = self.phase, self.forced
-            if phase is _Phase.BODY and not forced and _inside_rclpy(frame):
+            # the wake-up is recorded wherever it lands: it repeats a signal already recorded, and
+            # raising it in our code would cut short what the body does after its spin ended
+            if phase is _Phase.BODY and not forced and (self.waking or _inside_rclpy(frame)):
+                self.waking = False
                 if self.timer is None:
                     self.timer = threading.Timer(SIGNAL_AGAIN_S, self._force, args=(signum,))
                     self.timer.daemon = True
@@ -150,13 +155,14 @@ class _Interrupts:
         # unbounded wait in between is woken by nothing else (an idle node: no timer, no message;
         # seen in CI, a tracker still running 20 s after SIGTERM). The signal delivered again to
         # the main thread wakes every wait (rclpy's handler triggers the guard conditions again, a
-        # blocking call returns with EINTR); its handler only records it, as before, and the spin
-        # ends on the context that is now down.
+        # blocking call returns with EINTR); its handler records it wherever it lands (``waking``),
+        # and the spin ends on the context that is now down.
         # (sent under the lock: the main thread cannot leave the body, and later restore a default
         # action that would kill the process, before the signal is delivered)
         with self.lock:
             if self.phase is not _Phase.BODY:
                 return
+            self.waking = True
             signal.pthread_kill(threading.main_thread().ident, signum)
         time.sleep(MAX_WAIT_FOR_RCLPY_S - SIGNAL_AGAIN_S)
         with self.lock:
