@@ -27,19 +27,21 @@ class RolloutGate:
         self._accepted_at: float | None = None   # a goal accepted, its execution not begun
         self._running = False
 
-    def _accepted_pending(self) -> bool:
-        return self._accepted_at is not None and self._clock() - self._accepted_at < self._accept_lapse
+    def _held(self) -> bool:
+        """A goal runs, or one is accepted, not begun and not lapsed (call with the condition held)."""
+        accepted_pending = self._accepted_at is not None and self._clock() - self._accepted_at < self._accept_lapse
+        return self._running or accepted_pending
 
     @property
     def busy(self) -> bool:
         """A goal is accepted and not begun, or one is running."""
         with self._changed:
-            return self._running or self._accepted_pending()
+            return self._held()
 
     def try_accept(self) -> bool:
         """Take the gate for a new goal; False when another goal holds it."""
         with self._changed:
-            if self._running or self._accepted_pending():
+            if self._held():
                 return False
             self._accepted_at = self._clock()
             return True
@@ -61,7 +63,7 @@ class RolloutGate:
         """Until no goal holds the gate (an accepted one has run and ended); False after timeout."""
         deadline = self._clock() + timeout
         with self._changed:
-            while self._running or self._accepted_pending():
+            while self._held():
                 remaining = deadline - self._clock()
                 if remaining <= 0:
                     return False
