@@ -24,6 +24,8 @@ Measured per run, from a probe in this process that subscribes to what the recor
 This process (emulators and probe) runs at SCHED_FIFO 60 when it may: a real FSR board does not
 slow down when the host is loaded, and the probe's own delay should not be measured.
 * stamp -> tactile: the same for the tactile message itself, one hop from the hand's process.
+* images (sim path): rate and age (receipt minus the exposure stamp) of camera/image_raw at a meter
+  process at the probe's priority (what the camera delivers).
 A third variant per load, "inproc", runs the reflex inside the hand's process (``reflex_in_process``:
 read -> law -> write in one loop, no reactive_node) at the same priority. There the command is
 applied before it is published, so its stamp -> hand/command at the probe (one hop) is an upper
@@ -32,6 +34,7 @@ bound of the loop's latency; the stale share is the law's own view, as for the o
 Usage (after source scripts/env.sh; ~4 min with the defaults):
     python bench/bench_hand_loop_load.py
     python bench/bench_hand_loop_load.py --paths sim --loads 0,8 --duration 8
+    python bench/bench_hand_loop_load.py --paths sim --sim-node /tmp/sim_node_old.py   # another version
 """
 
 from __future__ import annotations
@@ -171,8 +174,40 @@ class Probe:
         rclpy.shutdown(context=self.context)
 
 
+# The camera's meter: a process of its own that takes every image (sensor-data QoS) and prints how many
+# came and how old they were (receipt minus the exposure stamp). At the probe's priority (inherited
+# from this process), so it measures what the camera delivers, not its own wait for a core (at
+# normal priority, with 8 busy processes, it took 1-3 images a second whatever the camera did); not in
+# the probe: 27 MB/s of images in the probe's executor would delay its tactile and command callbacks.
+_IMAGE_METER = """
+import json, sys, time
+import rclpy
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Image
+rclpy.init()
+node = rclpy.create_node("load_image_meter")
+ages, measuring = [], [False]
+def on_image(msg):
+    if measuring[0]:
+        now = node.get_clock().now().nanoseconds
+        ages.append((now - (msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)) * 1e-9)
+node.create_subscription(Image, "camera/image_raw", on_image, qos_profile_sensor_data)
+for line in sys.stdin:
+    if line.strip() == "start":
+        measuring[0] = True
+        break
+t0 = time.monotonic()
+end = t0 + float(sys.argv[1])
+while time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.05)
+print(json.dumps({"ages": ages, "elapsed": time.monotonic() - t0}), flush=True)
+"""
+
+
 def node_cmd(module: str, params: dict) -> list[str]:
-    args = [sys.executable, "-m", module, "--ros-args", "--log-level", "warn"]
+    # a path: run that file (a before/after comparison with another version of sim_node.py)
+    start = [sys.executable, module] if module.endswith(".py") else [sys.executable, "-m", module]
+    args = start + ["--ros-args", "--log-level", "warn"]
     for k, v in params.items():
         args += ["-p", f"{k}:={v}"]
     return args
@@ -187,7 +222,8 @@ def fifo_threads(pid: int) -> tuple[int, int]:
 
 
 def run_once(path: str, busy: int, priority: int, duration: float, domain: int, tmp: Path,
-             camera_hz: float = SIM_CAMERA_HZ, inproc: bool = False) -> dict:
+             camera_hz: float = SIM_CAMERA_HZ, inproc: bool = False,
+             sim_module: str = "tic_hand_driver.sim_node") -> dict:
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
     em = board = firmware = None
     procs: list[subprocess.Popen] = []
@@ -203,7 +239,7 @@ def run_once(path: str, busy: int, priority: int, duration: float, domain: int, 
             "grasp_stroke": "[0.5,0.55,0.6]", "banner_timeout": 1.0, **rt})
         period = 1.0 / 200.0
     else:
-        hand = ("tic_hand_driver.sim_node", {"object": "cup", "seed": 1, "randomise": False,
+        hand = (sim_module, {"object": "cup", "seed": 1, "randomise": False,
                                               "camera_rate_hz": camera_hz, **rt})
         period = 1.0 / 100.0
     if inproc:
@@ -212,13 +248,17 @@ def run_once(path: str, busy: int, priority: int, duration: float, domain: int, 
     else:
         nodes = [hand, ("tic_reactive.reactive_node", {"policy_timeout": 1.0, **rt})]
     workers = start_busy(busy)
-    probe = None
+    probe = meter = None
+    images = None
     try:
         for module, params in nodes:
             log = open(tmp / f"{module}.{domain}.log", "w")  # noqa: SIM115 - closed below
             logs.append(log)
             procs.append(subprocess.Popen(node_cmd(module, params), env=env, stdout=log, stderr=subprocess.STDOUT,
                                           preexec_fn=reset_priority_in_child))
+        if path == "sim" and camera_hz > 0:
+            meter = subprocess.Popen([sys.executable, "-c", _IMAGE_METER, str(duration)], env=env, text=True,
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE)
         probe = Probe(domain)
         rec = probe.rec
         # ready: commands flowing (bounds arrived, the driver's hand-shake done)
@@ -241,6 +281,9 @@ def run_once(path: str, busy: int, priority: int, duration: float, domain: int, 
             rec.commands.clear()
             rec.states.clear()
         load_start = os.getloadavg()[0]
+        if meter is not None:
+            meter.stdin.write("start\n")
+            meter.stdin.flush()
         sent0 = board.sent if board is not None else 0
         t0 = time.monotonic()
         time.sleep(duration)
@@ -249,10 +292,14 @@ def run_once(path: str, busy: int, priority: int, duration: float, domain: int, 
         rt_threads = [fifo_threads(p.pid) for p in procs]
         sent = (board.sent - sent0) if board is not None else None
         time.sleep(0.3)                                       # the last commands in flight
+        if meter is not None:
+            import json
+            out, _ = meter.communicate(timeout=60)
+            images = json.loads(out.strip().splitlines()[-1])
     finally:
         if probe is not None:
             probe.close()
-        stop(procs)
+        stop(procs + ([meter] if meter is not None else []))
         stop(workers)
         for log in logs:
             log.close()
@@ -282,7 +329,17 @@ def run_once(path: str, busy: int, priority: int, duration: float, domain: int, 
             "hop_p99": float(np.percentile(hop, 99)) if hop.size else float("nan"),
             "stale": stale / max(1, len(per_sample)), "watchdog": len(states) - len(per_sample),
             "missed": (late + lost) / max(1, len(keys)), "late": late, "lost": lost,
-            "rt_threads": rt_threads, "load": (load_start, os.getloadavg()[0])}
+            "rt_threads": rt_threads, "load": (load_start, os.getloadavg()[0]),
+            "images": _image_figures(images)}
+
+
+def _image_figures(images) -> dict | None:
+    if not images:
+        return None
+    ages = np.array(images["ages"])
+    return {"rate": ages.size / images["elapsed"],
+            "p50": float(np.percentile(ages, 50)) if ages.size else float("nan"),
+            "p99": float(np.percentile(ages, 99)) if ages.size else float("nan")}
 
 
 def fmt(r: dict) -> str:
@@ -292,7 +349,13 @@ def fmt(r: dict) -> str:
             f"{r['hop_p50'] * 1e3:.2f} / {r['hop_p99'] * 1e3:.2f} | "
             f"{r['p50'] * 1e3:.2f} | {r['p99'] * 1e3:.2f} | {r['max'] * 1e3:.1f} | {100 * r['stale']:.2f} % "
             f"| {r['watchdog']} | {100 * r['missed']:.2f} % ({r['late']} late, {r['lost']} lost) | "
-            f"{r['load'][0]:.1f}-{r['load'][1]:.1f} |")
+            f"{r['load'][0]:.1f}-{r['load'][1]:.1f} | {_fmt_images(r['images'])} |")
+
+
+def _fmt_images(images) -> str:
+    if images is None:
+        return "-"
+    return f"{images['rate']:.0f} Hz, {images['p50'] * 1e3:.0f} / {images['p99'] * 1e3:.0f} ms"
 
 
 def main(argv=None) -> int:
@@ -303,6 +366,10 @@ def main(argv=None) -> int:
     parser.add_argument("--priority", type=int, default=50, help="the nodes' realtime_priority when on")
     parser.add_argument("--no-inproc", action="store_true", help="skip the reflex-in-process variant")
     parser.add_argument("--sim-camera-hz", type=float, default=SIM_CAMERA_HZ, help="sim_hand's camera_rate_hz")
+    parser.add_argument("--sim-node", default="tic_hand_driver.sim_node",
+                        help="the sim_hand module, or a .py file of another version for a before/after "
+                             "comparison (git show <commit>:src/tic_hand_driver/tic_hand_driver/sim_node.py "
+                             "> /tmp/sim_node_old.py)")
     args = parser.parse_args(argv)
     me = request_realtime(PROBE_PRIORITY)
     print(f"bench_hand_loop_load: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start; "
@@ -312,8 +379,8 @@ def main(argv=None) -> int:
     rows = []
     print("| path | busy | priority (FIFO threads/threads per node) | samples | stamp->tactile p50 / p99 [ms] "
           "| stamp->command p50 [ms] | p99 [ms] "
-          "| max [ms] | stale at 50 ms | watchdog | missed cycles | load avg |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "| max [ms] | stale at 50 ms | watchdog | missed cycles | load avg | images: rate, age p50 / p99 |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     k = 0
     for path in args.paths.split(","):
         for busy in (int(b) for b in args.loads.split(",")):
@@ -322,7 +389,8 @@ def main(argv=None) -> int:
                 variants.reverse()
             for priority, inproc in variants:
                 domain += 1
-                r = run_once(path, busy, priority, args.duration, domain, tmp, args.sim_camera_hz, inproc)
+                r = run_once(path, busy, priority, args.duration, domain, tmp, args.sim_camera_hz, inproc,
+                             args.sim_node)
                 rows.append(r)
                 print(fmt(r), flush=True)
             k += 1

@@ -147,31 +147,3 @@ def test_reactive_node_process_runs_every_thread_at_the_priority_or_says_why_not
     policies, line = _node_threads("tic_reactive.reactive_node", "-p", "realtime_priority:=0")
     assert "off (realtime_priority 0)" in line
     assert all(p[0] == os.SCHED_OTHER for p in policies.values()), policies
-
-
-
-_FAVOUR_PROBE = """
-import os, sys, threading
-from tic_common import realtime
-seen = {}
-def renderer():
-    seen["ok"] = realtime.favour_lock_holder_thread()
-    seen["nice"] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
-thread = threading.Thread(target=renderer)
-thread.start()
-thread.join()
-print(seen["ok"], seen["nice"], os.getpriority(os.PRIO_PROCESS, threading.get_native_id()), sys.getswitchinterval())
-"""
-
-
-def test_a_lock_sharing_renderer_thread_is_favoured_by_nice_value_and_the_switch_interval_shortened():
-    """favour_lock_holder_thread acts on the calling thread only (read back from the kernel by thread id)
-    and on the interpreter's switch interval; in a child process, so this test process is untouched."""
-    result = subprocess.run([sys.executable, "-c", _FAVOUR_PROBE], capture_output=True, text=True, timeout=60)
-    assert result.returncode == 0, result.stderr
-    ok, nice, main_nice, interval = result.stdout.split()
-    if ok == "False":
-        pytest.skip("the kernel refuses a negative nice value here (no CAP_SYS_NICE)")
-    assert int(nice) == realtime.FAVOURED_NICE          # the renderer thread
-    assert int(main_nice) == 0                           # the other threads keep theirs
-    assert float(interval) == pytest.approx(realtime.REALTIME_SWITCH_INTERVAL_S)

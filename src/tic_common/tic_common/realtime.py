@@ -11,9 +11,9 @@ the next process, and in Python all of them share one interpreter lock. One SCHE
 waiting for the lock held by a normal-priority thread that a busy process has preempted is a
 priority inversion: it waits as long as the normal thread does. So the priority goes to every
 thread present (``/proc/self/task``), and threads started later inherit it from their creator
-(Linux keeps the policy across pthread_create). A thread with long work that is not the loop
-(sim_hand's camera renderer: 12-60 ms per frame) goes back with ``normal_priority_for_this_thread``
-(sim_node.py says what each choice cost, measured).
+(Linux keeps the policy across pthread_create). A thread with long work that is not the loop goes
+back with ``normal_priority_for_this_thread``; sim_hand's camera renderer (12-60 ms per frame) is a
+process of its own instead (tic_hand_driver.camera_process says why, measured).
 
 Granting it on a real machine (docs/hardware.md): a group with an rtprio limit (controller_manager's
 ``realtime`` group: ``@realtime - rtprio 99`` and ``@realtime - memlock unlimited`` in
@@ -31,8 +31,6 @@ import ctypes.util
 import enum
 import os
 import resource
-import sys
-import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -206,27 +204,11 @@ def normal_priority_for_this_thread() -> None:
             pass
 
 
-# A normal-priority thread that shares the interpreter lock with a real-time one: at nice 0 a busy
-# process preempts it while it holds the lock and the real-time thread waits out the busy process's
-# time slice (sim_hand's renderer: stamp -> hand/command p99 29-91 ms with 8 busy processes). At
-# nice -20 the kernel's fair scheduler rarely preempts it (weight 88761 against 1024 at nice 0) but,
-# unlike SCHED_FIFO, still gives every other process its share (SCHED_FIFO 1 starved the graph).
+# sim_hand's camera process (camera_process) in a real-time sim_hand: not the loop, so not SCHED_FIFO
+# (at SCHED_FIFO 1 a 30 Hz renderer ran ahead of every normal process and starved the graph: the
+# rollout executor's recording lost most of its messages), but at nice -20 the fair scheduler rarely
+# makes it wait (weight 88761 against 1024 at nice 0) while it still gives every other process its share.
 FAVOURED_NICE = -20
-# How long a thread may hold the interpreter lock before it must offer it (CPython: 5 ms by default),
-# so a real-time thread that asks for it waits at most about this long for a running holder.
-REALTIME_SWITCH_INTERVAL_S = 0.0005
-
-
-def favour_lock_holder_thread() -> bool:
-    """The calling (normal-priority) thread at nice FAVOURED_NICE, and the interpreter's switch
-    interval shortened to REALTIME_SWITCH_INTERVAL_S; False when the kernel refuses the nice value
-    (then nothing changes)."""
-    try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), FAVOURED_NICE)
-    except (OSError, AttributeError):
-        return False
-    sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
-    return True
 
 
 _RESET_ON_FORK = getattr(os, "SCHED_RESET_ON_FORK", 0)

@@ -1,5 +1,8 @@
 """In-process ROS tests of sim_hand (private rclpy Context, executor thread, bounded waits)."""
 
+import os
+import subprocess
+import sys
 import threading
 import time
 
@@ -77,7 +80,10 @@ def test_topics_at_roughly_the_configured_rates(ros_context, wait):
     rate = 100.0
     sim = make_sim(ros_context, tactile_rate_hz=rate, camera_rate_hz=30.0)
     probe = Probe(ros_context)
-    assert wait(lambda: probe.count("tactile") > 5 and probe.count("camera/image_raw") > 2, 10.0)
+    # (the camera is a fresh interpreter importing rclpy, numpy and OpenCV: 1-2 s idle, tens of seconds
+    # with the shared machine's load average at 30)
+    assert wait(lambda: probe.count("tactile") > 5 and probe.count("camera/image_raw") > 2, 60.0), \
+        (probe.count("tactile"), probe.count("camera/image_raw"), sim._camera._process.poll())
     start, ticks_before, lag_before = time.monotonic(), sim._ticks, sim.lagged_ticks
     time.sleep(2.0)
     elapsed = time.monotonic() - start
@@ -89,9 +95,10 @@ def test_topics_at_roughly_the_configured_rates(ros_context, wait):
     # What a subscriber in this (shared, loaded 2-core) process receives is of the right order.
     for topic in ("tactile", "hand/state", "sim/truth"):
         assert 0.4 * rate < rates[topic] < 1.3 * rate, rates
-    # The camera renders in its own thread and drops the frames it is late for, so under saturated
-    # cores it gives way to the physics (measured with two busy-loop processes: tactile 89-102 Hz,
-    # camera 4-5 Hz; before, both fell to 17 Hz together): a floor of 3 Hz here.
+    # The camera renders in its own process and drops the frames it is late for, so under saturated
+    # cores it gives way to the physics (measured with the render in a thread, two busy-loop
+    # processes: tactile 89-102 Hz, camera 4-5 Hz; before that, both fell to 17 Hz together): a floor
+    # of 3 Hz here.
     for topic in ("camera/image_raw", "camera/camera_info"):
         assert 0.1 * 30.0 < rates[topic] < 1.3 * 30.0, rates
     image = probe.last["camera/image_raw"]
@@ -250,3 +257,84 @@ def test_reflex_in_process_runs_the_law_in_the_tick_and_publishes_its_topics(ros
             np.testing.assert_allclose(nxt.commanded_stroke, state.u, atol=1e-12)
             followed += 1
     assert followed > 10
+
+
+def _children(pid: int) -> list[int]:
+    """Process ids whose parent is pid (from /proc)."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                fields = open(f"/proc/{entry}/stat").read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.append(int(entry))
+    return out
+
+
+def test_the_camera_publishes_from_its_own_process_with_exposure_stamps_and_the_nodes_remappings(
+        ros_context, wait):
+    # remapped as a user would: the camera process publishes to the name sim_hand resolved
+    sim = ros_context.add(SimHandNode(
+        context=ros_context.context, cli_args=["--ros-args", "-r", "camera/image_raw:=cam/raw"],
+        parameter_overrides=[Parameter("randomise", value=False), Parameter("seed", value=1),
+                             Parameter("camera_rate_hz", value=20.0)]))
+    node = ros_context.add(rclpy.create_node("stamp_probe", context=ros_context.context))
+    lock, tick_stamps, image_stamps = threading.Lock(), set(), []
+
+    def on_tactile(msg):
+        with lock:
+            tick_stamps.add((msg.header.stamp.sec, msg.header.stamp.nanosec))
+
+    def on_image(msg):
+        with lock:
+            image_stamps.append((msg.header.stamp.sec, msg.header.stamp.nanosec))
+
+    node.create_subscription(Tactile, "tactile", on_tactile, RELIABLE_10)
+    node.create_subscription(Image, "cam/raw", on_image, qos_profile_sensor_data)
+    assert wait(lambda: len(image_stamps) > 8, 60.0), "no images on the remapped topic"
+    time.sleep(0.2)                                   # the ticks of the last frames have arrived
+    with lock:
+        later = image_stamps[2:]                      # the first frame may come before the first tick
+        # every frame shows a tick's state and carries that tick's stamp (the exposure), not its own time
+        assert later and all(stamp in tick_stamps for stamp in later), (later[:3], sorted(tick_stamps)[:3])
+    camera = sim._camera
+    assert camera.pid != os.getpid() and camera.pid in _children(os.getpid())
+    names = [name for name, _ in node.get_node_names_and_namespaces()]
+    assert "sim_hand_camera" in names
+    sim.destroy_node()                                # closes the pipe: the camera process ends
+    assert wait(lambda: camera.pid not in _children(os.getpid()), 5.0)
+
+
+def test_the_camera_process_runs_at_normal_policy_and_ends_when_sim_hand_is_killed():
+    """sim_hand as its own process asks SCHED_FIFO 50; its camera process must not keep that policy
+    (it is started from a real-time thread) but runs at nice -20 when the priority was granted, and it
+    must not outlive a sim_hand killed with SIGKILL (no clean-up code of sim_hand runs then)."""
+    from tic_common import realtime
+
+    sim = subprocess.Popen([sys.executable, "-m", "tic_hand_driver.sim_node", "--ros-args", "-p",
+                            "realtime_priority:=50", "-p", "camera_rate_hz:=10.0"],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60.0
+        while not _children(sim.pid) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        children = _children(sim.pid)
+        assert children, "sim_hand started no camera process within 60 s"
+        time.sleep(1.0)                               # its threads (DDS) started
+        parent, child = realtime.process_policies(sim.pid), realtime.process_policies(children[0])
+        granted = all(policy == (os.SCHED_FIFO, 50) for policy in parent.values())
+        assert child and all(policy[0] == os.SCHED_OTHER for policy in child.values()), child
+        nices = {os.getpriority(os.PRIO_PROCESS, tid) for tid in child}
+        assert nices == ({realtime.FAVOURED_NICE} if granted else {0}), (granted, nices)
+        sim.kill()
+        sim.wait(10)
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and any(os.path.exists(f"/proc/{pid}") for pid in children):
+            time.sleep(0.1)
+        assert not any(os.path.exists(f"/proc/{pid}") for pid in children), "the camera process outlived sim_hand"
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+            sim.wait()

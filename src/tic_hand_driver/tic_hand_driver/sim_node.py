@@ -9,16 +9,14 @@ the model by that step and publishes one sample stamped with the tick's nominal 
 paces the ticks: when a timer callback comes late (a loaded machine), the ticks that fell due are run
 back to back (at most MAX_CATCH_UP_TICKS at once, beyond that the simulation lags and says so), so the
 published rate stays the configured one and the physics is a function of the seed and the command
-sequence only, never of callback jitter. The camera renders on its own wall timer, in its own
-callback group, from the latest truth snapshot.
+sequence only, never of callback jitter. The camera renders and publishes in a child process
+(camera_process) from the state each tick hands it.
 """
 
 from __future__ import annotations
 
 import math
 import sys
-import threading
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,10 +29,8 @@ from rclpy.qos import (
     HistoryPolicy,
     QoSProfile,
     ReliabilityPolicy,
-    qos_profile_sensor_data,
 )
 from rclpy.time import Time
-from sensor_msgs.msg import CameraInfo, Image
 
 from tic_common import realtime
 from tic_common.node_main import run_node
@@ -119,7 +115,8 @@ class SimHandNode(Node):
         super().__init__("sim_hand", **kwargs)
         self.config = self._declare_and_read()
         cfg = self.config
-        # before the camera thread starts (it goes back to normal priority, see _camera_loop)
+        # every thread of this process (the camera is a process of its own at normal priority, see
+        # camera_process)
         self.realtime = realtime.apply_realtime(self, cfg.realtime_priority, cfg.lock_memory)
         from tic_objects.objects import load_object
 
@@ -134,9 +131,6 @@ class SimHandNode(Node):
         self._ticks = 0                     # ticks run (or skipped) since the origin
         self.lagged_ticks = 0               # ticks skipped because the machine could not keep up
         self._command = self.model.command
-        # what the camera thread reads: the latest physics state and the time it holds for (one tuple,
-        # replaced whole, never mutated; None: the time of the first frame itself)
-        self._exposure = (self.model.truth, None)
         self._reported = set()              # one warning per kind of bad command, not one per message
 
         physics_group = MutuallyExclusiveCallbackGroup()   # model access: tick, command, reset
@@ -186,92 +180,49 @@ class SimHandNode(Node):
             self.get_logger().info("camera off (camera_rate_hz = 0)")
             return
         try:
-            from tic_hand_driver.camera_model import CameraModel
+            from tic_hand_driver.camera_model import CameraModel  # noqa: F401 - available here, in the child too
         except ImportError as error:
             self.get_logger().warning(f"camera model not available ({error}): no camera/image_raw")
             return
-        from tic_hand_driver.sim_camera import camera_params_for, camera_rng
+        import pickle
 
+        from tic_hand_driver.camera_process import CameraFeed, CameraSettings
+        from tic_hand_driver.sim_camera import camera_params_for
+
+        # The camera renders and publishes in a process of its own (camera_process; its docstring has
+        # the measurements): in a thread of this process its render, message and publish held the
+        # interpreter lock the physics tick and the command it waits for need for up to 11 ms, and
+        # with eight busy processes stamp -> hand/command p99 was 7-15 ms. As an executor callback
+        # before that, a frame held up the tick behind it, whose catch-up then published bursts of up
+        # to 10 ticks. Each tick hands the child its state (post, a few microseconds); the child
+        # renders the newest at its frame time and stamps it with that tick's time, as before.
         # Markers and camera placement from the object file (tic_objects), the trial's true radius.
-        self._camera = CameraModel(camera_params_for(self.object_spec, self.sim_params))
-        self._camera_rng = camera_rng(self.config.seed)
-        self._info = self._camera_info_msg(self._camera.camera_info())
-        self._image_pub = self.create_publisher(Image, "camera/image_raw", qos_profile_sensor_data)
-        self._info_pub = self.create_publisher(CameraInfo, "camera/camera_info", qos_profile_sensor_data)
-        # The camera renders in a thread of its own, not in an executor callback: a frame (12-60 ms,
-        # more under load) would otherwise hold up the physics tick behind it, which then published
-        # its late ticks in bursts of up to 10 into subscribers' depth-10 queues (an in-process
-        # subscriber received 17 of 100 tactile samples per second while the executor rendered).
-        # Rendering is mostly OpenCV and numpy work on whole images, which releases the GIL, and a
-        # Python thread holding it yields within the 5 ms switch interval, so the tick stays on time.
-        self._camera_stop = threading.Event()
-        self._camera_thread = threading.Thread(target=self._camera_loop, name="sim_camera", daemon=True)
-        self._camera_thread.start()
+        settings = CameraSettings(
+            camera_params=pickle.dumps(camera_params_for(self.object_spec, self.sim_params)),
+            seed=self.config.seed, rate_hz=self.config.camera_rate_hz,
+            node_name=f"{self.get_name()}_camera", namespace=self.get_namespace(),
+            image_topic=self.resolve_topic_name("camera/image_raw"),
+            info_topic=self.resolve_topic_name("camera/camera_info"),
+            domain_id=self.context.get_domain_id(), favoured=self.realtime.granted)
+        self._camera = CameraFeed(settings, on_exit=self._camera_exited)
+        self._post_exposure(self.model.truth, None)
 
-    @staticmethod
-    def _camera_info_msg(info: dict) -> CameraInfo:
-        msg = CameraInfo()
-        msg.header.frame_id = info["frame_id"]
-        msg.width, msg.height = int(info["width"]), int(info["height"])
-        msg.distortion_model = info["distortion_model"]
-        msg.d = [float(v) for v in info["d"]]
-        msg.k = [float(v) for v in info["k"]]
-        msg.r = [float(v) for v in info["r"]]
-        msg.p = [float(v) for v in info["p"]]
-        return msg
+    def _camera_exited(self, code: int):
+        if self.context.ok():
+            self.get_logger().error(f"the camera process ({self.get_name()}_camera) exited with code {code}: "
+                                    "no more camera/image_raw; its error is above in this log")
 
-    def _camera_loop(self):
-        """Frames at camera_rate_hz of the latest physics state; a late frame is dropped, not caught up
-        (a camera does not deliver old exposures). Ends with destroy_node or the context."""
-        # The renderer is not the hand loop: in a real-time process it goes back to normal priority,
-        # like every other part of the graph. Measured both ways (bench/bench_hand_loop_load.py):
-        # at SCHED_FIFO 1 it rendered 30 frames a second ahead of every normal process and the rest of
-        # the graph starved (the rollout executor's recording lost most of its messages,
-        # tests/test_node_death.py); at normal priority it shares the interpreter lock with the tick,
-        # and when a busy process preempts it while it holds the lock the tick waits (8 busy processes:
-        # stamp -> hand/command p99 29-89 ms, up to 5 % stale). So in a real-time process it runs at
-        # nice -20 with a 0.5 ms switch interval (realtime.favour_lock_holder_thread): p99 6-9 ms, 0 %
-        # stale, and the graph not starved (docs/reactive.md).
-        realtime.normal_priority_for_this_thread()
-        if self.realtime.granted:
-            realtime.favour_lock_holder_thread()
-        period = 1.0 / self.config.camera_rate_hz
-        due = time.monotonic() + period
-        while not self._camera_stop.wait(max(0.0, due - time.monotonic())):
-            due += period
-            if due < time.monotonic():                       # fell behind: next frame one period from now
-                due = time.monotonic() + period
-            try:
-                self._on_camera()
-            except Exception as error:  # noqa: BLE001 - a shut-down context, or a bad frame: reported, loop goes on
-                if self._camera_stop.is_set() or not self.context.ok():
-                    return
-                self.get_logger().error(f"camera frame failed: {error}", throttle_duration_sec=5.0)
+    def _post_exposure(self, truth, stamp):
+        """Hand the camera the state a frame taken now would show (stamp None: its own clock's now)."""
+        if self._camera is not None:
+            height = DROPPED_HEIGHT_M if truth.dropped else -truth.slip_displacement
+            self._camera.post(truth.yaw, height,
+                              None if stamp is None else stamp.sec * 10**9 + stamp.nanosec)
 
     def destroy_node(self):
-        if getattr(self, "_camera_thread", None) is not None:
-            self._camera_stop.set()
-            self._camera_thread.join(timeout=2.0)
+        if getattr(self, "_camera", None) is not None:
+            self._camera.close()
         return super().destroy_node()
-
-    def _on_camera(self):
-        truth, exposed = self._exposure
-        height = DROPPED_HEIGHT_M if truth.dropped else -truth.slip_displacement
-        frame = self._camera.render(truth.yaw, height, self._camera_rng)
-        # Stamped with the time of the state it shows (the exposure), not the end of the render: a
-        # consumer can then tell how old the picture is (render and transfer take 10-60 ms).
-        stamp = exposed if exposed is not None else self.get_clock().now().to_msg()
-        image = Image()
-        image.header.stamp = stamp
-        image.header.frame_id = self._info.header.frame_id
-        image.height, image.width = frame.shape[0], frame.shape[1]
-        image.encoding = "bgr8"
-        image.is_bigendian = 0
-        image.step = frame.shape[1] * 3
-        image.data = frame.tobytes()
-        self._info.header.stamp = stamp
-        self._image_pub.publish(image)
-        self._info_pub.publish(self._info)
 
     # ---- physics --------------------------------------------------------------------------------
     def _on_command(self, msg: HandCommand):
@@ -323,7 +274,7 @@ class SimHandNode(Node):
         self.model.step(self._command, self._period)
         reading = self.model.read_tactile()
         truth = self.model.truth
-        self._exposure = (truth, stamp)
+        self._post_exposure(truth, stamp)
 
         tactile = Tactile()
         tactile.header.stamp = stamp
@@ -367,7 +318,7 @@ class SimHandNode(Node):
             self.get_logger().warning(f"hand/reset_grasp {response.message}")
             return response
         self._command = self.model.command
-        self._exposure = (self.model.truth, None)
+        self._post_exposure(self.model.truth, None)
         self._publish_bounds()
         response.success = True
         response.message = ("object put back by the operator; hand at the registered grasp" if was_dropped
