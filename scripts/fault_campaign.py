@@ -388,6 +388,57 @@ def case_fsr_clock_slow(rig, count):
         (f"; {problems}" if problems else "")
 
 
+# issue 23: a board clock that steps back is flagged within this long, on hand/state too, and no sample
+# after it is stamped more than EARLY_ALLOWED before the board sent it (the reactive node's 50 ms)
+STEP_BACK_FLAG_WITHIN = 0.2
+EARLY_ALLOWED = 0.050
+# from under the 45 ms jitter allowance to beyond the 1 s taken for a reboot (no banner: flagged too)
+STEP_BACK_SIZES_MS = (60, 300, 900, 5000)
+
+
+def case_fsr_clock_step_back(rig, count):
+    """millis() steps back (no banner, not a reboot) by each of STEP_BACK_SIZES_MS[:count]."""
+    clock = rig.driver.core.clock
+    original = clock.stamp
+    rows, ok_all = [], True
+    for step_ms in STEP_BACK_SIZES_MS[:count]:
+        time.sleep(1.5)                                 # a settled estimate, the last fault's hold over
+        # up for longer than the step (from under it, millis() would wrap: a jump forward)
+        wait_for(lambda s=step_ms: rig.board._board_ms(time.monotonic()) > s + 1000.0, 10.0)
+        stamped, flagged = [], []
+
+        def recording(board_ms, host_time, stamped=stamped, flagged=flagged):
+            stamp = original(board_ms, host_time)
+            stamped.append((board_ms, stamp))
+            if not flagged and "stepped back" in clock.health(host_time):
+                flagged.append(host_time)
+            return stamp
+
+        clock.stamp = recording
+        t_step = time.monotonic()
+        rig.board.step_clock(-step_ms)
+        shown = wait_for(lambda t=t_step: 4 in rig.statuses_since(t), 3.0)
+        time.sleep(1.5)                                 # the samples after the step
+        clock.stamp = original
+        with rig.lock:
+            on_state = next((t for t, st, _ in rig.states if t >= t_step and st == 4), None)
+        pairs = rig.board.send_times(stamped)
+        after = pairs[pairs[:, 0] >= t_step] if pairs.size else pairs
+        early = float((after[:, 0] - after[:, 1]).max()) if after.size else math.inf
+        detect = (flagged[0] - t_step) if flagged else math.inf
+        state_delay = (on_state - t_step) if on_state is not None else math.inf
+        back_ok = rig.wait_ok(5.0)
+        ok = (shown and detect <= STEP_BACK_FLAG_WITHIN and state_delay <= STEP_BACK_FLAG_WITHIN
+              and early <= EARLY_ALLOWED and len(after) > 100 and back_ok)
+        ok_all &= ok
+        rows.append(f"{step_ms} ms: flagged {detect * 1e3:.0f} ms, CLOCK_FAULT on hand/state "
+                    f"{state_delay * 1e3:.0f} ms after the step, {len(after)} samples, the earliest "
+                    f"{early * 1e3:.1f} ms before it was sent"
+                    f"{'' if back_ok else ', NOT OK again'}")
+    ok, problems = _serial_checks(rig, ok_all)
+    return ok, "; ".join(rows) + (f"; {problems}" if problems else "")
+
+
 def case_bad_commands(rig, count):
     before = len(rig.firmware.finger_commands())
     rng = np.random.default_rng(4)
@@ -892,6 +943,7 @@ CASES = {   # name: (function, count, needs the serial rig, in the fast subset)
     "firmware_reboot": (case_firmware_reboot, 3, True, False),
     "fsr_future_line": (case_fsr_future_line, 3, True, True),
     "fsr_clock_slow": (case_fsr_clock_slow, 1, True, False),
+    "fsr_clock_step_back": (case_fsr_clock_step_back, len(STEP_BACK_SIZES_MS), True, False),
     "bad_commands": (case_bad_commands, 200, True, True),
     "command_burst": (case_command_burst, 200, True, False),
     "silent_hand": (case_silent_hand, 1, True, False),

@@ -338,6 +338,21 @@ class FsrBoardEmulator(_PtyDevice):
         with self._lock:
             self._clock_base_ms += delta_ms
 
+    def send_times(self, stamped) -> np.ndarray:
+        """For each (board_ms, stamp) a driver stamped, in order, the rows (send time, stamp) with the
+        time this emulator sent that line (host monotonic); board times repeat after a step back, so
+        the two sequences are walked together. Lines no longer in sent_log are left out."""
+        sent_log = list(self.sent_log)
+        out, j = [], 0
+        for board_ms, stamp in stamped:
+            while j < len(sent_log) and sent_log[j][0] != board_ms:
+                j += 1
+            if j == len(sent_log):
+                break
+            out.append((sent_log[j][1], stamp))
+            j += 1
+        return np.array(out).reshape(-1, 2)
+
     def _board_ms(self, now: float) -> float:
         return self._clock_base_ms + (now - self._clock_since) * 1000.0 * self.clock_rate
 
@@ -366,5 +381,7 @@ class FsrBoardEmulator(_PtyDevice):
                     board_ms = int(self._board_ms(now))
                     self.println(fsr_board.format_sample(board_ms, self.counts()))
                     self.sent += 1
-                    self.sent_log.append((board_ms, now))
+                    # as the line carries it: millis() is unsigned and wraps (a step back from under its
+                    # size wraps too)
+                    self.sent_log.append((board_ms % fsr_board.BOARD_CLOCK_WRAP_MS, now))
                     del self.sent_log[:-4000]            # the last 20 s at 200 Hz

@@ -227,21 +227,7 @@ def test_stale_tactile_holds_commands_and_reports(rig_factory, wait):
 
 
 
-def _aligned_send_times(sent_log, stamped):
-    """For each (board_ms, stamp) the driver stamped, in order, the emulator's send time of that line
-    (board times repeat after a step back, so the two sequences are walked together)."""
-    out, j = [], 0
-    for board_ms, stamp in stamped:
-        while j < len(sent_log) and sent_log[j][0] != board_ms:
-            j += 1
-        if j == len(sent_log):
-            break
-        out.append((sent_log[j][1], stamp))
-        j += 1
-    return np.array(out)
-
-
-@pytest.mark.parametrize("step_ms", [-300, -900, -60])
+@pytest.mark.parametrize("step_ms", [-300, -900, -60, -5000])
 def test_board_clock_stepping_back_is_flagged_and_no_sample_stamped_early(rig_factory, wait, step_ms):
     # issue 23: a 300 ms step back stamped 382 samples 300 ms early while hand/state said OK, and
     # CLOCK_FAULT came 3.3 s later. Now: detected at the first line after the step (bound 0.2 s),
@@ -258,6 +244,8 @@ def test_board_clock_stepping_back_is_flagged_and_no_sample_stamped_early(rig_fa
         return stamp
     clock.stamp = recording_stamp
     time.sleep(1.5)                                   # a settled estimate before the step
+    # up for longer than the step (from under it, millis() would wrap: a jump forward)
+    assert wait(lambda: rig.board._board_ms(time.monotonic()) > -step_ms + 1000.0, 10.0)
     t_step = time.monotonic()
     rig.board.step_clock(step_ms)
     assert wait(lambda: rig.probe.count_since(rig.probe.states, t_step,
@@ -265,7 +253,8 @@ def test_board_clock_stepping_back_is_flagged_and_no_sample_stamped_early(rig_fa
     time.sleep(1.5)
     clock.stamp = original
     events = [t for t, what in clock._events if "stepped back" in what]
-    assert clock.steps_back == 1 and events
+    # beyond reset_jump_s (1 s) with no banner: taken for a reboot whose banner was lost, flagged alike
+    assert (clock.steps_back, clock.resets) == ((1, 0) if step_ms > -1000 else (0, 1)) and events
     assert events[0] - t_step <= 0.2, f"detected {events[0] - t_step:.3f} s after the step"
     with rig.probe.lock:
         shown = next(t for t, m in rig.probe.states if t >= t_step and m.status == HandState.STATUS_CLOCK_FAULT)
@@ -273,7 +262,7 @@ def test_board_clock_stepping_back_is_flagged_and_no_sample_stamped_early(rig_fa
     assert "stepped back" in message
     # on hand/state within 0.2 s on a quiet machine; the bound allows DDS and GIL delays of a loaded one
     assert shown - t_step <= 1.0, f"CLOCK_FAULT on hand/state {shown - t_step:.3f} s after the step"
-    pairs = _aligned_send_times(list(rig.board.sent_log), stamped)
+    pairs = rig.board.send_times(stamped)
     assert len(pairs) > 200
     early = pairs[:, 0] - (pairs[:, 1])               # send time (monotonic) - stamp (monotonic)
     assert early.max() <= 0.050, f"a sample stamped {early.max() * 1e3:.1f} ms before it was sent"

@@ -403,16 +403,17 @@ def _first_fault_after(clock_factory, seconds, tamper, step_k, rng_seed=7, delay
     return clock, true_t, np.array(stamps), np.array(arrivals), first_fault
 
 
-@pytest.mark.parametrize("step_ms", [60, 300, 900])
+@pytest.mark.parametrize("step_ms", [60, 300, 900, 1500, 5000])
 def test_board_clock_step_back_is_flagged_at_once_and_no_sample_is_stamped_early(step_ms):
     # the board's millis() runs back by step_ms for good (a glitching resonator, a firmware bug; not
-    # a reboot, which jumps back to 0): before, a step under 1 s was neither a wrap nor a reset and
-    # the gate rejects only future offsets, so 382 samples of a 300 ms step were stamped 300 ms
+    # a reboot, which jumps back to 0 after its banner): before, a step under 1 s was neither a wrap
+    # nor a reset and the gate rejects only future offsets, so 382 samples of a 300 ms step were stamped 300 ms
     # early and the fault came 3.3 s later. The truth is each line's true sampling time, known here.
     step_k = 1000
     clock, true_t, stamps, arrivals, fault_at = _first_fault_after(
         fsr_board.BoardClock, 8.0, lambda k, ms: ms - step_ms if k >= step_k else ms, step_k)
-    assert clock.steps_back == 1 and clock.resets == 0
+    # beyond reset_jump_s (1 s) it is taken for a reboot whose banner was lost: restarted as well
+    assert (clock.steps_back, clock.resets) == ((1, 0) if step_ms < 1000 else (0, 1))
     assert fault_at is not None and fault_at - true_t[step_k] <= 0.2, fault_at
     assert "stepped back" in clock.health(arrivals[step_k])
     assert np.all(stamps <= arrivals)

@@ -223,6 +223,12 @@ class BoardClock:
             elif back_ms > self.reset_jump_s * 1000.0:
                 self.resets += 1                      # board rebooted: old offset is meaningless
                 self.reset()
+                # A reboot announces itself with its banner, on which the driver resets this clock
+                # first, so this line would not see the jump. Without one the clock stepped back by
+                # more than reset_jump_s, or the banner was lost: the host was not told either way,
+                # so it is a clock fault as a smaller step is (before, a 5 s step went unflagged).
+                self._event(host_time, f"the board clock stepped back {back_ms / 1000.0:.3f} s with no "
+                                       "banner (a step, or a reboot whose banner was lost)")
         self._last_board_ms = board_ms
         board_s = (board_ms + self._wraps * BOARD_CLOCK_WRAP_MS) / 1000.0
         # compared with the last line the gate let through: the line after a future outlier is
