@@ -42,6 +42,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import os
+import select
 import subprocess
 import sys
 import tempfile
@@ -180,22 +181,25 @@ class Probe:
 # normal priority, with 8 busy processes, it took 1-3 images a second whatever the camera did); not in
 # the probe: 27 MB/s of images in the probe's executor would delay its tactile and command callbacks.
 _IMAGE_METER = """
-import json, sys, time
+import json, select, sys, time
 import rclpy
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 rclpy.init()
 node = rclpy.create_node("load_image_meter")
-ages, measuring = [], [False]
+ages, measuring, first = [], [False], [True]
 def on_image(msg):
+    if first[0]:
+        first[0] = False
+        print("first", flush=True)
     if measuring[0]:
         now = node.get_clock().now().nanoseconds
         ages.append((now - (msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)) * 1e-9)
 node.create_subscription(Image, "camera/image_raw", on_image, qos_profile_sensor_data)
-for line in sys.stdin:
-    if line.strip() == "start":
-        measuring[0] = True
-        break
+while not select.select([sys.stdin], [], [], 0)[0]:       # until the benchmark says start
+    rclpy.spin_once(node, timeout_sec=0.05)
+sys.stdin.readline()
+measuring[0] = True
 t0 = time.monotonic()
 end = t0 + float(sys.argv[1])
 while time.monotonic() < end:
@@ -274,6 +278,15 @@ def run_once(path: str, busy: int, priority: int, duration: float, domain: int, 
             time.sleep(0.1)
         else:
             raise RuntimeError(f"{path}: no commands within 60 s")
+        if meter is not None:                                 # the camera's first image has come
+            line = ""
+            while time.monotonic() < deadline + 60.0 and line.strip() != "first":
+                if select.select([meter.stdout], [], [], 1.0)[0]:
+                    line = meter.stdout.readline()
+                if meter.poll() is not None:
+                    break
+            if line.strip() != "first":
+                raise RuntimeError(f"{path}: no camera image within 60 s")
         time.sleep(1.0)                                       # past the start-up
         with rec.lock:
             rec.tactile.clear()

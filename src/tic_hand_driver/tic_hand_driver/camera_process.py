@@ -47,11 +47,18 @@ from tic_common.realtime import FAVOURED_NICE
 RECORD = struct.Struct("<ddqq")
 NO_STAMP = -1
 # (os.sched_setscheduler before anything else: the interpreter starts with the policy of the thread
-# that started it, SCHED_FIFO in a real-time sim_hand)
-_BOOTSTRAP = ("import os\n"
+# that started it, SCHED_FIFO in a real-time sim_hand; then the nice value, argv[3], for the whole
+# start-up: at nice 0 with the cores saturated its imports took more than 10 s; every thread started
+# later inherits both)
+_BOOTSTRAP = ("import os, sys\n"
               "if hasattr(os, 'sched_setscheduler'):\n"
               "    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))\n"
-              "import json, sys\n"
+              "if sys.argv[3] != '0':\n"
+              "    try:\n"
+              "        os.setpriority(os.PRIO_PROCESS, 0, int(sys.argv[3]))\n"
+              "    except OSError:\n"
+              "        pass\n"
+              "import json\n"
               "sys.path[:0] = json.loads(sys.argv[1])\n"
               "from tic_hand_driver.camera_process import child_main\n"
               "sys.exit(child_main())\n")
@@ -84,7 +91,8 @@ class CameraFeed:
         # the parent's sys.path, so the child imports what sim_hand imported (an installed or a
         # source tree alike); stdin carries the settings
         self._process = subprocess.Popen(
-            [sys.executable, "-c", _BOOTSTRAP, json.dumps(sys.path), str(self._read_fd)],
+            [sys.executable, "-c", _BOOTSTRAP, json.dumps(sys.path), str(self._read_fd),
+             str(FAVOURED_NICE if settings.favoured else 0)],
             stdin=subprocess.PIPE, pass_fds=(self._read_fd,), close_fds=True)
         os.close(self._read_fd)
         try:
@@ -212,18 +220,14 @@ def publish_frame(camera, rng, record: tuple, node, image_pub, info_pub, info) -
 
 
 def child_main() -> int:
-    """The camera process (started by CameraFeed): argv[2] is the pipe's read end, stdin the settings."""
+    """The camera process (started by CameraFeed): argv[2] is the pipe's read end, argv[3] its nice
+    value (set by the bootstrap), stdin the settings."""
     fd = int(sys.argv[2])
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     _die_with_parent()
     settings: CameraSettings = pickle.loads(sys.stdin.buffer.read())
-    if settings.favoured:
-        try:
-            os.setpriority(os.PRIO_PROCESS, 0, FAVOURED_NICE)  # this thread; threads started below inherit it
-        except OSError:
-            pass
     import rclpy
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import CameraInfo, Image
