@@ -58,7 +58,6 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 import scipy.special
-from scipy.linalg import cho_factor, cho_solve
 
 from tic_tracker.marker_layout import MarkerLayout
 
@@ -96,6 +95,10 @@ class TrackerConfig:
     max_reprojection_error_px: float = 2.5     # [px] RMS corner error above which a pose is rejected
     consistency_chi2: float = 30.0             # [1] axis chi^2 (3 dof) vs the reference beyond which markers
     #                                            are not on the object (a spare print, a moved marker)
+    roi_margin_px: float = 24.0                # [px] after a detected frame the next is searched only in the
+    #                                            box of the whole layout projected at that pose, widened by this
+    #                                            (at least one marker side); the full frame when nothing is found
+    #                                            there. 0 = always the full frame
 
     def __post_init__(self):
         if not hasattr(cv2.aruco, self.marker_dictionary) or not self.marker_dictionary.startswith("DICT_"):
@@ -118,6 +121,7 @@ class TrackerConfig:
             ("yaw_at_reference", -math.pi <= self.yaw_at_reference <= math.pi, "-pi..pi rad"),
             ("max_reprojection_error_px", 0.1 <= self.max_reprojection_error_px <= 50.0, "0.1..50 px"),
             ("consistency_chi2", 1.0 <= self.consistency_chi2 <= 1e6, "1..1e6"),
+            ("roi_margin_px", 0.0 <= self.roi_margin_px <= 1000.0, "0 (always the full frame) .. 1000 px"),
         ]
         for name, ok, allowed in checks:
             if not ok:
@@ -218,11 +222,13 @@ class _Pose:
     residual: np.ndarray | None = field(default=None, repr=False)   # [px] (u, v) per corner, projected - seen
     axis_chi2: dict = field(default_factory=dict, repr=False)   # _axis_chi2 against each reference pose
     yaw_floor_var: float = 0.0           # [rad^2] second-order limit of the yaw variance (_foreshortening_floor)
+    axis_frame: tuple | None = field(default=None, repr=False)   # _axis_frame, when this is a reference
 
     def __post_init__(self):
         self.rotation, jac = cv2.Rodrigues(self.rvec)
-        # d R / d rvec from OpenCV (3 x 9, R row-major): column j of R is entries j, j+3, j+6.
-        self.d_column = [jac[:, [j, j + 3, j + 6]].T for j in range(3)]   # each 3x3: d R[:, j] / d rvec
+        # d R / d rvec from OpenCV (3 x 9, R row-major): jac[k, 3 r + j] = d R[r, j] / d rvec[k]; views.
+        per_k = jac.reshape(3, 3, 3)
+        self.d_column = [per_k[:, :, j].T for j in range(3)]   # each 3x3: d R[:, j] / d rvec
 
     @property
     def axis(self) -> np.ndarray:
@@ -291,8 +297,10 @@ class _Branch:
     filter: _YawFilter | None = None
 
 
+_EYE6 = np.eye(6)
 _REFINE_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 12, 1e-10)
 _AMBIGUOUS_STD = math.radians(5.0)   # [rad] a frame whose yaw_std exceeds this is flagged ambiguous
+_ONE_START_MARKERS = 3   # a fit of this many markers or more refines one start first (_fit)
 _FAR_START_PX = 10.0   # [px] RMS over all corners beyond which a bundle's start is not refined
 _PLAUSIBLE_JUMP = math.radians(10.0)   # [rad] a lone marker's yaw beyond the predicted + this is not the object
 _REFERENCE_STRIKES = 3   # consecutive contradicting multi-marker frames that prove the reference wrong
@@ -321,13 +329,19 @@ def _finite(*arrays: np.ndarray) -> bool:
     return all(math.isfinite(float(np.add.reduce(np.ravel(a)))) for a in arrays)
 
 
+def _area(corners: np.ndarray) -> float:
+    """Image area [px^2] of a quadrilateral (shoelace formula)."""
+    x, y = corners[:, 0], corners[:, 1]
+    return 0.5 * abs(float(x @ np.roll(y, -1) - y @ np.roll(x, -1)))
+
+
 def _wrap(angle: float) -> float:
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def _rotation_angle(a: np.ndarray, b: np.ndarray) -> float:
-    """Angle [rad] of the rotation a^T b."""
-    c = (float(np.trace(a.T @ b)) - 1.0) / 2.0
+    """Angle [rad] of the rotation a^T b (trace(a^T b) = the sum of the elementwise products)."""
+    c = (float(np.vdot(a, b)) - 1.0) / 2.0
     return math.acos(min(max(c, -1.0), 1.0))
 
 
@@ -353,9 +367,18 @@ class MarkerTracker:
         params.cornerRefinementWinSize = 6
         params.relativeCornerRefinmentWinSize = 1.0
         self._detector = cv2.aruco.ArucoDetector(_dictionary(self.layout.dictionary), params)
+        self._detector_params = params
+        # OpenCV's marker size limits are rates of the input image's larger side: a search box gets the rates
+        # that keep the full frame's limits in pixels, so that the box finds what the full frame would.
+        self._perimeter_rates = (params.minMarkerPerimeterRate, params.maxMarkerPerimeterRate)
+        self._roi_rates: tuple[float, float] | None = None   # the rates the detector holds now (None: full)
+        self._roi: tuple[int, int, int, int] | None = None   # (x0, y0, x1, y1) where the next frame is searched
         self._index = {m.marker_id: i for i, m in enumerate(self.layout.markers)}
         self._corners_body = [self.layout.corners_body(i) for i in range(len(self.layout.markers))]
         self._frames = [self.layout.marker_frame(i) for i in range(len(self.layout.markers))]
+        self._all_corners_body = np.vstack(self._corners_body)   # every marker's corners: the search box
+        self._max_side = max(m.side for m in self.layout.markers)
+        self._detected_pose: _Pose | None = None   # the pose of the last frame that process_detections published
         # IPPE_SQUARE's required corner layout: top-left, top-right, bottom-right, bottom-left, z = 0.
         self._squares = []
         for m in self.layout.markers:
@@ -417,6 +440,7 @@ class MarkerTracker:
         self._yaw_offset = self._offset_var = 0.0
         self._reference_strikes = 0
         self._tentative = self._reference_doubtful = False
+        self._roi = None
 
     # ------------------------------------------------------------------ per frame
     def process(self, grey: np.ndarray, stamp: float) -> MarkerObservation:
@@ -433,10 +457,14 @@ class MarkerTracker:
         try:
             if not detections:
                 status = DetectionStatus.DUPLICATE_ID if duplicates else DetectionStatus.NOT_FOUND
-                return MarkerObservation(status, duplicate_ids=duplicates, **miss)
-            return self.process_detections(detections, stamp, duplicates)
+                observation = MarkerObservation(status, duplicate_ids=duplicates, **miss)
+            else:
+                observation = self.process_detections(detections, stamp, duplicates)
         finally:
             self._duplicate_copies = {}   # this frame's only
+        self._roi = self._search_box(observation, grey.shape)
+        self._detected_pose = None
+        return observation
 
     def process_corners(self, corners: np.ndarray, stamp: float) -> MarkerObservation:
         """Pose, yaw and height from the first layout marker's four image corners (TL, TR, BR, BL) [px].
@@ -563,6 +591,7 @@ class MarkerTracker:
             centre = chosen.tvec + chosen.rotation @ c_m
             view = max(view, float(-(chosen.rotation @ r_m[:, 2]) @ centre) / float(np.linalg.norm(centre)))
         quality = math.exp(-0.5 * chosen.rms ** 2) * max(view, 0.0) * (0.5 if ambiguous else 1.0)
+        self._detected_pose = chosen
         return MarkerObservation(
             DetectionStatus.DETECTED, stamp=stamp, marker_id=self.layout.markers[0].marker_id, yaw=yaw,
             yaw_std=math.sqrt(max(yaw_var, 0.0)), height=height, quality=min(max(quality, 0.0), 1.0),
@@ -738,8 +767,55 @@ class MarkerTracker:
         return poses, used, fits
 
     # ------------------------------------------------------------------ detection
-    def _find_markers(self, grey: np.ndarray) -> tuple[dict[int, np.ndarray], tuple[int, ...]]:
+    def _search_box(self, observation: MarkerObservation, shape) -> tuple[int, int, int, int] | None:
+        """Where the next frame is searched: the box of every layout marker's corners projected at this
+        frame's body pose, widened by ``roi_margin_px`` (at least one marker side, for the motion between
+        frames and the thresholding window around a marker's border). None (the full frame) unless this
+        frame was detected. Markers turning into view lie inside the box: it spans the whole ring."""
+        margin = self.config.roi_margin_px
+        pose = self._detected_pose
+        if margin <= 0.0 or not observation.detected or pose is None:
+            return None
+        intr = self._intrinsics
+        projected, _ = cv2.projectPoints(self._all_corners_body, pose.rvec, pose.tvec, intr.k, intr.d)
+        uv = projected.reshape(-1, 2)
+        lo, hi = uv.min(axis=0), uv.max(axis=0)
+        if not _finite(lo, hi):
+            return None
+        depth = math.sqrt(float(pose.tvec @ pose.tvec))
+        pad = max(margin, float(intr.k[0, 0]) * self._max_side / max(depth, 1e-6))
+        height, width = shape
+        x0, y0 = max(math.floor(lo[0] - pad), 0), max(math.floor(lo[1] - pad), 0)
+        x1, y1 = min(math.ceil(hi[0] + pad), width), min(math.ceil(hi[1] + pad), height)
+        if x1 - x0 < 16 or y1 - y0 < 16 or (x1 - x0) * (y1 - y0) > 0.6 * width * height:
+            return None   # off the image, or most of it: the full frame costs about the same
+        return x0, y0, x1, y1
+
+    def _detect(self, grey: np.ndarray):
+        """detectMarkers in the search box (corners in full-frame pixels), else in the full frame."""
+        if self._roi is not None:
+            x0, y0, x1, y1 = self._roi
+            scale = max(grey.shape) / max(x1 - x0, y1 - y0)
+            self._set_perimeter_rates(tuple(rate * scale for rate in self._perimeter_rates))
+            corners, ids, _rejected = self._detector.detectMarkers(grey[y0:y1, x0:x1])
+            if ids is not None and any(i in self._index for i in ids.ravel().tolist()):
+                offset = np.array([x0, y0], dtype=np.float32)
+                return [q + offset for q in corners], ids
+        # No search box, or nothing of ours in it: the full frame.
+        self._set_perimeter_rates(None)
         corners, ids, _rejected = self._detector.detectMarkers(grey)
+        return corners, ids
+
+    def _set_perimeter_rates(self, rates: tuple[float, float] | None) -> None:
+        if rates == self._roi_rates:
+            return
+        p = self._detector_params
+        p.minMarkerPerimeterRate, p.maxMarkerPerimeterRate = self._perimeter_rates if rates is None else rates
+        self._detector.setDetectorParameters(p)
+        self._roi_rates = rates
+
+    def _find_markers(self, grey: np.ndarray) -> tuple[dict[int, np.ndarray], tuple[int, ...]]:
+        corners, ids = self._detect(grey)
         if ids is None:
             return {}, ()
         found: dict[int, list[np.ndarray]] = {}
@@ -782,37 +858,29 @@ class MarkerTracker:
         """Distinct refined body poses over all corners of ``used``, best first, with covariances.
 
         ``start``: refine from this pose only (a subset of two or more markers of a fitted set: its
-        pose is unique, no IPPE mirror to look for)."""
-        intr = self._intrinsics
+        pose is unique, no IPPE mirror to look for). With ``_ONE_START_MARKERS`` or more markers, first
+        only the better of the largest marker's two IPPE poses is refined; if that pose explains every
+        corner within the corner noise (the chi^2 test of ``_fits``) no other start is: three or more
+        markers at different azimuths are not coplanar, they have no mirror pose. On the ray-cast suite
+        (2602 fits of 2-5 markers) the lowest-residual start always gave the best pose, and no second
+        pose of 3 markers came within chi^2 33 of it (4-5 markers: never a second pose), against a
+        decision gap of 9; of two markers it did (5.5), so two keep every start. A fit beyond the noise
+        (an impostor, a finger) gets every start, as before.
+        """
         obj = np.vstack([self._corners_body[i] for i, _ in used])
         img = np.vstack([q for _, q in used])
         poses: list[_Pose] = []
-        starts = []
-        initial = self._starts(used) if start is None else [(start.rotation, start.tvec)]
-        for r_cb, t_cb in initial:
-            rvec = cv2.Rodrigues(r_cb)[0]
-            tvec = t_cb.reshape(3, 1).copy()
-            projected, _ = cv2.projectPoints(obj, rvec, tvec, intr.k, intr.d)
-            starts.append((float(np.sum((projected.reshape(-1, 2) - img) ** 2)), rvec, tvec))
-        starts.sort(key=lambda start: start[0])
-        for k, (ssr0, rvec, tvec) in enumerate(starts):
-            if (len(used) > 1 and ssr0 > max(_FAR_START_PX ** 2 * len(obj), 100.0 * starts[0][0])
-                    and (poses or k < len(starts) - 1)):
-                # A marker's mirror that misplaces the other markers' corners by tens of pixels is not a
-                # second explanation of this image; refining it (the frame's main cost) only lands on the
-                # pose already found.
-                continue
-            rvec, tvec = cv2.solvePnPRefineLM(obj, img, intr.k, intr.d, rvec, tvec, _REFINE_CRITERIA)
-            if not _finite(rvec, tvec):
-                continue
-            pose = _Pose(rvec.ravel().copy(), tvec.ravel().copy(), 0.0, len(obj))
-            if not self._physical(pose, used):
-                continue   # behind the camera, or a used marker facing away: not a physical solution
-            if any(_rotation_angle(pose.rotation, p.rotation) < math.radians(0.5) and
-                   float(np.linalg.norm(pose.tvec - p.tvec)) < 1e-3 for p in poses):
-                continue   # two starts converged to the same pose
-            self._covariance(pose, obj, img)
-            poses.append(pose)
+        if start is not None:
+            poses = self._refine_starts(used, obj, img, [(start.rotation, start.tvec)])
+        else:
+            if len(used) >= _ONE_START_MARKERS:
+                largest = max(used, key=lambda item: _area(item[1]))
+                poses = self._refine_starts(used, obj, img, self._starts([largest]), first_only=True)
+                limit = _chi2_limit(max(2 * len(used) - 6, 1)) * self.config.corner_noise_px ** 2
+                if not poses or poses[0].ssr > limit:
+                    poses = []
+            if not poses:
+                poses = self._refine_starts(used, obj, img, self._starts(used))
         if len(poses) == 1 and len(used) == 1:
             # Near the frontal view noise can merge the two IPPE minima, and LM from both starts lands in
             # one of them, which may be the mirror. The other hypothesis is still there, as the mirror of
@@ -835,6 +903,40 @@ class MarkerTracker:
             p.axis_cov *= sigma2
             p.yaw_floor_var = self._foreshortening_floor(p, used, math.sqrt(sigma2))
         return sorted(poses, key=lambda p: p.score)
+
+    def _refine_starts(self, used, obj: np.ndarray, img: np.ndarray, initial, first_only: bool = False):
+        """Refined distinct physical poses from the starts (R_CB, t_CB), lowest start residual first,
+        each with its covariance (unit corner noise); ``first_only``: only the lowest start."""
+        intr = self._intrinsics
+        starts = []
+        for r_cb, t_cb in initial:
+            rvec = cv2.Rodrigues(r_cb)[0]
+            tvec = t_cb.reshape(3, 1).copy()
+            projected, _ = cv2.projectPoints(obj, rvec, tvec, intr.k, intr.d)
+            starts.append((float(np.sum((projected.reshape(-1, 2) - img) ** 2)), rvec, tvec))
+        starts.sort(key=lambda start: start[0])
+        if first_only:
+            starts = starts[:1]
+        poses: list[_Pose] = []
+        for k, (ssr0, rvec, tvec) in enumerate(starts):
+            if (len(used) > 1 and ssr0 > max(_FAR_START_PX ** 2 * len(obj), 100.0 * starts[0][0])
+                    and (poses or k < len(starts) - 1)):
+                # A marker's mirror that misplaces the other markers' corners by tens of pixels is not a
+                # second explanation of this image; refining it (the frame's main cost) only lands on the
+                # pose already found.
+                continue
+            rvec, tvec = cv2.solvePnPRefineLM(obj, img, intr.k, intr.d, rvec, tvec, _REFINE_CRITERIA)
+            if not _finite(rvec, tvec):
+                continue
+            pose = _Pose(rvec.ravel().copy(), tvec.ravel().copy(), 0.0, len(obj))
+            if not self._physical(pose, used):
+                continue   # behind the camera, or a used marker facing away: not a physical solution
+            if any(_rotation_angle(pose.rotation, p.rotation) < math.radians(0.5) and
+                   float(np.linalg.norm(pose.tvec - p.tvec)) < 1e-3 for p in poses):
+                continue   # two starts converged to the same pose
+            self._covariance(pose, obj, img)
+            poses.append(pose)
+        return poses
 
     def _mirror(self, pose: _Pose, index: int, obj: np.ndarray, img: np.ndarray) -> _Pose | None:
         """The IPPE mirror of ``pose`` for marker ``index``, translation re-fitted (Gauss-Newton)."""
@@ -909,9 +1011,8 @@ class MarkerTracker:
         pose.residual = residual
         j = jac[:, :6]  # columns: d(u, v) / d(rvec, tvec); the rest are intrinsics
         info = j.T @ j
-        # A tiny ridge keeps the factorisation defined for a degenerate (edge-on) view.
-        chol = cho_factor(info + 1e-12 * np.trace(info) * np.eye(6), check_finite=False)
-        pose.cov = cho_solve(chol, np.eye(6), check_finite=False)
+        # A tiny ridge keeps the inverse defined for a degenerate (edge-on) view.
+        pose.cov = np.linalg.inv(info + (1e-12 * float(np.trace(info))) * _EYE6)
         ja = pose.d_column[2]   # d axis / d rvec
         pose.axis_cov = ja @ pose.cov[:3, :3] @ ja.T
 
@@ -941,24 +1042,43 @@ class MarkerTracker:
         cached = pose.axis_chi2.get(id(ref))
         if cached is not None:
             return cached
+        basis, ref_cov, h, ref_var = self._axis_frame(ref)
+        e = basis @ (pose.axis - ref.axis)
+        cov = basis @ pose.axis_cov @ basis.T + ref_cov
+        # The 2x2 solve e^T cov^-1 e written out (np.linalg.solve costs more than the rest of this).
+        det = cov[0, 0] * cov[1, 1] - cov[0, 1] * cov[1, 0]
+        chi2 = float((cov[1, 1] * e[0] * e[0] - (cov[0, 1] + cov[1, 0]) * e[0] * e[1] + cov[0, 0] * e[1] * e[1])
+                     / det)
+        if h is not None:
+            d = float(h @ (pose.tvec - ref.tvec))
+            chi2 += d * d / (float(h @ pose.cov[3:, 3:] @ h) + ref_var)
+        pose.axis_chi2[id(ref)] = chi2   # asked again by the selection, the reference check and _decide
+        return chi2
+
+    def _axis_frame(self, ref: _Pose):
+        """The reference's side of ``_axis_chi2``, once per reference pose: the basis across its axis
+        (2 x 3), the axis direction's covariance in it plus the allowed tilt, the lateral direction h
+        (across the axis and the line of sight; None when they are parallel) and the variance along h of
+        the reference's place plus the allowed motion."""
+        if ref.axis_frame is not None:
+            return ref.axis_frame
         c = self.config
         a = ref.axis
         u1 = _cross(a, np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0]))
         u1 /= np.linalg.norm(u1)
         u2 = _cross(a, u1)
         basis = np.stack([u1, u2])
-        e = basis @ (pose.axis - a)
-        cov = basis @ (pose.axis_cov + ref.axis_cov) @ basis.T + c.axis_motion_rad ** 2 * np.eye(2)
-        chi2 = float(e @ np.linalg.solve(cov, e))
+        ref_cov = basis @ ref.axis_cov @ basis.T + c.axis_motion_rad ** 2 * np.eye(2)
         h = _cross(a, ref.tvec)
         norm = float(np.linalg.norm(h))
+        ref_var = 0.0
         if norm > 1e-9:
             h /= norm
-            d = float(h @ (pose.tvec - ref.tvec))
-            var = float(h @ (pose.cov[3:, 3:] + ref.cov[3:, 3:]) @ h) + c.axis_motion_m ** 2
-            chi2 += d * d / var
-        pose.axis_chi2[id(ref)] = chi2   # asked again by the selection, the reference check and _decide
-        return chi2
+            ref_var = float(h @ ref.cov[3:, 3:] @ h) + c.axis_motion_m ** 2
+        else:
+            h = None
+        ref.axis_frame = (basis, ref_cov, h, ref_var)
+        return ref.axis_frame
 
     def _predicted_yaw(self, stamp: float) -> tuple[float, float] | None:
         """(yaw, allowed deviation) from the last confident frames, turn rate clamped to max_turn_rate."""
