@@ -8,6 +8,7 @@ mirror lock-in (errors of 10-40 deg), a lost cylinder model (a bias of several d
 """
 
 import importlib.util
+import itertools
 import math
 import sys
 from pathlib import Path
@@ -85,16 +86,26 @@ def test_duplicate_id_in_view_is_resolved_by_the_body_and_the_others_still_track
     markers = [rr.Marker(m.marker_id, m.side, m.azimuth, m.height) for m in layout.markers]
     spare = rr.Marker(10, 0.015, 0.0, -0.03)   # a second print of id 10, below the bundle
     renderer = rr.RaycastRenderer(rr.Scene(distance=0.25, tilt_deg=10.0, body_height=0.09), markers + [spare])
-    tracker = MarkerTracker(TrackerConfig(layout=layout))
+    # The full frame every time (roi_margin_px 0): both copies are seen in every frame.
+    tracker = MarkerTracker(TrackerConfig(layout=layout, roi_margin_px=0.0))
     tracker.set_intrinsics(_intrinsics(renderer.lens))
     yaws = np.radians([-10.0, -8.0, -6.0, -4.0])
+    frames = [renderer.render(float(yaw), 0.0) for yaw in yaws]
     first = None
-    for i, yaw in enumerate(yaws):
-        obs = tracker.process(renderer.render(float(yaw), 0.0), i / 30)
+    for i, (yaw, grey) in enumerate(zip(yaws, frames, strict=True)):
+        obs = tracker.process(grey, i / 30)
         assert obs.detected and obs.duplicate_ids == (10,)
         first = yaw if first is None else first
         assert math.degrees(abs(obs.yaw - (yaw - first))) < 1.0
     assert tracker.rejected_markers >= 3   # the misplaced copy, in every frame after the reference
+    # With the search box (the default) the first frame is searched whole and resolves the copies as
+    # above; later frames are searched in the box of the layout, which the copy 4 cm below is outside of.
+    boxed = MarkerTracker(TrackerConfig(layout=layout))
+    boxed.set_intrinsics(_intrinsics(renderer.lens))
+    for i, (yaw, grey) in enumerate(zip(yaws, frames, strict=True)):
+        obs = boxed.process(grey, i / 30)
+        assert obs.detected and obs.duplicate_ids == ((10,) if i == 0 else ())
+        assert math.degrees(abs(obs.yaw - (yaw - first))) < 1.0
 
     lone = MarkerLayout("DICT_4X4_50", 0.035, (MarkerSpec(10, 0.015, 0.0),))
     twice = rr.RaycastRenderer(rr.Scene(distance=0.25, body_height=0.09), [rr.Marker(10, 0.015, 0.0), spare])
@@ -118,11 +129,11 @@ def test_turn_away_from_the_frontal_view_is_not_published_with_the_wrong_sign(di
             assert (amb and abs(e) <= 2 * s_) or abs(e) < 10.0, (truth, e, s_, amb)
 
 
-def _object_run(case, distance, sampling, obj="cup", step=5.0):
+def _object_run(case, distance, sampling, obj="cup", step=5.0, overrides=None):
     lo, hi = suite.TASK_RANGE_DEG[obj]
     return suite.run_sequence(suite.Sequence(distance, 20.0, 10.0, suite.object_layout(obj).cylinder_radius,
                                              "noise3_blur0.8_jpeg50", True, lo - 30.0, hi + 30.0, step,
-                                             obj=obj, sampling=sampling, case=case))
+                                             obj=obj, sampling=sampling, case=case), overrides)
 
 
 @pytest.mark.parametrize(("case", "distance", "sampling"), [
@@ -132,13 +143,19 @@ def test_bad_cases_are_never_confidently_wrong(case, distance, sampling):
     """The object file's ring (cup) with fingers over the markers, a flat spare print of a ring id in view
     (rejected by the body's geometry, counted), a finger along a marker's edge at the reference frame.
     No unflagged frame more than 10 deg off; the spare print is rejected whenever it decodes. Measured
-    (bench/bench_tracker_accuracy.py, 2.5 deg steps): none over 10 deg in any bad case."""
-    r = _object_run(case, distance, sampling)
-    s = suite.summary([r])
-    assert s["unflagged_over_10"] == 0, s
+    (bench/bench_tracker_accuracy.py, 2.5 deg steps): none over 10 deg in any bad case. The print lies
+    6 cm beside the object, outside the search box of later frames: it is searched for in the full
+    frame too (roi_margin_px 0), where it is in view all along and must be rejected."""
+    runs = [_object_run(case, distance, sampling)]
     if case == "spare":
-        assert s["rejected"] >= 5, s   # the print is in view all along: rejected, not used
-        assert s["p95_free"] <= 2.0, s
+        runs.append(_object_run(case, distance, sampling, overrides={"roi_margin_px": 0.0}))
+    for r in runs:
+        s = suite.summary([r])
+        assert s["unflagged_over_10"] == 0, s
+        if case == "spare":
+            assert s["p95_free"] <= 2.0, s
+    if case == "spare":
+        assert suite.summary(runs[1:])["rejected"] >= 5   # in view all along: rejected, not used
 
 
 def test_lone_spare_print_is_rejected_when_the_object_is_hidden():
@@ -167,15 +184,63 @@ def test_lone_spare_print_is_rejected_when_the_object_is_hidden():
     assert statuses[4:].count(DetectionStatus.INCONSISTENT) >= 6, statuses
 
 
-@pytest.mark.parametrize("sampling", [1, 3])
-def test_yaw_std_covers_the_error_on_point_and_area_sampled_frames(sampling):
-    """|error| / yaw_std over unflagged frames of the object file's ring (bottle, 0.35 m, tilt 20,
-    noise + blur + JPEG): at least 90 % within 2 sigma and 97 % within 3 (a normal: 95.4 / 99.7 %).
-    Measured in the full suite (docs/tracker.md): 2 sigma 95-100 %, 3 sigma 99-100 %."""
-    r = _object_run("", 0.35, sampling, obj="bottle")
-    s = suite.summary([r])
-    assert s["coverage"][1] >= 0.90 and s["coverage"][2] >= 0.97, s
-    assert s["unflagged_over_10"] == 0, s
+def test_yaw_std_is_calibrated_on_point_and_area_sampled_frames():
+    """Coverage of yaw_std over the unflagged frames of the object files' rings (cup and bottle, 0.25 and
+    0.5 m, tilt 20, roll +10, noise + blur + JPEG q50, point- and area-sampled, the task range +-30 deg
+    in 5 deg steps; 8 sequences, about 200 frames): |error| <= k yaw_std for k = 1, 2, 3 (a normal:
+    68.3 / 95.4 / 99.7 %). Bounds: 1 sigma 60-93 %, 2 sigma >= 93 %, 3 sigma >= 98 %, and the median of
+    |error| / yaw_std 0.3-0.9 (a normal: 0.674). Measured on these frames: 86.4 / 100 / 100 %, median
+    0.53; with the yaw_std before (the foreshortening floor of the most frontal marker set it in every
+    multi-marker frame) 99.5 / 100 / 100 %, median 0.32: too wide, which the 93 % bound rejects. Without
+    the per-marker corner shift: 77.7 / 98.1 / 100 %, median 0.64 (and 53 / 80 / 98 % in the suite's
+    spare-print case). docs/tracker.md, "yaw_std calibration", has the whole suite."""
+    ratios = []
+    for obj, distance, sampling in itertools.product(("cup", "bottle"), (0.25, 0.5), (1, 3)):
+        r = _object_run("", distance, sampling, obj=obj)
+        free = r.detected & ~r.ambiguous
+        ratios.append(np.abs(r.error_deg[free]) / r.std_deg[free])
+    z = np.concatenate(ratios)
+    assert z.size >= 150, z.size
+    coverage = [float(np.mean(z <= k)) for k in (1, 2, 3)]
+    assert 0.60 <= coverage[0] <= 0.93, coverage
+    assert coverage[1] >= 0.93 and coverage[2] >= 0.98, coverage
+    assert 0.3 <= float(np.median(z)) <= 0.9, (float(np.median(z)), coverage)
+
+
+def test_search_box_finds_what_the_full_frame_finds_and_falls_back_when_the_object_leaves_it():
+    """Detection in the box of the layout projected at the last pose (roi_margin_px) against the full
+    frame on the same frames (cup file's ring, 0.25 and 0.5 m, noise + blur + JPEG, yaw -30..+100 in
+    5 deg steps): the same frames detected, the same markers in the fit in at least 97 % of frames
+    (measured: all but one of 186 frames of three sequences, where the box found one marker more), yaws
+    within 0.05 deg where the markers agree. An object that jumps out of the box (the frame shifted by
+    160 px) is found by the full-frame fallback in the same frame."""
+    layout = suite.object_layout("cup")
+    markers = [rr.Marker(m.marker_id, m.side, m.azimuth, m.height) for m in layout.markers]
+    offset = -math.radians(suite.GRASP_FACING_DEG["cup"])
+    for distance in (0.25, 0.5):
+        renderer = rr.RaycastRenderer(rr.Scene(distance=distance, tilt_deg=20.0, roll_deg=10.0,
+                                               radius=layout.cylinder_radius, body_height=0.06, supersampling=1),
+                                      markers)
+        rng = np.random.default_rng(5)
+        frames = [renderer.render(math.radians(y), offset, 0.0, suite.IMAGING["noise3_blur0.8_jpeg50"], rng)
+                  for y in np.arange(-30.0, 101.0, 5.0)]
+        full = MarkerTracker(TrackerConfig(layout=layout, roi_margin_px=0.0))
+        boxed = MarkerTracker(TrackerConfig(layout=layout))
+        for t in (full, boxed):
+            t.set_intrinsics(_intrinsics(renderer.lens))
+        same = 0
+        for i, grey in enumerate(frames):
+            a, b = full.process(grey, i / 30), boxed.process(grey, i / 30)
+            assert a.detected == b.detected
+            if a.marker_ids == b.marker_ids:
+                same += 1
+                if a.detected:
+                    assert math.degrees(abs(a.yaw - b.yaw)) < 0.05
+        assert boxed._roi is not None   # the box was in use
+        assert same >= 0.97 * len(frames), (distance, same, len(frames))
+    jumped = np.roll(frames[-1], 160, axis=1)
+    obs = boxed.process(jumped, len(frames) / 30)
+    assert len(obs.marker_ids) + len(obs.rejected_ids) >= 2, obs   # found, wherever the pose then goes
 
 
 def test_renderer_true_corners_match_the_detected_ones():

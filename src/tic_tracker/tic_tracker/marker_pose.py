@@ -95,6 +95,8 @@ class TrackerConfig:
     max_reprojection_error_px: float = 2.5     # [px] RMS corner error above which a pose is rejected
     consistency_chi2: float = 30.0             # [1] axis chi^2 (3 dof) vs the reference beyond which markers
     #                                            are not on the object (a spare print, a moved marker)
+    corner_shift_px: float = 0.2               # [px] RMS of the part of the corner error common to a marker's
+    #                                            four corners (measured 0.12-0.22, bench/tracker_corner_error.py)
     roi_margin_px: float = 24.0                # [px] after a detected frame the next is searched only in the
     #                                            box of the whole layout projected at that pose, widened by this
     #                                            (at least one marker side); the full frame when nothing is found
@@ -121,6 +123,7 @@ class TrackerConfig:
             ("yaw_at_reference", -math.pi <= self.yaw_at_reference <= math.pi, "-pi..pi rad"),
             ("max_reprojection_error_px", 0.1 <= self.max_reprojection_error_px <= 50.0, "0.1..50 px"),
             ("consistency_chi2", 1.0 <= self.consistency_chi2 <= 1e6, "1..1e6"),
+            ("corner_shift_px", 0.0 <= self.corner_shift_px <= 10.0, "0..10 px"),
             ("roi_margin_px", 0.0 <= self.roi_margin_px <= 1000.0, "0 (always the full frame) .. 1000 px"),
         ]
         for name, ok, allowed in checks:
@@ -215,7 +218,8 @@ class _Pose:
     ssr: float                 # [px^2] sum of squared corner residuals
     n_corners: int
     rotation: np.ndarray = field(init=False)
-    cov: np.ndarray | None = None        # 6x6 covariance of (rvec, tvec), sigma^2 (J^T J)^-1
+    cov: np.ndarray | None = None        # 6x6 covariance of (rvec, tvec), sigma^2 (J^T J)^-1 + the shift part
+    shift_cov: np.ndarray | None = None  # 6x6 covariance of (rvec, tvec) per unit per-marker corner shift
     axis_cov: np.ndarray | None = None   # 3x3 covariance of the axis direction
     score: float = 0.0                   # SSR / sigma^2
     fit_chi2: float = 0.0                # SSR / corner_noise_px^2: the fit's test against the known noise
@@ -899,8 +903,9 @@ class MarkerTracker:
         for p in poses:
             p.score = p.ssr / sigma2
             p.fit_chi2 = p.ssr / self.config.corner_noise_px ** 2
-            p.cov *= sigma2
-            p.axis_cov *= sigma2
+            p.cov = sigma2 * p.cov + self.config.corner_shift_px ** 2 * p.shift_cov
+            ja = p.d_column[2]   # d axis / d rvec
+            p.axis_cov = ja @ p.cov[:3, :3] @ ja.T
             p.yaw_floor_var = self._foreshortening_floor(p, used, math.sqrt(sigma2)) if len(used) == 1 else 0.0
         return sorted(poses, key=lambda p: p.score)
 
@@ -1018,8 +1023,12 @@ class MarkerTracker:
         info = j.T @ j
         # A tiny ridge keeps the inverse defined for a degenerate (edge-on) view.
         pose.cov = np.linalg.inv(info + (1e-12 * float(np.trace(info))) * _EYE6)
-        ja = pose.d_column[2]   # d axis / d rvec
-        pose.axis_cov = ja @ pose.cov[:3, :3] @ ja.T
+        # A shift common to one marker's four corners (the detector's error has such a part, measured
+        # RMS 0.12-0.22 px, bench/tracker_corner_error.py) does not show in the residual: across markers
+        # it is parallax, i.e. yaw. Its covariance in the pose, per unit shift noise, by the sandwich
+        # (J^T J)^-1 (J_s^T J_s) (J^T J)^-1 with J_s = the sum of each marker's four corners' rows.
+        per_marker = j.reshape(-1, 4, 2, 6).sum(axis=1).reshape(-1, 6)
+        pose.shift_cov = pose.cov @ (per_marker.T @ per_marker) @ pose.cov
 
     # ------------------------------------------------------------------ decisions
     def _yaw_var(self, pose: _Pose, ref_rotation: np.ndarray) -> float:

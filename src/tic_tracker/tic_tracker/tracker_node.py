@@ -56,6 +56,12 @@ _TRACKER_PARAMETERS = {
     "max_reprojection_error_px": (2.5, "[px] RMS corner error above which a pose is rejected", (0.1, 50.0)),
     "consistency_chi2": (30.0, "[1] chi^2 of a marker's axis against the reference's beyond which it is not on "
                          "the object (a spare print, a moved marker) and is rejected", (1.0, 1e6)),
+    "corner_shift_px": (0.2, "[px] RMS of the corner error common to a marker's four corners (invisible in the "
+                        "fit's residual, parallax between markers): part of yaw_std (bench/tracker_corner_error.py)",
+                        (0.0, 10.0)),
+    "roi_margin_px": (24.0, "[px] after a detected frame the next is searched in the box of the layout projected "
+                      "at that pose, widened by this (at least one marker side); the full frame when nothing of "
+                      "the layout is found there; 0 = always the full frame", (0.0, 1000.0)),
 }
 _NODE_PARAMETERS = {
     "marker_layout_file": ("", "YAML with a top-level marker_layout key (e.g. the object file); replaces "
