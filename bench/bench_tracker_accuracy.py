@@ -12,7 +12,8 @@ camera_model and of the tracker). Suite: src/tic_tracker/test/accuracy_suite.py.
    plus 30 deg each side (cup -30..100, bottle -90..30) at ``--step`` deg per frame, 30 fps.
 2. Bad cases on the same layout, noise + blur + JPEG, every distance, tilt 20 (roll +10): two fingers
    over the markers, a spare print of a ring id lying flat in view, a finger along a marker's edge at the
-   reference frame (a spoilt reference).
+   reference frame (a spoilt reference). The spare print again with roi_margin_px = 0 (the full frame
+   searched every time, so that the print is in view in every frame, not only the first).
 3. The single 15 mm marker (0.20-0.50 m, tilt 0 and 20, noise + blur + JPEG, both samplings), object yaw
    0..70 deg facing the camera at 35 deg.
 Each sequence's first frame is offered as the reference, as after a grasp. Errors per frame against the
@@ -67,11 +68,12 @@ def main():
     imaging = ("noise3_blur0.8_jpeg50",) if args.quick else tuple(args.imaging.split(","))
     bad_distances = distances if args.quick else tuple(float(d) for d in args.bad_distances.split(","))
     results = []
+    spare_full_frame = []   # the spare-print case again with the full frame searched every time
 
-    def run(seq):
-        r = suite.run_sequence(seq)
-        results.append(r)
-        print(line(seq.name, suite.summary([r])), flush=True)
+    def run(seq, overrides=None, into=results):
+        r = suite.run_sequence(seq, overrides)
+        into.append(r)
+        print(line(seq.name + (" (full-frame search)" if overrides else ""), suite.summary([r])), flush=True)
 
     seed = itertools.count()
     for obj in ("cup", "bottle"):
@@ -81,8 +83,13 @@ def main():
             run(suite.Sequence(d, tilt, roll, radius, im, True, lo - 30.0, hi + 30.0, args.step, seed=next(seed),
                                obj=obj, sampling=sampling))
         for case, d, sampling in itertools.product(("fingers", "spare", "spoilt_reference"), bad_distances, (1, 3)):
-            run(suite.Sequence(d, 20.0, 10.0, radius, "noise3_blur0.8_jpeg50", True, lo - 30.0, hi + 30.0,
-                               args.step, seed=next(seed), obj=obj, sampling=sampling, case=case))
+            seq = suite.Sequence(d, 20.0, 10.0, radius, "noise3_blur0.8_jpeg50", True, lo - 30.0, hi + 30.0,
+                                 args.step, seed=next(seed), obj=obj, sampling=sampling, case=case)
+            run(seq)
+            if case == "spare":
+                # The print lies 6 cm beside the object, outside the search box after the first frame:
+                # searched in the full frame, it is in view all along and the body's geometry must reject it.
+                run(seq, {"roi_margin_px": 0.0}, spare_full_frame)
     for d, tilt, sampling in itertools.product(distances, (0.0, 20.0), (1, 3)):
         run(suite.Sequence(d, tilt, 0.0, 0.035, "noise3_blur0.8_jpeg50", False, 0.0, 70.0, args.single_step,
                            seed=next(seed), sampling=sampling))
@@ -105,6 +112,7 @@ def main():
         pooled(f"both objects, {im}", lambda q, i=im: q.bundle and not q.case and q.imaging == i)
     for case in ("fingers", "spare", "spoilt_reference"):
         pooled(f"bad case: {case}", lambda q, c=case: q.case == c)
+    print(line("bad case: spare, full-frame search", suite.summary(spare_full_frame)))
     for d in distances:
         pooled(f"single 15 mm marker, {d:.2f} m", lambda q, d=d: not q.bundle and abs(q.distance - d) < 1e-9)
     pooled("single 15 mm marker, all", lambda q: not q.bundle)
