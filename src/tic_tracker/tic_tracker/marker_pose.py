@@ -7,7 +7,9 @@ azimuths and heights on a cylinder of known radius). Everything is estimated as 
 object's body frame B (origin on the axis, z up the axis) in the camera frame. Pipeline of
 ``MarkerTracker.process``:
 
-1. ``cv2.aruco.ArucoDetector`` finds the layout's ids (sub-pixel corners). An id seen more than once
+1. ``cv2.aruco.ArucoDetector`` finds the layout's ids (sub-pixel corners), after a detected frame in the
+   box of the whole layout projected at its pose (``roi_margin_px``), the full frame when nothing of ours
+   is found there. An id seen more than once
    (a reflection, a spare print) is listed in ``duplicate_ids``; a copy is used only if it alone fits
    as one body with the other markers, never one copy picked at random.
 2. Starts: ``cv2.solvePnPGeneric(..., SOLVEPNP_IPPE_SQUARE)`` gives the two poses (the IPPE two-fold
@@ -15,8 +17,10 @@ object's body frame B (origin on the axis, z up the axis) in the camera frame. P
    body pose through the marker's known place on the cylinder.
 3. Joint fit: each distinct start is refined (``solvePnPRefineLM``, Levenberg-Marquardt) over ALL visible
    corners with their true 3-D positions on the bent surface. Corners of different markers are not
-   coplanar, so with two markers in view the mirror pose no longer fits. The fit's Gauss-Newton
-   covariance sigma^2 (J^T J)^-1 gives yaw_std. The body's geometry rejects impostors (a spare print,
+   coplanar, so with two markers in view the mirror pose no longer fits (three or more: one start is
+   refined when it fits within the noise). The fit's Gauss-Newton covariance sigma^2 (J^T J)^-1, plus
+   the part of the corner error common to a marker's corners (``corner_shift_px``), gives yaw_std.
+   The body's geometry rejects impostors (a spare print,
    a moved marker, a finger over a corner): a joint fit beyond the known corner noise (chi^2 test)
    leaves out the marker it explains worst until the rest fits; a lone marker must keep the held axis
    and, of a bundle, a reachable yaw; rejected ids are reported (``rejected_ids``, ``INCONSISTENT``).
@@ -977,10 +981,11 @@ class MarkerTracker:
         of a measured width (sigma: the mean of two corner differences). Oblique, this is the first-order
         sigma / (w sin(alpha)), as the Gauss-Newton covariance; facing the camera the first-order term
         vanishes and d = sqrt(2 sigma / w): 6 deg for 15 mm at 0.35 m, where Gauss-Newton claimed 2 deg.
-        Markers measure their widths independently, so their limits combine as information:
-        1 / sum(1 / d_i^2). (The smallest single d_i^2, used before, put the floor above the joint fit's
-        own variance in every multi-marker frame of the ray-cast suite: yaw_std about twice the error
-        spread, 95 % of unflagged frames within one sigma.)
+        Applied to one-marker fits only (_fit). Several markers' widths would combine as information,
+        1 / sum(1 / d_i^2), but a joint fit also measures the markers' parallax, which this limit ignores:
+        the smallest d_i^2 over the markers (used before issue 24's calibration) was above the joint
+        fit's own variance in every multi-marker frame of the ray-cast suite, yaw_std about twice the
+        error spread (96 % of unflagged frames within one sigma).
         """
         f = float(self._intrinsics.k[0, 0])
         information = 0.0
