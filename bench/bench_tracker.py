@@ -74,6 +74,7 @@ def main():
             track_ms.append(1e3 * (t2 - t1))
             detected += obs.detected
             # the split: detection alone, and pose + yaw + uncertainty alone on the same corners
+            tracker._set_perimeter_rates(None)   # the full frame's size limits (process may leave a box's)
             t0 = time.perf_counter()
             tracker._detector.detectMarkers(grey)
             t1 = time.perf_counter()
