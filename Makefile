@@ -12,16 +12,16 @@ demo:  ## set up when needed, then run the main job
 
 OUT ?= docs/results
 experiment:  ## Table I (rows x 2 objects x 50 trials, evaluation seeds, all cores) into $(OUT); into docs/results also README's table
-	scripts/setup.sh && source scripts/env.sh && python -m tic_bringup.experiment --backend inprocess --out $(OUT) \
+	scripts/setup.sh && source scripts/env.sh && python -m tic_experiment.experiment --backend inprocess --out $(OUT) \
 		$(if $(filter docs/results,$(OUT)),--update-readme README.md) $(ARGS)
 
 calibration:  ## the slip calibration (paper sec. IV-C, Fig. 4) of both objects into src/tic_objects/config; rerun after a physics change
-	scripts/setup.sh && source scripts/env.sh && python -m tic_bringup.slip_calibration --out-dir src/tic_objects/config \
+	scripts/setup.sh && source scripts/env.sh && python -m tic_experiment.slip_calibration --out-dir src/tic_objects/config \
 		--plot-dir docs/figures $(ARGS)
 
 BAND_OUT ?= results/band
 band:  ## sensitivity band: the paper's rows x 2 objects x low/centre/high of each decisive constant x 20 trials into $(BAND_OUT)
-	scripts/setup.sh && source scripts/env.sh && python -m tic_bringup.band --out $(BAND_OUT) $(ARGS)
+	scripts/setup.sh && source scripts/env.sh && python -m tic_experiment.band --out $(BAND_OUT) $(ARGS)
 
 bench:  ## set up when needed, then run the benchmarks in bench/
 	scripts/setup.sh && source scripts/env.sh && python bench/run_all.py $(ARGS)

@@ -115,11 +115,11 @@ def bench_graph_memory(n_rollouts: int) -> None:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
-    from tic_bringup.experiment import start_rollout_nodes
     from tic_bringup.graph_env import GraphEnvironment
     from tic_bringup.launch import Graph
     from tic_bringup.rollout import RolloutSettings, Strategy
     from tic_bringup.trial import RolloutRequest
+    from tic_experiment.experiment import start_rollout_nodes
     from tic_pilco.policies import RandomActionPolicy
 
     os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 80))

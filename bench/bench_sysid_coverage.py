@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+
 from tic_sysid.validation import coverage_table, run_draw
 
 

@@ -28,11 +28,11 @@ def main(argv=None) -> int:
                    help="multiply SimParams fields after each trial's randomisation (as the experiment runner's "
                         "--sim-scale; the reflex keeps the object file's calibration)")
     a = p.parse_args(argv)
-    from tic_bringup.experiment import parse_scales, trial_seed
     from tic_bringup.learning import LearnerSettings, TicLearner
     from tic_bringup.rollout import Addition, RolloutSettings, Strategy, policy_slew_rate
-    from tic_bringup.sim_env import InProcessConfig, InProcessHandEnv
     from tic_bringup.trial import RolloutRequest
+    from tic_experiment.experiment import parse_scales, trial_seed
+    from tic_experiment.sim_env import InProcessConfig, InProcessHandEnv
     from tic_objects.objects import load_object
 
     scales = tuple(parse_scales(a.sim_scale).items())

@@ -67,9 +67,9 @@ def main(argv=None) -> int:
                         "(the same hand, object and random first actions): how much an outcome owes to the noise")
     a = p.parse_args(argv)
     from tic_bringup import learning
-    from tic_bringup.experiment import trial_seed
     from tic_bringup.rollout import Strategy
-    from tic_bringup.sim_env import run_inprocess_trial
+    from tic_experiment.experiment import trial_seed
+    from tic_experiment.sim_env import run_inprocess_trial
 
     updates = []
     original = learning.TicLearner.update
@@ -84,7 +84,7 @@ def main(argv=None) -> int:
 
     learning.TicLearner.update = update
 
-    from tic_bringup import sim_env
+    from tic_experiment import sim_env
     details = []
     run_rollout = sim_env.InProcessHandEnv.run_rollout
 

@@ -21,8 +21,8 @@ ROWS=(--rows tic+prev_command)
 for arg in "$@"; do
     if [[ "$arg" == --rows || "$arg" == --strategies ]]; then ROWS=(); fi
 done
-python -m tic_bringup.cli run tic_bringup experiment --backend graph "${ROWS[@]}" --objects cup \
+python -m tic_bringup.cli run tic_experiment experiment --backend graph "${ROWS[@]}" --objects cup \
     --trials 1 --out "$OUT" "$@" || status=$?
 # What it learned and where everything is, whatever the trial's outcome.
-python -m tic_bringup.demo_summary "$OUT"
+python -m tic_experiment.demo_summary "$OUT"
 exit "$status"

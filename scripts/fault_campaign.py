@@ -639,7 +639,7 @@ def case_bad_json(rig, count):
     """Trial JSONs the experiment resumes from and the report reads: refused and named, never a traceback."""
     import tempfile
 
-    from tic_bringup.report import load_results
+    from tic_experiment.report import load_results
 
     contents = {"binary": b"\x80\xff\x00", "empty": b"", "not_json": b'{"a": 1,}', "huge_int": b'{"seed": ' +
                 b"9" * 5000 + b"}", "a_list": b"[1, 2]", "not_a_result": b'{"nonsense": 1}',
@@ -660,7 +660,7 @@ def case_bad_json(rig, count):
 
 def _outputs(base: Path):
     """Each command or writer that makes an output, as out(path) -> exit code or None (raised otherwise)."""
-    from tic_bringup import experiment, report, slip_calibration
+    from tic_experiment import experiment, report, slip_calibration
     from tic_hand_driver import fsr_calibrate
     from tic_hand_driver.fsr_calibration import FsrCalibration
     from tic_reactive.calibration import SlipCalibration

@@ -27,7 +27,7 @@ def console_scripts(setup_py: Path) -> dict[str, str]:
 def test_every_package_has_the_same_skeleton():
     assert {p.name for p in PYTHON_PACKAGES} == {
         "tic_common", "tic_objects", "tic_hand_driver", "tic_tracker", "tic_reactive", "tic_pilco", "tic_recording",
-        "tic_bringup", "tic_sysid"}
+        "tic_bringup", "tic_experiment", "tic_sysid"}
     for package in PYTHON_PACKAGES:
         name = package.name
         assert (package / "resource" / name).is_file(), f"{name}: resource marker missing"

@@ -11,7 +11,7 @@ import os
 
 import pytest
 
-from tic_bringup import experiment
+from tic_experiment import experiment
 
 TINY = ["--backend", "inprocess", "--rows", "visual", "tic", "--objects", "cup", "--trials", "2",
         "--max-rollouts", "2", "--horizon", "6", "--hold-time", "1", "--max-policy-iter", "3"]

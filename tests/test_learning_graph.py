@@ -21,7 +21,7 @@ def test_short_tic_trial_through_the_graph(tmp_path):
     from tic_bringup.cli import resolve_executable
 
     out = tmp_path / "exp"
-    command = [str(resolve_executable("tic_bringup", "experiment")), "--backend", "graph", "--strategies", "tic",
+    command = [str(resolve_executable("tic_experiment", "experiment")), "--backend", "graph", "--strategies", "tic",
                "--objects", "cup", "--trials", "1", "--max-rollouts", "2", "--horizon", "6", "--hold-time", "1",
                "--max-policy-iter", "5", "--out", str(out)]
     run = subprocess.run(command, capture_output=True, text=True, timeout=400, env=dict(os.environ))

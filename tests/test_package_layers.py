@@ -1,6 +1,7 @@
 """The packages import in one direction only: tic_common (pure helpers and the nodes' main() edges) and
-tic_objects at the bottom, the tools that need both the
-simulator and the reactive loop (slip calibration, gain sweep) in tic_bringup above both. Read from the
+tic_objects at the bottom, the graph (tic_bringup) above the nodes' packages, and the experiment
+(tic_experiment: runner, statistics, report, and the tools that need both the simulator and the
+reactive loop, slip calibration and gain sweep) on top. Read from the
 sources' import statements (ast), so a lazy import inside a function counts too."""
 
 import ast
@@ -23,8 +24,11 @@ ALLOWED = {
     # schema is tic_objects' (one schema for object files and layout files)
     "tic_tracker": {"tic_msgs", "tic_common", "tic_objects", "tic_hand_driver"},
     "tic_reactive": {"tic_msgs", "tic_common"},
-    "tic_bringup": {"tic_objects", "tic_hand_driver", "tic_tracker", "tic_reactive", "tic_pilco", "tic_msgs",
-                    "tic_recording", "tic_common", "tic_sysid"},
+    # the graph: launch, executor, learner node and the learning loop they share
+    "tic_bringup": {"tic_pilco", "tic_msgs", "tic_recording", "tic_common"},
+    # the experiment sits above the graph it runs (never the other way round)
+    "tic_experiment": {"tic_bringup", "tic_objects", "tic_hand_driver", "tic_tracker", "tic_reactive", "tic_pilco",
+                       "tic_msgs", "tic_recording", "tic_common"},
     # identification: replays hand_model, reads recordings, records excitation with the reflex
     "tic_sysid": {"tic_objects", "tic_hand_driver", "tic_recording", "tic_reactive", "tic_msgs", "tic_common"},
 }

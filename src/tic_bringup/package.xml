@@ -3,7 +3,7 @@
 <package format="3">
   <name>tic_bringup</name>
   <version>0.1.0</version>
-  <description>Orchestration of the TIC hand graph: command line, rollout executor, experiment runner (recording and replay: tic_recording).</description>
+  <description>The TIC hand graph: launch, command line, rollout executor, learner node and the episodic learning loop they share (the experiment runner: tic_experiment).</description>
   <maintainer email="maintainers@tic-hand.org">TIC hand maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -17,9 +17,7 @@
   <exec_depend>tic_pilco</exec_depend>
   <exec_depend>tic_recording</exec_depend>
   <exec_depend>tic_objects</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-yaml</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

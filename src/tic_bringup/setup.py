@@ -16,8 +16,8 @@ setup(
     zip_safe=True,
     maintainer='TIC hand maintainers',
     maintainer_email='maintainers@tic-hand.org',
-    description=('Orchestration of the TIC hand graph: command line, rollout executor, experiment'
-                 ' runner (recording and replay: tic_recording).'),
+    description=('The TIC hand graph: launch, command line, rollout executor, learner node and the'
+                 ' episodic learning loop they share (the experiment runner: tic_experiment).'),
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
@@ -25,9 +25,6 @@ setup(
             'interface_echo = tic_bringup.interface_check:echo_main',
             'rollout_executor = tic_bringup.executor_node:main',
             'learner = tic_bringup.learner_node:main',
-            'experiment = tic_bringup.experiment:main',
-            'slip_calibration = tic_bringup.slip_calibration:main',
-            'gain_sweep = tic_bringup.gain_sweep:main',
         ],
     },
 )

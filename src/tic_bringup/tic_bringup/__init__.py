@@ -1,1 +1,1 @@
-"""Orchestration of the TIC hand graph: command line, rollout executor, experiment runner."""
+"""The TIC hand graph: launch, command line, rollout executor, learner node, the episodic learning loop."""

@@ -25,7 +25,7 @@ def state_indices(names) -> list[int]:
 
 
 # [s] how old the yaw is that a policy step acts on through the graph: median 94 ms (p10 66, p90 146 ms;
-# rendering, DDS, detection and the executor's sampling; `python -m tic_bringup.yaw_lag`, docs/experiment.md
+# rendering, DDS, detection and the executor's sampling; `python -m tic_experiment.yaw_lag`, docs/experiment.md
 # "Session 7"). The experiment's in-process default, so that Table I sees the loop the graph has.
 GRAPH_CAMERA_LATENCY_S = 0.094
 

@@ -81,7 +81,7 @@ class TrialResult:
     status: str
     rollouts: list[RolloutSummary] = field(default_factory=list)
     wall_seconds: float = 0.0
-    # Provenance (set by the experiment runner, tic_bringup.provenance; empty in a bare run_trial).
+    # Provenance (set by the experiment runner, tic_experiment.provenance; empty in a bare run_trial).
     additions: list[str] = field(default_factory=list)  # the Table I row's additions to the strategy
     seed_set: str = ""  # "evaluation", "tuning" or "custom:<base>" (experiment.SEED_SETS)
     commit: str = ""  # git describe --dirty of the code that ran the trial

@@ -21,7 +21,7 @@ task:                             # yaw in the task's frame, paper sec. V-A: 0 -
   start_yaw_deg: 0.0
   goal_yaw_deg: 70.0
   tolerance_deg: 5.0
-slip_calibration_file: slip_calibration_cup.yaml   # Fig. 4 (tic_bringup slip_calibration), next to this file
+slip_calibration_file: slip_calibration_cup.yaml   # Fig. 4 (tic_experiment slip_calibration), next to this file
 marker_layout:                    # two staggered rings of eight 15 mm markers (issue 24, docs/tracker.md
   dictionary: DICT_4X4_50         # 'Marker layout of the object files'): row A 10 mm above the origin at
   cylinder_radius_m: 0.035        # 0, 45, ..., 315 deg, row B 10 mm below at 22.5, 67.5, ...: a marker every

@@ -150,7 +150,7 @@ def load_object(name_or_path) -> ObjectSpec:
     calibration = path.parent / data["slip_calibration_file"]
     if not calibration.is_file():
         fail("slip_calibration_file", f"= {data['slip_calibration_file']!r}: {calibration} does not exist",
-             "give a slip calibration file relative to the object file (tic_bringup slip_calibration writes one)")
+             "give a slip calibration file relative to the object file (tic_experiment slip_calibration writes one)")
     layout = check_marker_layout(data["marker_layout"], path, _WHAT, ObjectFileError)
     radius = layout["cylinder_radius_m"]
     if radius <= 0.0:

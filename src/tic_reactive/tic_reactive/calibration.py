@@ -90,7 +90,7 @@ SCHEMA = Section({
     "created": Text(required=False),
 })
 _WHAT = "slip calibration"
-_FIX = ("give an existing slip calibration file (tic_bringup slip_calibration writes one) or leave it empty for "
+_FIX = ("give an existing slip calibration file (tic_experiment slip_calibration writes one) or leave it empty for "
         "the default")
 
 

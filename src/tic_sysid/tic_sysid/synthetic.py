@@ -1,6 +1,6 @@
 """Excitation rollouts on the simulator, recorded to MCAP like any rollout (pure: no rclpy).
 
-In-process, as tic_bringup.sim_env runs the graph's nodes: the simulated hand (HandModel, with its FSR
+In-process, as tic_experiment.sim_env runs the graph's nodes: the simulated hand (HandModel, with its FSR
 noise and drift), the reflex (tic_reactive's ReactiveController, on, with the object's slip
 calibration) and the camera seen through the tracker's documented noise: each frame's yaw with a
 one-sigma error yaw_std drawn in the tracker's measured range (docs/tracker.md: median errors
@@ -185,7 +185,7 @@ def calibration_for(calibration, nominal_params, hidden_params):
     """The slip calibration of the hidden hand, as the bring-up measures it before the excitation.
 
     The grip an object needs is m g / mu (S1); the calibration's force scale follows it. Running
-    tic_bringup's slip_calibration on every hidden hand would cost minutes per draw; this scaling is
+    tic_experiment's slip_calibration on every hidden hand would cost minutes per draw; this scaling is
     the first-order effect (the object file's calibration is for the nominal constants).
     """
     from dataclasses import replace

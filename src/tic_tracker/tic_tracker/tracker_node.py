@@ -90,7 +90,7 @@ class TrackerNode(Node):
         self.create_subscription(CameraInfo, "camera/camera_info", self._on_camera_info, qos_profile_sensor_data)
         # sensor-data QoS with the configured depth: at the default 1 a frame waits behind no older one (in
         # the demo graph object states were 93 ms old, median, with sensor data's depth 5, and 86 ms with 1:
-        # tic_bringup.yaw_lag; most of the age is rendering and detection, not the queue)
+        # tic_experiment.yaw_lag; most of the age is rendering and detection, not the queue)
         self.create_subscription(Image, "camera/image_raw", self._on_image,
                                  QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.config.image_queue_depth,
                                             reliability=ReliabilityPolicy.BEST_EFFORT,

@@ -6,12 +6,12 @@ from dataclasses import replace
 
 import pytest
 
-from tic_bringup import experiment, plan, provenance
-from tic_bringup.distribute import run_spec
-from tic_bringup.plan import OBJECTS, SEED_SETS, Row, trial_seed
-from tic_bringup.report import README_BEGIN, README_END
 from tic_bringup.rollout import Strategy
 from tic_bringup.trial import RolloutSummary, TrialResult
+from tic_experiment import experiment, plan, provenance
+from tic_experiment.distribute import run_spec
+from tic_experiment.plan import OBJECTS, SEED_SETS, Row, trial_seed
+from tic_experiment.report import README_BEGIN, README_END
 
 ARGS = ["--backend", "inprocess", "--objects", "cup", "--trials", "3", "--max-rollouts", "2", "--horizon", "6",
         "--workers", "0"]
@@ -65,7 +65,7 @@ def _fake_trial(calls, fail_trial=None):
 
 
 def test_errors_are_recorded_and_resume_reuses_only_matching_results(tmp_path, monkeypatch, capsys):
-    import tic_bringup.sim_env as sim_env
+    import tic_experiment.sim_env as sim_env
 
     monkeypatch.setattr(plan, "known_additions", lambda: None)
     calls = []
@@ -169,8 +169,8 @@ def test_differences_are_named():
 def test_the_in_process_trials_see_the_graphs_camera_latency_by_default(monkeypatch):
     # Table I ran in-process with a frame at each step's boundary while the graph's yaw is 94 ms old:
     # now the graph's measured latency is the default, recorded in each trial's settings and hash
-    from tic_bringup import sim_env
     from tic_bringup.rollout import GRAPH_CAMERA_LATENCY_S
+    from tic_experiment import sim_env
 
     one = [*ARGS, "--trials", "1", "--rows", "tic"]
     default, = experiment.make_plan(experiment.parse_args(one))

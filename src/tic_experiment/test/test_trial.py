@@ -80,7 +80,7 @@ def test_not_learned_when_rollouts_run_out():
 
 @pytest.mark.slow
 def test_short_real_trial_in_process():
-    from tic_bringup.sim_env import run_inprocess_trial
+    from tic_experiment.sim_env import run_inprocess_trial
 
     args = types.SimpleNamespace(dt=0.25, horizon=8, hold_time=2.0, max_policy_iter=10, max_rollouts=2)
     result = run_inprocess_trial(args, "cup", Strategy.TIC, trial=0, seed=1000)
@@ -98,8 +98,8 @@ def test_short_real_trial_in_process():
 
 
 def test_demo_summary_says_what_was_learned_and_where_the_files_are(tmp_path):
-    from tic_bringup.demo_summary import summarise
     from tic_bringup.trial import RolloutSummary, TrialResult
+    from tic_experiment.demo_summary import summarise
 
     assert "no trial result" in summarise(tmp_path)
     result = TrialResult("tic_cup", "tic", "cup", 0, 1000, "learned", [

@@ -1,4 +1,4 @@
-"""The sensitivity band (tic_bringup.band) and the runner's --sim-scale / --calibration-file (fast parts)."""
+"""The sensitivity band (tic_experiment.band) and the runner's --sim-scale / --calibration-file (fast parts)."""
 
 import json
 import math
@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from tic_bringup import band, experiment
 from tic_bringup.trial import TrialResult
+from tic_experiment import band, experiment
 from tic_hand_driver.hand_model import PRESETS, HandModel, randomized_params, scaled_params, turning_resistance_nm
 from tic_objects.objects import load_object
 
@@ -86,7 +86,7 @@ def test_report_and_plot_from_trial_results(tmp_path):
     lines = band.collect(args)
     by_level = {ln["level"]: (ln["learned"], ln["slipped"], ln["n"]) for ln in lines}
     assert by_level == {"low": (0, 2, 2), "centre": (1, 1, 2), "high": (2, 0, 2)}
-    text = band.report_text(args, lines, "python -m tic_bringup.band ...")
+    text = band.report_text(args, lines, "python -m tic_experiment.band ...")
     assert "| friction | low | 0.75 | cup | tic | 0/2" in text
     png = band.plot_band(args, lines, tmp_path / "band.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from tic_bringup.yaw_lag import tick_bursts, yaw_error_stats, yaw_errors
+from tic_experiment.yaw_lag import tick_bursts, yaw_error_stats, yaw_errors
 
 
 def test_a_stale_yaw_is_wrong_by_rate_times_age():
@@ -52,7 +52,7 @@ def test_recorded_state_ages_are_log_time_minus_the_frame_stamp(tmp_path):
     from mcap.writer import Writer
     from rclpy.serialization import serialize_message
 
-    from tic_bringup.yaw_lag import read_recording
+    from tic_experiment.yaw_lag import read_recording
     from tic_msgs.msg import ObjectState
 
     ages_ns = [5_000_000, 93_000_000, 173_000_000]
@@ -72,7 +72,7 @@ def test_recorded_state_ages_are_log_time_minus_the_frame_stamp(tmp_path):
 
 
 def test_the_age_at_a_step_is_from_the_newest_state_logged_before_it():
-    from tic_bringup.yaw_lag import ages_at_steps
+    from tic_experiment.yaw_lag import ages_at_steps
 
     state_t = np.array([1.00, 1.05, 1.10])         # logged
     stamps = np.array([0.93, 0.99, 1.02])          # their frames' exposure

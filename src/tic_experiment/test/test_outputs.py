@@ -9,9 +9,9 @@ from types import SimpleNamespace
 
 import pytest
 
-from tic_bringup import experiment, report
 from tic_bringup.trial import RolloutSummary, TrialResult
 from tic_common.files import OutputError
+from tic_experiment import experiment, report
 
 
 def _no_space(fd):
@@ -89,7 +89,7 @@ def test_fsr_calibrate_bad_readings_are_named(tmp_path, capsys, content, fragmen
 
 
 def test_slip_calibration_checks_its_folders_first(tmp_path, capsys):
-    from tic_bringup import slip_calibration
+    from tic_experiment import slip_calibration
 
     (tmp_path / "a_file").write_text("x")
     assert slip_calibration.main(["--object", "cup", "--samples", "2", "--out-dir", str(tmp_path / "a_file")]) == 2

@@ -101,8 +101,8 @@ def test_goal_is_judged_at_the_end_of_the_hold():
     """The command keeps acting in the hold: the judged yaw is where the object is after it."""
     from tic_bringup.outcome import GoalSpec
     from tic_bringup.rollout import RolloutSettings
-    from tic_bringup.sim_env import InProcessConfig, InProcessHandEnv
     from tic_bringup.trial import RolloutRequest
+    from tic_experiment.sim_env import InProcessConfig, InProcessHandEnv
 
     env = InProcessHandEnv("cup", 1000, InProcessConfig(use_camera=False))
     lower, _ = env.reset(operator_confirmed=True)
@@ -120,8 +120,8 @@ def test_slip_is_judged_per_rollout_while_the_creep_adds_up():
     """A re-grasp keeps earlier slip; the judge counts only this rollout's slide."""
     from tic_bringup.outcome import GoalSpec
     from tic_bringup.rollout import RolloutSettings
-    from tic_bringup.sim_env import InProcessConfig, InProcessHandEnv
     from tic_bringup.trial import RolloutRequest
+    from tic_experiment.sim_env import InProcessConfig, InProcessHandEnv
 
     env = InProcessHandEnv("cup", 1000, InProcessConfig(use_camera=False))
     lower, _ = env.reset(operator_confirmed=True)
@@ -138,8 +138,8 @@ def test_prev_command_gives_the_gp_the_command_of_the_step_before_from_the_rollo
     the GP's inputs are (x_t, u_{t-1}, u_t), u_{-1} that hold stroke, and the prediction starts there."""
     from tic_bringup.outcome import GoalSpec
     from tic_bringup.rollout import RolloutSettings
-    from tic_bringup.sim_env import InProcessConfig, InProcessHandEnv
     from tic_bringup.trial import RolloutRequest
+    from tic_experiment.sim_env import InProcessConfig, InProcessHandEnv
 
     env = InProcessHandEnv("cup", 1000, InProcessConfig(use_camera=False))
     bounds = env.reset(operator_confirmed=True)
@@ -170,8 +170,8 @@ def test_camera_latency_takes_each_steps_yaw_that_long_before_the_boundary(laten
     own truth yaw at every tick (recorded here, not by sim_env)."""
     from tic_bringup.outcome import GoalSpec
     from tic_bringup.rollout import RolloutSettings
-    from tic_bringup.sim_env import InProcessConfig, InProcessHandEnv
     from tic_bringup.trial import RolloutRequest
+    from tic_experiment.sim_env import InProcessConfig, InProcessHandEnv
 
     env = InProcessHandEnv("cup", 1000, InProcessConfig(use_camera=False, camera_latency=latency))
     lower, _ = env.reset(operator_confirmed=True)

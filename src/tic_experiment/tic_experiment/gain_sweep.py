@@ -3,8 +3,8 @@ randomised cups and bottles held by a weak policy command, and print drops, slip
 the steady pseudo-energy per gain. Pure (no ROS); needs both tic_hand_driver.hand_model and
 tic_reactive, so it lives above both.
 
-    ./tic run tic_bringup gain_sweep                     # K in 0 0.5 1 1.5 2 3 5, 12 seeds per object
-    ./tic run tic_bringup gain_sweep --gains 1 2 --seeds 4 --duration 10
+    ./tic run tic_experiment gain_sweep                     # K in 0 0.5 1 1.5 2 3 5, 12 seeds per object
+    ./tic run tic_experiment gain_sweep --gains 1 2 --seeds 4 --duration 10
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """What `make demo` learned, and where its recordings, report and plots are (the demo's last words).
 
-    python -m tic_bringup.demo_summary results/demo-<time>
+    python -m tic_experiment.demo_summary results/demo-<time>
 """
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ def summarise(out: Path) -> str:
 def main(argv=None) -> int:
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 1:
-        print("usage: python -m tic_bringup.demo_summary <demo output folder>", file=sys.stderr)
+        print("usage: python -m tic_experiment.demo_summary <demo output folder>", file=sys.stderr)
         return 2
     print(summarise(Path(args[0])))
     return 0

@@ -1,13 +1,13 @@
 """band: Table I's rows across the grounded range of each decisive simulator constant (issue 21).
 
     make band                                                    # the full band into results/band
-    python -m tic_bringup.band --out results/band --trials 20    # the same
-    nice -n 10 python -m tic_bringup.band --out /tmp/band --rows tic --trials 1 --max-rollouts 2 --workers 2
+    python -m tic_experiment.band --out results/band --trials 20    # the same
+    nice -n 10 python -m tic_experiment.band --out /tmp/band --rows tic --trials 1 --max-rollouts 2 --workers 2
 
 For each constant (BAND below: its SimParams fields, the factors of its low, centre and high level and
 the source of the range, docs/simulator.md "Constants and their sources") and each level, the hand is the
 object file's hand with those fields multiplied by the level's factor, after each trial's randomisation.
-The slip calibration is taken again on that hand (paper Fig. 4's procedure, tic_bringup.slip_calibration,
+The slip calibration is taken again on that hand (paper Fig. 4's procedure, tic_experiment.slip_calibration,
 50 samples, seed 0; 100 or 200 when 50 leave a class empty), as an experimenter calibrates the hand in
 front of them; the reflex and the TIC cost use it. Then the experiment runner runs the rows on both
 objects (evaluation seeds by default) with its own machinery: worker processes, one resumable JSON per
@@ -26,9 +26,9 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from tic_bringup.experiment import PAPER_ROWS
-from tic_bringup.experiment import main as experiment_main
-from tic_bringup.plan import OBJECTS
+from tic_experiment.experiment import PAPER_ROWS
+from tic_experiment.experiment import main as experiment_main
+from tic_experiment.plan import OBJECTS
 
 LEVELS = ("low", "centre", "high")
 
@@ -82,7 +82,7 @@ CALIBRATION_SAMPLES = (50, 100, 200)   # the paper's 50, then more when a class 
 def calibrate(object_name: str, scales: dict, out: Path) -> Path:
     """Fig. 4's calibration (random commands, seed 0, nominal object) on the scaled hand; its YAML. As the
     tool itself advises, more samples are taken when 50 leave a class empty (a grippy cup rarely falls)."""
-    from tic_bringup.slip_calibration import collect_samples, fit_thresholds, report_line, to_slip_calibration
+    from tic_experiment.slip_calibration import collect_samples, fit_thresholds, report_line, to_slip_calibration
     from tic_objects.objects import load_object
 
     spec = load_object(object_name)   # once, for every sample count
@@ -95,7 +95,7 @@ def calibrate(object_name: str, scales: dict, out: Path) -> Path:
                 raise
     text = ", ".join(f"{k} x {v:g}" for k, v in scales.items()) or "the object file's constants"
     path = to_slip_calibration(fit, object_name, f"sim calibration, {count} samples, seed 0, nominal {object_name} "
-                                                 f"preset with {text} (tic_bringup.band)").save(
+                                                 f"preset with {text} (tic_experiment.band)").save(
         out / f"slip_calibration_{object_name}.yaml")
     print("   " + report_line(object_name, fit), flush=True)
     return path
@@ -166,7 +166,7 @@ def run_level(args, run: str, scales: dict) -> int:
 
 def collect(args) -> list[dict]:
     """One line per (constant, level, object, row): counts of learned / slipped among finished trials."""
-    from tic_bringup.report import load_results, row_of
+    from tic_experiment.report import load_results, row_of
 
     lines = []
     for name in args.constants:
@@ -186,9 +186,9 @@ def collect(args) -> list[dict]:
 
 
 def report_text(args, lines: list[dict], command: str) -> str:
-    from tic_bringup.provenance import code_version
-    from tic_bringup.report import _rate_text
-    from tic_bringup.stats import wilson_interval
+    from tic_experiment.provenance import code_version
+    from tic_experiment.report import _rate_text
+    from tic_experiment.stats import wilson_interval
 
     version = code_version()
     out = ["# Sensitivity band (issue 21)", "",
@@ -211,7 +211,7 @@ def report_text(args, lines: list[dict], command: str) -> str:
 
 
 def plot_band(args, lines: list[dict], path: Path) -> Path:
-    from tic_bringup.report import _plt
+    from tic_experiment.report import _plt
 
     plt = _plt()
     figure, axes = plt.subplots(1, len(args.constants), figsize=(4.2 * len(args.constants), 3.6), squeeze=False)
@@ -252,7 +252,7 @@ def main(argv=None) -> int:
     for run, scales in planned.items():
         code = max(code, run_level(args, run, scales))
     lines = collect(args)
-    command = " ".join(["python -m tic_bringup.band", *argv])
+    command = " ".join(["python -m tic_experiment.band", *argv])
     (args.out / "band.json").write_text(json.dumps(lines, indent=1) + "\n")
     (args.out / "BAND.md").write_text(report_text(args, lines, command))
     plot = plot_band(args, lines, args.out / "band.png")

@@ -7,7 +7,7 @@ late is wrong by (turn rate x age); this measures that error from a rollout's MC
 detected /object/state with the /sim/truth yaw interpolated at the moment the message was logged
 (what the executor would have read then). Evaluation only: no controller sees the truth.
 
-    python -m tic_bringup.yaw_lag 'results/demo-*/recordings/*.mcap'
+    python -m tic_experiment.yaw_lag 'results/demo-*/recordings/*.mcap'
 """
 
 from __future__ import annotations
@@ -210,7 +210,7 @@ def main(argv=None) -> int:
     at_steps = 1000 * np.concatenate(step_ages)
     at_steps = at_steps[np.isfinite(at_steps)]
     if at_steps.size:
-        # what the in-process backend's camera_latency stands for (tic_bringup.sim_env.InProcessConfig)
+        # what the in-process backend's camera_latency stands for (tic_experiment.sim_env.InProcessConfig)
         print(f"yaw age at the {at_steps.size} policy steps (step time - stamp of the newest detected frame): "
               f"median {np.median(at_steps):.0f} ms, p10 {np.percentile(at_steps, 10):.0f} ms, "
               f"p90 {np.percentile(at_steps, 90):.0f} ms")

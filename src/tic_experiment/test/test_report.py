@@ -3,7 +3,8 @@ from pathlib import Path
 
 import pytest
 
-from tic_bringup.report import (
+from tic_bringup.trial import RolloutSummary, TrialResult
+from tic_experiment.report import (
     README_BEGIN,
     README_END,
     load_results,
@@ -12,8 +13,7 @@ from tic_bringup.report import (
     update_readme,
     write_report,
 )
-from tic_bringup.stats import fisher_exact
-from tic_bringup.trial import RolloutSummary, TrialResult
+from tic_experiment.stats import fisher_exact
 
 
 def _trial(strategy, index, status, costs, obj="cup", additions=()):

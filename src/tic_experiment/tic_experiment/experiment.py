@@ -1,12 +1,12 @@
 """experiment: the paper's Table I experiment (sec. V), with statistics, provenance and plots.
 
     make experiment                                          # Table I into docs/results, README's table
-    ./tic run tic_bringup experiment --backend inprocess --rows tic tic+slew_limit --objects cup --trials 5
-    ./tic run tic_bringup experiment --strategies tic --objects cup --trials 1   # one TIC trial, full graph
+    ./tic run tic_experiment experiment --backend inprocess --rows tic tic+slew_limit --objects cup --trials 5
+    ./tic run tic_experiment experiment --strategies tic --objects cup --trials 1   # one TIC trial, full graph
 
 Rows: a strategy plus named additions ("tic", "visual+slew_limit"; docs/experiment.md); `--strategies`
 is the shorthand for rows without additions. Seeds: `--seed-set evaluation` (default, the reported
-Table I) or `tuning`, disjoint (tic_bringup.plan); every row gets the same seeds at a trial index.
+Table I) or `tuning`, disjoint (tic_experiment.plan); every row gets the same seeds at a trial index.
 
 Backends: `graph` starts each trial as a fresh node graph (sim_hand, tracker, reactive_node,
 rollout_executor recording every rollout to MCAP, learner; real time, one trial at a time).
@@ -14,7 +14,7 @@ rollout_executor recording every rollout to MCAP, learner; real time, one trial 
 `--workers` processes or, with `--dask-scheduler tcp://host:8786`, over a Dask cluster.
 
 Resumable: a trial whose JSON exists with the same configuration hash (code, settings, object files,
-seed; tic_bringup.provenance) is not run again; a JSON from other code or configuration stops the run
+seed; tic_experiment.provenance) is not run again; a JSON from other code or configuration stops the run
 with the differences named, unless `--force-rerun`. A trial that raises is recorded as "aborted" with
 its error; the run goes on, and the exit code is 1 when any trial was aborted.
 """
@@ -29,18 +29,6 @@ from pathlib import Path
 
 from tic_bringup.launch import Graph, NodeDied, stops_cleanly
 from tic_bringup.outcome import TrialStatus
-from tic_bringup.plan import (  # noqa: F401 - the rows are re-exported for the benchmarks and docs
-    ADDITION_ROWS,
-    DEFAULT_ROWS,
-    OBJECTS,
-    PAPER_ROWS,
-    SEED_SETS,
-    Row,
-    TrialSpec,
-    result_path,
-    seed_set_name,
-)
-from tic_bringup.plan import trial_seed as plan_trial_seed
 from tic_bringup.rollout import GRAPH_CAMERA_LATENCY_S, RolloutSettings, Strategy
 from tic_bringup.trial import TrialResult
 from tic_common.files import (
@@ -51,10 +39,22 @@ from tic_common.files import (
     check_writable_file,
     read_document,
 )
+from tic_experiment.plan import (  # noqa: F401 - the rows are re-exported for the benchmarks and docs
+    ADDITION_ROWS,
+    DEFAULT_ROWS,
+    OBJECTS,
+    PAPER_ROWS,
+    SEED_SETS,
+    Row,
+    TrialSpec,
+    result_path,
+    seed_set_name,
+)
+from tic_experiment.plan import trial_seed as plan_trial_seed
 
 
 def trial_seed(object_name: str, strategy: Strategy, trial: int, base: int) -> int:
-    """The seed of a trial (tic_bringup.plan.trial_seed; kept with this signature for the benchmarks):
+    """The seed of a trial (tic_experiment.plan.trial_seed; kept with this signature for the benchmarks):
     the same for every strategy at a trial index, so strategies meet the same hands and objects."""
     return plan_trial_seed(object_name, trial, base)
 
@@ -130,7 +130,7 @@ def force_scale(obj) -> float:
 def object_files(obj) -> dict:
     """Digests of the files that describe the object (ObjectSpec) to a trial: its object file and the
     slip calibration it names."""
-    from tic_bringup.provenance import file_digest
+    from tic_experiment.provenance import file_digest
 
     calibration = obj.slip_calibration_file
     return {f"slip_calibration/{calibration.name}": file_digest(calibration),
@@ -149,11 +149,11 @@ def settings_of(args) -> dict:
                 "max_rollouts": args.max_rollouts, "max_policy_iter": args.max_policy_iter}
     if args.backend == "inprocess":   # the graph has its own, real latency
         settings["camera_latency"] = args.camera_latency
-    # A sensitivity band's level (tic_bringup.band): only when given, so that Table I's hashes stay as they were.
+    # A sensitivity band's level (tic_experiment.band): only when given, so that Table I's hashes stay as they were.
     if getattr(args, "sim_scales", None):
         settings["sim_scales"] = dict(args.sim_scales)
     if getattr(args, "calibration_file", None):
-        from tic_bringup.provenance import file_digest
+        from tic_experiment.provenance import file_digest
 
         settings["calibration_file"] = str(args.calibration_file)
         settings["calibration_digest"] = file_digest(Path(args.calibration_file))
@@ -161,7 +161,7 @@ def settings_of(args) -> dict:
 
 
 def make_plan(args) -> list[TrialSpec]:
-    from tic_bringup.provenance import code_version, config_hash, library_versions
+    from tic_experiment.provenance import code_version, config_hash, library_versions
     from tic_objects.objects import load_object
 
     code_version.cache_clear()  # the code as it is now, not when this (possibly long-lived) process first asked
@@ -183,7 +183,7 @@ def make_plan(args) -> list[TrialSpec]:
 
 def check_existing(plan: list[TrialSpec]) -> tuple[list[TrialSpec], dict, list[str]]:
     """Split the plan into trials to run and results to reuse; name every JSON that is stale."""
-    from tic_bringup.provenance import differences
+    from tic_experiment.provenance import differences
 
     todo, reused, stale = [], {}, []
     for spec in plan:
@@ -233,7 +233,7 @@ def parse_args(argv):
     p.add_argument("--trials", type=int, default=50, help="trials per row and object (paper: 10; default 50)")
     p.add_argument("--first-trial", type=int, default=0)
     p.add_argument("--seed-set", choices=tuple(SEED_SETS), default="evaluation",
-                   help="evaluation (the reported Table I) or tuning; disjoint seed ranges, see tic_bringup.plan")
+                   help="evaluation (the reported Table I) or tuning; disjoint seed ranges, see tic_experiment.plan")
     p.add_argument("--seed-base", type=int, default=None,
                    help="a custom seed base instead of the seed set's (seed = base + 100 * object index + trial)")
     p.add_argument("--max-rollouts", type=int, default=11, help="paper: 11")
@@ -246,10 +246,10 @@ def parse_args(argv):
                         f"measured median, {GRAPH_CAMERA_LATENCY_S} s; 0 = a frame at the step's boundary)")
     p.add_argument("--sim-scale", dest="sim_scales", nargs="+", metavar="FIELD=FACTOR", default=None,
                    help="inprocess: multiply simulator constants (SimParams fields) after each trial's randomisation, "
-                        "e.g. friction_coefficient=0.75 (a sensitivity band's level; tic_bringup.band)")
+                        "e.g. friction_coefficient=0.75 (a sensitivity band's level; tic_experiment.band)")
     p.add_argument("--calibration-file", type=Path, default=None,
                    help="inprocess: the slip calibration (reflex and TIC cost) instead of the object file's, e.g. "
-                        "one taken on the scaled simulator (tic_bringup.band)")
+                        "one taken on the scaled simulator (tic_experiment.band)")
     p.add_argument("--out", type=Path, default=Path("results/experiment"))
     p.add_argument("--no-record", dest="record", action="store_false", help="graph: do not record rollouts to MCAP")
     p.add_argument("--workers", type=int, default=_cores(),
@@ -322,7 +322,7 @@ def _finished(spec: TrialSpec, data: dict) -> TrialResult:
 def _run_graph(args, specs):
     from dataclasses import asdict
 
-    from tic_bringup.distribute import error_result, stamp
+    from tic_experiment.distribute import error_result, stamp
 
     for spec in specs:
         started = time.monotonic()
@@ -368,11 +368,11 @@ def _main(args, argv) -> int:
         if args.backend == "graph":
             stream = _run_graph(args, todo)
         elif args.dask_scheduler:
-            from tic_bringup.distribute import run_dask
+            from tic_experiment.distribute import run_dask
 
             stream = run_dask(todo, args.dask_scheduler)
         else:
-            from tic_bringup.distribute import run_local
+            from tic_experiment.distribute import run_local
 
             stream = run_local(todo, args.workers)
         started = time.monotonic()
@@ -386,10 +386,10 @@ def _main(args, argv) -> int:
                 failures += 1
                 print(f"[{done}/{len(todo)}] {spec.name}: ABORTED: {result.error or 'see its log'}",
                       file=sys.stderr, flush=True)
-    from tic_bringup.report import update_readme, write_report
+    from tic_experiment.report import update_readme, write_report
 
     ordered = [results[spec.path] for spec in plan if spec.path in results]
-    command = " ".join(["python -m tic_bringup.experiment", *(sys.argv[1:] if argv is None else argv)])
+    command = " ".join(["python -m tic_experiment.experiment", *(sys.argv[1:] if argv is None else argv)])
     report = write_report(ordered, args.out, args.max_rollouts, command=command)
     print(f"report: {report}")
     print(report.read_text().split("## Median")[0])

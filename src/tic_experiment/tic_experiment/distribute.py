@@ -26,8 +26,8 @@ from dataclasses import asdict
 from types import SimpleNamespace
 
 from tic_bringup.outcome import TrialStatus
-from tic_bringup.plan import TrialSpec
 from tic_bringup.trial import TrialResult
+from tic_experiment.plan import TrialSpec
 
 # One BLAS/OpenMP thread per worker: N workers on N cores do not oversubscribe them, and a result
 # does not depend on how many threads a reduction was split over.
@@ -37,7 +37,7 @@ SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_N
 def run_spec(spec: TrialSpec) -> dict:
     """Run one trial from its spec; any exception becomes the trial's "aborted" result with the
     message, so one trial never stops an experiment."""
-    from tic_bringup.provenance import code_version
+    from tic_experiment.provenance import code_version
 
     started = time.monotonic()
     mine = code_version()
@@ -48,7 +48,7 @@ def run_spec(spec: TrialSpec) -> dict:
         if spec.backend != "inprocess":
             raise ValueError(f"run_spec runs the inprocess backend, not {spec.backend!r}")
         from tic_bringup.rollout import Strategy
-        from tic_bringup.sim_env import run_inprocess_trial
+        from tic_experiment.sim_env import run_inprocess_trial
 
         args = SimpleNamespace(**spec.settings, additions=tuple(spec.additions))
         result = run_inprocess_trial(args, spec.object_name, Strategy(spec.strategy), spec.trial, spec.seed)
@@ -67,7 +67,7 @@ def error_result(spec: TrialSpec, error: BaseException, wall_seconds: float = 0.
 
 def stamp(result: TrialResult, spec: TrialSpec, version=None) -> TrialResult:
     """Write the trial's provenance into its result."""
-    from tic_bringup.provenance import code_version
+    from tic_experiment.provenance import code_version
 
     version = version or code_version()
     result.experiment = f"{spec.row}_{spec.object_name}"

@@ -53,7 +53,7 @@ class InProcessConfig:
     # gives GRAPH_CAMERA_LATENCY_S, the graph's. Rounded to tactile ticks.
     camera_latency: float = 0.0
     # SimParams fields scaled after the trial's randomisation ((field, factor) pairs): a sensitivity band's
-    # level (tic_bringup.band); () = the object file's constants, as Table I runs them.
+    # level (tic_experiment.band); () = the object file's constants, as Table I runs them.
     sim_scales: tuple = ()
 
 
@@ -235,7 +235,7 @@ def run_inprocess_trial(args, obj, strategy: Strategy, trial: int, seed: int) ->
     object_name = obj.name
     additions = Addition.parse(getattr(args, "additions", ()))
     calibration = None
-    if getattr(args, "calibration_file", None):   # a band level's own slip calibration (tic_bringup.band)
+    if getattr(args, "calibration_file", None):   # a band level's own slip calibration (tic_experiment.band)
         from tic_reactive.calibration import SlipCalibration
 
         calibration = SlipCalibration.load(args.calibration_file)

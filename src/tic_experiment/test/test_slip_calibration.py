@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from tic_bringup import slip_calibration as sc
+from tic_experiment import slip_calibration as sc
 from tic_hand_driver.hand_model import PRESETS, HandModel
 from tic_objects.objects import load_object
 

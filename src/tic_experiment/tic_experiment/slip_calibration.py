@@ -1,7 +1,7 @@
 """The paper's slip calibration (Falco et al. 2018, sec. IV-C, Fig. 4) run against the simulator.
 
     make calibration        # both objects into src/tic_objects/config (and docs/figures); rerun after a physics change
-    ./tic run tic_bringup slip_calibration --procedure static --out-dir /tmp/cal   # the supported settle
+    ./tic run tic_experiment slip_calibration --procedure static --out-dir /tmp/cal   # the supported settle
 
 Two procedures. The paper: "we collected 50 force samples using random motor commands and deactivating
 the reactive control module". `motion` takes that most literally: per sample the operator puts the

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy import optimize, stats
 
-from tic_bringup.stats import Z_95, compare_rates, fisher_exact, wilson_interval
+from tic_experiment.stats import Z_95, compare_rates, fisher_exact, wilson_interval
 
 
 def _score_test_bounds(k, n, z=Z_95):

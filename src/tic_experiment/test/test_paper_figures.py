@@ -5,15 +5,15 @@ from __future__ import annotations
 
 import pytest
 
-from tic_bringup.paper_figures import (
+from tic_bringup.trial import RolloutSummary, TrialResult
+from tic_experiment.paper_figures import (
     PAPER_COSTS,
     median_reactions,
     summarise_paper,
     summarise_trials,
     zero_from,
 )
-from tic_bringup.report import fig7_table, fig8_table, write_report
-from tic_bringup.trial import RolloutSummary, TrialResult
+from tic_experiment.report import fig7_table, fig8_table, write_report
 
 
 def _trial(index, status, costs, reactions, strategy="tic", additions=(), obj="cup"):
@@ -82,8 +82,8 @@ def test_every_transcribed_cost_is_a_cost(key):
 
 
 def test_the_best_row_is_run_by_default_with_its_additions_for_every_strategy():
-    from tic_bringup.plan import BEST_ROW, DEFAULT_ROWS, Row
     from tic_bringup.rollout import Strategy
+    from tic_experiment.plan import BEST_ROW, DEFAULT_ROWS, Row
 
     assert BEST_ROW in DEFAULT_ROWS
     best = Row.parse(BEST_ROW)
@@ -93,8 +93,8 @@ def test_the_best_row_is_run_by_default_with_its_additions_for_every_strategy():
 
 
 def test_best_row_table_beside_the_paper_tic_on_the_same_seeds():
-    from tic_bringup.report import best_row_table
-    from tic_bringup.stats import fisher_exact
+    from tic_experiment.report import best_row_table
+    from tic_experiment.stats import fisher_exact
 
     paper = [_trial(i, "learned" if i < 6 else "slipped", [0.5] * 4, [0] * 4) for i in range(10)]
     best = [_trial(i, "learned", [0.5] * 3, [0] * 3, additions=("prev_command",)) for i in range(10)]
