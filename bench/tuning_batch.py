@@ -9,6 +9,7 @@ per (object, row). What docs/experiment.md's tuning tables were measured with:
     python bench/tuning_batch.py --objects cup --trials 20 --max-policy-iter 150
     python bench/tuning_batch.py --objects cup --first 4 --trials 1 --noise-offsets 0 1 2 3 --reflex-burst 5
     python bench/tuning_batch.py --objects cup --trials 20 --camera-latency 0.07
+    python bench/tuning_batch.py --objects cup --trials 12 --sim-scale roll_gain_rad=0.5
 
 (Until session 9 the default latency was 0; it is now the graph's 94 ms, as in the experiment runner.)
 
@@ -65,6 +66,9 @@ def main(argv=None) -> int:
     p.add_argument("--noise-offsets", type=int, nargs="*", default=[0],
                    help="run each trial again with the simulator's and camera's noise drawn from seed + offset "
                         "(the same hand, object and random first actions): how much an outcome owes to the noise")
+    p.add_argument("--sim-scale", nargs="*", default=[], metavar="FIELD=FACTOR",
+                   help="SimParams fields scaled after each trial's randomisation, as the band's levels do "
+                        "(the object file's slip calibration is kept, not taken again as the band does)")
     a = p.parse_args(argv)
     from tic_bringup import learning
     from tic_bringup.rollout import Strategy
@@ -119,7 +123,8 @@ def main(argv=None) -> int:
     sim_env.InProcessHandEnv.__init__ = init
     args = Namespace(dt=0.25, horizon=16, hold_time=10.0, max_rollouts=a.max_rollouts,
                      max_policy_iter=a.max_policy_iter, additions=tuple(a.additions), camera_latency=a.camera_latency,
-                     learner_overrides={k: float(v) for k, v in (x.split("=") for x in a.set)})
+                     learner_overrides={k: float(v) for k, v in (x.split("=") for x in a.set)},
+                     sim_scales={k: float(v) for k, v in (x.split("=") for x in a.sim_scale)})
     rows = []
     for obj in a.objects:
         for name in a.strategies:

@@ -43,8 +43,28 @@ def test_levels_with_unit_factors_share_one_nominal_run():
     planned = band.runs(args)
     assert "nominal" in planned and planned["nominal"] == {}
     assert set(planned) == {"nominal", "turning_resistance_low", "turning_resistance_high", "friction_low",
-                            "friction_high", "fsr_sensing_width_low", "fsr_sensing_width_centre"}
+                            "friction_high", "fsr_sensing_width_low", "fsr_sensing_width_centre",
+                            "rolling_gain_low", "rolling_gain_centre"}
     assert band.level_name(band.BAND["fsr_sensing_width"], "high") == "nominal"
+    assert band.level_name(band.BAND["rolling_gain"], "high") == "nominal"
+
+
+def test_the_rolling_gain_level_scales_the_turn_a_differential_stroke_gives():
+    """(R1): phi_kin is linear in G_roll, so a thumb-only stroke turns the hand's object by the factor's share.
+    Checked on the simulator's settled yaw, not on the formula the band scales."""
+    constant = band.BAND["rolling_gain"]
+
+    def settled_yaw(params):
+        model = HandModel(params, seed=0)
+        command = np.array(model.hold_stroke) + np.array([0.05, 0.0, 0.0])   # the thumb closes further: a roll
+        model.step(command, 3.0)                        # 3 s: the actuators and the roll settle
+        return model.truth.yaw
+
+    nominal = settled_yaw(PRESETS["cup"])
+    assert abs(nominal) > np.radians(2.0)
+    for level, factor in zip(band.LEVELS, constant.factors, strict=True):
+        turned = settled_yaw(scaled_params(PRESETS["cup"], constant.scales(level)))
+        assert turned == pytest.approx(factor * nominal, rel=0.05)
 
 
 def test_runner_scales_and_calibration_enter_the_configuration_hash(tmp_path):

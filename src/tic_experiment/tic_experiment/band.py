@@ -64,11 +64,17 @@ BAND: dict[str, BandConstant] = {c.name: c for c in (
         "FSR 406 active square 38 mm less 0.5 mm edges (datasheet, integration guide) down to the ~12 mm flat "
         "front of a fingertip; the object files' value is the high end"),
     BandConstant(
+        "rolling_gain", ("roll_gain_rad",), (0.5, 0.75, 1.0),
+        "x G_roll (3 / 4.5 / 6 rad per unit differential stroke)",
+        "tangential tip travel per unit stroke over the object's radius: 0.10-0.20 m of travel for a ~100 mm "
+        "finger (a 90 deg curl moves its tip 157 mm) at R = 35 mm gives 3-6 rad; the object files' value is the "
+        "high end. It sets the plant's loop gain under a linear feedback policy (docs/experiment.md)"),
+    BandConstant(
         "creep", ("viscous_friction_s_per_m",), (0.25, 1.0, 2.5),
         "x b (5 / 20 / 50 s/m)",
         "velocity strengthening of polymer friction, assumed (rate-and-state a 0.005-0.05); not in the default band"),
 )}
-DEFAULT_CONSTANTS = ("turning_resistance", "friction", "fsr_sensing_width")
+DEFAULT_CONSTANTS = ("turning_resistance", "friction", "fsr_sensing_width", "rolling_gain")
 
 
 def level_name(constant: BandConstant, level: str) -> str:
