@@ -76,6 +76,15 @@ def test_tracker_follows_the_simulated_yaw(ros_context, wait):
             while time.monotonic() < t_end:
                 command_pub.publish(command)
                 time.sleep(0.1)
+        # Hold the rolled pose until the sample is big enough: at load 25 on the 2 cores the image path
+        # has delivered 2 frames/s, so a fixed 4.5 s window gave 10 detections (a sample size, not a rate).
+        t_end = time.monotonic() + 20.0
+        while time.monotonic() < t_end:
+            with lock:
+                if sum(s.detected for _, s in states) > 20:
+                    break
+            command_pub.publish(command)
+            time.sleep(0.1)
         with lock:
             truth_sorted = sorted(truth)
             detections = [(t, s) for t, s in states if s.detected]
