@@ -1,7 +1,7 @@
 """Tuning batches (tuning seeds only): in-process trials, one JSON line per trial ("ROW {...}") with the
 final yaw, reactions, mean E_r, each rollout's detail (largest turn rate in deg/s of the
 measured yaw, smallest grip, largest step change of u_p, slip) and the policy optimiser's
-(iterations, status, J before, J after, predicted final yaw) per update, then one SUMMARY line
+(iterations, status, J before, J after, predicted final yaw, its predicted std) per update, then one SUMMARY line
 per (object, row). What docs/experiment.md's tuning tables were measured with:
 
     python bench/tuning_batch.py --objects cup bottle --strategies tic --trials 10
@@ -83,7 +83,8 @@ def main(argv=None) -> int:
         r = self.last_report
         updates.append(None if r is None else (
             r.optimisation.n_iterations, r.optimisation.status.name, round(r.optimisation.J_initial, 3),
-            round(r.optimisation.J, 3), round(float(np.degrees(r.prediction.means[-1][0])), 1)))
+            round(r.optimisation.J, 3), round(float(np.degrees(r.prediction.means[-1][0])), 1),
+            round(float(np.degrees(np.sqrt(r.prediction.covs[-1][0, 0]))), 1)))
         return policy
 
     learning.TicLearner.update = update
