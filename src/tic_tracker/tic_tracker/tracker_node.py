@@ -56,6 +56,12 @@ _TRACKER_PARAMETERS = {
     "max_reprojection_error_px": (2.5, "[px] RMS corner error above which a pose is rejected", (0.1, 50.0)),
     "consistency_chi2": (30.0, "[1] chi^2 of a marker's axis against the reference's beyond which it is not on "
                          "the object (a spare print, a moved marker) and is rejected", (1.0, 1e6)),
+    "corner_shift_px": (0.2, "[px] RMS of the corner error common to a marker's four corners (invisible in the "
+                        "fit's residual, parallax between markers): part of yaw_std (bench/tracker_corner_error.py)",
+                        (0.0, 10.0)),
+    "roi_margin_px": (24.0, "[px] after a detected frame the next is searched in the box of the layout projected "
+                      "at that pose, widened by this (at least one marker side); the full frame when nothing of "
+                      "the layout is found there; 0 = always the full frame", (0.0, 1000.0)),
 }
 _NODE_PARAMETERS = {
     "marker_layout_file": ("", "YAML with a top-level marker_layout key (e.g. the object file); replaces "
@@ -90,7 +96,7 @@ class TrackerNode(Node):
         self.create_subscription(CameraInfo, "camera/camera_info", self._on_camera_info, qos_profile_sensor_data)
         # sensor-data QoS with the configured depth: at the default 1 a frame waits behind no older one (in
         # the demo graph object states were 93 ms old, median, with sensor data's depth 5, and 86 ms with 1:
-        # tic_bringup.yaw_lag; most of the age is rendering and detection, not the queue)
+        # tic_experiment.yaw_lag; most of the age is rendering and detection, not the queue)
         self.create_subscription(Image, "camera/image_raw", self._on_image,
                                  QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.config.image_queue_depth,
                                             reliability=ReliabilityPolicy.BEST_EFFORT,
