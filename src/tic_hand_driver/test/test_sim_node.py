@@ -13,7 +13,7 @@ pytestmark = pytest.mark.ros
 
 rclpy = pytest.importorskip("rclpy")
 from rclpy.parameter import Parameter  # noqa: E402
-from rclpy.qos import qos_profile_sensor_data  # noqa: E402
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data  # noqa: E402
 from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
 
 from tic_hand_driver.sim_node import LATCHED_1, RELIABLE_10, SimHandNode  # noqa: E402
@@ -279,7 +279,7 @@ def test_the_camera_publishes_from_its_own_process_with_exposure_stamps_and_the_
     sim = ros_context.add(SimHandNode(
         context=ros_context.context, cli_args=["--ros-args", "-r", "camera/image_raw:=cam/raw"],
         parameter_overrides=[Parameter("randomise", value=False), Parameter("seed", value=1),
-                             Parameter("camera_rate_hz", value=20.0)]))
+                             Parameter("camera_rate_hz", value=20.0), Parameter("tactile_rate_hz", value=100.0)]))
     node = ros_context.add(rclpy.create_node("stamp_probe", context=ros_context.context))
     lock, tick_stamps, image_stamps = threading.Lock(), set(), []
 
@@ -291,14 +291,34 @@ def test_the_camera_publishes_from_its_own_process_with_exposure_stamps_and_the_
         with lock:
             image_stamps.append((msg.header.stamp.sec, msg.header.stamp.nanosec))
 
-    node.create_subscription(Tactile, "tactile", on_tactile, RELIABLE_10)
+    deep = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=200)
+    node.create_subscription(Tactile, "tactile", on_tactile, deep)
     node.create_subscription(Image, "cam/raw", on_image, qos_profile_sensor_data)
     assert wait(lambda: len(image_stamps) > 8, 60.0), "no images on the remapped topic"
-    time.sleep(0.2)                                   # the ticks of the last frames have arrived
+
+    def covered():
+        """The frames (but the first two: they may come before the first tick) whose time the received
+        ticks span; the executor of this loaded process takes the tactile samples seconds behind.
+        Called with the lock held."""
+        if not tick_stamps:
+            return []
+        first, last = min(tick_stamps), max(tick_stamps)
+        return [stamp for stamp in image_stamps[2:] if first <= stamp <= last]
+
+    def enough():
+        with lock:
+            return len(covered()) >= 5
+    assert wait(enough, 30.0), (len(tick_stamps), len(image_stamps))
     with lock:
-        later = image_stamps[2:]                      # the first frame may come before the first tick
-        # every frame shows a tick's state and carries that tick's stamp (the exposure), not its own time
-        assert later and all(stamp in tick_stamps for stamp in later), (later[:3], sorted(tick_stamps)[:3])
+        later = covered()
+        ticks = sorted(sec * 10**9 + nanosec for sec, nanosec in tick_stamps)
+    # A frame shows a tick's state and carries that tick's stamp (the exposure): on the 10 ms grid of
+    # the ticks before it to the nanosecond, which a stamp of the frame's own time would never be. (The
+    # grid of the nearest tick received before it, not the set of samples: this loaded executor takes
+    # them seconds late and its queue drops some; the grid itself moves only in the first callbacks.)
+    ns = [sec * 10**9 + nanosec for sec, nanosec in later]
+    off_grid = [t for t in ns if (t - max(k for k in ticks if k <= t)) % 10_000_000 != 0]
+    assert not off_grid, (len(off_grid), len(ns), off_grid[:3])
     camera = sim._camera
     assert camera.pid != os.getpid() and camera.pid in _children(os.getpid())
     names = [name for name, _ in node.get_node_names_and_namespaces()]
