@@ -269,3 +269,51 @@ def test_short_learning_run_on_the_toy_hand():
         learner.add_rollout(xs, us)
     learned_cost = cost(xs).sum()
     assert learned_cost < 0.6 * random_cost, (random_cost, learned_cost)
+
+
+def test_bfgs_line_search_reaches_the_rosenbrock_minimum_with_wolfe_steps():
+    # Oracle: Rosenbrock's known minimum J = 0 at (1, ..., 1); every accepted point must lower J
+    # (the sufficient-decrease half of the line search) and the budget counts line searches.
+    from scipy.optimize import rosen, rosen_der
+
+    from tic_pilco.optimize import PolicyOptimiser
+
+    values = []
+
+    def objective(theta):
+        values.append(rosen(theta))
+        return rosen(theta), rosen_der(theta)
+
+    result = optimize_policy(objective, np.full(4, -1.0), max_iter=150, method=PolicyOptimiser.BFGS_LINE_SEARCH)
+    assert result.J < 1e-10
+    np.testing.assert_allclose(result.theta, np.ones(4), atol=1e-5)
+    assert result.n_iterations <= 150 and result.n_evaluations == len(values)
+    few = optimize_policy(objective, np.full(4, -1.0), max_iter=3, method="bfgs_line_search")
+    assert few.n_iterations == 3 and few.status is OptimStatus.ITERATION_LIMIT and few.J < few.J_initial
+    # each line search is capped at its evaluation budget
+    capped = optimize_policy(objective, np.full(4, -1.0), max_iter=5, method="bfgs_line_search",
+                             max_evaluations_per_line_search=3)
+    assert capped.n_evaluations <= 1 + 5 * 3
+
+
+def test_bfgs_line_search_bisects_back_from_a_failing_prediction_and_extrapolates_on_flat_ground():
+    # A prediction that fails beyond |theta| > 2 (as a covariance that loses definiteness far out) does
+    # not end the search: the trial step is bisected back. The objective is a flat plateau (gradient 1e-8,
+    # like the saturating cost far from the goal) around a well at theta = 1.5: the first step of
+    # length |g| / (1 + |g|^2) ~ 1e-8 must be extrapolated (by up to 5x per evaluation) to get anywhere.
+    from tic_pilco.gaussian_block import NotPositiveDefiniteError
+    from tic_pilco.optimize import PolicyOptimiser
+
+    def objective(theta):
+        if np.any(np.abs(theta) > 2.0):
+            raise NotPositiveDefiniteError("covariance not positive definite")
+        r2 = float(np.sum((theta - 1.5) ** 2))
+        J = -np.exp(-r2 / 0.5) - 1e-8 * float(np.sum(theta))
+        g = np.exp(-r2 / 0.5) * 2.0 * (theta - 1.5) / 0.5 - 1e-8
+        return J, g
+
+    result = optimize_policy(objective, np.zeros(2), max_iter=60, method=PolicyOptimiser.BFGS_LINE_SEARCH)
+    assert result.status is not OptimStatus.INVALID_PREDICTION
+    np.testing.assert_allclose(result.theta, 1.5, atol=1e-3)
+    with pytest.raises(ValueError, match="bounds"):
+        optimize_policy(objective, np.zeros(2), bounds=[(0, 1)] * 2, method="bfgs_line_search")

@@ -10,7 +10,21 @@ definiteness far from the data), the search stops and the best finite theta seen
 status NONFINITE: nothing learned so far is lost. The same holds when, after a valid start, the
 prediction itself fails numerically at a trial theta (a predicted covariance that is not positive
 semi-definite, e.g. the round-off of beta^T Q beta - M^2 in an RBF policy whose weights grew very
-large): status INVALID_PREDICTION. Pure numpy/scipy, no rclpy.
+large): status INVALID_PREDICTION.
+
+Two optimisers (`PolicyOptimiser`): scipy's L-BFGS-B (the default; max_iter counts its iterations)
+and BFGS_LINE_SEARCH, the method pilco-matlab's util/minimize.m applies to PILCO's policies (its
+default for fewer than 1000 parameters), written here from its description: dense BFGS from the
+identity, each iteration one line search along -H g that starts from the previous accepted step
+length capped at unit length in parameter space, extrapolates by cubic fits (1.1 to 5 times the
+step) while the slope stays steep, interpolates by cubic fits (kept 10 % inside the bracket) and
+accepts a point whose value is not above the start's and whose slope is at most half the start's
+in size (Wolfe-Powell, sigma 0.5, rho 0); at most max_evaluations_per_line_search evaluations each
+(opt.MFEPLS = 30 in settings_cp.m); max_iter then counts line searches (opt.length = 150). A trial
+point where the prediction fails or is not finite is bisected back towards the last good one
+instead of ending the search. A failed line search is followed by one more (from the best point it
+reached, with the same H, as minimize.m's BFGS does); two in a row end it.
+Pure numpy/scipy, no rclpy.
 """
 
 from __future__ import annotations
@@ -20,6 +34,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import minimize
+
+
+class PolicyOptimiser(enum.StrEnum):
+    LBFGSB = "lbfgsb"                        # scipy's L-BFGS-B, max_iter iterations
+    BFGS_LINE_SEARCH = "bfgs_line_search"    # minimize.m's method (module docstring), max_iter line searches
 
 
 class OptimStatus(enum.Enum):
@@ -50,7 +69,9 @@ class _InvalidPrediction(Exception):
 
 
 def optimize_policy(objective, theta0, max_iter: int = 50, bounds=None, gtol: float = 1e-12,
-                    ftol: float = 1e-15, restart_after_line_search_failure: bool = False) -> PolicyOptimResult:
+                    ftol: float = 1e-15, restart_after_line_search_failure: bool = False,
+                    method: PolicyOptimiser = PolicyOptimiser.LBFGSB,
+                    max_evaluations_per_line_search: int = 30) -> PolicyOptimResult:
     """Minimise objective(theta) -> (J, dJ/dtheta) from theta0 (warm start) with L-BFGS-B.
 
     max_iter bounds the iterations (each iteration costs one or a few objective evaluations).
@@ -67,10 +88,22 @@ def optimize_policy(objective, theta0, max_iter: int = 50, bounds=None, gtol: fl
     again; a second failure in a row ends it). The curvature pairs L-BFGS-B collected on an
     ill-conditioned stretch (e.g. an RBF policy's clustered centres) are what make its next line search
     fail; cleared, the search can go on. Off by default (the hand's learner uses one run).
+
+    method: PolicyOptimiser.BFGS_LINE_SEARCH runs minimize.m's method instead (module docstring);
+    max_iter is then the number of line searches, bounds and the tolerances do not apply, and
+    restart_after_line_search_failure is its built-in behaviour.
     """
     theta0 = np.asarray(theta0, dtype=float).copy()
     if int(max_iter) < 1:
         raise ValueError(f"max_iter must be >= 1, got {max_iter}")
+    try:
+        method = PolicyOptimiser(method)
+    except ValueError:
+        raise ValueError(f"method must be one of {[m.value for m in PolicyOptimiser]}, got {method!r}") from None
+    if method is PolicyOptimiser.BFGS_LINE_SEARCH:
+        if bounds is not None:
+            raise ValueError("bounds are not supported by the BFGS line-search optimiser; use method='lbfgsb'")
+        return _bfgs_line_search(objective, theta0, int(max_iter), int(max_evaluations_per_line_search))
     best = {"J": np.inf, "theta": theta0.copy(), "n": 0, "J0": None}
 
     def fun(theta):
@@ -121,3 +154,165 @@ def optimize_policy(objective, theta0, max_iter: int = 50, bounds=None, gtol: fl
     # The objective installs theta into the policy on each call; the caller installs result.theta.
     return PolicyOptimResult(theta=best["theta"], J=best["J"], J_initial=best["J0"], n_iterations=n_iter,
                              n_evaluations=best["n"], status=status, message=message)
+
+
+# ----------------------------------------------------------------------------------------------
+# BFGS with minimize.m's line search (module docstring)
+
+_EXTRAPOLATE_MIN, _EXTRAPOLATE_MAX = 1.1, 5.0   # an extrapolated step grows by 1.1 .. 5 times
+_INTERPOLATE_MARGIN = 0.1                       # an interpolated point stays 10 % inside its bracket
+_SLOPE_FRACTION = 0.5                           # accept |slope| <= 0.5 |initial slope|
+
+
+@dataclass
+class _Point:
+    """A point on the search line: distance a along the direction, value f, gradient g, slope g.d."""
+
+    a: float
+    f: float
+    g: np.ndarray | None
+    slope: float
+
+    @property
+    def good(self) -> bool:
+        return bool(np.isfinite(self.f) and np.isfinite(self.slope))
+
+
+def _cubic_minimum(x: float, df: float, s0: float, s1: float, extrapolate: bool) -> float:
+    """The minimiser z of the cubic through (0, 0) with slope s0 and (x, df) with slope s1, kept
+    in [1.1 x, 5 x] when extrapolating and in [0.1 x, 0.9 x] when interpolating (x/2 or 5 x when
+    the cubic has no usable minimum)."""
+    A = -6.0 * df + 3.0 * (s0 + s1) * x
+    B = 3.0 * df - (2.0 * s0 + s1) * x
+    disc = B * B - A * s0 * x
+    with np.errstate(all="ignore"):
+        z = -s0 * x * x / (B + np.sqrt(disc)) if disc >= 0 else np.nan
+    if extrapolate:
+        if not np.isfinite(z) or z < x or z > _EXTRAPOLATE_MAX * x:
+            z = _EXTRAPOLATE_MAX * x
+        return max(z, _EXTRAPOLATE_MIN * x)
+    if not np.isfinite(z) or z < 0 or z > x:
+        z = x / 2.0
+    return min(max(z, _INTERPOLATE_MARGIN * x), (1.0 - _INTERPOLATE_MARGIN) * x)
+
+
+def _bfgs_line_search(objective, theta0, max_line_searches: int, max_evals: int) -> PolicyOptimResult:
+    if max_evals < 2:
+        raise ValueError(f"max_evaluations_per_line_search must be >= 2, got {max_evals}")
+    n_evals = [0]
+
+    def evaluate(theta):
+        """(J, gradient), or (nan, None) where the prediction fails (ValueError, LinAlgError) or is not finite."""
+        n_evals[0] += 1
+        try:
+            J, grad = objective(theta)
+        except (ValueError, np.linalg.LinAlgError):
+            return np.nan, None
+        grad = np.asarray(grad, dtype=float)
+        if not (np.isfinite(J) and np.all(np.isfinite(grad))):
+            return np.nan, None
+        return float(J), grad
+
+    try:
+        J0, g0 = objective(theta0)
+    except (ValueError, np.linalg.LinAlgError):
+        raise                                        # at the warm start: a real error, report it as is
+    n_evals[0] = 1
+    g0 = np.asarray(g0, dtype=float)
+    if not (np.isfinite(J0) and np.all(np.isfinite(g0))):
+        raise ValueError(f"the objective is not finite at the warm start theta0 (J={J0}); "
+                         "check the initial state distribution and the model")
+    J0 = float(J0)
+    x, f, g = theta0.copy(), J0, g0
+    H = np.eye(x.size)
+    direction = -g
+    slope = float(direction @ g)
+    step = 1.0 / (1.0 - slope)                       # the first step: 1 / (1 + |g|^2) along -g
+    searches, previous_failed = 0, False
+    status, message = OptimStatus.ITERATION_LIMIT, f"{max_line_searches} line searches"
+    while searches < max_line_searches:
+        norm = float(np.linalg.norm(direction))
+        if norm == 0.0 or not slope < 0.0:
+            if not np.any(g):
+                status, message = OptimStatus.CONVERGED, "zero gradient"
+                break
+            direction, slope, norm = -g, -float(g @ g), float(np.linalg.norm(g))   # not a descent direction
+        step = max(min(step, 1.0 / norm), 1e-7 / norm)   # at most unit length in parameter space
+        point, ok = _line_search(evaluate, x, f, g, direction, slope, step, max_evals)
+        searches += 1
+        if point.a > 0 and point.f <= f:
+            x_new, g_new = x + point.a * direction, point.g
+            if ok:
+                t, y = x_new - x, g_new - g
+                ty = float(t @ y)
+                if ty > 0:                           # the Wolfe slope condition makes it so; guard round-off
+                    Hy = H @ y
+                    H = H + (ty + y @ Hy) / ty ** 2 * np.outer(t, t) - (np.outer(Hy, t) + np.outer(t, Hy)) / ty
+            x, f, g = x_new, point.f, g_new
+            step = point.a
+        if not ok:
+            if previous_failed:
+                status, message = OptimStatus.LINE_SEARCH_FAILED, "two line searches in a row failed"
+                break
+            previous_failed = True                   # one more from the point reached (minimize.m keeps H)
+        else:
+            previous_failed = False
+        direction = -H @ g
+        slope = float(direction @ g)
+    return PolicyOptimResult(theta=x, J=f, J_initial=J0, n_iterations=searches, n_evaluations=n_evals[0],
+                             status=status, message=message)
+
+
+def _line_search(evaluate, x0, f0, g0, d, s0, a, max_evals):
+    """One line search from x0 along d (slope s0 < 0), first trial step a: returns (best point, Wolfe met).
+
+    The best point never has a value above f0 (it is the start itself when nothing better was found)."""
+    start = _Point(0.0, f0, g0, s0)
+    threshold = _SLOPE_FRACTION * abs(s0)
+
+    def probe(a_):
+        J, grad = evaluate(x0 + a_ * d)
+        return _Point(a_, J, grad, float(grad @ d) if grad is not None else np.nan)
+
+    def accepted(p):                                 # value not above the start's and a flat enough slope
+        return p.good and p.f <= f0 and abs(p.slope) <= threshold
+
+    evals = 0
+
+    def probe_or_bisect(a_, good):
+        """The point at a_, bisected back towards the good point while the evaluation fails; None when
+        the line search's evaluations run out first."""
+        nonlocal evals
+        while evals < max_evals:
+            evals += 1
+            p = probe(a_)
+            if p.good:
+                return p
+            a_ = 0.5 * (good.a + a_)
+        return None
+
+    lower, before = start, start                     # lower: the furthest point that still descends
+    # extrapolate while the value stays at or below f0 and the slope is still steep and negative
+    while True:
+        trial = probe_or_bisect(a, lower)
+        if trial is None:
+            return lower, False
+        if not (trial.f <= f0 and trial.slope < -threshold) or evals >= max_evals:
+            break
+        before, lower = lower, trial
+        a = before.a + _cubic_minimum(lower.a - before.a, lower.f - before.f, before.slope, lower.slope, True)
+    upper = trial
+    # interpolate inside [lower, upper] until a point meets both conditions
+    while True:
+        best = upper if upper.f < lower.f else lower
+        if accepted(best) or evals >= max_evals:
+            return best, accepted(best)
+        width = upper.a - lower.a
+        a = lower.a + _cubic_minimum(width, upper.f - lower.f, lower.slope, upper.slope, False)
+        mid = probe_or_bisect(a, lower)
+        if mid is None:
+            return best, False
+        if mid.f > f0 or mid.slope > 0:
+            upper = mid
+        else:
+            lower = mid

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tic_pilco.optimize import PolicyOptimResult, optimize_policy
+from tic_pilco.optimize import PolicyOptimiser, PolicyOptimResult, optimize_policy
 from tic_pilco.propagation import PolicyObjective, PredictedTrajectory, predict_trajectory
 from tic_pilco.trig import TrigAugmentation
 
@@ -68,6 +68,9 @@ class PilcoLearner:
     max_policy_iter : L-BFGS-B iteration budget per update.
     restart_after_line_search_failure : on a failed line search, go on from the best theta with a cleared
         memory while the budget lasts (tic_pilco.optimize.optimize_policy). Off by default.
+    policy_optimiser : tic_pilco.optimize.PolicyOptimiser: L-BFGS-B (default; max_policy_iter iterations)
+        or BFGS_LINE_SEARCH, pilco-matlab's minimize.m method (max_policy_iter line searches, each with at
+        most max_evaluations_per_line_search evaluations; settings_cp.m: 150 and 30).
     add_observation_noise_to_predictions : add the GP's observation-noise variances to every predicted
         state covariance. Off by default, as in PILCO (propagation.predict_trajectory).
     angle_indices : None (no augmentation), or the indices of angles in the raw state, augmented by
@@ -80,7 +83,8 @@ class PilcoLearner:
     def __init__(self, policy, cost, model_factory, horizon: int, initial_mean, initial_cov,
                  max_policy_iter: int = 50, add_observation_noise_to_predictions: bool = False, angle_indices=None,
                  policy_inputs=None, model_inputs=None, carry_previous_action: bool = False, initial_action=None,
-                 restart_after_line_search_failure: bool = False):
+                 restart_after_line_search_failure: bool = False,
+                 policy_optimiser: PolicyOptimiser = PolicyOptimiser.LBFGSB, max_evaluations_per_line_search: int = 30):
         self.policy = policy
         self.cost = cost
         self.model_factory = model_factory
@@ -118,6 +122,14 @@ class PilcoLearner:
         self.initial_action = None if initial_action is None else self._action_vector(initial_action, "initial_action")
         self.max_policy_iter = int(max_policy_iter)
         self.restart_after_line_search_failure = bool(restart_after_line_search_failure)
+        try:
+            self.policy_optimiser = PolicyOptimiser(policy_optimiser)
+        except ValueError:
+            raise ValueError(f"policy_optimiser must be one of {[m.value for m in PolicyOptimiser]}, "
+                             f"got {policy_optimiser!r}") from None
+        if int(max_evaluations_per_line_search) < 2:
+            raise ValueError(f"max_evaluations_per_line_search must be >= 2, got {max_evaluations_per_line_search}")
+        self.max_evaluations_per_line_search = int(max_evaluations_per_line_search)
         self.add_observation_noise_to_predictions = bool(add_observation_noise_to_predictions)
         self._inputs: list[np.ndarray] = []
         self._targets: list[np.ndarray] = []
@@ -226,7 +238,9 @@ class PilcoLearner:
                                     add_observation_noise_to_predictions=self.add_observation_noise_to_predictions,
                                     augmentation=self.augmentation, carried_actions=carried)
         result = optimize_policy(objective, self.policy.get_theta(), max_iter=self.max_policy_iter,
-                                 restart_after_line_search_failure=self.restart_after_line_search_failure)
+                                 restart_after_line_search_failure=self.restart_after_line_search_failure,
+                                 method=self.policy_optimiser,
+                                 max_evaluations_per_line_search=self.max_evaluations_per_line_search)
         self.policy.set_theta(result.theta)
         return result
 

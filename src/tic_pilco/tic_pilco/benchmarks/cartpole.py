@@ -48,6 +48,7 @@ import numpy as np
 from tic_pilco.benchmarks.integrate import rk4_hold
 from tic_pilco.costs import TrigSaturatingCost
 from tic_pilco.gp import GPDynamicsModel
+from tic_pilco.optimize import PolicyOptimiser
 from tic_pilco.pilco import PilcoLearner
 from tic_pilco.policies import PseudoTargetRBFPolicy, RandomActionPolicy
 from tic_pilco.trig import TrigAugmentation
@@ -171,7 +172,9 @@ class LearnerSettings:
     """How tic_pilco's learner is configured for the benchmark (a row of the comparison)."""
 
     name: str = "pilco_settings"
-    max_policy_iter: int = 150        # opt.length
+    optimiser: PolicyOptimiser = PolicyOptimiser.BFGS_LINE_SEARCH   # minimize.m's BFGS (its default below 1000)
+    max_policy_iter: int = 150        # opt.length: line searches (L-BFGS-B: iterations)
+    evaluations_per_line_search: int = 30   # opt.MFEPLS
     gp_restarts: int = 0              # train.m: one start (the previous hyperparameters)
     gp_warm_start: bool = True        # train.m starts from dynmodel.hyp
     sparse_threshold: int = 300       # dynmodel.induce = zeros(300, 0, 1): FITC above 300 points
@@ -181,12 +184,16 @@ class LearnerSettings:
     restart_line_search: bool = False  # optimize_policy's restart_after_line_search_failure
 
 
-# The rows of the comparison: "pilco_settings" is settings_cp.m's configuration on tic_pilco's learner
-# (L-BFGS-B in place of minimize.m); the others are additions, each named for what it adds.
+# The rows of the comparison: "pilco_settings" is settings_cp.m's configuration on tic_pilco's learner,
+# with minimize.m's optimiser (tic_pilco.optimize.PolicyOptimiser.BFGS_LINE_SEARCH); the others are
+# variations, each named for what it changes ("lbfgsb": scipy's L-BFGS-B in its place, as before issue 26;
+# restart_ls*: L-BFGS-B with restarts after a failed line search, and a full GP to 1000 points).
 SETTINGS = {s.name: s for s in (
     LearnerSettings(),
-    LearnerSettings(name="restart_ls", restart_line_search=True),
-    LearnerSettings(name="restart_ls_full_gp", restart_line_search=True, sparse_threshold=1000, gp_max_snr=500.0),
+    LearnerSettings(name="lbfgsb", optimiser=PolicyOptimiser.LBFGSB),
+    LearnerSettings(name="restart_ls", optimiser=PolicyOptimiser.LBFGSB, restart_line_search=True),
+    LearnerSettings(name="restart_ls_full_gp", optimiser=PolicyOptimiser.LBFGSB, restart_line_search=True,
+                    sparse_threshold=1000, gp_max_snr=500.0),
 )}
 
 
@@ -236,7 +243,9 @@ def run_trial(seed: int, scenario: CartPoleScenario = CartPoleScenario(), settin
     learner = PilcoLearner(policy, cost, (lambda: gp) if settings.gp_warm_start else new_gp,
                            horizon=scenario.horizon, initial_mean=scenario.initial_mean,
                            initial_cov=scenario.initial_cov, max_policy_iter=settings.max_policy_iter,
-                           angle_indices=[ANGLE_INDEX], restart_after_line_search_failure=settings.restart_line_search)
+                           angle_indices=[ANGLE_INDEX], restart_after_line_search_failure=settings.restart_line_search,
+                           policy_optimiser=settings.optimiser,
+                           max_evaluations_per_line_search=settings.evaluations_per_line_search)
     result = TrialResult(seed=seed, settings=settings.name)
     measured, actions, true = scenario.rollout(
         RandomActionPolicy(5, 1, -scenario.u_max, scenario.u_max, seed=seed + 10_000), rng)
