@@ -147,6 +147,13 @@ def test_optimiser_improves_and_respects_the_budget(hand_gp):
     # warm start: a second run from the result starts exactly where the first ended
     again = optimize_policy(objective, result.theta, max_iter=1)
     assert again.J_initial == pytest.approx(result.J, rel=1e-12)
+    # minimize.m's method on the same objective: fewer line searches than allowed, J lower than the start,
+    # and J is the objective's value at the theta it returns
+    bfgs = optimize_policy(objective, policy.get_theta(), max_iter=5, method="bfgs_line_search")
+    assert bfgs.J < bfgs.J_initial and bfgs.n_iterations <= 5
+    assert objective(bfgs.theta)[0] == pytest.approx(bfgs.J, rel=1e-12)
+    with pytest.raises(ValueError, match="policy_optimiser must be one of"):
+        PilcoLearner(policy, tic_cost(), lambda: hand_gp, 8, m0, s0, policy_optimiser="cg")
 
 
 def test_optimiser_keeps_the_best_theta_when_the_objective_breaks():
