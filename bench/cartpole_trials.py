@@ -83,7 +83,8 @@ def time_evaluation(n_rollouts: int, settings, repeats: int = 3):
     policy = scenario.initial_policy(rng)
     learner = PilcoLearner(policy, scenario.cost(), lambda: GPDynamicsModel(
         n_restarts=0, sparse_threshold=settings.sparse_threshold, n_inducing=settings.n_inducing,
-        max_iter=settings.gp_max_iter, max_snr=settings.gp_max_snr), horizon=scenario.horizon,
+        max_iter=settings.gp_max_iter, max_snr=settings.gp_max_snr, fitc_training=settings.gp_fitc_training),
+        horizon=scenario.horizon,
         initial_mean=scenario.initial_mean, initial_cov=scenario.initial_cov, angle_indices=[ANGLE_INDEX])
     for k in range(n_rollouts):
         measured, actions, _ = scenario.rollout(RandomActionPolicy(5, 1, -10, 10, seed=k), rng)

@@ -208,6 +208,35 @@ def test_fitc_training_improves_on_its_initialisation():
     assert not np.allclose(more.inducing_inputs_, few.inducing_inputs_)  # pseudo-inputs moved
 
 
+
+def test_fitc_with_full_gp_hyperparameters_holds_the_full_fit_and_moves_only_the_pseudo_inputs():
+    # pilco-matlab's train.m: the hyperparameters are those of a full GP on all the data (oracle: the
+    # same data fitted with a full model, sparse_threshold above N), then the pseudo-inputs alone are
+    # trained, which must raise the FITC likelihood above the random subset they start from.
+    X, _, Y = _smooth_problem(250, 0.05, seed=11)
+    full = GPDynamicsModel(n_restarts=0, max_iter=60, sparse_threshold=1000, random_state=0).fit(X, Y)
+    kwargs = dict(n_restarts=0, sparse_threshold=100, n_inducing=15, random_state=0,
+                  fitc_training="full_gp_hyperparameters")
+    sparse = GPDynamicsModel(max_iter=60, **kwargs).fit(X, Y)
+    assert sparse.kind_ is ModelKind.FITC
+    for a, b in zip(sparse.hyperparameters_, full.hyperparameters_, strict=True):
+        np.testing.assert_allclose(a.lengthscales, b.lengthscales, rtol=1e-9)
+        assert a.signal_std == pytest.approx(b.signal_std, rel=1e-9)
+        assert a.noise_std == pytest.approx(b.noise_std, rel=1e-9)
+    rng = np.random.default_rng(0)                        # the start: the subset fit() draws with random_state=0
+    start = X[rng.choice(250, size=15, replace=False)]
+    assert not np.allclose(sparse.inducing_inputs_, start)
+    assert np.sum(sparse.log_marginal_likelihood_) > np.sum(
+        GPDynamicsModel.from_hyperparameters(X, Y, _log_hyp(full), inducing_inputs=start).log_marginal_likelihood_)
+    with pytest.raises(ValueError, match="fitc_training"):
+        GPDynamicsModel(fitc_training="pseudo").fit(X, Y)
+
+
+def _log_hyp(model):
+    """from_hyperparameters' (E, D + 2) log-hyperparameters of a fitted model."""
+    return np.stack([np.r_[np.log(h.lengthscales), np.log(h.signal_std), np.log(h.noise_std)]
+                     for h in model.hyperparameters_])
+
 # ------------------------------------------------------------------------------------------ failures
 
 def test_robust_cholesky_passes_a_positive_definite_matrix_through_silently():

@@ -50,6 +50,7 @@ __all__ = [
     "CholeskyJitterWarning",
     "GPDynamicsModel",
     "PriorMean",
+    "FitcTraining",
     "ModelKind",
     "OutputHyperparameters",
     "curb_penalty",
@@ -67,6 +68,13 @@ class ModelKind(enum.Enum):
 
     FULL = "full"
     FITC = "fitc"
+
+
+class FitcTraining(enum.Enum):
+    """How a sparse (FITC) model is trained (GPDynamicsModel's fitc_training)."""
+
+    JOINT = "joint"                      # pseudo-inputs and hyperparameters together on the FITC likelihood
+    FULL_GP_HYPERPARAMETERS = "full_gp_hyperparameters"   # pilco-matlab's train.m: see GPDynamicsModel
 
 
 class PriorMean(enum.Enum):
@@ -368,6 +376,12 @@ class GPDynamicsModel:
         noise std; re-expressed in the new data's normalisation) and FITC pseudo-inputs, instead of
         the default start; random restarts still follow. PILCO refits after every rollout, and the previous
         solution is usually close: this saves most of the L-BFGS-B iterations.
+    fitc_training : "joint" | "full_gp_hyperparameters" (FitcTraining)
+        Above sparse_threshold: "joint" (default) optimises the pseudo-inputs and every output's
+        hyperparameters together on the FITC likelihood plus the curb, the hyperparameters started from
+        a full GP on a random subset of sparse_threshold points (or the previous fit); "full_gp_hyperparameters"
+        is pilco-matlab's train.m: the hyperparameters from a full GP on all N points (curb included),
+        then only the pseudo-inputs on the FITC likelihood with those hyperparameters held.
 
     Fitted attributes: is_sparse_, kind_ (ModelKind), hyperparameters_ (list of OutputHyperparameters,
     original units), log_marginal_likelihood_ (E,) unpenalised log p(Y_a | X) in original target units
@@ -379,8 +393,10 @@ class GPDynamicsModel:
     def __init__(self, n_restarts: int = 2, max_iter: int = 200, sparse_threshold: int = 1000,
                  n_inducing: int = 300, noise_floor: float = 1e-3, max_lengthscale_ratio: float = 100.0,
                  max_snr: float = 500.0, penalty_power: int = 30, random_state: int | None = 0,
-                 warm_start: bool = False, prior_mean: str | PriorMean = PriorMean.ZERO):
+                 warm_start: bool = False, prior_mean: str | PriorMean = PriorMean.ZERO,
+                 fitc_training: str | FitcTraining = FitcTraining.JOINT):
         self.prior_mean = prior_mean
+        self.fitc_training = fitc_training
         self.n_restarts = n_restarts
         self.max_iter = max_iter
         self.sparse_threshold = sparse_threshold
@@ -419,6 +435,10 @@ class GPDynamicsModel:
             PriorMean(self.prior_mean)
         except ValueError:
             bad("prior_mean", self.prior_mean, [k.value for k in PriorMean])
+        try:
+            FitcTraining(self.fitc_training)
+        except ValueError:
+            bad("fitc_training", self.fitc_training, [k.value for k in FitcTraining])
 
     @staticmethod
     def _normalisation(X, Y, prior_mean):
@@ -477,19 +497,20 @@ class GPDynamicsModel:
 
         sparse = N > self.sparse_threshold
         M = min(self.n_inducing, N)
-        if sparse:
+        if sparse and FitcTraining(self.fitc_training) is FitcTraining.FULL_GP_HYPERPARAMETERS:
+            theta = np.stack([self._optimise_full(Xn, Yn[:, a], rng, None if previous is None else previous[a])
+                              for a in range(E)])
+            Z = self._optimise_pseudo_inputs(Xn, Yn, theta, self._first_pseudo_inputs(Xn, M, x_mean, x_std, previous,
+                                                                                      rng))
+        elif sparse:
             if previous is not None:
                 theta0 = previous
             else:
                 # hyperparameters first from a full GP on a random subset (cheap, gives FITC a good start)
                 sub = rng.choice(N, size=min(self.sparse_threshold, N), replace=False)
                 theta0 = np.stack([self._optimise_full(Xn[sub], Yn[sub, a], rng) for a in range(E)])
-            if previous is not None and getattr(self, "inducing_inputs_", None) is not None \
-                    and self.inducing_inputs_.shape == (M, D):
-                Z0 = (self.inducing_inputs_ - x_mean) / x_std
-            else:
-                Z0 = Xn[rng.choice(N, size=M, replace=False)]
-            theta, Z = self._optimise_fitc(Xn, Yn, theta0, Z0)
+            theta, Z = self._optimise_fitc(Xn, Yn, theta0, self._first_pseudo_inputs(Xn, M, x_mean, x_std, previous,
+                                                                                     rng))
         else:
             theta = np.stack([self._optimise_full(Xn, Yn[:, a], rng, None if previous is None else previous[a])
                               for a in range(E)])
@@ -498,6 +519,28 @@ class GPDynamicsModel:
         self._install(Xn, Yn, theta, Z, (x_mean, x_std, y_mean, y_std))
         self.n_iter_ = self._iterations
         return self
+
+    def _first_pseudo_inputs(self, Xn, M, x_mean, x_std, previous, rng) -> np.ndarray:
+        """The previous fit's pseudo-inputs (warm start, normalised anew), else M random data points."""
+        if previous is not None and getattr(self, "inducing_inputs_", None) is not None \
+                and self.inducing_inputs_.shape == (M, Xn.shape[1]):
+            return (self.inducing_inputs_ - x_mean) / x_std
+        return Xn[rng.choice(Xn.shape[0], size=M, replace=False)]
+
+    def _optimise_pseudo_inputs(self, X, Y, theta, Z0) -> np.ndarray:
+        """L-BFGS-B over the shared pseudo-inputs alone, the hyperparameters held (sum of the FITC NLMLs)."""
+        def objective(v):
+            Z = v.reshape(Z0.shape)
+            total, gZ = 0.0, np.zeros_like(Z)
+            for a in range(theta.shape[0]):
+                nl, _, gz = fitc_nlml(theta[a], Z, X, Y[:, a])
+                total += nl
+                gZ += gz
+            return total, gZ.ravel()
+
+        res = minimize(objective, Z0.ravel(), jac=True, method="L-BFGS-B", options={"maxiter": int(self.max_iter)})
+        self._iterations += int(res.nit)
+        return res.x.reshape(Z0.shape)
 
     def _previous_theta_in(self, x_std, y_std) -> np.ndarray:
         """The fitted hyperparameters (original units) as log-parameters in a new normalisation.

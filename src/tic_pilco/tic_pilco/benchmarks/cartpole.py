@@ -47,7 +47,7 @@ import numpy as np
 
 from tic_pilco.benchmarks.integrate import rk4_hold
 from tic_pilco.costs import TrigSaturatingCost
-from tic_pilco.gp import GPDynamicsModel
+from tic_pilco.gp import FitcTraining, GPDynamicsModel
 from tic_pilco.optimize import PolicyOptimiser
 from tic_pilco.pilco import PilcoLearner
 from tic_pilco.policies import PseudoTargetRBFPolicy, RandomActionPolicy
@@ -179,19 +179,22 @@ class LearnerSettings:
     gp_warm_start: bool = True        # train.m starts from dynmodel.hyp
     sparse_threshold: int = 300       # dynmodel.induce = zeros(300, 0, 1): FITC above 300 points
     n_inducing: int = 300
+    gp_fitc_training: FitcTraining = FitcTraining.FULL_GP_HYPERPARAMETERS   # train.m: full-GP hyp, then pseudo-inputs
     gp_max_iter: int = 300            # trainOpt(1) = 300 line searches
     gp_max_snr: float = 1000.0        # train.m's curb.snr = 1000 (the library's default: 500)
     restart_line_search: bool = False  # optimize_policy's restart_after_line_search_failure
 
 
 # The rows of the comparison: "pilco_settings" is settings_cp.m's configuration on tic_pilco's learner,
-# with minimize.m's optimiser (tic_pilco.optimize.PolicyOptimiser.BFGS_LINE_SEARCH); the others are
-# variations, each named for what it changes ("lbfgsb": scipy's L-BFGS-B in its place, as before issue 26;
-# restart_ls*: L-BFGS-B with restarts after a failed line search, and a full GP to 1000 points).
+# with minimize.m's optimiser (tic_pilco.optimize.PolicyOptimiser.BFGS_LINE_SEARCH) and train.m's FITC
+# training; the others are variations, each named for what it changes ("lbfgsb": scipy's L-BFGS-B and the
+# joint FITC training, this row before issue 26's second session; restart_ls*: L-BFGS-B with restarts
+# after a failed line search, and a full GP to 1000 points).
 SETTINGS = {s.name: s for s in (
     LearnerSettings(),
-    LearnerSettings(name="lbfgsb", optimiser=PolicyOptimiser.LBFGSB),
-    LearnerSettings(name="restart_ls", optimiser=PolicyOptimiser.LBFGSB, restart_line_search=True),
+    LearnerSettings(name="lbfgsb", optimiser=PolicyOptimiser.LBFGSB, gp_fitc_training=FitcTraining.JOINT),
+    LearnerSettings(name="restart_ls", optimiser=PolicyOptimiser.LBFGSB, gp_fitc_training=FitcTraining.JOINT,
+                    restart_line_search=True),
     LearnerSettings(name="restart_ls_full_gp", optimiser=PolicyOptimiser.LBFGSB, restart_line_search=True,
                     sparse_threshold=1000, gp_max_snr=500.0),
 )}
@@ -237,7 +240,8 @@ def run_trial(seed: int, scenario: CartPoleScenario = CartPoleScenario(), settin
     def new_gp():
         return GPDynamicsModel(n_restarts=settings.gp_restarts, max_iter=settings.gp_max_iter,
                                sparse_threshold=settings.sparse_threshold, n_inducing=settings.n_inducing,
-                               max_snr=settings.gp_max_snr, warm_start=settings.gp_warm_start, random_state=seed)
+                               max_snr=settings.gp_max_snr, warm_start=settings.gp_warm_start, random_state=seed,
+                               fitc_training=settings.gp_fitc_training)
 
     gp = new_gp()          # warm start: the same model refitted after every rollout, as train.m does
     learner = PilcoLearner(policy, cost, (lambda: gp) if settings.gp_warm_start else new_gp,
