@@ -215,6 +215,7 @@ class TrialResult:
     fit_seconds: list = field(default_factory=list)
     n_data: list = field(default_factory=list)
     optimiser_status: list = field(default_factory=list)
+    optimiser_evaluations: list = field(default_factory=list)   # J + dJ evaluations per update
     seconds: float = 0.0
 
     def to_dict(self) -> dict:
@@ -263,6 +264,7 @@ def run_trial(seed: int, scenario: CartPoleScenario = CartPoleScenario(), settin
         result.fit_seconds.append(report.fit_seconds)
         result.n_data.append(report.n_data)
         result.optimiser_status.append(report.optimisation.status.value)
+        result.optimiser_evaluations.append(report.optimisation.n_evaluations)
         result.predicted_J.append(float(report.prediction.J))
         measured, actions, true = scenario.rollout(policy, rng, learner.policy_input)
         learner.add_rollout(measured, actions)
@@ -277,6 +279,7 @@ def run_trial(seed: int, scenario: CartPoleScenario = CartPoleScenario(), settin
                 f"{passes}/{n_check}; update {result.update_seconds[-1]:.1f} s wall, "
                 f"{result.update_cpu_seconds[-1]:.1f} s CPU (GP {report.fit_seconds:.1f} s wall, "
                 f"{report.gp_kind}), {report.optimisation.n_iterations} iterations, "
+                f"{report.optimisation.n_evaluations} evaluations, "
                 f"{report.optimisation.status.value}")
         if result.trials_to_success is None and passes == n_check:
             result.trials_to_success = trial
