@@ -2,7 +2,7 @@
 
 Standalone: python bench/cartpole_trials.py [--seeds 0 1 2 ...] [--max-updates 15] [--n-check 10]
             [--settings pilco_settings] [--json out.json] [--plot out.png]
-            python bench/cartpole_trials.py --time-evaluation 10 [--settings ...]   (CPU of one J + dJ)
+            python bench/cartpole_trials.py --time-evaluation 10 [--settings ...]   (CPU of one J + dJ, by part)
 Each seed: one random rollout, then up to --max-updates policy updates; after each, the learning
 rollout and the strict test (--n-check fresh rollouts from x0 ~ N(0, 0.1^2 I) on the true system,
 each with the tip within 0.25 m of upright for the whole last second). A seed succeeds at the first
@@ -96,6 +96,7 @@ def time_evaluation(n_rollouts: int, settings, repeats: int = 3):
                                 scenario.horizon, augmentation=learner.augmentation)
     theta = policy.get_theta()
     objective(theta)                              # first call: set-up outside the timing
+    parts = _time_parts()                         # CPU of the step's parts, from here on
     times = []
     for i in range(repeats):
         c0 = time.process_time()
@@ -104,6 +105,38 @@ def time_evaluation(n_rollouts: int, settings, repeats: int = 3):
     print(f"n = {learner.training_data()[0].shape[0]} ({model.kind_.value} GP): fit {fit:.2f} s CPU; "
           f"J + dJ {statistics.median(times):.3f} s CPU per evaluation (median of {repeats}: "
           f"{', '.join(f'{t:.3f}' for t in times)})")
+    mean = sum(times) / repeats
+    for name, seconds in parts.items():
+        print(f"  {name}: {1000 * seconds / repeats:.0f} ms per evaluation ({100 * seconds / repeats / mean:.0f} %)")
+    print(f"  the rest (the joint's bookkeeping and the chain rule in propagation.py): "
+          f"{1000 * (mean - sum(parts.values()) / repeats):.0f} ms")
+
+
+def _time_parts() -> dict:
+    """Wrap the parts of one predicted step so that their CPU time adds up in the returned dict (seconds)."""
+    import tic_pilco.gp as gp
+    from tic_pilco.costs import TrigSaturatingCost
+    from tic_pilco.policies import PseudoTargetRBFPolicy
+    from tic_pilco.trig import TrigAugmentation
+
+    parts = {}
+
+    def wrap(owner, attribute, name):
+        inner = getattr(owner, attribute)
+
+        def timed(*args, **kwargs):
+            c0 = time.process_time()
+            try:
+                return inner(*args, **kwargs)
+            finally:
+                parts[name] = parts.get(name, 0.0) + time.process_time() - c0
+        setattr(owner, attribute, timed)
+
+    wrap(gp, "gaussian_moments", "GP moment matching (native_kernel or numpy)")
+    wrap(PseudoTargetRBFPolicy, "moments", "RBF policy moments, gSat and d/dtheta (policies.py)")
+    wrap(TrigAugmentation, "moments", "trig augmentation (trig.py)")
+    wrap(TrigSaturatingCost, "expected", "cost expectation (costs.py)")
+    return parts
 
 
 def main():
