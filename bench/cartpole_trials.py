@@ -3,6 +3,7 @@
 Standalone: python bench/cartpole_trials.py [--seeds 0 1 2 ...] [--max-updates 15] [--n-check 10]
             [--settings pilco_settings] [--json out.json] [--plot out.png]
             python bench/cartpole_trials.py --time-evaluation 10 [--settings ...]   (CPU of one J + dJ, by part)
+            python bench/cartpole_trials.py --compare-optimisers SEED   (both optimisers, one first update)
 Each seed: one random rollout, then up to --max-updates policy updates; after each, the learning
 rollout and the strict test (--n-check fresh rollouts from x0 ~ N(0, 0.1^2 I) on the true system,
 each with the tip within 0.25 m of upright for the whole last second). A seed succeeds at the first
@@ -68,32 +69,58 @@ def plot(results, path: str, n_check: int):
     fig.savefig(path, dpi=100)
 
 
-def time_evaluation(n_rollouts: int, settings, repeats: int = 3):
-    """CPU seconds of one J + dJ at n = 40 x n_rollouts (random rollouts' data, the row's GP), one core."""
-    import numpy as np
-
+def _learner_on_random_rollouts(settings, rng, seeds):
+    """A learner with the row's GP on one random rollout per entry of seeds, its model fitted; (learner, fit CPU s)."""
     from tic_pilco.benchmarks.cartpole import ANGLE_INDEX
     from tic_pilco.gp import GPDynamicsModel
     from tic_pilco.pilco import PilcoLearner
     from tic_pilco.policies import RandomActionPolicy
-    from tic_pilco.propagation import PolicyObjective
 
     scenario = CartPoleScenario()
-    rng = np.random.default_rng(0)
     policy = scenario.initial_policy(rng)
     learner = PilcoLearner(policy, scenario.cost(), lambda: GPDynamicsModel(
         n_restarts=0, sparse_threshold=settings.sparse_threshold, n_inducing=settings.n_inducing,
         max_iter=settings.gp_max_iter, max_snr=settings.gp_max_snr, fitc_training=settings.gp_fitc_training),
         horizon=scenario.horizon,
         initial_mean=scenario.initial_mean, initial_cov=scenario.initial_cov, angle_indices=[ANGLE_INDEX])
-    for k in range(n_rollouts):
+    for k in seeds:
         measured, actions, _ = scenario.rollout(RandomActionPolicy(5, 1, -10, 10, seed=k), rng)
         learner.add_rollout(measured, actions)
     c0 = time.process_time()
-    model = learner.fit_model()
-    fit = time.process_time() - c0
-    objective = PolicyObjective(policy, model, learner.cost, scenario.initial_mean, scenario.initial_cov,
-                                scenario.horizon, augmentation=learner.augmentation)
+    learner.fit_model()
+    return learner, time.process_time() - c0
+
+
+def compare_optimisers(seed: int, max_iter: int = 150):
+    """Both policy optimisers from the same start on the same first update of a seed (run_trial's random
+    rollout and initial policy, pilco_settings' GP): J before and after, evaluations, CPU."""
+    import numpy as np
+
+    from tic_pilco.optimize import PolicyOptimiser, optimize_policy
+
+    for optimiser in PolicyOptimiser:
+        learner, _ = _learner_on_random_rollouts(SETTINGS["pilco_settings"], np.random.default_rng(seed),
+                                                 [seed + 10_000])
+        c0 = time.process_time()
+        r = optimize_policy(_objective(learner), learner.policy.get_theta(), max_iter=max_iter, method=optimiser)
+        print(f"seed {seed}, {optimiser.value}: J {r.J_initial:.2f} -> {r.J:.2f}, {r.n_iterations} iterations, "
+              f"{r.n_evaluations} evaluations, {r.status.value}, {time.process_time() - c0:.1f} s CPU", flush=True)
+
+
+def _objective(learner):
+    from tic_pilco.propagation import PolicyObjective
+
+    return PolicyObjective(learner.policy, learner.model_, learner.cost, learner.initial_mean, learner.initial_cov,
+                           learner.horizon, augmentation=learner.augmentation)
+
+
+def time_evaluation(n_rollouts: int, settings, repeats: int = 3):
+    """CPU seconds of one J + dJ at n = 40 x n_rollouts (random rollouts' data, the row's GP), one core."""
+    import numpy as np
+
+    learner, fit = _learner_on_random_rollouts(settings, np.random.default_rng(0), range(n_rollouts))
+    model, policy = learner.model_, learner.policy
+    objective = _objective(learner)
     theta = policy.get_theta()
     objective(theta)                              # first call: set-up outside the timing
     parts = _time_parts()                         # CPU of the step's parts, from here on
@@ -148,9 +175,14 @@ def main():
     parser.add_argument("--json", help="write the per-seed results and the summary here")
     parser.add_argument("--plot", help="write a PNG of the real cost and the strict test per trial here")
     parser.add_argument("--quiet", action="store_true", help="one line per seed instead of one per trial")
+    parser.add_argument("--compare-optimisers", type=int, metavar="SEED",
+                        help="only run both policy optimisers on that seed's first update (n = 40) from the same start")
     parser.add_argument("--time-evaluation", type=int, metavar="ROLLOUTS",
                         help="only time one J + dJ (CPU) with the GP of this many random rollouts (10: n = 400)")
     args = parser.parse_args()
+    if args.compare_optimisers is not None:
+        compare_optimisers(args.compare_optimisers)
+        return
     if args.time_evaluation:
         time_evaluation(args.time_evaluation, SETTINGS[args.settings])
         return
