@@ -2,7 +2,8 @@
 
 Standalone: python bench/cartpole_trials.py [--seeds 0 1 2 ...] [--max-updates 15] [--n-check 10]
             [--settings pilco_settings] [--json out.json] [--plot out.png]
-            python bench/cartpole_trials.py --time-evaluation 10 [--settings ...]   (CPU of one J + dJ)
+            python bench/cartpole_trials.py --time-evaluation 10 [--settings ...]   (CPU of one J + dJ, by part)
+            python bench/cartpole_trials.py --compare-optimisers SEED   (both optimisers, one first update)
 Each seed: one random rollout, then up to --max-updates policy updates; after each, the learning
 rollout and the strict test (--n-check fresh rollouts from x0 ~ N(0, 0.1^2 I) on the true system,
 each with the tip within 0.25 m of upright for the whole last second). A seed succeeds at the first
@@ -68,33 +69,61 @@ def plot(results, path: str, n_check: int):
     fig.savefig(path, dpi=100)
 
 
-def time_evaluation(n_rollouts: int, settings, repeats: int = 3):
-    """CPU seconds of one J + dJ at n = 40 x n_rollouts (random rollouts' data, the row's GP), one core."""
-    import numpy as np
-
+def _learner_on_random_rollouts(settings, rng, seeds):
+    """A learner with the row's GP on one random rollout per entry of seeds, its model fitted; (learner, fit CPU s)."""
     from tic_pilco.benchmarks.cartpole import ANGLE_INDEX
     from tic_pilco.gp import GPDynamicsModel
     from tic_pilco.pilco import PilcoLearner
     from tic_pilco.policies import RandomActionPolicy
-    from tic_pilco.propagation import PolicyObjective
 
     scenario = CartPoleScenario()
-    rng = np.random.default_rng(0)
     policy = scenario.initial_policy(rng)
     learner = PilcoLearner(policy, scenario.cost(), lambda: GPDynamicsModel(
         n_restarts=0, sparse_threshold=settings.sparse_threshold, n_inducing=settings.n_inducing,
-        max_iter=settings.gp_max_iter, max_snr=settings.gp_max_snr), horizon=scenario.horizon,
+        max_iter=settings.gp_max_iter, max_snr=settings.gp_max_snr, fitc_training=settings.gp_fitc_training),
+        horizon=scenario.horizon,
         initial_mean=scenario.initial_mean, initial_cov=scenario.initial_cov, angle_indices=[ANGLE_INDEX])
-    for k in range(n_rollouts):
+    for k in seeds:
         measured, actions, _ = scenario.rollout(RandomActionPolicy(5, 1, -10, 10, seed=k), rng)
         learner.add_rollout(measured, actions)
     c0 = time.process_time()
-    model = learner.fit_model()
-    fit = time.process_time() - c0
-    objective = PolicyObjective(policy, model, learner.cost, scenario.initial_mean, scenario.initial_cov,
-                                scenario.horizon, augmentation=learner.augmentation)
+    learner.fit_model()
+    return learner, time.process_time() - c0
+
+
+def compare_optimisers(seed: int, max_iter: int = 150):
+    """Both policy optimisers from the same start on the same first update of a seed (run_trial's random
+    rollout and initial policy, pilco_settings' GP): J before and after, evaluations, CPU."""
+    import numpy as np
+
+    from tic_pilco.optimize import PolicyOptimiser, optimize_policy
+
+    for optimiser in PolicyOptimiser:
+        learner, _ = _learner_on_random_rollouts(SETTINGS["pilco_settings"], np.random.default_rng(seed),
+                                                 [seed + 10_000])
+        c0 = time.process_time()
+        r = optimize_policy(_objective(learner), learner.policy.get_theta(), max_iter=max_iter, method=optimiser)
+        print(f"seed {seed}, {optimiser.value}: J {r.J_initial:.2f} -> {r.J:.2f}, {r.n_iterations} iterations, "
+              f"{r.n_evaluations} evaluations, {r.status.value}, {time.process_time() - c0:.1f} s CPU", flush=True)
+
+
+def _objective(learner):
+    from tic_pilco.propagation import PolicyObjective
+
+    return PolicyObjective(learner.policy, learner.model_, learner.cost, learner.initial_mean, learner.initial_cov,
+                           learner.horizon, augmentation=learner.augmentation)
+
+
+def time_evaluation(n_rollouts: int, settings, repeats: int = 3):
+    """CPU seconds of one J + dJ at n = 40 x n_rollouts (random rollouts' data, the row's GP), one core."""
+    import numpy as np
+
+    learner, fit = _learner_on_random_rollouts(settings, np.random.default_rng(0), range(n_rollouts))
+    model, policy = learner.model_, learner.policy
+    objective = _objective(learner)
     theta = policy.get_theta()
     objective(theta)                              # first call: set-up outside the timing
+    parts = _time_parts()                         # CPU of the step's parts, from here on
     times = []
     for i in range(repeats):
         c0 = time.process_time()
@@ -103,6 +132,38 @@ def time_evaluation(n_rollouts: int, settings, repeats: int = 3):
     print(f"n = {learner.training_data()[0].shape[0]} ({model.kind_.value} GP): fit {fit:.2f} s CPU; "
           f"J + dJ {statistics.median(times):.3f} s CPU per evaluation (median of {repeats}: "
           f"{', '.join(f'{t:.3f}' for t in times)})")
+    mean = sum(times) / repeats
+    for name, seconds in parts.items():
+        print(f"  {name}: {1000 * seconds / repeats:.0f} ms per evaluation ({100 * seconds / repeats / mean:.0f} %)")
+    print(f"  the rest (the joint's bookkeeping and the chain rule in propagation.py): "
+          f"{1000 * (mean - sum(parts.values()) / repeats):.0f} ms")
+
+
+def _time_parts() -> dict:
+    """Wrap the parts of one predicted step so that their CPU time adds up in the returned dict (seconds)."""
+    import tic_pilco.gp as gp
+    from tic_pilco.costs import TrigSaturatingCost
+    from tic_pilco.policies import PseudoTargetRBFPolicy
+    from tic_pilco.trig import TrigAugmentation
+
+    parts = {}
+
+    def wrap(owner, attribute, name):
+        inner = getattr(owner, attribute)
+
+        def timed(*args, **kwargs):
+            c0 = time.process_time()
+            try:
+                return inner(*args, **kwargs)
+            finally:
+                parts[name] = parts.get(name, 0.0) + time.process_time() - c0
+        setattr(owner, attribute, timed)
+
+    wrap(gp, "gaussian_moments", "GP moment matching (native_kernel or numpy)")
+    wrap(PseudoTargetRBFPolicy, "moments", "RBF policy moments, gSat and d/dtheta (policies.py)")
+    wrap(TrigAugmentation, "moments", "trig augmentation (trig.py)")
+    wrap(TrigSaturatingCost, "expected", "cost expectation (costs.py)")
+    return parts
 
 
 def main():
@@ -114,9 +175,14 @@ def main():
     parser.add_argument("--json", help="write the per-seed results and the summary here")
     parser.add_argument("--plot", help="write a PNG of the real cost and the strict test per trial here")
     parser.add_argument("--quiet", action="store_true", help="one line per seed instead of one per trial")
+    parser.add_argument("--compare-optimisers", type=int, metavar="SEED",
+                        help="only run both policy optimisers on that seed's first update (n = 40) from the same start")
     parser.add_argument("--time-evaluation", type=int, metavar="ROLLOUTS",
                         help="only time one J + dJ (CPU) with the GP of this many random rollouts (10: n = 400)")
     args = parser.parse_args()
+    if args.compare_optimisers is not None:
+        compare_optimisers(args.compare_optimisers)
+        return
     if args.time_evaluation:
         time_evaluation(args.time_evaluation, SETTINGS[args.settings])
         return
