@@ -37,7 +37,9 @@ def main(argv=None) -> int:
             print(f"draw {seed}: fit {draw.fit_seconds:.0f} s, {len(draw.covered)} identifiable, missed {missed}, "
                   f"not identifiable {draw.non_identifiable}, held-out yaw RMS "
                   f"{[round(v, 2) for v in draw.yaw_rms_deg]} deg, slide diff "
-                  f"{[round(v, 2) for v in draw.slide_difference_mm]} mm, left out {draw.left_out}", flush=True)
+                  f"{[round(v, 2) for v in draw.slide_difference_mm]} mm, left out {draw.left_out}; -log L truth - fit "
+                  f"{draw.cost_gap:.1f} (noise model expects {draw.expected_gap:.1f}); errors / sigma "
+                  f"{ {n: round(v, 2) for n, v in draw.errors_in_sigma.items() if n in draw.covered} }", flush=True)
     total = sum(len(d.covered) for d in draws)
     inside = sum(sum(d.covered.values()) for d in draws)
     print(f"\n{args.draws} draws x {args.rollouts} rollouts of {args.duration:g} s ({args.object}), "
@@ -45,13 +47,21 @@ def main(argv=None) -> int:
     print("| constant | identifiable in | truth inside the 95 % interval |\n|---|---|---|")
     for name, n, k in coverage_table(draws):
         print(f"| {name} | {n}/{len(draws)} | {k}/{n} |" if n else f"| {name} | 0/{len(draws)} | - |")
+    print("\ncovariance variants (the reported interval takes the largest of noise_model, cluster, plain):")
+    for name in draws[0].covered_by_variant:
+        hits = [ok for d in draws for ok in d.covered_by_variant[name].values()]
+        print(f"  {name:16s} {sum(hits)}/{len(hits)} = {100 * sum(hits) / max(1, len(hits)):.0f} %")
+    errors = np.asarray([v for d in draws for n, v in d.errors_in_sigma.items() if n in d.covered])
+    print(f"errors / reported sigma of the identifiable constants: rms {np.sqrt(np.mean(errors ** 2)):.2f} "
+          f"(1 if the intervals are calibrated), |e| > 1.96 in {np.mean(np.abs(errors) > 1.96) * 100:.0f} %")
     yaw = [v for d in draws for v in d.yaw_rms_deg]
     slide = [v for d in draws for v in d.slide_difference_mm]
     print(f"| all identifiable | | {inside}/{total} = {100 * inside / max(1, total):.0f} % |")
     print(f"held-out yaw RMS (identified vs true simulator): median {np.median(yaw):.2f} deg, "
           f"max {np.max(yaw):.2f} deg over {len(yaw)} rollouts; largest-slide difference median "
           f"{np.median(slide):.2f} mm, max {np.max(slide):.2f} mm")
-    print(f"fit time per draw: median {np.median([d.fit_seconds for d in draws]):.0f} s")
+    print(f"fit time per draw: median {np.median([d.fit_seconds for d in draws]):.0f} s wall; "
+          f"process CPU of the whole bench {time.process_time():.0f} s")
     return 0
 
 

@@ -28,12 +28,14 @@ from scipy.optimize import least_squares
 
 from tic_hand_driver.hand_model import SimParams
 from tic_sysid.parameters import DEFAULT_PARAMETERS, FitParameter, apply, check_unique, nominal_values
-from tic_sysid.recordings import HEIGHT_SIGMA_M, STROKE_SIGMA, Recording
+from tic_sysid.recordings import HEIGHT_SIGMA_M, STROKE_SIGMA, STROKE_STEP, Recording
 from tic_sysid.replay import simulate
 
 Z95 = 1.959963984540054   # two-sided 95 % quantile of the standard normal
 FLAT_SIGMA = 0.25          # [prior ranges] one-sigma spread along an eigenvector that counts as flat
 STRONG_CORRELATION = 0.95
+START_YAW_RANGE_RAD = math.radians(3.0)   # the start yaw's nuisance range around the frames' mean
+NOISE_REPLICATES = 200     # redrawn recordings for the noise model's covariance (its sigmas to ~5 %)
 
 # What makes each kind of constant identifiable: said for the constants the data did not pin down.
 MOTIONS = {
@@ -89,6 +91,10 @@ class FitResult:
     evaluations: int
     seconds: float
     message: str
+    expected_gap: float = float("nan")   # E[-log L(truth) - -log L(fit)] under the noise model
+    sigma_variants: dict = field(default_factory=dict)   # name -> one sigma (prior-range units) per constant
+    start_yaw: np.ndarray = None       # (R,) [rad] each recording's fitted start yaw (nuisance)
+    nuisance_unit: np.ndarray = None   # (R,) the same in the fit's unit coordinates
 
     def estimate(self, name: str) -> ConstantEstimate:
         for e in self.estimates:
@@ -133,6 +139,13 @@ class Identification:
             - self._z_lo
         self.evaluations = 0
         self._cache = None   # (unit point, residuals, Jacobian or None) of the last evaluation
+        self._first = None   # (unit point, predictions, observation) of the last batch's first set
+        self.n_constants = len(self.parameters)
+        # The start yaw is a nuisance constant of each recording: the frames before the first command are
+        # few (the reflex moves the fingers from the first tick) and the object turns while they are
+        # taken, so their mean is off by up to ~1 deg, and where a contact sits near an FSR's edge
+        # (A1) its reading moves far beyond the ADC's noise with it. Fitted in +-START_YAW_RANGE_RAD.
+        self._yaw0 = np.asarray([r.yaw0 for r in recordings], dtype=float)
 
     # --- coordinates ------------------------------------------------------------------------------
     def to_unit(self, values) -> np.ndarray:
@@ -148,18 +161,29 @@ class Identification:
 
     # --- likelihood -------------------------------------------------------------------------------
     def residuals_batch(self, unit_sets: np.ndarray) -> np.ndarray:
-        """Whitened residuals (sets, N) of the recordings under each row of unit_sets."""
-        models = [self.model(self.from_unit(u)) for u in unit_sets]
-        predictions = simulate([m[0] for m in models], self.recordings)
+        """Whitened residuals (sets, N) of the recordings under each row of unit_sets.
+
+        A row holds the P constants and then one start yaw per recording (nuisance, start_yaw)."""
+        unit_sets = np.asarray(unit_sets, dtype=float)
+        models = [self.model(self.from_unit(u[:self.n_constants])) for u in unit_sets]
+        predictions = simulate([m[0] for m in models], self.recordings, self.start_yaw(unit_sets))
         self.evaluations += 1
+        # the first set's predictions: the noise model's replicates at the optimum reuse them
+        self._first = (unit_sets[0].copy(), predictions, models[0][1])
         return np.stack([self._residuals(predictions, s, models[s][1]) for s in range(len(models))])
 
-    def _residuals(self, predictions, s: int, observation: dict) -> np.ndarray:
+    def start_yaw(self, unit_sets) -> np.ndarray:
+        """(sets, R) [rad] each recording's start yaw: its yaw0 +- START_YAW_RANGE_RAD (unit 0.5: yaw0)."""
+        nuisance = np.asarray(unit_sets, dtype=float)[:, self.n_constants:]
+        return self._yaw0[None, :] + (nuisance - 0.5) * 2.0 * START_YAW_RANGE_RAD
+
+    def _residuals(self, predictions, s: int, observation: dict, recordings=None) -> np.ndarray:
         exponent = 1.0 / self.base_params.fsr.exponent
         ratio = np.asarray(observation["fsr_gain_ratio"], dtype=float) ** exponent
         latency = float(observation["camera_latency_s"])
-        parts = []
-        for r, pr in zip(self.recordings, predictions, strict=True):
+        parts, rows, row = [], [], 0
+        for r, pr in zip(recordings or self.recordings, predictions, strict=True):
+            first_part = len(parts)
             # one part per stream and channel: the covariance treats each part's autocorrelation
             for i in range(3):
                 parts.append((pr.stroke[s, 1:, i] - r.stroke[1:, i]) / STROKE_SIGMA)
@@ -178,7 +202,11 @@ class Identification:
             when = r.camera_times - latency
             parts.append((np.interp(when, r.tick_times, pr.yaw[s]) - r.yaw) / r.yaw_sigma)
             parts.append((r.height0 - np.interp(when, r.tick_times, pr.slip[s]) - r.height) / HEIGHT_SIGMA_M)
+            length = sum(len(p) for p in parts[first_part:])
+            rows.append((row, row + length))
+            row += length
         self.part_lengths = [len(p) for p in parts]
+        self.recording_rows = rows   # each recording's rows of the residual vector
         return np.concatenate(parts)
 
     def _evaluate(self, u: np.ndarray, with_jacobian: bool):
@@ -189,22 +217,33 @@ class Identification:
             r = self.residuals_batch(u[None, :])[0]
             self._cache = (u.copy(), r, None)
             return r, None
-        steps = np.full(len(u), 2e-4)
+        step, n = 2e-4, self.n_constants
         sets = [u]
         for i in range(len(u)):
+            if i > n:
+                break
             shifted = u.copy()
-            # step inwards at the upper bound, so the perturbed set stays inside the prior range
-            shifted[i] += steps[i] if u[i] + steps[i] <= 1.0 else -steps[i]
+            # step inwards at the upper bound, so the perturbed set stays inside the prior range; the
+            # start yaws (i = n: all of them in one set, each moves only its own recording's rows)
+            index = slice(n, None) if i == n else i
+            shifted[index] = np.where(u[index] + step <= 1.0, u[index] + step, u[index] - step)
             sets.append(shifted)
-        batch = self.residuals_batch(np.asarray(sets))
-        jac = ((batch[1:] - batch[0]) / (np.asarray(sets)[1:] - u).sum(axis=1)[:, None]).T
+        sets = np.asarray(sets)
+        batch = self.residuals_batch(sets)
+        jac = np.zeros((batch.shape[1], len(u)))
+        jac[:, :n] = ((batch[1:n + 1] - batch[0]) / (sets[1:n + 1] - u).sum(axis=1)[:, None]).T
+        if len(u) > n:
+            moved = (batch[n + 1] - batch[0])
+            for j, (a, b) in enumerate(self.recording_rows):
+                jac[a:b, n + j] = moved[a:b] / (sets[n + 1, n + j] - u[n + j])
         self._cache = (u.copy(), batch[0], jac)
         return batch[0], jac
 
     # --- the fit ------------------------------------------------------------------------------------
     def fit(self, start=None, max_batches: int = 60) -> FitResult:
         started = time.monotonic()
-        u0 = np.clip(self.to_unit(self.nominal if start is None else start), 1e-3, 1 - 1e-3)
+        u0 = np.concatenate([np.clip(self.to_unit(self.nominal if start is None else start), 1e-3, 1 - 1e-3),
+                             np.full(len(self.recordings), 0.5)])
         self.progress(f"fitting {len(self.parameters)} constants to {len(self.recordings)} recordings "
                       f"({sum(r.duration for r in self.recordings):.0f} s of data)")
 
@@ -223,33 +262,45 @@ class Identification:
         return self._laplace(solution.x, residual, jacobian, time.monotonic() - started, solution.message)
 
     def _laplace(self, u, residual, jacobian, seconds, message) -> FitResult:
+        floor = 1e-8   # a flat direction keeps a (huge) variance instead of being dropped by a pseudo-inverse
+        plain_values, plain_vectors = np.linalg.eigh(jacobian.T @ jacobian)
+        bread = (plain_vectors / np.maximum(plain_values, floor)) @ plain_vectors.T
+        # (a) the sensors' noise model: the scores J^T r of recordings redrawn around the fit's prediction
+        # with the noise they really carry (an FSR's drift a random walk, a held stroke's quantisation error
+        # constant, the tracker's frames independent); cov(z) = A^-1 E[s s^T] A^-1, A = J^T J
+        scores = self.noise_scores(u, jacobian)
+        meat = scores.T @ scores / len(scores)
+        noise_model = bread @ meat @ bread
+        # how far below the truth's -log L the fit lies when that noise model holds (a check of it)
+        expected_gap = 0.5 * float(np.mean(np.einsum("bi,ij,bj->b", scores, bread, scores)))
+        # (b) cluster-robust (sandwich) with each part (a stream's channel in one recording) a cluster:
+        # whatever the noise model misses but is common inside a part counts once
+        clusters, start = [], 0
+        for n in self.part_lengths:
+            clusters.append(jacobian[start:start + n].T @ residual[start:start + n])
+            start += n
+        clusters = np.asarray(clusters)
+        cluster = bread @ (clusters.T @ clusters) @ bread
+        # (c) Laplace with each part's samples counted by their autocorrelation time and excess variance
         weights = np.concatenate([np.full(n, w) for n, w in zip(self.part_lengths,
                                                                   self.part_weights(residual), strict=True)])
         hessian = jacobian.T @ (jacobian * weights[:, None])
         eigenvalues, eigenvectors = np.linalg.eigh(hessian)
-        # A flat direction keeps a (huge) variance instead of being dropped by a pseudo-inverse.
-        floor = 1e-8
-        covariance = (eigenvectors / np.maximum(eigenvalues, floor)) @ eigenvectors.T
-        # Cluster-robust (sandwich) covariance with each part (a stream's channel in one recording) a
-        # cluster: whatever is common inside a part (an FSR's drifted gain, a tracker bias) counts once.
-        plain = jacobian.T @ jacobian
-        plain_values, plain_vectors = np.linalg.eigh(plain)
-        bread = (plain_vectors / np.maximum(plain_values, floor)) @ plain_vectors.T
-        scores, start = [], 0
-        for n in self.part_lengths:
-            scores.append(jacobian[start:start + n].T @ residual[start:start + n])
-            start += n
-        scores = np.asarray(scores)
-        sandwich = bread @ (scores.T @ scores) @ bread
-        # the larger of the two on every variance: neither alone covers both kinds of dependence
-        sigma = np.sqrt(np.maximum(np.maximum(np.diag(covariance), np.diag(sandwich)), 0.0))
-        covariance = covariance * np.outer(sigma, sigma) / np.outer(*(2 * [np.sqrt(np.maximum(
-            np.diag(covariance), 1e-300))]))
+        weighted = (eigenvectors / np.maximum(eigenvalues, floor)) @ eigenvectors.T
+        variants = {"noise_model": noise_model, "cluster": cluster, "autocorrelation": weighted,
+                    "plain": bread}
+        # the largest of the three on every variance: the noise model's, what it may miss (cluster), and
+        # at least the white-noise Laplace one (a constant without effect keeps its flat variance)
+        variance = np.maximum(np.maximum(np.diag(noise_model), np.diag(cluster)), np.diag(bread))
+        sigma = np.sqrt(np.maximum(variance, 0.0))
+        scale = sigma / np.sqrt(np.maximum(np.diag(noise_model), 1e-300))
+        covariance = noise_model * np.outer(scale, scale)
+        cov_values, cov_vectors = np.linalg.eigh(covariance)
         # directions along which one sigma spans more than FLAT_SIGMA of the prior range
-        flat = [eigenvectors[:, k] for k in range(len(u)) if eigenvalues[k] < FLAT_SIGMA ** -2]
+        flat = [cov_vectors[:, k] for k in range(len(u)) if cov_values[k] > FLAT_SIGMA ** 2]
         with np.errstate(invalid="ignore", divide="ignore"):
             correlation = covariance / np.outer(sigma, sigma)
-        values = self.from_unit(u)
+        values = self.from_unit(u[:self.n_constants])
         estimates = []
         for i, p in enumerate(self.parameters):
             # an interval reaching past the prior range is shown up to the range's ends (its width says enough)
@@ -262,7 +313,7 @@ class Identification:
                 reasons.append("on a flat direction of the likelihood (Hessian eigenvalue too small)")
             if min(u[i], 1.0 - u[i]) < 1e-3:
                 reasons.append("at a bound of its prior range")
-            partners = [self.parameters[j].name for j in range(len(u))
+            partners = [self.parameters[j].name for j in range(self.n_constants)
                         if j != i and abs(correlation[i, j]) > STRONG_CORRELATION]
             if partners:
                 reasons.append(f"strongly correlated with {', '.join(partners)}")
@@ -273,9 +324,33 @@ class Identification:
                                               tuple(float(b) for b in self.bounds[i]), float(sigma[i]),
                                               identifiable, reasons, motion_for(p.name)))
         params, observation = self.model(values)
-        return FitResult(self.parameters, estimates, params, observation, covariance, correlation, eigenvalues,
-                         0.5 * float(residual @ residual), len(residual), len(self.recordings), self.evaluations,
-                         seconds, str(message))
+        n = self.n_constants
+        return FitResult(self.parameters, estimates, params, observation, covariance[:n, :n], correlation[:n, :n],
+                         cov_values, 0.5 * float(residual @ residual), len(residual), len(self.recordings),
+                         self.evaluations, seconds, str(message), expected_gap,
+                         {name: np.sqrt(np.maximum(np.diag(c), 0.0))[:n] for name, c in variants.items()},
+                         self.start_yaw(u[None, :])[0], u[n:].copy())
+
+    def noise_scores(self, u, jacobian, replicates: int = NOISE_REPLICATES, seed: int = 0) -> np.ndarray:
+        """(replicates, P) scores J^T r(u) of the recordings redrawn from the sensors' noise model at u.
+
+        Each replicate keeps the recordings' commands and sample times and replaces what was measured by
+        the prediction at u plus noise drawn as the sensors make it (noise_replicate). No replay: the
+        prediction is computed once; a replicate costs one residual evaluation.
+        """
+        if self._first is None or not np.array_equal(self._first[0], u):
+            self.residuals_batch(np.asarray(u)[None, :])
+        _, predictions, observation = self._first
+        chain = self.base_params.fsr
+        ratio = np.asarray(observation["fsr_gain_ratio"], dtype=float) ** (1.0 / chain.exponent)
+        latency = float(observation["camera_latency_s"])
+        rng = np.random.default_rng(seed)
+        scores = np.empty((replicates, jacobian.shape[1]))
+        for b in range(replicates):
+            redrawn = [noise_replicate(r, pr, ratio, latency, chain, rng)
+                       for r, pr in zip(self.recordings, predictions, strict=True)]
+            scores[b] = jacobian.T @ self._residuals(predictions, 0, observation, redrawn)
+        return scores
 
     def part_weights(self, residual) -> list[float]:
         """Each part's information share: 1 / (integrated autocorrelation time x excess variance).
@@ -311,6 +386,30 @@ class Identification:
     def _natural(self, i: int, unit_value: float) -> float:
         p = self.parameters[i]
         return float(p.from_z(self._z_lo[i] + unit_value * self._z_width[i]))
+
+
+def noise_replicate(recording: Recording, prediction, ratio, latency: float, chain, rng) -> Recording:
+    """The recording with its measurements redrawn around `prediction` (set 0) from the sensors' noise.
+
+    strokes  quantised to STROKE_STEP on a grid of random phase (a held stroke keeps its error)
+    forces   the prediction x gain ratio x exp(b d(t)), d the FSR's log-gain drift (a random walk,
+             drift_per_sqrt_s, from 0 at the start), plus the ADC's noise and rounding (white)
+    yaw      the prediction at stamp - latency plus the frame's sigma (white)
+    height   the start height minus the predicted slide plus HEIGHT_SIGMA_M (white)
+    """
+    phase = rng.uniform(0.0, 1.0, 3)
+    stroke = STROKE_STEP * (np.round(prediction.stroke[0] / STROKE_STEP + phase) - phase)
+    steps = rng.normal(0.0, chain.drift_per_sqrt_s * math.sqrt(recording.tick_dt), recording.force.shape)
+    steps[0] = 0.0
+    adc = recording.force_sigma if recording.force_adc_sigma is None else recording.force_adc_sigma
+    force = prediction.reading[0] * ratio * np.exp(np.cumsum(steps, axis=0) / chain.exponent) \
+        + adc * rng.standard_normal(recording.force.shape)
+    when = recording.camera_times - latency
+    yaw = np.interp(when, recording.tick_times, prediction.yaw[0]) \
+        + recording.yaw_sigma * rng.standard_normal(len(when))
+    height = recording.height0 - np.interp(when, recording.tick_times, prediction.slip[0]) \
+        + HEIGHT_SIGMA_M * rng.standard_normal(len(when))
+    return replace(recording, stroke=stroke, force=force, yaw=yaw, height=height)
 
 
 def rms_yaw_difference(predicted: np.ndarray, reference: np.ndarray) -> float:

@@ -20,7 +20,7 @@ empty, a truncated file, no marker detection, an object that was dropped.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +37,8 @@ HEIGHT_SIGMA_M = 0.0003
 YAW_SIGMA_FLOOR_RAD = np.radians(0.2)
 # [1] one-sigma of a measured stroke: the ADA reports positions as Artichoke P in 0-100 over its
 # open..closed span of 80 P (docs/hardware.md), a quantisation of 1/80 stroke, sigma = 1/80/sqrt(12)
-STROKE_SIGMA = 1.0 / 80.0 / np.sqrt(12.0)
+STROKE_STEP = 1.0 / 80.0
+STROKE_SIGMA = STROKE_STEP / np.sqrt(12.0)
 # [N] forces below this are at the FSR's actuation threshold (0.1 N, open below): not used
 FORCE_MIN_N = 0.15
 # a slide beyond this share of drop_distance is a rollout that dropped the object (or nearly did)
@@ -66,6 +67,8 @@ class Recording:
     yaw0: float                    # [rad] yaw at the start (mean of the frames before the first motion)
     height0: float                 # [m]
     object_name: str = ""
+    force_adc_sigma: np.ndarray | None = None  # (T+1, 3) [N] the ADC's part of force_sigma alone (no drift)
+    start_stroke: np.ndarray | None = None     # (3,) the replay's start strokes (None: stroke[0])
 
     @property
     def duration(self) -> float:
@@ -138,6 +141,7 @@ def _recording_from_bag(path, bag, drop_distance_m, chain) -> Recording:
     raw = tactile.array("raw")
     valid = tactile.array("valid").astype(bool)
     sigma = np.where(valid, force_sigma(force, raw, ticks, chain), 0.0)
+    adc_sigma = np.where(valid, force_sigma(force, raw, ticks, replace(chain, drift_per_sqrt_s=0.0)), 0.0)
 
     detected = camera.array("detected").astype(bool)
     if detected.sum() < 10:
@@ -165,10 +169,16 @@ def _recording_from_bag(path, bag, drop_distance_m, chain) -> Recording:
         bounds = bag["hand/grasp_bounds"]
         contact = np.asarray(bounds.array("lower")[-1], dtype=float)
         hold = np.asarray(bounds.array("hold")[-1], dtype=float)
+    # A rollout starts at the registered grasp: the fingers at the hold stroke, which the firmware's
+    # report rounds to its 1/80 grid. Starting the replay at the rounded value instead moves the kinematic
+    # yaw (R1) by g_roll a (s - hold) ~ 0.03 rad, and where a contact sits near an FSR's edge that
+    # moves its reading far beyond the ADC's noise; so the start is the hold when the report agrees.
+    start = hold.copy() if np.all(np.abs(first_stroke - hold) <= 0.5 * STROKE_STEP + 1e-9) else first_stroke
+    commands[index < 0] = start
     info = bag.metadata.get("tic_rollout", {})
     return Recording(path, tick_dt, ticks, commands, stroke, force, sigma, times, yaw,
                      np.hypot(yaw_std, YAW_SIGMA_FLOOR_RAD), height, hold, contact, yaw0, height0,
-                     str(info.get("object", "")))
+                     str(info.get("object", "")), adc_sigma, start)
 
 
 def _truth_dropped(bag) -> bool:

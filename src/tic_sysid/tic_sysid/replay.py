@@ -40,8 +40,11 @@ def _column(params_list, name, index=None):
     return np.asarray(values, dtype=float)[:, None]
 
 
-def simulate(params_list: list[SimParams], recordings) -> list[Prediction]:
-    """Every recording replayed under every SimParams of params_list (one batch, vectorised)."""
+def simulate(params_list: list[SimParams], recordings, start_yaw=None) -> list[Prediction]:
+    """Every recording replayed under every SimParams of params_list (one batch, vectorised).
+
+    start_yaw: (sets, recordings) [rad] the start yaw of each replay (None: each recording's yaw0).
+    """
     sets, n_rec = len(params_list), len(recordings)
     base = params_list[0]
     rate = base.physics_rate_hz
@@ -94,8 +97,11 @@ def simulate(params_list: list[SimParams], recordings) -> list[Prediction]:
     ln_s = ln[None]
 
     shape = (sets, n_rec)
-    s = np.broadcast_to(np.stack([r.stroke[0] for r in recordings]).T[:, None, :], (3,) + shape).copy()
-    yaw = np.broadcast_to(np.asarray([r.yaw0 for r in recordings])[None, :], shape).copy()
+    start = [r.stroke[0] if r.start_stroke is None else r.start_stroke for r in recordings]
+    s = np.broadcast_to(np.stack(start).T[:, None, :], (3,) + shape).copy()
+    if start_yaw is None:
+        start_yaw = np.asarray([r.yaw0 for r in recordings])[None, :]
+    yaw = np.broadcast_to(np.asarray(start_yaw, dtype=float), shape).copy()
     offset = yaw.copy()             # phi_off: yaw at the hold stroke (R1)
     slip = np.zeros(shape)
     v = np.zeros(shape)

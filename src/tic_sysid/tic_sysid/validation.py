@@ -34,6 +34,10 @@ class DrawResult:
     slide_difference_mm: list
     fit_seconds: float
     left_out: int
+    cost_gap: float = float("nan")       # -log L at the truth minus at the fit
+    expected_gap: float = float("nan")   # what the noise model expects of it
+    covered_by_variant: dict = None      # covariance variant -> {name: truth inside its 95 % interval}
+    errors_in_sigma: dict = None         # name -> (estimate - truth) / sigma, in the fit's coordinates
 
 
 def held_out_schedule(hold, lower, upper, seed: int, duration: float):
@@ -55,7 +59,7 @@ def run_draw(seed: int, workdir: Path, object_name: str = "cup", rollouts: int =
     from tic_hand_driver.hand_model import params_from_object
     from tic_objects.objects import load_object
     from tic_reactive.calibration import SlipCalibration
-    from tic_sysid.fit import Identification, rms_yaw_difference
+    from tic_sysid.fit import START_YAW_RANGE_RAD, Identification, rms_yaw_difference
     from tic_sysid.recordings import load_recording, load_recordings
     from tic_sysid.replay import simulate
     from tic_sysid.synthetic import CameraTruth, calibration_for, draw_truth, record_excitation, true_simulator
@@ -75,9 +79,22 @@ def run_draw(seed: int, workdir: Path, object_name: str = "cup", rollouts: int =
     recordings, rejected = load_recordings(sorted(workdir.glob(f"draw{seed}_excite*.mcap")), base.drop_distance_m,
                                            report=progress or (lambda line: None))
     started = time.monotonic()
-    result = Identification(recordings, base, progress=progress).fit()
+    identification = Identification(recordings, base, progress=progress)
+    result = identification.fit()
     seconds = time.monotonic() - started
     covered = {e.name: e.contains(truth[e.name]) for e in result.estimates if e.identifiable}
+    # the likelihood's check: how far below the truth the fit lies, against what the noise model expects
+    truth_unit = identification.to_unit([truth[p.name] for p in identification.parameters])
+    # the true start yaw is 0 (reset_grasp with the operator's confirmation), in the nuisance's coordinates
+    true_start = 0.5 - np.asarray([r.yaw0 for r in recordings]) / (2.0 * START_YAW_RANGE_RAD)
+    truth_residual = identification.residuals_batch(np.concatenate([truth_unit, true_start])[None, :])[0]
+    cost_gap = 0.5 * float(truth_residual @ truth_residual) - result.cost
+    fit_unit = identification.to_unit([e.value for e in result.estimates])
+    errors = {e.name: float((fit_unit[i] - truth_unit[i]) / max(e.sigma_z, 1e-300))
+              for i, e in enumerate(result.estimates)}
+    by_variant = {name: {e.name: bool(abs(fit_unit[i] - truth_unit[i]) <= 1.959964 * sig[i])
+                         for i, e in enumerate(result.estimates) if e.identifiable}
+                  for name, sig in result.sigma_variants.items()}
     # held-out: recorded from the hidden simulator, replayed through the true and the identified one
     yaw_rms, slide = [], []
     for j in range(held_out):
@@ -99,7 +116,8 @@ def run_draw(seed: int, workdir: Path, object_name: str = "cup", rollouts: int =
         yaw_rms.append(rms_yaw_difference(fitted_run.yaw[0], true_run.yaw[0]))
         slide.append(1000.0 * abs(float(fitted_run.slip[0].max()) - float(true_run.slip[0].max())))
     return DrawResult(seed, truth, result.estimates, covered,
-                      [e.name for e in result.estimates if not e.identifiable], yaw_rms, slide, seconds, len(rejected))
+                      [e.name for e in result.estimates if not e.identifiable], yaw_rms, slide, seconds, len(rejected),
+                      cost_gap, result.expected_gap, by_variant, errors)
 
 
 def coverage_table(draws: list[DrawResult]) -> list[tuple[str, int, int]]:
