@@ -176,14 +176,12 @@ def hidden_draw(tmp_path_factory):
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(1500)   # one draw: recording, a fit of ~60 replay batches, held-out replays (minutes)
-@pytest.mark.xfail(strict=True, reason="measured on 28fa716 (docs/identification.md): on draw 5 the fit stops "
-                   "after 33 s at a wrong optimum (not all of actuator lag, rolling gain, latency reported "
-                   "identifiable) and the held-out yaw is "
-                   "5.1 deg RMS from the true simulator's; draws 1 and 2 predicted within 0.05-0.15 deg")
+@pytest.mark.timeout(1500)   # one draw: recording, a fit of ~25 Jacobian batches, held-out replays (minutes)
 def test_identified_simulator_predicts_held_out_rollouts(hidden_draw):
     """The actuator, rolling gain and latency are identified and hold the truth, and a held-out
-    rollout's yaw is predicted within 3 deg RMS of the true simulator's, its largest slide within 1 mm."""
+    rollout's yaw is predicted within 3 deg RMS of the true simulator's, its largest slide within 1 mm.
+    (Before the replay started at the hold stroke and fitted the start yaw, this draw's fit ended at
+    5.1 deg RMS: a 0.7 deg start-yaw bias moved the readings of contacts near an FSR's edge.)"""
     expected = {"actuator_time_constant_s", "roll_gain_rad", "camera_latency_s"}
     assert expected <= set(hidden_draw.covered)
     assert all(hidden_draw.covered[name] for name in expected), hidden_draw.covered
@@ -194,9 +192,12 @@ def test_identified_simulator_predicts_held_out_rollouts(hidden_draw):
 
 @pytest.mark.slow
 @pytest.mark.timeout(1500)
-@pytest.mark.xfail(strict=True, reason="measured (docs/identification.md): contact strokes, FSR gains and the "
-                   "viscous turning resistance are estimated within 0.5-3 % but their intervals are narrower "
-                   "than that; 95 % intervals would miss at most 2 of ~12 constants in one draw")
-def test_identifiable_constants_hold_the_truth_within_their_intervals(hidden_draw):
+def test_the_likelihood_describes_the_recordings_and_the_intervals_hold_the_truth(hidden_draw):
+    """The noise model (the covariance's source) explains how far below the truth's -log L the fit lies:
+    within a factor 3 (its spread over draws is ~30 %; a misspecified force model gave 285179 against
+    43 expected on this draw). And at most two of the identifiable constants miss their 95 % interval
+    (coverage over many draws: bench/bench_sysid_coverage.py)."""
+    assert 0.0 < hidden_draw.cost_gap < 3.0 * hidden_draw.expected_gap + 10.0, (hidden_draw.cost_gap,
+                                                                              hidden_draw.expected_gap)
     inside = sum(hidden_draw.covered.values())
     assert inside >= len(hidden_draw.covered) - 2, hidden_draw.covered

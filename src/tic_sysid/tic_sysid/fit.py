@@ -7,7 +7,17 @@ minimise |r|^2, which scipy's least_squares does (trust-region reflective, bound
 ranges). Its Jacobian J (forward differences, one parameter set per constant, all replayed in one
 vectorised batch: replay.simulate) gives the Laplace approximation at the optimum: the negative
 log-likelihood's Hessian is J^T J (Gauss-Newton; exact for a Gaussian likelihood where the
-residuals are small), the covariance of z its inverse.
+residuals are small), the covariance of z its inverse, when the noise is white.
+
+It is not: an FSR's gain drifts as a random walk common to all of a recording's samples, a held
+stroke keeps its quantisation error. So the reported covariance is the sandwich A^-1 E[s s^T] A^-1
+(A = J^T J) with the score s = J^T r's spread taken from the sensors' noise model itself: recordings
+redrawn around the fit's prediction with that noise (noise_replicate, NOISE_REPLICATES of them; no
+replay needed). The same replicates say how far below the truth's -log L the fit should lie and what
+-log L an optimum should have; a fit above that is started again (fit's restarts). Each variance is at
+least the cluster-robust one (each stream's channel in one recording a cluster: what the noise model
+misses but is common inside a part) and the white-noise one. Each recording's start yaw is a nuisance
+constant fitted with the others (one more set in the Jacobian's batch covers all of them).
 
 z is each constant's transform (log or linear, parameters.py) scaled so that its prior range is
 [0, 1]: an interval of width > 1 in z is wider than the prior range, and the Hessian's eigenvalues
@@ -25,6 +35,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.stats import qmc
 
 from tic_hand_driver.hand_model import SimParams
 from tic_sysid.parameters import DEFAULT_PARAMETERS, FitParameter, apply, check_unique, nominal_values
@@ -34,6 +45,8 @@ from tic_sysid.replay import simulate
 Z95 = 1.959963984540054   # two-sided 95 % quantile of the standard normal
 FLAT_SIGMA = 0.25          # [prior ranges] one-sigma spread along an eigenvector that counts as flat
 STRONG_CORRELATION = 0.95
+SCREENING_STARTS = 7       # starting points spread over the prior ranges (Latin hypercube), besides the nominal
+CONSISTENT_SIGMAS = 4.0    # an optimum's -log L above the noise model's expectation by more: restart
 START_YAW_RANGE_RAD = math.radians(3.0)   # the start yaw's nuisance range around the frames' mean
 NOISE_REPLICATES = 200     # redrawn recordings for the noise model's covariance (its sigmas to ~5 %)
 
@@ -95,6 +108,14 @@ class FitResult:
     sigma_variants: dict = field(default_factory=dict)   # name -> one sigma (prior-range units) per constant
     start_yaw: np.ndarray = None       # (R,) [rad] each recording's fitted start yaw (nuisance)
     nuisance_unit: np.ndarray = None   # (R,) the same in the fit's unit coordinates
+    expected_cost: float = float("nan")     # -log L the noise model expects at an optimum
+    expected_cost_sd: float = float("nan")
+    starts: int = 1                    # optimiser runs (restarts after a failed consistency check + 1)
+
+    @property
+    def consistent(self) -> bool:
+        """-log L within what the noise model expects at an optimum (CONSISTENT_SIGMAS of its spread)."""
+        return self.cost <= self.expected_cost + CONSISTENT_SIGMAS * self.expected_cost_sd
 
     def estimate(self, name: str) -> ConstantEstimate:
         for e in self.estimates:
@@ -105,7 +126,10 @@ class FitResult:
     def summary(self) -> str:
         lines = [f"{self.n_recordings} recordings, {self.n_residuals} residuals, cost {self.cost:.1f} "
                  f"(per residual {2 * self.cost / max(1, self.n_residuals):.3f}; 1 if the noise model holds), "
-                 f"{self.evaluations} batches in {self.seconds:.0f} s"]
+                 f"{self.evaluations} batches in {self.seconds:.0f} s; the noise model expects "
+                 f"{self.expected_cost:.1f} +- {self.expected_cost_sd:.1f} at an optimum"
+                 f"{'' if self.consistent else ' (NOT consistent: the model may not describe the recordings)'}, "
+                 f"{self.starts} optimiser run(s)"]
         for e in self.estimates:
             flag = "identified" if e.identifiable else "NOT identifiable: " + "; ".join(e.reasons)
             lines.append(f"  {e.name:28s} {e.value:10.4g} {e.unit:6s} 95 % [{e.interval[0]:.4g}, {e.interval[1]:.4g}]"
@@ -240,12 +264,27 @@ class Identification:
         return batch[0], jac
 
     # --- the fit ------------------------------------------------------------------------------------
-    def fit(self, start=None, max_batches: int = 60) -> FitResult:
+    def fit(self, start=None, max_batches: int = 60, restarts: int = 2) -> FitResult:
+        """The maximum-likelihood fit, from the best of a screening batch of starting points.
+
+        The screening batch (one replay of SCREENING_STARTS + 1 parameter sets: the object file's
+        constants or `start`, and points spread over the prior ranges) orders the starts by -log L. A fit
+        whose -log L stays above what the sensors' noise model expects at an optimum (a local optimum, or
+        data the model does not describe) is started again from the next screening point, up to
+        `restarts` times; the lowest -log L is kept and the report says whether it passed that check.
+        """
         started = time.monotonic()
-        u0 = np.concatenate([np.clip(self.to_unit(self.nominal if start is None else start), 1e-3, 1 - 1e-3),
-                             np.full(len(self.recordings), 0.5)])
-        self.progress(f"fitting {len(self.parameters)} constants to {len(self.recordings)} recordings "
+        n = len(self.recordings)
+        self.progress(f"fitting {len(self.parameters)} constants to {n} recordings "
                       f"({sum(r.duration for r in self.recordings):.0f} s of data)")
+        first = np.clip(self.to_unit(self.nominal if start is None else start), 1e-3, 1 - 1e-3)
+        spread = qmc.LatinHypercube(len(first), seed=0).random(SCREENING_STARTS)
+        candidates = np.vstack([first, 0.05 + 0.9 * spread])
+        candidates = np.hstack([candidates, np.full((len(candidates), n), 0.5)])
+        screening = self.residuals_batch(candidates)
+        costs = 0.5 * np.einsum("sn,sn->s", screening, screening)
+        order = np.argsort(costs)
+        self.progress(f"  screening {len(candidates)} starting points: -log L {costs.min():.1f} .. {costs.max():.1f}")
 
         def fun(u):
             r, _ = self._evaluate(u, False)
@@ -256,10 +295,24 @@ class Identification:
         def jac(u):
             return self._evaluate(u, True)[1]
 
-        solution = least_squares(fun, u0, jac=jac, bounds=(0.0, 1.0), method="trf", x_scale="jac",
-                                 max_nfev=max_batches, xtol=1e-6, ftol=1e-8)
-        residual, jacobian = self._evaluate(solution.x, True)
-        return self._laplace(solution.x, residual, jacobian, time.monotonic() - started, solution.message)
+        best = None
+        for attempt, index in enumerate(order[:1 + restarts]):
+            solution = least_squares(fun, candidates[index], jac=jac, bounds=(0.0, 1.0), method="trf",
+                                     x_scale="jac", max_nfev=max_batches, xtol=1e-6, ftol=1e-8)
+            residual, jacobian = self._evaluate(solution.x, True)
+            result = self._laplace(solution.x, residual, jacobian, time.monotonic() - started, solution.message)
+            result.starts = attempt + 1
+            if best is None or result.cost < best.cost:
+                best = result
+            if result.consistent:
+                break
+            self.progress(f"  -log L {result.cost:.1f} is above the noise model's {result.expected_cost:.1f} "
+                          f"+- {result.expected_cost_sd:.1f} at an optimum: "
+                          + ("starting again from the next screening point" if attempt < restarts else
+                             "kept the lowest; the model may not describe these recordings"))
+        best.seconds = time.monotonic() - started
+        best.evaluations = self.evaluations
+        return best
 
     def _laplace(self, u, residual, jacobian, seconds, message) -> FitResult:
         floor = 1e-8   # a flat direction keeps a (huge) variance instead of being dropped by a pseudo-inverse
@@ -268,11 +321,14 @@ class Identification:
         # (a) the sensors' noise model: the scores J^T r of recordings redrawn around the fit's prediction
         # with the noise they really carry (an FSR's drift a random walk, a held stroke's quantisation error
         # constant, the tracker's frames independent); cov(z) = A^-1 E[s s^T] A^-1, A = J^T J
-        scores = self.noise_scores(u, jacobian)
+        scores, replicate_costs = self.noise_scores(u, jacobian)
         meat = scores.T @ scores / len(scores)
         noise_model = bread @ meat @ bread
         # how far below the truth's -log L the fit lies when that noise model holds (a check of it)
         expected_gap = 0.5 * float(np.mean(np.einsum("bi,ij,bj->b", scores, bread, scores)))
+        # and what -log L at an optimum is: a replicate's at the prediction minus that gap
+        expected_cost = float(np.mean(replicate_costs)) - expected_gap
+        expected_cost_sd = float(np.std(replicate_costs))
         # (b) cluster-robust (sandwich) with each part (a stream's channel in one recording) a cluster:
         # whatever the noise model misses but is common inside a part counts once
         clusters, start = [], 0
@@ -310,7 +366,7 @@ class Identification:
             if 2 * Z95 * sigma[i] > 1.0:
                 reasons.append("95 % interval wider than the prior range")
             if any(abs(v[i]) > 0.5 for v in flat):
-                reasons.append("on a flat direction of the likelihood (Hessian eigenvalue too small)")
+                reasons.append("on a flat direction of the likelihood (one sigma along it > a quarter of the range)")
             if min(u[i], 1.0 - u[i]) < 1e-3:
                 reasons.append("at a bound of its prior range")
             partners = [self.parameters[j].name for j in range(self.n_constants)
@@ -329,10 +385,10 @@ class Identification:
                          cov_values, 0.5 * float(residual @ residual), len(residual), len(self.recordings),
                          self.evaluations, seconds, str(message), expected_gap,
                          {name: np.sqrt(np.maximum(np.diag(c), 0.0))[:n] for name, c in variants.items()},
-                         self.start_yaw(u[None, :])[0], u[n:].copy())
+                         self.start_yaw(u[None, :])[0], u[n:].copy(), expected_cost, expected_cost_sd)
 
     def noise_scores(self, u, jacobian, replicates: int = NOISE_REPLICATES, seed: int = 0) -> np.ndarray:
-        """(replicates, P) scores J^T r(u) of the recordings redrawn from the sensors' noise model at u.
+        """Scores J^T r(u) (replicates, P) and -log L (replicates,) of the recordings redrawn at u.
 
         Each replicate keeps the recordings' commands and sample times and replaces what was measured by
         the prediction at u plus noise drawn as the sensors make it (noise_replicate). No replay: the
@@ -345,12 +401,13 @@ class Identification:
         ratio = np.asarray(observation["fsr_gain_ratio"], dtype=float) ** (1.0 / chain.exponent)
         latency = float(observation["camera_latency_s"])
         rng = np.random.default_rng(seed)
-        scores = np.empty((replicates, jacobian.shape[1]))
+        scores, costs = np.empty((replicates, jacobian.shape[1])), np.empty(replicates)
         for b in range(replicates):
             redrawn = [noise_replicate(r, pr, ratio, latency, chain, rng)
                        for r, pr in zip(self.recordings, predictions, strict=True)]
-            scores[b] = jacobian.T @ self._residuals(predictions, 0, observation, redrawn)
-        return scores
+            residual = self._residuals(predictions, 0, observation, redrawn)
+            scores[b], costs[b] = jacobian.T @ residual, 0.5 * float(residual @ residual)
+        return scores, costs
 
     def part_weights(self, residual) -> list[float]:
         """Each part's information share: 1 / (integrated autocorrelation time x excess variance).

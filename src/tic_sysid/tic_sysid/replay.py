@@ -10,7 +10,9 @@ that is not made here fails that test.
 
 Differences from HandModel, on purpose: the kinematic yaw (R1) is measured from the recorded hold
 stroke (HandModel: contact + hold_margin, the same value when the contact is the true one), and the
-start state is the recording's (strokes measured, yaw and height from the first frames).
+start state is the recording's: the strokes its start_stroke (the hold when the firmware's rounded
+report agrees with it), the yaw `start_yaw` (the fit's nuisance per recording; default the first
+frames' mean), the height from the first frames.
 """
 
 from __future__ import annotations
