@@ -57,7 +57,11 @@ def identification_report(result, rejected) -> dict:
         "recordings_used": result.n_recordings,
         "recordings_left_out": [{"file": str(p), "reason": reason} for p, reason in rejected],
         "cost": float(result.cost), "residuals": result.n_residuals, "seconds": round(result.seconds, 1),
-        "optimiser": result.message,
+        "optimiser": result.message, "optimiser_runs": int(result.starts),
+        # the noise model's check: -log L an optimum should have, and whether this fit's is within it
+        "expected_cost": float(result.expected_cost), "expected_cost_sd": float(result.expected_cost_sd),
+        "consistent_with_noise_model": bool(result.consistent),
+        "start_yaw_rad": [float(v) for v in result.start_yaw],
         "camera_latency_s": float(result.observation["camera_latency_s"]),
         "constants": [{"name": e.name, "unit": e.unit, "value": float(e.value),
                        "interval_95": [float(v) for v in e.interval], "prior_range": [float(v) for v in e.prior],
