@@ -270,8 +270,9 @@ class Identification:
         The screening batch (one replay of SCREENING_STARTS + 1 parameter sets: the object file's
         constants or `start`, and points spread over the prior ranges) orders the starts by -log L. A fit
         whose -log L stays above what the sensors' noise model expects at an optimum (a local optimum, or
-        data the model does not describe) is started again from the next screening point, up to
-        `restarts` times; the lowest -log L is kept and the report says whether it passed that check.
+        data the model does not describe) goes on from where it stopped when it spent its budget of
+        `max_batches`, else starts again from the next screening point, up to `restarts` times; the
+        lowest -log L is kept and the report says whether it passed that check.
         """
         started = time.monotonic()
         n = len(self.recordings)
@@ -295,10 +296,13 @@ class Identification:
         def jac(u):
             return self._evaluate(u, True)[1]
 
-        best = None
-        for attempt, index in enumerate(order[:1 + restarts]):
-            solution = least_squares(fun, candidates[index], jac=jac, bounds=(0.0, 1.0), method="trf",
+        best, point, screened = None, candidates[order[0]], list(order[1:])
+        for attempt in range(1 + restarts):
+            solution = least_squares(fun, point, jac=jac, bounds=(0.0, 1.0), method="trf",
                                      x_scale="jac", max_nfev=max_batches, xtol=1e-6, ftol=1e-8)
+            # out of budget: go on from where it stopped; converged too high: the next screening point
+            budget_spent = solution.status == 0
+            point = solution.x if budget_spent or not screened else candidates[screened.pop(0)]
             residual, jacobian = self._evaluate(solution.x, True)
             result = self._laplace(solution.x, residual, jacobian, time.monotonic() - started, solution.message)
             result.starts = attempt + 1
@@ -308,8 +312,9 @@ class Identification:
                 break
             self.progress(f"  -log L {result.cost:.1f} is above the noise model's {result.expected_cost:.1f} "
                           f"+- {result.expected_cost_sd:.1f} at an optimum: "
-                          + ("starting again from the next screening point" if attempt < restarts else
-                             "kept the lowest; the model may not describe these recordings"))
+                          + ("kept the lowest; the model may not describe these recordings" if attempt == restarts
+                             else "going on from there (budget spent)" if budget_spent
+                             else "starting again from the next screening point"))
         best.seconds = time.monotonic() - started
         best.evaluations = self.evaluations
         return best
