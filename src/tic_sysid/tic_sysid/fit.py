@@ -264,14 +264,14 @@ class Identification:
         return batch[0], jac
 
     # --- the fit ------------------------------------------------------------------------------------
-    def fit(self, start=None, max_batches: int = 60, restarts: int = 2) -> FitResult:
+    def fit(self, start=None, max_batches: int = 60, restarts: int = 3) -> FitResult:
         """The maximum-likelihood fit, from the best of a screening batch of starting points.
 
         The screening batch (one replay of SCREENING_STARTS + 1 parameter sets: the object file's
         constants or `start`, and points spread over the prior ranges) orders the starts by -log L. A fit
         whose -log L stays above what the sensors' noise model expects at an optimum (a local optimum, or
-        data the model does not describe) goes on from where it stopped when it spent its budget of
-        `max_batches`, else starts again from the next screening point, up to `restarts` times; the
+        data the model does not describe) starts again from the next screening point; a run that spent
+        its budget of `max_batches` goes on from where it stopped (up to `restarts` times in all); the
         lowest -log L is kept and the report says whether it passed that check.
         """
         started = time.monotonic()
@@ -308,8 +308,11 @@ class Identification:
             result.starts = attempt + 1
             if best is None or result.cost < best.cost:
                 best = result
-            if result.consistent:
+            if result.consistent and not budget_spent:
                 break
+            if result.consistent:   # consistent, but the optimiser was still going down: let it finish
+                self.progress(f"  budget of {max_batches} batches spent at -log L {result.cost:.1f}: going on")
+                continue
             self.progress(f"  -log L {result.cost:.1f} is above the noise model's {result.expected_cost:.1f} "
                           f"+- {result.expected_cost_sd:.1f} at an optimum: "
                           + ("kept the lowest; the model may not describe these recordings" if attempt == restarts
