@@ -7,16 +7,16 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import yaml
-from tic_sysid.excitation import ExcitationSettings
-from tic_sysid.parameters import DEFAULT_PARAMETERS, FitParameter, apply, nominal_values
-from tic_sysid.recordings import Recording, RecordingRejected, force_sigma, load_recording, load_recordings
-from tic_sysid.replay import simulate
-from tic_sysid.synthetic import CameraTruth, draw_truth, record_excitation
 
 from tic_hand_driver.fsr_model import FsrChainParams, PowerLawFsrInverse, force_to_counts
 from tic_hand_driver.hand_model import HandModel, params_from_object
 from tic_objects.objects import load_object
 from tic_reactive.calibration import SlipCalibration
+from tic_sysid.excitation import ExcitationSettings
+from tic_sysid.parameters import DEFAULT_PARAMETERS, FitParameter, apply, nominal_values
+from tic_sysid.recordings import Recording, RecordingRejected, force_sigma, load_recording, load_recordings
+from tic_sysid.replay import simulate
+from tic_sysid.synthetic import CameraTruth, draw_truth, record_excitation
 
 
 @pytest.fixture(scope="module")
