@@ -47,7 +47,8 @@ import numpy as np
 
 from tic_pilco.benchmarks.integrate import rk4_hold
 from tic_pilco.costs import TrigSaturatingCost
-from tic_pilco.gp import GPDynamicsModel
+from tic_pilco.gp import FitcTraining, GPDynamicsModel
+from tic_pilco.optimize import PolicyOptimiser
 from tic_pilco.pilco import PilcoLearner
 from tic_pilco.policies import PseudoTargetRBFPolicy, RandomActionPolicy
 from tic_pilco.trig import TrigAugmentation
@@ -171,22 +172,31 @@ class LearnerSettings:
     """How tic_pilco's learner is configured for the benchmark (a row of the comparison)."""
 
     name: str = "pilco_settings"
-    max_policy_iter: int = 150        # opt.length
+    optimiser: PolicyOptimiser = PolicyOptimiser.BFGS_LINE_SEARCH   # minimize.m's BFGS (its default below 1000)
+    max_policy_iter: int = 150        # opt.length: line searches (L-BFGS-B: iterations)
+    evaluations_per_line_search: int = 30   # opt.MFEPLS
     gp_restarts: int = 0              # train.m: one start (the previous hyperparameters)
     gp_warm_start: bool = True        # train.m starts from dynmodel.hyp
     sparse_threshold: int = 300       # dynmodel.induce = zeros(300, 0, 1): FITC above 300 points
     n_inducing: int = 300
+    gp_fitc_training: FitcTraining = FitcTraining.FULL_GP_HYPERPARAMETERS   # train.m: full-GP hyp, then pseudo-inputs
     gp_max_iter: int = 300            # trainOpt(1) = 300 line searches
     gp_max_snr: float = 1000.0        # train.m's curb.snr = 1000 (the library's default: 500)
     restart_line_search: bool = False  # optimize_policy's restart_after_line_search_failure
 
 
-# The rows of the comparison: "pilco_settings" is settings_cp.m's configuration on tic_pilco's learner
-# (L-BFGS-B in place of minimize.m); the others are additions, each named for what it adds.
+# The rows of the comparison: "pilco_settings" is settings_cp.m's configuration on tic_pilco's learner,
+# with minimize.m's optimiser (tic_pilco.optimize.PolicyOptimiser.BFGS_LINE_SEARCH) and train.m's FITC
+# training; the others are variations, each named for what it changes ("lbfgsb": scipy's L-BFGS-B and the
+# joint FITC training, this row before issue 26's second session; restart_ls*: L-BFGS-B with restarts
+# after a failed line search, and a full GP to 1000 points).
 SETTINGS = {s.name: s for s in (
     LearnerSettings(),
-    LearnerSettings(name="restart_ls", restart_line_search=True),
-    LearnerSettings(name="restart_ls_full_gp", restart_line_search=True, sparse_threshold=1000, gp_max_snr=500.0),
+    LearnerSettings(name="lbfgsb", optimiser=PolicyOptimiser.LBFGSB, gp_fitc_training=FitcTraining.JOINT),
+    LearnerSettings(name="restart_ls", optimiser=PolicyOptimiser.LBFGSB, gp_fitc_training=FitcTraining.JOINT,
+                    restart_line_search=True),
+    LearnerSettings(name="restart_ls_full_gp", optimiser=PolicyOptimiser.LBFGSB, restart_line_search=True,
+                    sparse_threshold=1000, gp_max_snr=500.0),
 )}
 
 
@@ -205,6 +215,7 @@ class TrialResult:
     fit_seconds: list = field(default_factory=list)
     n_data: list = field(default_factory=list)
     optimiser_status: list = field(default_factory=list)
+    optimiser_evaluations: list = field(default_factory=list)   # J + dJ evaluations per update
     seconds: float = 0.0
 
     def to_dict(self) -> dict:
@@ -230,13 +241,16 @@ def run_trial(seed: int, scenario: CartPoleScenario = CartPoleScenario(), settin
     def new_gp():
         return GPDynamicsModel(n_restarts=settings.gp_restarts, max_iter=settings.gp_max_iter,
                                sparse_threshold=settings.sparse_threshold, n_inducing=settings.n_inducing,
-                               max_snr=settings.gp_max_snr, warm_start=settings.gp_warm_start, random_state=seed)
+                               max_snr=settings.gp_max_snr, warm_start=settings.gp_warm_start, random_state=seed,
+                               fitc_training=settings.gp_fitc_training)
 
     gp = new_gp()          # warm start: the same model refitted after every rollout, as train.m does
     learner = PilcoLearner(policy, cost, (lambda: gp) if settings.gp_warm_start else new_gp,
                            horizon=scenario.horizon, initial_mean=scenario.initial_mean,
                            initial_cov=scenario.initial_cov, max_policy_iter=settings.max_policy_iter,
-                           angle_indices=[ANGLE_INDEX], restart_after_line_search_failure=settings.restart_line_search)
+                           angle_indices=[ANGLE_INDEX], restart_after_line_search_failure=settings.restart_line_search,
+                           policy_optimiser=settings.optimiser,
+                           max_evaluations_per_line_search=settings.evaluations_per_line_search)
     result = TrialResult(seed=seed, settings=settings.name)
     measured, actions, true = scenario.rollout(
         RandomActionPolicy(5, 1, -scenario.u_max, scenario.u_max, seed=seed + 10_000), rng)
@@ -250,6 +264,7 @@ def run_trial(seed: int, scenario: CartPoleScenario = CartPoleScenario(), settin
         result.fit_seconds.append(report.fit_seconds)
         result.n_data.append(report.n_data)
         result.optimiser_status.append(report.optimisation.status.value)
+        result.optimiser_evaluations.append(report.optimisation.n_evaluations)
         result.predicted_J.append(float(report.prediction.J))
         measured, actions, true = scenario.rollout(policy, rng, learner.policy_input)
         learner.add_rollout(measured, actions)
@@ -264,6 +279,7 @@ def run_trial(seed: int, scenario: CartPoleScenario = CartPoleScenario(), settin
                 f"{passes}/{n_check}; update {result.update_seconds[-1]:.1f} s wall, "
                 f"{result.update_cpu_seconds[-1]:.1f} s CPU (GP {report.fit_seconds:.1f} s wall, "
                 f"{report.gp_kind}), {report.optimisation.n_iterations} iterations, "
+                f"{report.optimisation.n_evaluations} evaluations, "
                 f"{report.optimisation.status.value}")
         if result.trials_to_success is None and passes == n_check:
             result.trials_to_success = trial
