@@ -227,6 +227,10 @@ def make():
 
 code = node_main.run_node("probe_idle", make, interrupted_code=143)
 print(code, marks["context_up_in_handler"], marks.get("spin_ended_by"), "%.3f" % (time.monotonic() - marks["sent"]), flush=True)
+# The 60000 executors exist only to widen the race window; collecting them at interpreter exit took
+# longer than the exit watchdog allows at load 10+ (SIGALRM while "Garbage-collecting"). The exit
+# path under test ended above; leave without that collection.
+os._exit(0)
 """
 
 
