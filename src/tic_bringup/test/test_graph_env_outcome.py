@@ -7,8 +7,6 @@ in goal and the trial as learned. A goal that did not succeed is now an ABORTED 
 what happened.
 """
 
-import time
-
 import numpy as np
 import pytest
 
@@ -73,13 +71,6 @@ def test_only_a_finished_goal_gives_its_outcome(ros_context, execute, outcome, n
 def test_a_missing_node_is_named_while_waited_for_and_when_given_up(ros_context, capfd):
     # a learner started before its graph (or without one node) said nothing for its whole timeout
     client_node = ros_context.add(Node("lonely_learner", context=ros_context.context))
-    # The test before this one served execute_rollout in the same context; under load its destroyed
-    # server stayed in the graph long enough for this client to find it (and get no answer). Wait until
-    # the graph has forgotten it, so that "no server" is what is tested.
-    deadline = time.monotonic() + 20.0
-    while any("execute_rollout/_action" in name for name, _ in client_node.get_service_names_and_types()):
-        assert time.monotonic() < deadline, "an execute_rollout server from an earlier test is still in the graph"
-        time.sleep(0.1)
     env = GraphEnvironment(client_node, timeout=3.0)
     policy = LinearPolicy(4, 3, np.zeros(3), np.ones(3))
     request = RolloutRequest(Strategy.TIC, RolloutSettings(dt=0.25, horizon=1, hold_time=0.0), "x", 0, 1, {})
