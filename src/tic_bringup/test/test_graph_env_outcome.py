@@ -7,6 +7,8 @@ in goal and the trial as learned. A goal that did not succeed is now an ABORTED 
 what happened.
 """
 
+import os
+
 import numpy as np
 import pytest
 
@@ -70,7 +72,10 @@ def test_only_a_finished_goal_gives_its_outcome(ros_context, execute, outcome, n
 @pytest.mark.ros
 def test_a_missing_node_is_named_while_waited_for_and_when_given_up(ros_context, capfd):
     # a learner started before its graph (or without one node) said nothing for its whole timeout
-    client_node = ros_context.add(Node("lonely_learner", context=ros_context.context))
+    # In a namespace of its own: the relative "execute_rollout" then names no server of an earlier test
+    # (one left in the graph was found in two fresh-clone runs, and answered nothing).
+    client_node = ros_context.add(Node("lonely_learner", namespace=f"/lonely_{os.getpid()}",
+                                       context=ros_context.context))
     env = GraphEnvironment(client_node, timeout=3.0)
     policy = LinearPolicy(4, 3, np.zeros(3), np.ones(3))
     request = RolloutRequest(Strategy.TIC, RolloutSettings(dt=0.25, horizon=1, hold_time=0.0), "x", 0, 1, {})
