@@ -20,11 +20,9 @@ _PROBE = r"""
 import json, os, sys, threading
 from tic_common import realtime
 
-before = threading.Event(); stop = threading.Event(); demoted = threading.Event()
+before = threading.Event(); stop = threading.Event()
 def worker(evt):
     evt.set(); stop.wait(10)
-def renderer():
-    realtime.normal_priority_for_this_thread(); demoted.set(); stop.wait(10)
 
 started = threading.Event()
 threading.Thread(target=worker, args=(started,), daemon=True).start()   # exists before the request
@@ -32,13 +30,11 @@ started.wait()
 result = realtime.request_realtime(int(sys.argv[1]), lock_memory=sys.argv[2] == "lock")
 later = threading.Event()
 threading.Thread(target=worker, args=(later,), daemon=True).start()     # created after: inherits
-threading.Thread(target=renderer, daemon=True).start()
-later.wait(); demoted.wait()
+later.wait()
 policies = realtime.process_policies(os.getpid())
-renderer_tid = max(policies)                                            # the last thread started
 print(json.dumps({"outcome": result.outcome.value, "threads": result.threads, "message": result.message,
                   "locked": result.memory_locked,
-                  "policies": {str(k): v for k, v in policies.items()}, "renderer": renderer_tid}))
+                  "policies": {str(k): v for k, v in policies.items()}}))
 stop.set()
 """
 
@@ -61,17 +57,14 @@ def test_priority_is_granted_to_every_thread_exactly_when_the_kernel_allows_it()
     allowed = _kernel_allows_fifo()
     result = _probe(20)
     fifo = {tid: tuple(p) == (os.SCHED_FIFO, 20) for tid, p in result["policies"].items()}
-    renderer = str(result["renderer"])
     if allowed:
         assert result["outcome"] == "granted", result["message"]
         assert "SCHED_FIFO 20" in result["message"] and result["threads"] >= 2
-        # the threads before the request and the one created after it; the renderer went back
-        assert all(ok for tid, ok in fifo.items() if tid != renderer), result["policies"]
-        assert tuple(result["policies"][renderer]) == (os.SCHED_OTHER, 0)
+        # the threads before the request and the one created after it
+        assert all(fifo.values()), result["policies"]
     else:
         assert result["outcome"] == "refused"
         assert not any(fifo.values())
-        assert tuple(result["policies"][renderer]) == (os.SCHED_OTHER, 0)
 
 
 def test_refusal_says_why_and_how_to_grant_and_leaves_every_thread_at_normal_priority():

@@ -11,9 +11,9 @@ the next process, and in Python all of them share one interpreter lock. One SCHE
 waiting for the lock held by a normal-priority thread that a busy process has preempted is a
 priority inversion: it waits as long as the normal thread does. So the priority goes to every
 thread present (``/proc/self/task``), and threads started later inherit it from their creator
-(Linux keeps the policy across pthread_create). A thread with long work that is not the loop goes
-back with ``normal_priority_for_this_thread``; sim_hand's camera renderer (12-60 ms per frame) is a
-process of its own instead (tic_hand_driver.camera_process says why, measured).
+(Linux keeps the policy across pthread_create). Long work that is not the loop does not run in
+such a process: sim_hand's camera renderer (12-60 ms per frame) is a process of its own at normal
+priority (tic_hand_driver.camera_process says why, measured).
 
 Granting it on a real machine (docs/hardware.md): a group with an rtprio limit (controller_manager's
 ``realtime`` group: ``@realtime - rtprio 99`` and ``@realtime - memlock unlimited`` in
@@ -191,17 +191,6 @@ def reset_priority_in_child() -> None:
     """preexec_fn for a process started by a real-time one that must not inherit the priority."""
     if hasattr(os, "sched_setscheduler"):
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-
-
-def normal_priority_for_this_thread() -> None:
-    """Put the calling thread back to SCHED_OTHER (always allowed): for a thread of a real-time
-    process whose work is long and not part of the loop (a renderer)."""
-    if hasattr(os, "sched_setscheduler"):
-        try:
-            if thread_policy()[0] != os.SCHED_OTHER:
-                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        except OSError:
-            pass
 
 
 # sim_hand's camera process (camera_process) in a real-time sim_hand: not the loop, so not SCHED_FIFO

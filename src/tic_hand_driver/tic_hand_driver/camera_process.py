@@ -23,7 +23,7 @@ SIGINT/SIGTERM (Ctrl-C reaches the whole process group) without a traceback.
 
 Priority: the child starts at normal priority (it is started from a SCHED_FIFO thread, whose policy
 it would inherit: the first statement puts it back). When sim_hand's real-time priority was granted
-it runs at nice -20, as the renderer thread did (realtime.favour_lock_holder_thread), so its frame
+it runs at nice -20 (realtime.FAVOURED_NICE), as the renderer thread did, so its frame
 rate under load stays what it was; the fair scheduler still gives every other process its share.
 """
 
