@@ -323,6 +323,12 @@ def _chi2_limit(dof: int) -> float:
     return 4.0 * float(scipy.special.chdtri(dof, 0.001))   # chi^2 inverse survival (scipy.stats: seconds)
 
 
+def _markers_chi2_limit(used) -> float:
+    """_chi2_limit for a fit over the markers ``used`` ((id, corners) pairs): one limit for the fit test
+    (_fits), the impostor search and the one-start shortcut, counted as 2 per marker less 6, at least 1."""
+    return _chi2_limit(max(2 * len(used) - 6, 1))
+
+
 def _dictionary(name: str):
     return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
 
@@ -636,7 +642,7 @@ class MarkerTracker:
 
     def _fits(self, poses: list[_Pose], used) -> bool:
         """The best pose explains the corners within the known corner noise (chi^2 test, 99.9 %)."""
-        return bool(poses) and poses[0].fit_chi2 <= _chi2_limit(max(2 * len(used) - 6, 1))
+        return bool(poses) and poses[0].fit_chi2 <= _markers_chi2_limit(used)
 
     def _axis_excess(self, poses: list[_Pose]) -> float:
         """How far the best-explaining pose's axis is beyond ``consistency_chi2`` of a reference branch's."""
@@ -663,7 +669,7 @@ class MarkerTracker:
         def badness(sub, fitted):
             if not fitted or fitted[0].rms > c.max_reprojection_error_px:
                 return math.inf
-            excess = max(fitted[0].fit_chi2 - _chi2_limit(max(2 * len(sub) - 6, 1)), 0.0)
+            excess = max(fitted[0].fit_chi2 - _markers_chi2_limit(sub), 0.0)
             if len(sub) == 1:
                 excess += self._axis_excess(fitted)
             return excess
@@ -884,7 +890,7 @@ class MarkerTracker:
             if len(used) >= _ONE_START_MARKERS:
                 largest = max(used, key=lambda item: _area(item[1]))
                 poses = self._refine_starts(used, obj, img, self._starts([largest]), first_only=True)
-                limit = _chi2_limit(max(2 * len(used) - 6, 1)) * self.config.corner_noise_px ** 2
+                limit = _markers_chi2_limit(used) * self.config.corner_noise_px ** 2
                 if not poses or poses[0].ssr > limit:
                     poses = []
             if not poses:
