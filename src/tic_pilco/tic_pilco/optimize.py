@@ -213,10 +213,7 @@ def _bfgs_line_search(objective, theta0, max_line_searches: int, max_evals: int)
             return np.nan, None
         return float(J), grad
 
-    try:
-        J0, g0 = objective(theta0)
-    except (ValueError, np.linalg.LinAlgError):
-        raise                                        # at the warm start: a real error, report it as is
+    J0, g0 = objective(theta0)                       # at the warm start an error is a real one: raised as is
     n_evals[0] = 1
     g0 = np.asarray(g0, dtype=float)
     if not (np.isfinite(J0) and np.all(np.isfinite(g0))):
