@@ -101,14 +101,14 @@ class Record:
     tactile: list = field(default_factory=list)      # stamps [ns]
     tactile_age: list = field(default_factory=list)  # receipt - stamp [s]: one hop from the hand's process
     commands: dict = field(default_factory=dict)     # stamp_ns -> receipt - stamp [s]
-    states: list = field(default_factory=list)       # (status, per_sample)
+    states: list = field(default_factory=list)       # (status, per_sample, loop active)
     measuring: bool = False
 
 
 class Probe:
     """A node in this process with its own context and executor thread."""
 
-    def __init__(self, domain: int):
+    def __init__(self, domain: int, publish_policy: bool = True):
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -145,13 +145,15 @@ class Probe:
             if self.rec.measuring:
                 with self.rec.lock:
                     # the watchdog's states carry NaN alpha and no sample
-                    self.rec.states.append((msg.status, bool(np.isfinite(msg.alpha_slip))))
+                    self.rec.states.append((msg.status, bool(np.isfinite(msg.alpha_slip)), bool(msg.active)))
 
         self.node.create_subscription(Tactile, "tactile", on_tactile, qos)
         self.node.create_subscription(HandCommand, "hand/command", on_command, qos)
         self.node.create_subscription(ReactiveState, "reactive/state", on_state, qos)
         self.policy_pub = self.node.create_publisher(PolicyCommand, "policy/command", qos)
         self.policy_cls = PolicyCommand
+        # in the whole graph the rollout executor sends the policy; the probe only listens
+        self.publish_policy = publish_policy
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._stop = threading.Event()
@@ -162,7 +164,7 @@ class Probe:
         next_policy = time.monotonic()
         while not self._stop.is_set() and self.context.ok():
             self.executor.spin_once(timeout_sec=0.01)
-            if time.monotonic() >= next_policy:          # a policy at 10 Hz, as the rollout executor sends
+            if self.publish_policy and time.monotonic() >= next_policy:   # 10 Hz, as the rollout executor sends
                 next_policy += 0.1
                 self.policy_pub.publish(self.policy_cls(stroke=BOUNDS_HOLD))
 
@@ -327,7 +329,7 @@ def run_once(path: str, busy: int, priority: int, duration: float, domain: int, 
     keys = tactile
     lat = np.array([commands[k] for k in commands])
     matched = sum(1 for k in keys if k in commands)
-    per_sample = [s for s, sample in states if sample]
+    per_sample = [s for s, sample, _ in states if sample]
     stale = sum(1 for s in per_sample if s == 1)
     # per sample: its command later than one period, or not at the probe by the end of the run
     late = sum(1 for k in keys if k in commands and commands[k] > period)

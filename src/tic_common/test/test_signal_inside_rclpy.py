@@ -237,7 +237,10 @@ os._exit(0)
 @pytest.mark.graph
 def test_an_idle_spin_ends_when_rclpy_shuts_the_context_down_after_the_executor_went_back_to_its_wait():
     raced = 0
-    for _ in range(3):                  # until the window was hit (the handler saw the context up)
+    # Until the window was hit (the handler saw the context up): 8 of 10 runs hit it on an idle machine
+    # (4-6 s each), 0 of 3 in one fresh-clone CI run beside other work; 8 tries leave a miss rate of
+    # 0.2^8 at the idle rate, 0.4 % if only half the runs hit.
+    for _ in range(8):
         proc = subprocess.Popen([sys.executable, "-c", _LATE_SHUTDOWN], stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True)
         try:
