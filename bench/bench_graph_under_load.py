@@ -83,12 +83,19 @@ def loop_figures(rec) -> dict:
 def recorded_figures(recordings: list[Path]) -> dict:
     """From the rollouts' MCAP files: the audit, and the stale share the recorder saw."""
     from tic_recording.bag_reader import read_bag
-    problems, stale, states = [], 0, 0
+    from tic_recording.mcap_writer import END_METADATA_NAME
+    problems, stale, states, lost, behind, stall = [], 0, 0, [], [], []
     for path in recordings:
         row, ok = audit_bench.audit(str(path))
         if not ok:
             problems.append(f"{path.name}: {row}")
         bag = read_bag(str(path))
+        end = bag.metadata.get(END_METADATA_NAME, {})
+        # lost before the recorder (publication sequence gaps), how far the recorder fell behind (its
+        # largest log-time correction) and the executor's own scheduling stalls (its watchdog's credit)
+        lost.append(sum((end.get("lost_before_recorder_counts") or {}).values()))
+        behind.append(float(end.get("log_time_max_adjustment_s") or 0.0))
+        stall.append(float((end.get("executor_stall_s") or {}).get("max", float("nan"))))
         if "reactive/state" in bag and len(bag["reactive/state"]):
             status = np.asarray(bag["reactive/state"].array("status"))
             alpha = np.asarray(bag["reactive/state"].array("alpha_slip"), dtype=float)
@@ -96,7 +103,41 @@ def recorded_figures(recordings: list[Path]) -> dict:
             states += int(sample.sum())
             stale += int((status[sample] == STATUS_STALE_TACTILE).sum())
     return {"files": len(recordings), "audit_problems": problems,
-            "recorded_stale": stale / max(1, states), "recorded_states": states}
+            "recorded_stale": stale / max(1, states), "recorded_states": states,
+            "lost": lost, "behind_s": behind, "stall_s": stall}
+
+
+# (the first mark found in a process's command line names it: the camera's before sim_hand's)
+_NODE_MARKS = {"camera_process": "camera", "tic_hand_driver/sim_hand": "sim_hand", "tic_tracker/tracker": "tracker",
+               "reactive_node": "reactive", "rollout_executor": "rollout_executor",
+               "tic_bringup/learner": "learner", "tic_experiment.experiment": "experiment runner"}
+
+
+def graph_cpu_seconds() -> dict[str, float]:
+    """User + system CPU seconds of the graph's processes now, by node, from /proc/<pid>/stat."""
+    tick = os.sysconf("SC_CLK_TCK")
+    out: dict[str, float] = {}
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            stat = Path(f"/proc/{pid}/stat").read_text()
+        except OSError:
+            continue
+        name = next((n for mark, n in _NODE_MARKS.items() if mark in cmdline), None)
+        if name is not None:
+            fields = stat.rsplit(")", 1)[1].split()
+            out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+    return out
+
+
+def _node_logs(out: Path) -> list[str]:
+    lines = []
+    for path in sorted((out / "logs").rglob("*")) if (out / "logs").is_dir() else []:
+        if path.is_file():
+            lines += path.read_text(errors="replace").splitlines()
+    return lines
 
 
 def driver_windows(stop: threading.Event, window: float, domain: int, tmp: Path, rows: list) -> None:
@@ -130,6 +171,17 @@ def main(argv=None) -> int:
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
     probe = load_bench.Probe(domain, publish_policy=False)
     probe.rec.measuring = True
+    object_ages: list[float] = []
+
+    def on_object(msg):
+        now = probe.node.get_clock().now().nanoseconds
+        object_ages.append((now - (msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)) * 1e-9)
+
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from tic_msgs.msg import ObjectState
+    probe.node.create_subscription(ObjectState, "object/state", on_object,
+                                   QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
     workers = load_bench.start_busy(args.busy)
     driver_rows: list = []
     stop = threading.Event()
@@ -140,6 +192,7 @@ def main(argv=None) -> int:
            "--seed-set", args.seed_set, "--out", str(out)]
     t0 = time.monotonic()
     loads = [os.getloadavg()[0]]
+    node_cpu: dict[str, float] = {}
     try:
         with open(log_path, "w") as log:
             experiment = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT,
@@ -151,6 +204,7 @@ def main(argv=None) -> int:
             while experiment.poll() is None:
                 time.sleep(5.0)
                 loads.append(os.getloadavg()[0])
+                node_cpu.update(graph_cpu_seconds())
                 print(f"  {time.monotonic() - t0:5.0f} s: {len(probe.rec.tactile)} tactile samples seen, "
                       f"load {loads[-1]:.1f}", flush=True)
     finally:
@@ -180,6 +234,18 @@ def main(argv=None) -> int:
           + "".join(f"\n  {p}" for p in files["audit_problems"])
           + f"; stale in the recorded reactive/state {100 * files['recorded_stale']:.2f} % "
             f"of {files['recorded_states']}")
+    print(f"  per rollout: lost before the recorder {files['lost']}, recorder behind by up to "
+          f"{[round(b, 2) for b in files['behind_s']]} s, executor stalls up to "
+          f"{[round(b, 2) for b in files['stall_s']]} s")
+    ages = np.array(object_ages)
+    if ages.size:
+        print(f"object/state at the probe: {ages.size} states, {ages.size / elapsed:.1f} Hz, age (receipt - "
+              f"exposure stamp) p50 {np.percentile(ages, 50) * 1e3:.0f} ms, p99 {np.percentile(ages, 99) * 1e3:.0f} ms")
+    print("CPU per node over the trial (cores, from /proc, last sample every 5 s): " + ", ".join(
+        f"{name} {seconds / elapsed:.2f}" for name, seconds in sorted(node_cpu.items(), key=lambda kv: -kv[1])))
+    for name in ("rollout_executor", "tracker"):
+        nice = [line.strip() for line in _node_logs(out) if name in line and "nice" in line][:1]
+        print(f"{name}: {nice[0] if nice else 'no nice line in its log'}")
     goal_stale = loop["stale"] < 0.01
     goal_p99 = loop["p99"] <= 0.005
     print(f"targets (priority {'granted' if me.granted else 'NOT granted'}): stale < 1 %: "

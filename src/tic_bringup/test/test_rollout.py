@@ -87,6 +87,46 @@ def test_stream_watchdog_names_the_silent_streams_and_their_nodes():
                          "reactive_node)"), text
 
 
+def test_stream_watchdog_does_not_count_its_callers_own_stall_as_silence():
+    streams = ["tactile", "reactive/state"]
+    # The caller checks every 0.05 s; its process then goes unscheduled for 2.5 s (a saturated
+    # machine), while both sources go on sending into DDS: not silent, and the stall is reported.
+    stalled = StreamWatchdog(streams, timeout=2.0)
+    stalled.restart(0.0)
+    for t in np.arange(0.05, 1.0001, 0.05):
+        stalled.arrived("tactile", t)
+        stalled.arrived("reactive/state", t)
+        assert stalled.silent(t, 0.05) == []
+    assert stalled.silent(3.5, 0.05) == []              # 2.5 s since the last check: 2.45 s credited
+    assert stalled.stall_max == pytest.approx(2.45) and stalled.stall_total == pytest.approx(2.45)
+    stalled.arrived("tactile", 3.5)                       # the queued messages come in after the check
+    stalled.arrived("reactive/state", 3.5)
+    assert stalled.silent(3.55, 0.05) == []
+    # Without the period (the old rule) the same stall is taken for two dead sources.
+    old_rule = StreamWatchdog(streams, timeout=2.0)
+    old_rule.restart(0.0)
+    old_rule.arrived("tactile", 1.0)
+    old_rule.arrived("reactive/state", 1.0)
+    assert [name for name, _ in old_rule.silent(3.5)] == streams
+    # A source that really stops is still found: one timeout after its last message, plus the
+    # caller's own stall (1 s, once), and only that source.
+    dead = StreamWatchdog(streams, timeout=2.0)
+    dead.restart(0.0)
+    now, found = 0.0, None
+    for check in range(1, 200):
+        now += 0.05 + (1.0 if check == 40 else 0.0)       # the 40th check comes 1 s late
+        if now < 1.0:
+            dead.arrived("tactile", now)                  # the hand stops sending at 1 s
+        dead.arrived("reactive/state", now)
+        silent = dead.silent(now, 0.05)
+        if silent:
+            found = (now, silent)
+            break
+    assert found is not None
+    assert [name for name, _ in found[1]] == ["tactile"]
+    assert 0.95 + 2.0 + 1.0 < found[0] <= 0.95 + 2.0 + 1.0 + 0.1   # last message + timeout + the stall
+
+
 def test_stream_watchdog_rejects_unknown_streams_and_bad_timeouts():
     with pytest.raises(ValueError, match="unknown streams \\['camera'\\]"):
         StreamWatchdog(["tactile", "camera"], timeout=1.0)

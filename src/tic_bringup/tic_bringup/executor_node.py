@@ -23,9 +23,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import rclpy
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
 from std_srvs.srv import SetBool
 
@@ -41,6 +42,7 @@ from tic_bringup.rollout import (
     state_indices,
 )
 from tic_bringup.rollout_gate import RolloutGate
+from tic_common import realtime
 from tic_common.node_main import run_node, spin_until_signal
 from tic_common.parameters import declare
 from tic_msgs.action import ExecuteRollout
@@ -50,6 +52,7 @@ from tic_recording.mcap_writer import RecordingError, RecordingStorageError, pre
 # [s] the end of the hold: the marker counts as seen at the end when the tracker detected it within this
 # last stretch (15 frames at 30 Hz); the judged yaw is its latest detection.
 HOLD_END_WINDOW = 0.5
+HOLD_CHECK_S = 0.05       # [s] the hold's check period (slip, silent streams, a signal)
 
 @dataclass(frozen=True)
 class ExecutorConfig:
@@ -87,6 +90,8 @@ class RolloutExecutor(Node):
             record=declare(self, "record", True, "record every rollout to MCAP"),
             record_dir=declare(self, "record_dir", "runs/recordings", "folder for the rollout recordings"),
         )
+        # before the executor's threads start: they inherit it
+        self.nice = realtime.apply_nice(self, declare(self, *realtime.NICE_PARAMETER))
         self.goal = GoalSpec(self.config.goal_yaw, self.config.goal_tolerance)
         self.slip_rule = SlipRule(self.config.slip_displacement)
         self._lock = threading.Lock()
@@ -115,6 +120,7 @@ class RolloutExecutor(Node):
                                                  callback_group=MutuallyExclusiveCallbackGroup())
         self.create_timer(1.0 / self.config.policy_publish_rate, self._republish, callback_group=sensors)
         self._recorder = None
+        self.recorder_node = None
         if self.config.record:
             from tic_recording.recorder import DEFAULT_TOPICS, RolloutRecorder
 
@@ -124,11 +130,17 @@ class RolloutExecutor(Node):
             except RecordingStorageError as error:
                 raise ValueError(f"parameter record_dir={self.config.record_dir!r} is invalid: {error}; give a "
                                  "writable folder (or -p record:=false)") from None
-            # Its own callback group: the recorder's callbacks never wait for the executor's, and
-            # stop() (from the action thread) drains while they keep running.
-            self._recorder = RolloutRecorder(self, DEFAULT_TOPICS, Path(self.config.record_dir),
-                                             on_error=self._on_recording_error,
-                                             callback_group=MutuallyExclusiveCallbackGroup())
+            # A node of its own (same process, same context, so the same remappings and namespace),
+            # spun by a SingleThreadedExecutor in a thread of its own (RecorderSpinner, started by
+            # _spin): the recorder takes ~650 messages a second, and on this node's MultiThreadedExecutor
+            # its dispatch thread was busy 87 % of the time (py-spy) with the wait set of both, the
+            # recorder lost 2000-7600 of the 100 Hz messages per rollout even on an idle machine and fell
+            # up to 10 s behind (its reader depth). stop() (from the action thread) drains while the
+            # recorder's callbacks keep running.
+            self.recorder_node = rclpy.create_node(f"{self.get_name()}_recorder", namespace=self.get_namespace(),
+                                                   context=self.context)
+            self._recorder = RolloutRecorder(self.recorder_node, DEFAULT_TOPICS, Path(self.config.record_dir),
+                                             on_error=self._on_recording_error)
         self._recording_error: str | None = None
         # set by a SIGINT/SIGTERM (stop_after_signal): a running rollout ends as ABORTED with this
         # message and its recording is closed with its outcome; no new goal is accepted
@@ -206,11 +218,14 @@ class RolloutExecutor(Node):
             drop = (self._height_ref - self._height) if self._height_ref is not None else 0.0
             return self.slip_rule.slipped(drop, False), drop
 
-    def _silent_streams(self, where: str) -> str | None:
-        """An error naming the streams that went silent (a node died mid-rollout), or None."""
+    def _silent_streams(self, where: str, period: float) -> str | None:
+        """An error naming the streams that went silent (a node died mid-rollout), or None.
+
+        ``period``: the time since the previous check this check was meant to come after; any more is
+        this process's own delay (StreamWatchdog.silent)."""
         with self._lock:
             now = time.monotonic()
-            if not self._watchdog.silent(now):
+            if not self._watchdog.silent(now, period):
                 return None
             return (f"{where}: {self._watchdog.describe(now)}. The rollout is not used for learning; its "
                     f"recording up to here is kept.")
@@ -291,7 +306,7 @@ class RolloutExecutor(Node):
                 if goal_handle.is_cancel_requested or self._recording_error or self._interrupted:
                     aborted, error = True, self._recording_error or self._interrupted or "cancelled"
                     break
-                error = self._silent_streams(f"step {step} of {settings.horizon}")
+                error = self._silent_streams(f"step {step} of {settings.horizon}", settings.dt if step else 0.0)
                 if error:
                     aborted = True
                     break
@@ -306,7 +321,7 @@ class RolloutExecutor(Node):
             hold_end = time.monotonic() + settings.hold_time
             end_window = False   # the goal is judged on the yaw at the end of the hold
             while not slipped and not aborted and time.monotonic() < hold_end:
-                time.sleep(0.05)
+                time.sleep(HOLD_CHECK_S)
                 if not end_window and time.monotonic() >= hold_end - HOLD_END_WINDOW:
                     with self._lock:
                         self._assembler.sample()   # from here on, a detection counts as "seen at the end"
@@ -314,7 +329,7 @@ class RolloutExecutor(Node):
                 slip, displacement = self._slip_now()
                 max_slip = max(max_slip, displacement)
                 slipped = slip
-                error = self._interrupted or self._silent_streams("while holding the last command")
+                error = self._interrupted or self._silent_streams("while holding the last command", HOLD_CHECK_S)
                 aborted = error is not None
         result = ExecuteRollout.Result()
         if len(buffer.states) == len(buffer.actions) + 1 and buffer.states:
@@ -331,12 +346,20 @@ class RolloutExecutor(Node):
                                  final_yaw_seen=record.final_yaw_seen if record else False)
 
         outcome = judge(aborted)
+        with self._lock:
+            stall_total, stall_max = self._watchdog.stall_total, self._watchdog.stall_max
+        if stall_max > 0.25:
+            self.get_logger().warning(
+                f"rollout {goal.rollout}: this process was not scheduled for up to {stall_max:.2f} s at a time "
+                f"({stall_total:.2f} s in all; not counted as silent streams): the machine is saturated, and the "
+                "policy acted on state that old. Run fewer other processes beside the graph.")
         # The recording is stopped after the judge, so that its end metadata holds the outcome.
         if self._recorder is not None and self._recorder.recording:
             end = {"outcome": outcome.name, "final_yaw": record.final_yaw if record else None,
                    "final_yaw_seen": bool(record.final_yaw_seen) if record else False,
                    "slipped": slipped, "aborted": aborted, "error": error or "", "slip_displacement": max_slip,
-                   "reactions": int(record.total_reactions) if record else 0}
+                   "reactions": int(record.total_reactions) if record else 0,
+                   "executor_stall_s": {"total": stall_total, "max": stall_max}}
             try:
                 stopped = self._recorder.stop(end)
                 recording = str(stopped)
@@ -359,6 +382,13 @@ class RolloutExecutor(Node):
         else:
             goal_handle.succeed()
         return result
+
+    def destroy_node(self):
+        if self.recorder_node is not None:
+            self._recorder.destroy()            # a file still open is closed, not lost
+            self.recorder_node.destroy_node()
+            self.recorder_node = None
+        return super().destroy_node()
 
     def stop_after_signal(self, timeout: float = 15.0) -> None:
         """SIGINT/SIGTERM (spin_until_signal; the executor still spins): end a running rollout now, as
@@ -423,12 +453,53 @@ class RolloutExecutor(Node):
 RESULT_DELIVERY_S = 1.0   # [s] after a signal: the rollout's result is sent and delivered meanwhile
 
 
+class RecorderSpinner:
+    """The recorder's node on a SingleThreadedExecutor in a thread of its own, until stop().
+
+    Like spin_until_signal's thread: spin_once in a loop, so that the thread has left the executor
+    before it is shut down."""
+
+    def __init__(self, node, poll: float = 0.2):
+        self._executor = SingleThreadedExecutor(context=node.context)
+        self._executor.add_node(node)
+        self._poll = poll
+        self._stop = threading.Event()
+        self.failure: BaseException | None = None
+        self._thread = threading.Thread(target=self._spin, name="recorder", daemon=True)
+
+    def _spin(self) -> None:
+        try:
+            while not self._stop.is_set() and self._executor.context.ok():
+                self._executor.spin_once(timeout_sec=self._poll)
+        except ExternalShutdownException:
+            pass
+        except BaseException as error:  # noqa: BLE001 - raised by stop(), in the caller's thread
+            self.failure = error
+
+    def start(self) -> RecorderSpinner:
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        self._thread.join(timeout)
+        self._executor.shutdown(timeout_sec=0.0)
+        if self.failure is not None:
+            raise self.failure
+
+
 def _spin(node) -> int:
     # On SIGINT/SIGTERM the executor keeps spinning while a running rollout ends (ABORTED, its
     # recording drained and closed with the outcome, the result sent): rclpy's handlers are off.
+    # The recorder's thread spins on until after that.
     executor = MultiThreadedExecutor(num_threads=4)
     executor.add_node(node)
-    return spin_until_signal(executor, node.stop_after_signal)
+    recorder = RecorderSpinner(node.recorder_node).start() if node.recorder_node is not None else None
+    try:
+        return spin_until_signal(executor, node.stop_after_signal)
+    finally:
+        if recorder is not None:
+            recorder.stop()
 
 
 def main(args=None) -> int:

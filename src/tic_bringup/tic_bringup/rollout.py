@@ -191,6 +191,9 @@ class StreamWatchdog:
             raise ValueError(f"unknown streams {unknown}; known: {list(STREAM_SOURCES)}")
         self.timeout = float(timeout)
         self._last = {name: None for name in streams}
+        self._checked: float | None = None     # the caller's previous check
+        self.stall_total = 0.0                  # [s] of the caller's own delay credited since restart
+        self.stall_max = 0.0
 
     def arrived(self, stream: str, now: float) -> None:
         if stream in self._last:
@@ -200,9 +203,29 @@ class StreamWatchdog:
         """Start of a rollout: every stream gets one timeout from now to (re)appear."""
         for name in self._last:
             self._last[name] = now
+        self._checked = now
+        self.stall_total = self.stall_max = 0.0
 
-    def silent(self, now: float) -> list[tuple[str, float]]:
-        """(stream, seconds since its last message) for each stream silent longer than the timeout."""
+    def silent(self, now: float, period: float | None = None) -> list[tuple[str, float]]:
+        """(stream, seconds since its last message) for each stream silent longer than the timeout.
+
+        ``period``: how long after its previous check the caller meant to check again. Time beyond
+        that is the caller's own delay, not the sources' silence: on a saturated machine the
+        caller's process (normal priority) can go unscheduled for seconds, and the messages sent
+        meanwhile wait in DDS until its callbacks run, so the first check after such a stall found
+        every stream "silent" at once (a rollout aborted at load 20 with all four streams 2.1-2.3 s
+        old, bench/bench_graph_under_load.py). The stall is credited to every stream; a source that
+        really stopped is still found, one timeout after its last message plus the caller's stalls.
+        """
+        if period is not None and self._checked is not None:
+            stall = now - self._checked - period
+            if stall > 0.0:
+                self.stall_total += stall
+                self.stall_max = max(self.stall_max, stall)
+                for name, last in self._last.items():
+                    if last is not None:
+                        self._last[name] = last + stall
+        self._checked = now
         return [(name, now - last) for name, last in self._last.items()
                 if last is not None and now - last > self.timeout]
 

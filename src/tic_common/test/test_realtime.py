@@ -140,3 +140,72 @@ def test_reactive_node_process_runs_every_thread_at_the_priority_or_says_why_not
     policies, line = _node_threads("tic_reactive.reactive_node", "-p", "realtime_priority:=0")
     assert "off (realtime_priority 0)" in line
     assert all(p[0] == os.SCHED_OTHER for p in policies.values()), policies
+
+
+_NICE_PROBE = r"""
+import json, os, sys, threading
+from tic_common import realtime
+
+stop = threading.Event()
+def worker(evt):
+    evt.set(); stop.wait(10)
+
+started = threading.Event()
+threading.Thread(target=worker, args=(started,), daemon=True).start()   # exists before the request
+started.wait()
+result = realtime.request_nice(int(sys.argv[1]))
+later = threading.Event()
+threading.Thread(target=worker, args=(later,), daemon=True).start()     # created after: inherits
+later.wait()
+# the oracle: the kernel's own per-thread nice, field 19 of /proc/<pid>/task/<tid>/stat
+nices = {}
+for tid in os.listdir(f"/proc/{os.getpid()}/task"):
+    stat = open(f"/proc/{os.getpid()}/task/{tid}/stat").read()
+    nices[tid] = int(stat.rsplit(")", 1)[1].split()[16])
+print(json.dumps({"outcome": result.outcome.value, "threads": result.threads, "message": result.message,
+                  "nices": nices}))
+stop.set()
+"""
+
+
+def _nice_probe(value: int, *prefix: str) -> dict:
+    out = subprocess.run([*prefix, sys.executable, "-c", _NICE_PROBE, str(value)], capture_output=True, text=True,
+                         timeout=60, env=dict(os.environ))
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_nice_goes_to_every_thread_exactly_when_the_kernel_allows_it():
+    # the oracle for "may this process lower its nice value": nice(1) itself
+    allowed = subprocess.run(["nice", "-n", "-10", "true"], capture_output=True, text=True).stderr == ""
+    result = _nice_probe(-10)
+    if allowed:
+        assert result["outcome"] == "granted", result["message"]
+        assert result["threads"] >= 2
+        assert set(result["nices"].values()) == {-10}, result["nices"]   # before and after the request
+    else:
+        assert result["outcome"] == "refused"
+        assert -10 not in result["nices"].values()
+
+
+def test_a_refused_nice_says_why_and_how_to_grant_it():
+    setpriv = shutil.which("setpriv")
+    if setpriv is None or shutil.which("prlimit") is None:
+        pytest.skip("setpriv(1) or prlimit(1) not installed: cannot take CAP_SYS_NICE away")
+    prefix = ("prlimit", "--nice=0", setpriv, "--bounding-set=-sys_nice", "--inh-caps=-sys_nice")
+    # the oracle agrees that this process may not: nice(1) under the same restriction complains
+    assert subprocess.run([*prefix, "nice", "-n", "-10", "true"], capture_output=True, text=True).stderr != ""
+    result = _nice_probe(-10, *prefix)
+    assert result["outcome"] == "refused"
+    for needed in ("nice -10 refused", "limits.conf", "CAP_SYS_NICE", "docs/hardware.md"):
+        assert needed in result["message"], (needed, result["message"])
+    assert -10 not in result["nices"].values(), result["nices"]
+
+
+def test_nice_zero_and_bad_values():
+    before = os.getpriority(os.PRIO_PROCESS, 0)
+    assert realtime.request_nice(0).outcome is realtime.RealtimeOutcome.OFF
+    assert os.getpriority(os.PRIO_PROCESS, 0) == before
+    for bad in (-21, 20):
+        with pytest.raises(ValueError, match="outside -20..19"):
+            realtime.request_nice(bad)

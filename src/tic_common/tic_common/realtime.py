@@ -187,6 +187,85 @@ def apply_realtime(node, priority: int, lock_memory: bool) -> RealtimeResult:
     return result
 
 
+# The rollout's data path outside the hand loop: the rollout executor (the policy's steps at 1/dt and the
+# recorder) and the tracker (the yaw the policy acts on). They are not a fixed-period loop and their
+# work comes in bursts (a recorder catching up, a full-frame search), so no SCHED_FIFO for them; at normal
+# priority, though, eight busy processes on the two cores left the executor so little CPU that its
+# recorder lost 2300-3700 messages per rollout and its watchdog saw every stream silent for 2 s
+# (bench/bench_graph_under_load.py). At nice -10 the fair scheduler gives such a process weight 9548
+# against 1024 for each nice-0 process: what it needs when it needs it, while nothing else is shut out.
+DATA_PATH_NICE = -10
+NICE_PARAMETER = ("nice", DATA_PATH_NICE,
+                  "nice value of this node's threads (-20..19, lower = a larger share of the CPU under load; 0 = "
+                  "unchanged). Below 0 needs a nice limit or CAP_SYS_NICE (docs/hardware.md); refused: a warning "
+                  "and the nice value it had", (-20, 19))
+NICE_STATUS_PARAMETER = "nice_status"
+
+
+@dataclass(frozen=True)
+class NiceResult:
+    outcome: RealtimeOutcome
+    nice: int                    # asked for
+    threads: int                 # threads set to it
+    message: str
+
+    @property
+    def granted(self) -> bool:
+        return self.outcome is RealtimeOutcome.GRANTED
+
+
+def nice_limit() -> str:
+    """RLIMIT_NICE as the lowest nice value it allows (`ulimit -e` shows 20 - that)."""
+    soft, _hard = resource.getrlimit(resource.RLIMIT_NICE)
+    return "any (unlimited)" if soft == resource.RLIM_INFINITY else f"{20 - soft} or higher"
+
+
+def request_nice(value: int) -> NiceResult:
+    """Every thread of this process at nice ``value`` (Linux keeps nice per thread; threads started
+    later inherit their creator's); 0: leave it as it is. Never raises for a refusal."""
+    if not -20 <= value <= 19:
+        raise ValueError(f"nice {value} is outside -20..19 (0 = unchanged)")
+    if value == 0:
+        return NiceResult(RealtimeOutcome.OFF, 0, 0, "nice 0: normal share of the CPU")
+    if not hasattr(os, "setpriority"):
+        return NiceResult(RealtimeOutcome.UNSUPPORTED, value, 0, "nice not supported on this OS: unchanged")
+    done, refusal = 0, ""
+    for tid in _thread_ids():
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, value)
+            done += 1
+        except ProcessLookupError:
+            continue
+        except OSError as error:
+            refusal = error.strerror or str(error)
+            break
+    if refusal:
+        return NiceResult(
+            RealtimeOutcome.REFUSED, value, done,
+            f"nice {value} refused ({refusal}; the nice limit allows {nice_limit()}): this process keeps its "
+            f"share of the CPU and can fall behind on a loaded machine; to grant it: '@realtime - nice "
+            f"{value}' in /etc/security/limits.conf for the realtime group (docs/hardware.md), or CAP_SYS_NICE")
+    return NiceResult(RealtimeOutcome.GRANTED, value, done,
+                      f"nice {value} on {done} threads of process {os.getpid()}")
+
+
+def apply_nice(node, value: int) -> NiceResult:
+    """request_nice for a node's process (only when it is the process's own node, as apply_realtime);
+    logs the outcome once and declares the read-only ``nice_status``."""
+    from tic_common.parameters import declare
+
+    if _owns_process or value == 0:
+        result = request_nice(value)
+    else:
+        result = NiceResult(RealtimeOutcome.NOT_OWN_PROCESS, value, 0,
+                            f"nice {value} not applied: this node runs inside another program's process")
+    (node.get_logger().warning if result.outcome is RealtimeOutcome.REFUSED else node.get_logger().info)(
+        result.message)
+    declare(node, NICE_STATUS_PARAMETER, f"{result.outcome.value}: {result.message}",
+            "set by the node at start: the nice value its threads got, or why not", read_only=True)
+    return result
+
+
 def reset_priority_in_child() -> None:
     """preexec_fn for a process started by a real-time one that must not inherit the priority."""
     if hasattr(os, "sched_setscheduler"):

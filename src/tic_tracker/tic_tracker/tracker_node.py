@@ -23,6 +23,7 @@ from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
 
+from tic_common import realtime
 from tic_common.node_main import run_node
 from tic_common.parameters import declare
 from tic_msgs.msg import ObjectState
@@ -86,6 +87,7 @@ class TrackerNode(Node):
     def __init__(self, **kwargs):
         super().__init__("tracker", **kwargs)
         self.config = self._read_parameters()
+        self.nice = realtime.apply_nice(self, declare(self, *realtime.NICE_PARAMETER))
         self._tracker = MarkerTracker(self.config.tracker)
         self._frame_count = 0
         self._bad_images = 0
