@@ -86,8 +86,8 @@ def recorded_figures(recordings: list[Path]) -> dict:
     from tic_recording.mcap_writer import END_METADATA_NAME
     problems, stale, states, lost, behind, stall = [], 0, 0, [], [], []
     for path in recordings:
-        row, ok = audit_bench.audit(str(path))
-        if not ok:
+        row, bad = audit_bench.audit(str(path))
+        if bad:
             problems.append(f"{path.name}: {row}")
         bag = read_bag(str(path))
         end = bag.metadata.get(END_METADATA_NAME, {})
