@@ -192,3 +192,23 @@ def test_the_in_process_trials_see_the_graphs_camera_latency_by_default(monkeypa
     with pytest.raises(RuntimeError, match="stop here"):
         sim_env.run_inprocess_trial(args, "cup", Strategy.TIC, 0, 1)
     assert seen["latency"] == GRAPH_CAMERA_LATENCY_S
+
+
+def test_a_run_of_one_row_keeps_the_other_rows_of_its_folder_in_the_report(tmp_path, monkeypatch):
+    import tic_experiment.sim_env as sim_env
+
+    monkeypatch.setattr(plan, "known_additions", lambda: None)
+    calls = []
+    monkeypatch.setattr(sim_env, "run_inprocess_trial", _fake_trial(calls))
+    assert experiment.main([*ARGS, "--rows", "tic", "--out", str(tmp_path)]) == 0
+    plots_of_tic = sorted(p.name for p in tmp_path.glob("cost*_tic.png"))
+    assert plots_of_tic, "the first run drew its row's cost plots"
+    # A second run of another row into the same folder (docs/results, the best row beside Table I).
+    assert experiment.main([*ARGS, "--rows", "visual", "--out", str(tmp_path)]) == 0
+    report = (tmp_path / "REPORT.md").read_text()
+    assert "| cup | TIC | 3 |" in report and "| cup | Visual RL | 3 |" in report
+    assert sorted(p.name for p in tmp_path.glob("cost*_tic.png")) == plots_of_tic    # not deleted as stale
+    (tmp_path / "tic_cup_trial02.json").write_text("{not json")                      # an unreadable one
+    assert experiment.main([*ARGS, "--rows", "visual", "--out", str(tmp_path)]) == 0
+    report = (tmp_path / "REPORT.md").read_text()
+    assert "| cup | TIC | 2 |" in report and "| cup | Visual RL | 3 |" in report

@@ -334,6 +334,18 @@ def _run_graph(args, specs):
 
 
 @stops_cleanly("experiment")   # Ctrl-C / SIGTERM: the nodes are stopped, one line says what was kept
+def _other_results(folder: Path, planned: set[Path]):
+    """(path, TrialResult) of the trial JSONs in folder that this run did not plan; an unreadable one
+    is named and left out of the report (the run's own results are reported either way)."""
+    for path in sorted(Path(folder).glob("**/*trial*.json")):
+        if path.resolve() in planned:
+            continue
+        try:
+            yield path, TrialResult.from_dict(read_document(path, "trial result", "remove it or rerun that trial"))
+        except (FileFormatError, TypeError, KeyError, ValueError, AttributeError) as error:
+            print(f"report: {path} left out: {error}", file=sys.stderr)
+
+
 def main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     try:
@@ -389,12 +401,19 @@ def _main(args, argv) -> int:
     from tic_experiment.report import update_readme, write_report
 
     ordered = [results[spec.path] for spec in plan if spec.path in results]
+    # The folder is the report's unit: trials of other rows already in --out stay in its report and
+    # plots (a run of one row into docs/results rewrote REPORT.md for that row alone and deleted the
+    # other rows' plots as stale).
+    planned = {Path(path).resolve() for path in results}
+    others = [result for _path, result in _other_results(args.out, planned)]
+    if others:
+        print(f"report: also the {len(others)} trial JSONs of other rows or trials already in {args.out}")
     command = " ".join(["python -m tic_experiment.experiment", *(sys.argv[1:] if argv is None else argv)])
-    report = write_report(ordered, args.out, args.max_rollouts, command=command)
+    report = write_report(ordered + others, args.out, args.max_rollouts, command=command)
     print(f"report: {report}")
     print(report.read_text().split("## Median")[0])
     if args.update_readme:
-        update_readme(args.update_readme, report, ordered)
+        update_readme(args.update_readme, report, ordered + others)
         print(f"README Table I block rewritten: {args.update_readme}")
     missing = len(plan) - len(ordered)
     if missing:
