@@ -121,6 +121,7 @@ class RolloutExecutor(Node):
         self.create_timer(1.0 / self.config.policy_publish_rate, self._republish, callback_group=sensors)
         self._recorder = None
         self.recorder_node = None
+        self.recorder_spinner: RecorderSpinner | None = None   # set by _spin, which runs it
         if self.config.record:
             from tic_recording.recorder import DEFAULT_TOPICS, RolloutRecorder
 
@@ -276,10 +277,16 @@ class RolloutExecutor(Node):
         self._recording_error = None
         if self._recorder is not None:
             metadata = {**metadata, **self._rollout_metadata(goal, settings, metadata)}
-            try:
-                self._recorder.start(goal.experiment or "rollout", goal.trial, goal.rollout, metadata)
-            except (RecordingError, ValueError) as failure:   # ValueError: a name the file cannot carry
-                error = f"cannot record the rollout: {failure}"
+            spinner = self.recorder_spinner
+            if spinner is not None and not spinner.alive:
+                # its thread ended (an exception in a recorder callback): nothing would be recorded
+                error = (f"cannot record the rollout: the recorder's thread has stopped ({spinner.failure!r}); "
+                         "restart rollout_executor")
+            else:
+                try:
+                    self._recorder.start(goal.experiment or "rollout", goal.trial, goal.rollout, metadata)
+                except (RecordingError, ValueError) as failure:   # ValueError: a name the file cannot carry
+                    error = f"cannot record the rollout: {failure}"
         error = error or self._set_reactive(goal.reactive_enabled) or self._wait_ready()
         buffer = RolloutBuffer(settings.dt)
         slipped, max_slip, aborted = False, 0.0, error is not None
@@ -459,13 +466,18 @@ class RecorderSpinner:
     Like spin_until_signal's thread: spin_once in a loop, so that the thread has left the executor
     before it is shut down."""
 
-    def __init__(self, node, poll: float = 0.2):
+    def __init__(self, node, poll: float = 0.2, on_failure=None):
         self._executor = SingleThreadedExecutor(context=node.context)
         self._executor.add_node(node)
         self._poll = poll
         self._stop = threading.Event()
+        self._on_failure = on_failure
         self.failure: BaseException | None = None
         self._thread = threading.Thread(target=self._spin, name="recorder", daemon=True)
+
+    @property
+    def alive(self) -> bool:
+        return self._thread.is_alive()
 
     def _spin(self) -> None:
         try:
@@ -475,6 +487,8 @@ class RecorderSpinner:
             pass
         except BaseException as error:  # noqa: BLE001 - raised by stop(), in the caller's thread
             self.failure = error
+            if self._on_failure is not None:
+                self._on_failure(error)   # a running rollout ends at its next step, not silently unrecorded
 
     def start(self) -> RecorderSpinner:
         self._thread.start()
@@ -494,7 +508,11 @@ def _spin(node) -> int:
     # The recorder's thread spins on until after that.
     executor = MultiThreadedExecutor(num_threads=4)
     executor.add_node(node)
-    recorder = RecorderSpinner(node.recorder_node).start() if node.recorder_node is not None else None
+    recorder = None
+    if node.recorder_node is not None:
+        recorder = node.recorder_spinner = RecorderSpinner(
+            node.recorder_node, on_failure=lambda error: node._on_recording_error(
+                f"the recorder's thread stopped: {error!r}")).start()
     try:
         return spin_until_signal(executor, node.stop_after_signal)
     finally:
