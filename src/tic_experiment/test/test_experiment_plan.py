@@ -212,3 +212,17 @@ def test_a_run_of_one_row_keeps_the_other_rows_of_its_folder_in_the_report(tmp_p
     assert experiment.main([*ARGS, "--rows", "visual", "--out", str(tmp_path)]) == 0
     report = (tmp_path / "REPORT.md").read_text()
     assert "| cup | TIC | 2 |" in report and "| cup | Visual RL | 3 |" in report
+
+
+def test_an_interrupted_run_ends_with_one_line_and_the_interrupt_code(tmp_path, monkeypatch, capsys):
+    import tic_experiment.sim_env as sim_env
+
+    monkeypatch.setattr(plan, "known_additions", lambda: None)
+
+    def interrupted(*_args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sim_env, "run_inprocess_trial", interrupted)
+    assert experiment.main([*ARGS, "--rows", "tic", "--out", str(tmp_path)]) == 130
+    err = capsys.readouterr().err
+    assert "experiment: interrupted by Ctrl-C (SIGINT)" in err and "Traceback" not in err

@@ -333,7 +333,6 @@ def _run_graph(args, specs):
         yield spec, asdict(stamp(result, spec))
 
 
-@stops_cleanly("experiment")   # Ctrl-C / SIGTERM: the nodes are stopped, one line says what was kept
 def _other_results(folder: Path, planned: set[Path]):
     """(path, TrialResult) of the trial JSONs in folder that this run did not plan; an unreadable one
     is named and left out of the report (the run's own results are reported either way)."""
@@ -346,6 +345,7 @@ def _other_results(folder: Path, planned: set[Path]):
             print(f"report: {path} left out: {error}", file=sys.stderr)
 
 
+@stops_cleanly("experiment")   # Ctrl-C / SIGTERM: the nodes are stopped, one line says what was kept
 def main(argv=None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     try:
