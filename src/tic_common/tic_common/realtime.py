@@ -86,6 +86,21 @@ def _thread_ids() -> list[int]:
         return [0]                   # 0: the calling thread
 
 
+def _for_every_thread(apply) -> tuple[int, str]:
+    """apply(tid) for each thread of this process; (threads done, the kernel's refusal or ""), stopping
+    at the first refusal (a thread that ended meanwhile is skipped)."""
+    done = 0
+    for tid in _thread_ids():
+        try:
+            apply(tid)
+            done += 1
+        except ProcessLookupError:
+            continue                     # the thread ended meanwhile
+        except OSError as error:
+            return done, error.strerror or str(error)
+    return done, ""
+
+
 def rt_limit() -> str:
     """RLIMIT_RTPRIO as `ulimit -r` shows it."""
     soft, _hard = resource.getrlimit(resource.RLIMIT_RTPRIO)
@@ -125,17 +140,7 @@ def request_realtime(priority: int, lock_memory: bool = False) -> RealtimeResult
     param = os.sched_param(priority)
     # (not with SCHED_RESET_ON_FORK: Linux applies it to every clone, threads too, and the threads
     # started later, the serial readers, would run at normal priority; measured)
-    policy = os.SCHED_FIFO
-    done, refusal = 0, ""
-    for tid in _thread_ids():
-        try:
-            os.sched_setscheduler(tid, policy, param)
-            done += 1
-        except ProcessLookupError:
-            continue                     # the thread ended meanwhile
-        except OSError as error:
-            refusal = error.strerror or str(error)
-            break
+    done, refusal = _for_every_thread(lambda tid: os.sched_setscheduler(tid, os.SCHED_FIFO, param))
     if refusal:
         # undo a partial grant: all threads at one priority, or the inversion the docstring explains
         for tid in _thread_ids():
@@ -229,16 +234,7 @@ def request_nice(value: int) -> NiceResult:
         return NiceResult(RealtimeOutcome.OFF, 0, 0, "nice 0: normal share of the CPU")
     if not hasattr(os, "setpriority"):
         return NiceResult(RealtimeOutcome.UNSUPPORTED, value, 0, "nice not supported on this OS: unchanged")
-    done, refusal = 0, ""
-    for tid in _thread_ids():
-        try:
-            os.setpriority(os.PRIO_PROCESS, tid, value)
-            done += 1
-        except ProcessLookupError:
-            continue
-        except OSError as error:
-            refusal = error.strerror or str(error)
-            break
+    done, refusal = _for_every_thread(lambda tid: os.setpriority(os.PRIO_PROCESS, tid, value))
     if refusal:
         return NiceResult(
             RealtimeOutcome.REFUSED, value, done,
