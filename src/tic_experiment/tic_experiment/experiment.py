@@ -333,16 +333,20 @@ def _run_graph(args, specs):
         yield spec, asdict(stamp(result, spec))
 
 
-def _other_results(folder: Path, planned: set[Path]):
-    """(path, TrialResult) of the trial JSONs in folder that this run did not plan; an unreadable one
-    is named and left out of the report (the run's own results are reported either way)."""
-    for path in sorted(Path(folder).glob("**/*trial*.json")):
+def _other_results(folder: Path, planned: set[Path]) -> list[TrialResult]:
+    """The trial JSONs in folder that this run did not plan; an unreadable one is named and left out
+    of the report (the run's own results are reported either way)."""
+    from tic_experiment.report import read_result, trial_json_paths
+
+    others = []
+    for path in trial_json_paths(folder):
         if path.resolve() in planned:
             continue
         try:
-            yield path, TrialResult.from_dict(read_document(path, "trial result", "remove it or rerun that trial"))
-        except (FileFormatError, TypeError, KeyError, ValueError, AttributeError) as error:
+            others.append(read_result(path))
+        except FileFormatError as error:
             print(f"report: {path} left out: {error}", file=sys.stderr)
+    return others
 
 
 @stops_cleanly("experiment")   # Ctrl-C / SIGTERM: the nodes are stopped, one line says what was kept
@@ -405,7 +409,7 @@ def _main(args, argv) -> int:
     # plots (a run of one row into docs/results rewrote REPORT.md for that row alone and deleted the
     # other rows' plots as stale).
     planned = {Path(path).resolve() for path in results}
-    others = [result for _path, result in _other_results(args.out, planned)]
+    others = _other_results(args.out, planned)
     if others:
         print(f"report: also the {len(others)} trial JSONs of other rows or trials already in {args.out}")
     command = " ".join(["python -m tic_experiment.experiment", *(sys.argv[1:] if argv is None else argv)])
