@@ -28,6 +28,7 @@ import numpy as np
 from tic_bringup.rollout import Addition, RolloutRecord, Strategy, state_indices
 from tic_pilco.costs import PAPER_F_DES_N, PAPER_WIDTH, tic_cost, visual_cost, visuo_tactile_cost
 from tic_pilco.gp import GPDynamicsModel
+from tic_pilco.optimize import PolicyOptimiser
 from tic_pilco.pilco import PilcoLearner
 from tic_pilco.policies import LinearPolicy, RandomActionPolicy, RBFPolicy
 
@@ -185,6 +186,12 @@ class TicLearner:
             policy = LinearPolicy(self._dim, 3, lower, upper, **kwargs)
         return policy.randomize(rng)
 
+    def _policy_optimiser(self) -> PolicyOptimiser:
+        """L-BFGS-B (the default), or minimize.m's BFGS line search with the addition minimize_search."""
+        if Addition.MINIMIZE_SEARCH in self.settings.additions:
+            return PolicyOptimiser.BFGS_LINE_SEARCH
+        return PolicyOptimiser.LBFGSB
+
     def update(self, records: list[RolloutRecord], bounds):
         lower, upper = bounds
         usable = [r for r in records if r.length > 0]
@@ -199,7 +206,7 @@ class TicLearner:
                 self._new_policy(lower, upper, self._rng), self.cost,
                 lambda: GPDynamicsModel(n_restarts=self.settings.gp_restarts, random_state=0),
                 self.settings.horizon, mean, cov, max_policy_iter=self.settings.max_policy_iter,
-                carry_previous_action=carry)
+                carry_previous_action=carry, policy_optimiser=self._policy_optimiser())
         for record in records[self._seen:]:
             if record.length > 0:
                 states = record.states[:, state_indices(self.state_names)]

@@ -78,6 +78,12 @@ class Addition(enum.Enum):
     # paper's randomly initialised linear policy ("At the first rollout, the policy is initialized
     # randomly", Fig. 7; learning.first_policy_weight_scale). Until issue 21 this was the default.
     RANDOM_ACTIONS_FIRST = "random_actions_first"
+    # The policy search by pilco-matlab's minimize.m method (tic_pilco.optimize.PolicyOptimiser.
+    # BFGS_LINE_SEARCH: dense BFGS, Wolfe-Powell line search with extrapolation, max_policy_iter line
+    # searches) instead of scipy's L-BFGS-B (max_policy_iter iterations). The paper names PILCO [23] for
+    # the policy search and no optimiser; on the cart-pole (docs/pilco.md, issue 26) this search is what
+    # took the seeds L-BFGS-B left in a poor optimum to the swing-up.
+    MINIMIZE_SEARCH = "minimize_search"
 
     @classmethod
     def parse(cls, values) -> tuple[Addition, ...]:

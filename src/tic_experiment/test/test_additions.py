@@ -14,8 +14,8 @@ def test_additions_parse_in_a_fixed_order_and_reject_unknown_names():
     assert Addition.parse(()) == ()
     assert Addition.parse(["no_Er_cost", "slew_limit"]) == (Addition.SLEW_LIMIT, Addition.NO_ER_COST)
     assert Addition.parse("paper_fdes_2N") == (Addition.PAPER_FDES_2N,)
-    with pytest.raises(ValueError, match=r"unknown addition 'slew'.*allowed: \['no_Er_cost', 'paper_fdes_2N', "
-                                         r"'prev_command', 'random_actions_first', 'slew_limit'\]"):
+    with pytest.raises(ValueError, match=r"unknown addition 'slew'.*allowed: \['minimize_search', 'no_Er_cost', "
+                                         r"'paper_fdes_2N', 'prev_command', 'random_actions_first', 'slew_limit'\]"):
         Addition.parse(["slew"])
     assert policy_slew_rate(()) == 0.0                 # the paper's law: no slew limit
     assert policy_slew_rate(["slew_limit"]) == pytest.approx(0.15)
@@ -161,6 +161,32 @@ def test_prev_command_gives_the_gp_the_command_of_the_step_before_from_the_rollo
     fresh = TicLearner(Strategy.TIC, LearnerSettings(horizon=4, max_policy_iter=2, additions=("prev_command",)))
     with pytest.raises(ValueError, match="initial_command"):
         fresh.update([record], bounds)
+
+
+def test_minimize_search_runs_the_policy_search_by_minimize_m_s_method_and_only_with_the_addition():
+    """The row's learner uses tic_pilco's BFGS line search (pilco-matlab's minimize.m method) with the
+    addition and L-BFGS-B without it, on the same rollout; both never end worse than their start."""
+    from tic_bringup.outcome import GoalSpec
+    from tic_bringup.rollout import RolloutSettings
+    from tic_bringup.trial import RolloutRequest
+    from tic_experiment.sim_env import InProcessConfig, InProcessHandEnv
+    from tic_pilco.optimize import PolicyOptimiser
+
+    env = InProcessHandEnv("cup", 1001, InProcessConfig(use_camera=False))
+    bounds = env.reset(operator_confirmed=True)
+    request = RolloutRequest(Strategy.TIC, RolloutSettings(dt=0.25, horizon=6, hold_time=0.0), "t", 0, 1,
+                             {"goal_yaw": GoalSpec().phi_des})
+    first = TicLearner(Strategy.TIC, LearnerSettings(horizon=4, max_policy_iter=3))
+    record, _ = env.run_rollout(first.initial_policy(bounds, np.random.default_rng(0)), request)
+    used = {}
+    for additions in ((), ("minimize_search",)):
+        learner = TicLearner(Strategy.TIC, LearnerSettings(horizon=4, max_policy_iter=3, additions=additions))
+        learner.update([record], bounds)
+        used[additions] = learner._pilco.policy_optimiser
+        opt = learner.last_report.optimisation
+        assert opt.J <= opt.J_initial and np.isfinite(opt.J)
+        assert opt.n_iterations <= 3
+    assert used == {(): PolicyOptimiser.LBFGSB, ("minimize_search",): PolicyOptimiser.BFGS_LINE_SEARCH}
 
 
 @pytest.mark.parametrize("latency, lag_ticks", [(0.0, 0), (0.07, 7)])
