@@ -29,8 +29,10 @@ ALLOWED = {
     # the experiment sits above the graph it runs (never the other way round)
     "tic_experiment": {"tic_bringup", "tic_objects", "tic_hand_driver", "tic_tracker", "tic_reactive", "tic_pilco",
                        "tic_msgs", "tic_recording", "tic_common"},
-    # identification: replays hand_model, reads recordings, records excitation with the reflex
-    "tic_sysid": {"tic_objects", "tic_hand_driver", "tic_recording", "tic_reactive", "tic_msgs", "tic_common"},
+    # identification: replays hand_model, reads recordings, records excitation with the reflex; excite_graph
+    # sends the excitation through the graph (tic_bringup's client machinery, tic_pilco's schedule policy)
+    "tic_sysid": {"tic_objects", "tic_hand_driver", "tic_recording", "tic_reactive", "tic_msgs", "tic_common",
+                  "tic_bringup", "tic_pilco"},
 }
 
 

@@ -11,6 +11,9 @@
   <exec_depend>tic_hand_driver</exec_depend>
   <exec_depend>tic_recording</exec_depend>
   <exec_depend>tic_reactive</exec_depend>
+  <exec_depend>tic_pilco</exec_depend>
+  <exec_depend>tic_bringup</exec_depend>
+  <exec_depend>rclpy</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>

@@ -20,6 +20,7 @@ setup(
         'console_scripts': [
             'identify = tic_sysid.identify:main',
             'excite = tic_sysid.synthetic:main',
+            'excite_graph = tic_sysid.graph_excitation:main',
         ],
     },
 )

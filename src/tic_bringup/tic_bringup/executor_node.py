@@ -198,7 +198,7 @@ class RolloutExecutor(Node):
             return GoalResponse.REJECT
         try:
             RolloutSettings(goal.dt, goal.horizon, goal.hold_time)
-            policy_from_msg(goal.policy)
+            policy_from_msg(goal.policy, goal.horizon)
         except ValueError as error:
             self.get_logger().error(f"rejecting goal: {error}")
             return GoalResponse.REJECT
@@ -268,7 +268,7 @@ class RolloutExecutor(Node):
     def _run(self, goal_handle):
         goal = goal_handle.request
         settings = RolloutSettings(goal.dt, goal.horizon, goal.hold_time)
-        policy = policy_from_msg(goal.policy)
+        policy = policy_from_msg(goal.policy, goal.horizon)
         names = list(goal.policy.state_names) or list(FULL_STATE_NAMES)
         state_index = state_indices(names)
         metadata = json.loads(goal.metadata_json) if goal.metadata_json else {}

@@ -66,6 +66,11 @@ class GraphEnvironment:
         self.node.get_logger().info(f"waiting for {what} (up to {self.timeout:.0f} s, parameter timeout)")
         return wait(self.timeout - QUIET_WAIT_S)
 
+    @property
+    def hold(self) -> np.ndarray | None:
+        """The hold strokes of the latest hand/grasp_bounds (the command the hand holds after a reset)."""
+        return None if self._hold is None else self._hold.copy()
+
     def _on_bounds(self, msg: GraspBounds):
         self._bounds = (np.array(msg.lower, dtype=float), np.array(msg.upper, dtype=float))
         self._hold = np.array(msg.hold, dtype=float)   # the command until a policy speaks

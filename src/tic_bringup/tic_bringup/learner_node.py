@@ -114,7 +114,10 @@ class LearnerNode(Node):
             log.error(f"{error}; the result, so that it is not lost: {self.result.to_json().replace(chr(10), ' ')}")
 
 
-def _run(node) -> int:
+def spin_and_run(node) -> int:
+    """node.run() in the main thread while an executor spins the node in another; 1 if node.failed.
+
+    The body of a client command that drives the graph (the learner, tic_sysid's excite_graph)."""
     executor = MultiThreadedExecutor(num_threads=3)
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, daemon=True)
@@ -130,7 +133,7 @@ def _run(node) -> int:
 
 def main(args=None) -> int:
     # a bad parameter: one line, exit 1; SIGINT/SIGTERM: exit 130, within a second even mid-optimisation
-    return run_node("learner", LearnerNode, _run, args=args, interrupted_code=130)
+    return run_node("learner", LearnerNode, spin_and_run, args=args, interrupted_code=130)
 
 
 if __name__ == "__main__":

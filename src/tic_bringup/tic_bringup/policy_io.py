@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from tic_msgs.msg import PolicyParameters
-from tic_pilco.policies import policy_from_fields
+from tic_pilco.policies import check_horizon, policy_from_fields
 
 _FIELDS = ("policy_type", "state_dim", "action_dim", "theta", "action_lower", "action_upper",
            "state_offset", "state_scale", "seed")
@@ -24,12 +24,17 @@ def policy_to_msg(policy, state_names) -> PolicyParameters:
     return msg
 
 
-def policy_from_msg(msg: PolicyParameters):
-    """Rebuild the policy; raises ValueError naming what is wrong with the message."""
+def policy_from_msg(msg: PolicyParameters, horizon: int | None = None):
+    """Rebuild the policy; raises ValueError naming what is wrong with the message.
+
+    horizon: the goal's, checked against a policy of fixed length (a schedule has one row per step)."""
     fields = {key: getattr(msg, key) for key in _FIELDS}
     for key in ("theta", "action_lower", "action_upper", "state_offset", "state_scale"):
         fields[key] = list(fields[key])
     try:
-        return policy_from_fields(fields)
+        policy = policy_from_fields(fields)
     except (KeyError, TypeError) as error:
         raise ValueError(f"malformed PolicyParameters ({error}); policy_type={msg.policy_type!r}") from error
+    if horizon is not None:
+        check_horizon(policy, horizon)
+    return policy

@@ -2,6 +2,7 @@
 string TYPE_LINEAR="linear"    # u = A x + b (paper eq. 4), theta = [A row-major, b]
 string TYPE_RBF="rbf"          # RBF network, theta = [centres, log lengthscales, weights]
 string TYPE_RANDOM="random"    # uniform random actions in the bounds (the first rollout of a trial)
+string TYPE_SCHEDULE="schedule"  # open-loop commands, step k gets row k: theta = [horizon x action_dim row-major]
 
 string policy_type
 string[] state_names         # e.g. ["yaw", "f_thumb", "f_index", "f_middle"]

@@ -262,3 +262,70 @@ def test_gsat_moments_match_monte_carlo_and_finite_differences(kind):
         fd = np.stack([(getattr(policy.moments(m + h * e, s), name) - getattr(policy.moments(m - h * e, s), name))
                        / (2 * h) for e in np.eye(3)], axis=-1)
         np.testing.assert_allclose(getattr(r, f"d{name}_dm"), fd, atol=1e-6 * max(np.abs(fd).max(), 1e-3))
+
+
+# --------------------------------------------------------------------------- issue 22: the open-loop schedule
+
+def test_schedule_policy_returns_row_k_at_its_kth_call_and_round_trips():
+    from tic_pilco.policies import SchedulePolicy, check_horizon
+
+    rng = np.random.default_rng(22)
+    commands = rng.uniform(LOWER, UPPER, size=(7, F))
+    policy = SchedulePolicy(D, F, LOWER, UPPER, commands)
+    assert policy.kind is PolicyKind.SCHEDULE and policy.horizon == 7
+    fields = policy.to_fields()
+    assert fields["policy_type"] == "schedule"
+    # theta is the commands row-major: step k's F values at [k F, (k + 1) F)
+    np.testing.assert_array_equal(np.asarray(fields["theta"])[3 * F:4 * F], commands[3])
+    rebuilt = policy_from_fields(fields)
+    assert isinstance(rebuilt, SchedulePolicy)
+    states = rng.standard_normal((7, D))   # the state is ignored: open loop
+    for k in range(7):
+        np.testing.assert_array_equal(rebuilt(states[k]), commands[k])
+        np.testing.assert_array_equal(policy(np.zeros(D)), commands[k])
+    with pytest.raises(ValueError, match="7 steps are used up"):
+        rebuilt(states[0])
+    check_horizon(policy, 7)
+    check_horizon(LinearPolicy(D, F, LOWER, UPPER), 3)   # a state policy runs any horizon
+    for other in (6, 8):   # shorter and longer goals are both refused, naming both lengths
+        with pytest.raises(ValueError, match=f"schedule policy of 7 steps cannot run a goal of horizon {other}"):
+            check_horizon(policy, other)
+
+
+def test_schedule_policy_refuses_commands_outside_the_bounds_or_of_the_wrong_shape():
+    from tic_pilco.policies import SchedulePolicy
+
+    good = np.tile(np.array(LOWER) + 0.1, (4, 1))
+    bad = good.copy()
+    bad[2, 1] = UPPER[1] + 1e-6
+    with pytest.raises(ValueError, match=r"step 2's command .*entry 1.*outside action_lower"):
+        SchedulePolicy(D, F, LOWER, UPPER, bad)
+    bad[2, 1] = np.nan
+    with pytest.raises(ValueError, match="step 2's command .* is not finite"):
+        SchedulePolicy(D, F, LOWER, UPPER, bad)
+    with pytest.raises(ValueError, match="not a multiple of action_dim 3"):
+        policy_from_fields({"policy_type": "schedule", "state_dim": D, "action_dim": F, "theta": [0.5] * 10,
+                            "action_lower": LOWER, "action_upper": UPPER})
+    with pytest.raises(ValueError, match="horizon >= 1"):
+        SchedulePolicy(D, F, LOWER, UPPER, np.zeros((0, F)))
+    with pytest.raises(ValueError, match="policy_type 'timed' is not one of"):
+        policy_from_fields({"policy_type": "timed", "state_dim": D, "action_dim": F, "theta": [],
+                            "action_lower": LOWER, "action_upper": UPPER})
+    # the bounds themselves are allowed (the excitation clips to them)
+    edge = np.vstack([LOWER, UPPER])
+    np.testing.assert_array_equal(SchedulePolicy(D, F, LOWER, UPPER, edge)(None), LOWER)
+
+
+def test_schedule_policy_through_a_policy_parameters_message():
+    pytest.importorskip("tic_msgs.msg")
+    from tic_bringup.policy_io import policy_from_msg, policy_to_msg
+    from tic_msgs.msg import PolicyParameters
+    from tic_pilco.policies import SchedulePolicy
+
+    commands = np.random.default_rng(5).uniform(LOWER, UPPER, size=(5, F))
+    msg = policy_to_msg(SchedulePolicy(D, F, LOWER, UPPER, commands), ["yaw", "f_thumb", "f_index", "f_middle"])
+    assert msg.policy_type == PolicyParameters.TYPE_SCHEDULE
+    rebuilt = policy_from_msg(msg, horizon=5)
+    np.testing.assert_array_equal(np.array([rebuilt(None) for _ in range(5)]), commands)
+    with pytest.raises(ValueError, match="of 5 steps cannot run a goal of horizon 6"):
+        policy_from_msg(msg, horizon=6)

@@ -61,6 +61,7 @@ class PolicyKind(enum.StrEnum):
     LINEAR = "linear"
     RBF = "rbf"
     RANDOM = "random"
+    SCHEDULE = "schedule"
 
 
 @dataclass(frozen=True)
@@ -585,7 +586,22 @@ class PseudoTargetRBFPolicy(RBFPolicy):
         return fields
 
 
-class RandomActionPolicy:
+class _ExecutedOnly:
+    """Dimensions and action bounds of a policy that is only executed, never optimised (no moments)."""
+
+    kind: PolicyKind
+
+    def __init__(self, state_dim: int, action_dim: int, action_lower, action_upper):
+        self.state_dim, self.action_dim = int(state_dim), int(action_dim)
+        if self.state_dim < 1 or self.action_dim < 1:
+            raise ValueError(f"state_dim and action_dim must be >= 1, got {state_dim}, {action_dim}")
+        self.action_lower = _as_vector(action_lower, self.action_dim, "action_lower")
+        self.action_upper = _as_vector(action_upper, self.action_dim, "action_upper")
+        if np.any(self.action_upper <= self.action_lower):
+            raise ValueError(f"action_upper {self.action_upper} must exceed action_lower {self.action_lower}")
+
+
+class RandomActionPolicy(_ExecutedOnly):
     """Uniform random actions within the bounds (tic_msgs TYPE_RANDOM): a first rollout that explores.
 
     Not moment-matched: it is only ever executed, never optimised.
@@ -594,11 +610,7 @@ class RandomActionPolicy:
     kind = PolicyKind.RANDOM
 
     def __init__(self, state_dim: int, action_dim: int, action_lower, action_upper, seed: int = 0):
-        self.state_dim, self.action_dim = int(state_dim), int(action_dim)
-        self.action_lower = _as_vector(action_lower, self.action_dim, "action_lower")
-        self.action_upper = _as_vector(action_upper, self.action_dim, "action_upper")
-        if np.any(self.action_upper <= self.action_lower):
-            raise ValueError(f"action_upper {self.action_upper} must exceed action_lower {self.action_lower}")
+        super().__init__(state_dim, action_dim, action_lower, action_upper)
         self.seed = int(seed)
         self._rng = np.random.default_rng(self.seed)
 
@@ -606,14 +618,89 @@ class RandomActionPolicy:
         return self._rng.uniform(self.action_lower, self.action_upper)
 
 
-def policy_from_fields(fields: dict) -> Policy | RandomActionPolicy:
+class SchedulePolicy(_ExecutedOnly):
+    """An open-loop command sequence (tic_msgs TYPE_SCHEDULE): the k-th call returns row k, whatever x.
+
+    theta = the commands (horizon x action_dim) flattened row-major; every entry inside
+    [action_lower, action_upper] (the grasp bounds the executor's hand registered), since a schedule
+    is sent as it is, without the squashing that keeps the other policies inside them. Only executed,
+    never optimised: it is how the identification's excitation protocol (tic_sysid.excitation) runs
+    through the graph's rollout executor, which calls its policy exactly once per control step from
+    step 0, so a schedule runs a goal of exactly its own horizon (check_horizon).
+    """
+
+    kind = PolicyKind.SCHEDULE
+    seed = 0
+
+    def __init__(self, state_dim: int, action_dim: int, action_lower, action_upper, commands):
+        super().__init__(state_dim, action_dim, action_lower, action_upper)
+        commands = np.asarray(commands, dtype=float)
+        if commands.ndim == 1:
+            if commands.size % self.action_dim:
+                raise ValueError(f"schedule theta has {commands.size} values, not a multiple of action_dim "
+                                 f"{self.action_dim} (theta = the commands, horizon x action_dim, row-major)")
+            commands = commands.reshape(-1, self.action_dim)
+        if commands.ndim != 2 or commands.shape[1] != self.action_dim or len(commands) < 1:
+            raise ValueError(f"schedule commands must be (horizon >= 1, {self.action_dim}), got shape {commands.shape}")
+        if not np.all(np.isfinite(commands)):
+            step = int(np.flatnonzero(~np.all(np.isfinite(commands), axis=1))[0])
+            raise ValueError(f"schedule theta: step {step}'s command {commands[step].tolist()} is not finite")
+        outside = (commands < self.action_lower) | (commands > self.action_upper)
+        if np.any(outside):
+            step, finger = (int(v) for v in np.argwhere(outside)[0])
+            raise ValueError(f"schedule theta: step {step}'s command {commands[step].tolist()} (entry {finger}: "
+                             f"{commands[step, finger]:.6g}) is outside action_lower {self.action_lower.tolist()} .. "
+                             f"action_upper {self.action_upper.tolist()}; clip the schedule to the hand's grasp "
+                             f"bounds ({int(outside.any(axis=1).sum())} of {len(commands)} steps are outside)")
+        self.commands = commands.copy()
+        self._next = 0
+
+    @property
+    def horizon(self) -> int:
+        return len(self.commands)
+
+    def check_horizon(self, horizon: int) -> None:
+        """A goal's horizon must equal the schedule's length: one call per control step, row k at step k."""
+        if int(horizon) != self.horizon:
+            raise ValueError(f"a schedule policy of {self.horizon} steps cannot run a goal of horizon {horizon}: "
+                             f"send horizon={self.horizon} (one step per row of theta), or a schedule of "
+                             f"{horizon} rows")
+
+    def __call__(self, x) -> np.ndarray:
+        if self._next >= self.horizon:
+            raise ValueError(f"the schedule's {self.horizon} steps are used up: it was called once more than "
+                             "it has rows (one call per control step)")
+        command = self.commands[self._next].copy()
+        self._next += 1
+        return command
+
+    def to_fields(self) -> dict:
+        return {"policy_type": self.kind.value, "state_dim": self.state_dim, "action_dim": self.action_dim,
+                "theta": self.commands.reshape(-1).tolist(), "action_lower": self.action_lower.tolist(),
+                "action_upper": self.action_upper.tolist(), "state_offset": [], "state_scale": [],
+                "state_names": [], "seed": 0}
+
+
+def check_horizon(policy, horizon: int) -> None:
+    """ValueError when policy cannot run a goal of `horizon` steps (a schedule of another length)."""
+    if isinstance(policy, SchedulePolicy):
+        policy.check_horizon(horizon)
+
+
+def policy_from_fields(fields: dict) -> Policy | RandomActionPolicy | SchedulePolicy:
     """Rebuild a policy from tic_msgs/PolicyParameters fields (a dict, e.g. from Policy.to_fields)."""
-    kind = PolicyKind(fields["policy_type"])
+    try:
+        kind = PolicyKind(fields["policy_type"])
+    except ValueError:
+        raise ValueError(f"policy_type {fields['policy_type']!r} is not one of "
+                         f"{[k.value for k in PolicyKind]}") from None
     D, F = int(fields["state_dim"]), int(fields["action_dim"])
     lower, upper = fields["action_lower"], fields["action_upper"]
     if kind is PolicyKind.RANDOM:
         return RandomActionPolicy(D, F, lower, upper, seed=int(fields.get("seed", 0)))
     theta = np.asarray(fields["theta"], dtype=float)
+    if kind is PolicyKind.SCHEDULE:
+        return SchedulePolicy(D, F, lower, upper, theta)
     offset = fields.get("state_offset") or 0.0
     scale = fields.get("state_scale") or 1.0
     if kind is PolicyKind.LINEAR:

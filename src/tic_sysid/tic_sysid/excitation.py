@@ -16,6 +16,10 @@ segments of random length, each a step of the command to a new point inside the 
 Segments last 0.3-1.2 s: longer than the actuator's lag (50 ms) and the object's roll lag (80 ms), so
 each settles, and short enough that 12 s hold a dozen. The schedule is a function of the seed: the
 same rollout can be replayed on the real hand and on the simulator.
+
+Through the graph (graph_excitation, `excite_graph`) the schedule is sampled at the rollout's control
+period and sent as a tic_pilco SchedulePolicy (tic_msgs TYPE_SCHEDULE): step k's command is
+command_at(schedule, k dt).
 """
 
 from __future__ import annotations
@@ -75,3 +79,25 @@ def command_at(schedule, t: float) -> np.ndarray:
             break
         command = value
     return command
+
+
+def schedule_commands(schedule, dt: float, horizon: int) -> np.ndarray:
+    """(horizon, 3) the schedule sampled at the control steps: row k = command_at(schedule, k dt)."""
+    if not (dt > 0.0) or int(horizon) < 1:
+        raise ValueError(f"schedule_commands: dt {dt} must be > 0 and horizon {horizon} >= 1")
+    return np.array([command_at(schedule, k * dt) for k in range(int(horizon))])
+
+
+def excitation_horizon(settings: ExcitationSettings, dt: float) -> int:
+    """Control steps of one rollout of `settings.duration_s` at period dt."""
+    return max(1, int(round(settings.duration_s / dt)))
+
+
+def excitation_policy(seed: int, hold, lower, upper, dt: float, settings: ExcitationSettings = ExcitationSettings(),
+                      state_dim: int = 4):
+    """The rollout of `seed` as an open-loop SchedulePolicy for the rollout executor (inside [lower, upper])."""
+    from tic_pilco.policies import SchedulePolicy
+
+    schedule = excitation_schedule(seed, hold, lower, upper, settings)
+    commands = schedule_commands(schedule, dt, excitation_horizon(settings, dt))
+    return SchedulePolicy(state_dim, 3, lower, upper, commands)
