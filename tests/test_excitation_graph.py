@@ -91,3 +91,30 @@ def test_excitation_runs_through_the_graph_and_identify_reads_its_recordings(tmp
         recording = load_recording(path)   # identify's reader: raises RecordingRejected with the reason
         assert recording.object_name == "cup"
         assert recording.duration > DURATION - 0.5 and len(recording.yaw) > 30
+
+
+def test_excitation_without_a_graph_names_the_missing_node(tmp_path):
+    """No hand running: one line naming the service and the nodes behind it, exit 1, no traceback."""
+    import subprocess
+
+    from tic_bringup.cli import resolve_executable
+
+    done = subprocess.run([str(resolve_executable("tic_sysid", "excite_graph")), "--ros-args", "-p", "timeout:=2.0",
+                           "-p", "rollouts:=1"], capture_output=True, text=True, timeout=60)
+    output = done.stdout + done.stderr
+    assert done.returncode == 1 and "Traceback" not in output, output
+    errors = [line for line in output.splitlines() if "ERROR" in line or "error" in line]
+    assert len(errors) == 1, output
+    assert "hand/reset_grasp not available: is sim_hand or hand_driver running?" in errors[0], output
+
+
+def test_a_bad_parameter_is_one_line():
+    import subprocess
+
+    from tic_bringup.cli import resolve_executable
+
+    done = subprocess.run([str(resolve_executable("tic_sysid", "excite_graph")), "--ros-args", "-p", "dt:=0.5"],
+                          capture_output=True, text=True, timeout=60)
+    output = done.stdout + done.stderr
+    assert done.returncode == 1 and "Traceback" not in output, output
+    assert "parameter dt=0.5 is invalid" in output, output

@@ -60,19 +60,20 @@ def trial_seed(object_name: str, strategy: Strategy, trial: int, base: int) -> i
 
 
 def start_rollout_nodes(graph: Graph, obj, seed: int, record: bool, record_dir: Path,
-                        executor_parameters: dict | None = None, additions=()) -> None:
+                        executor_parameters: dict | None = None, additions=(), randomise: bool = True) -> None:
     """What a rollout runs on: sim_hand, tracker, reactive_node and rollout_executor for one object
     (a tic_objects ObjectSpec, or its name, loaded here once).
 
     The trial's learner, the tests and the benchmarks that drive rollouts themselves all start it here.
     additions: the row's named additions (rollout.Addition); slew_limit sets the reactive node's
     policy_slew_rate (the command path of every strategy), the others act in the learner.
+    randomise: sim_hand's constants drawn from the seed (a trial's hand); False: the object file's own.
     """
     from tic_bringup.rollout import policy_slew_rate
     from tic_objects.objects import load_object
 
     spec = obj if hasattr(obj, "physical") else load_object(obj)
-    graph.start("tic_hand_driver", "sim_hand", "sim_hand", {"object": spec.name, "seed": seed, "randomise": True})
+    graph.start("tic_hand_driver", "sim_hand", "sim_hand", {"object": spec.name, "seed": seed, "randomise": randomise})
     # The tracker knows the object file's nominal radius (as one would measure it), not the trial's,
     # and the file's marker layout (a tracker without the parameter ignores it).
     graph.start("tic_tracker", "tracker", "tracker", {"cylinder_radius": spec.marker_cylinder_radius_m,

@@ -71,6 +71,59 @@ def test_replay_matches_hand_model_on_drawn_constants(cup):
     assert any(max(abs(r.yaw_rate) for r in rows) > 1.0 for rows, _ in truths), "no fast turn exercised"
 
 
+def test_replay_from_a_start_off_the_hold_stroke_matches_hand_model(cup):
+    """A rollout through the graph begins where the reflex has already moved the fingers from the hold (it
+    squeezes from the grasp on, before the recorder's first sample): the replay from those strokes and
+    the yaw there, against HandModel carrying on from the same state (the oracle)."""
+    _, base, _ = cup
+    quiet = replace(base.fsr, noise_counts=0.0, drift_per_sqrt_s=0.0)
+    for seed in (4, 5):
+        params = replace(draw_truth(base, DEFAULT_PARAMETERS, seed)[0], fsr=quiet)
+        model = HandModel(params, seed=1)
+        model.reset_grasp(operator_confirmed=True)
+        lower, upper = model.grasp_bounds
+        hold = model.hold_stroke
+        squeeze = np.clip(hold + 0.06 + 0.03 * np.array([1.0, -1.0, -1.0]), lower, upper)
+        for _ in range(200):                      # before the recording: 2 s, the object settles
+            model.step(squeeze, 0.01)
+        start = model.truth
+        assert abs(start.yaw_rate) < 1e-6 and np.max(np.abs(start.stroke - hold)) > 0.05
+        rng = np.random.default_rng(seed)
+        commands, rows, u = [], [start], squeeze
+        for k in range(300):
+            if k % 29 == 0:
+                u = np.clip(hold + rng.normal(0.0, 0.08, 3), lower, upper)
+            model.step(u, 0.01)
+            commands.append(u)
+            rows.append(model.truth)
+        zeros = np.zeros((301, 3))
+        times = np.arange(301) * 0.01
+        recording = Recording(None, 0.01, times, np.array(commands), np.array([r.stroke for r in rows]), zeros, zeros,
+                              times, times, times, times, hold, lower, float(start.yaw), 0.0,
+                              start_stroke=np.array(start.stroke))
+        predicted = simulate([params], [recording])[0]
+        np.testing.assert_allclose(predicted.stroke[0], [r.stroke for r in rows], atol=1e-12)
+        np.testing.assert_allclose(predicted.yaw[0], [r.yaw for r in rows], atol=1e-6)
+        np.testing.assert_allclose(predicted.normal[0], [r.normal_force for r in rows], atol=1e-6)
+
+
+def test_recordings_stamped_in_epoch_seconds_read_as_those_stamped_near_zero(tmp_path, cup):
+    """A graph's stamps are wall-clock epoch seconds (float64 holds them to 0.24 us): the same rollout
+    stamped from 1.8e9 s and from 100 s must give the same tick grid, strokes and commands (the oracle:
+    the second file). A median period 1e-8 s off read every stroke a tick late after a second."""
+    _, base, calibration = cup
+    near, epoch = tmp_path / "near.mcap", tmp_path / "epoch.mcap"
+    _short(near, base, calibration, 3, t_start=100.0)
+    _short(epoch, base, calibration, 3, t_start=1_798_000_000.0)
+    a, b = load_recording(near), load_recording(epoch)
+    assert a.n_ticks == b.n_ticks > 250
+    assert abs(a.tick_dt - b.tick_dt) < 1e-9
+    np.testing.assert_array_equal(b.commands, a.commands)
+    np.testing.assert_array_equal(b.stroke, a.stroke)
+    np.testing.assert_allclose(b.camera_times, a.camera_times, atol=1e-6)
+    np.testing.assert_array_equal(b.yaw, a.yaw)
+
+
 def test_a_constant_is_added_by_one_line(cup):
     _, base, _ = cup
     extra = DEFAULT_PARAMETERS + (FitParameter("finger_stiffness_index", "physical.finger_stiffness_n_per_m[1]",

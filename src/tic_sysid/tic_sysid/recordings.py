@@ -124,19 +124,34 @@ def _recording_from_bag(path, bag, drop_distance_m, chain) -> Recording:
     if len(stamps) < 20:
         raise RecordingRejected(f"{path}: only {len(stamps)} tactile samples; a rollout has hundreds")
     periods = np.diff(stamps)
-    tick_dt = float(np.median(periods))
-    if not (tick_dt > 0.0 and np.all(np.abs(periods - tick_dt) < 0.25 * tick_dt)):
-        raise RecordingRejected(f"{path}: tactile stamps are not regular (period {tick_dt:.4f} s, "
+    median = float(np.median(periods))
+    if not (median > 0.0 and np.all(np.abs(periods - median) < 0.25 * median)):
+        raise RecordingRejected(f"{path}: tactile stamps are not regular (period {median:.4f} s, "
                                 f"range {periods.min():.4f}-{periods.max():.4f} s): ticks were lost")
+    # The mean period, not the median: a graph's stamps are wall-clock epoch seconds, which float64 holds
+    # to 0.24 us, so single periods scatter by that much and their median is off by ~1e-8 s, a drift of a
+    # tick in 10 minutes and of 10 us over a rollout: enough to read each stroke one tick late.
+    tick_dt = float(stamps[-1] - stamps[0]) / (len(stamps) - 1)
     t0 = float(stamps[0])
     ticks = np.arange(len(stamps)) * tick_dt
-    # the command held during tick interval k -> k+1: the last one received before tick k+1
-    command_log = command.time
-    index = np.searchsorted(command_log, t0 + ticks[1:], side="left") - 1
+    # a state stamped within this after a tick is that tick's (the stamps' float resolution, see above)
+    on_tick = 0.01 * tick_dt
     state_stroke = state.array("stroke")
     first_stroke = state_stroke[0]
-    commands = np.where(index[:, None] >= 0, command.array("stroke")[np.clip(index, 0, None)], first_stroke)
-    stroke = state_stroke[np.clip(np.searchsorted(state.stamp, t0 + ticks + 1e-6, side="right") - 1, 0, None)]
+    state_index = np.clip(np.searchsorted(state.stamp, t0 + ticks + on_tick, side="right") - 1, 0, None)
+    stroke = state_stroke[state_index]
+    if _state_on_tick_grid(state.stamp, t0 + ticks, on_tick):
+        # The hand reports every tick (sim_hand): hand/state's commanded_stroke is the command that tick ran
+        # with, exactly. hand/command's log time is the recorder's receipt, a few ms off the hand's: in
+        # graph recordings 12 % of ticks got the neighbouring command that way (the reflex's command
+        # arriving after the next tick had begun).
+        index = state_index[1:]
+        commands = state.array("commanded_stroke")[index]
+        index = np.where(state.stamp[index] >= t0 + ticks[1:] - on_tick, index, -1)   # before the first state
+    else:
+        # the command held during tick interval k -> k+1: the last one received before tick k+1
+        index = np.searchsorted(command.time, t0 + ticks[1:], side="left") - 1
+        commands = np.where(index[:, None] >= 0, command.array("stroke")[np.clip(index, 0, None)], first_stroke)
     force = tactile.array("force")
     raw = tactile.array("raw")
     valid = tactile.array("valid").astype(bool)
@@ -179,6 +194,14 @@ def _recording_from_bag(path, bag, drop_distance_m, chain) -> Recording:
     return Recording(path, tick_dt, ticks, commands, stroke, force, sigma, times, yaw,
                      np.hypot(yaw_std, YAW_SIGMA_FLOOR_RAD), height, hold, contact, yaw0, height0,
                      str(info.get("object", "")), adc_sigma, start)
+
+
+def _state_on_tick_grid(state_stamps, tick_stamps, tolerance: float) -> bool:
+    """Every tick has a hand/state of its own stamp (sim_hand publishes both per tick)."""
+    if len(state_stamps) < len(tick_stamps):
+        return False
+    at = np.clip(np.searchsorted(state_stamps, tick_stamps - tolerance, side="left"), 0, len(state_stamps) - 1)
+    return bool(np.all(np.abs(state_stamps[at] - tick_stamps) <= tolerance))
 
 
 def _truth_dropped(bag) -> bool:

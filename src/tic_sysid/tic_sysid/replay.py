@@ -104,7 +104,11 @@ def simulate(params_list: list[SimParams], recordings, start_yaw=None) -> list[P
     if start_yaw is None:
         start_yaw = np.asarray([r.yaw0 for r in recordings])[None, :]
     yaw = np.broadcast_to(np.asarray(start_yaw, dtype=float), shape).copy()
-    offset = yaw.copy()             # phi_off: yaw at the hold stroke (R1)
+    # phi_off: the yaw at the hold stroke (R1), with the object settled at the start strokes. A rollout
+    # through the graph can begin with the fingers off the hold (the reflex squeezes from the grasp on,
+    # before the recorder's first sample); then phi_off is the start yaw less the start strokes' roll,
+    # not the start yaw itself (a constant 2 deg of yaw off in graph recordings with a 0.06-stroke squeeze).
+    offset = yaw - g_roll * (arm * (s - hold.T[:, None, :])).sum(axis=0)
     slip = np.zeros(shape)
     v = np.zeros(shape)
     alive = np.ones(shape, dtype=bool)
