@@ -166,7 +166,7 @@ def _recording_from_bag(path, bag, drop_distance_m, chain) -> Recording:
     yaw = camera.array("yaw")[detected]
     height = camera.array("height")[detected]
     yaw_std = camera.array("yaw_std")[detected]
-    keep = (times > 0.0) & (times < ticks[-1]) & np.isfinite(yaw) & np.isfinite(height)
+    keep = (times > 0.0) & (times <= ticks[-1]) & np.isfinite(yaw) & np.isfinite(height)
     times, yaw, height, yaw_std = times[keep], yaw[keep], height[keep], yaw_std[keep]
     if len(times) < 10:
         raise RecordingRejected(f"{path}: fewer than 10 detections inside the tactile record")
