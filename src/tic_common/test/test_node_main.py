@@ -96,3 +96,52 @@ def test_a_parameter_the_node_does_not_have_is_named_in_a_warning():
     warnings = [line for line in err.splitlines() if "ignored parameter" in line]
     assert len(warnings) == 1 and "['rtae']" in warnings[0] and "rate" in warnings[0], err
     assert proc.returncode == 0
+
+
+
+_HALF_BUILT = """
+import gc, sys
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from tic_common import node_main
+
+node_main._install_unraisable_filter()
+node_main._install_unraisable_filter()        # idempotent: chained once
+
+def half_built_executor():
+    context = Context()
+    rclpy.init(context=context)
+    rclpy.shutdown(context=context)
+    try:
+        SingleThreadedExecutor(context=context)
+    except Exception as error:
+        assert "context is not valid" in str(error), error
+    else:
+        raise AssertionError("an executor was built on a shut-down context")
+    gc.collect()
+
+class Noisy:
+    def __del__(self):
+        raise RuntimeError("an unrelated failure in a finaliser")
+
+if sys.argv[1] == "signalled":
+    node_main._signalled.set()
+half_built_executor()
+Noisy()
+gc.collect()
+print("end", flush=True)
+"""
+
+
+@pytest.mark.parametrize("signalled", [False, True])
+def test_a_signal_that_shuts_the_context_down_under_a_half_built_executor_leaves_no_traceback(signalled):
+    """rclpy's Executor.__init__ raises on a context a signal shut down; the half-built object's __del__
+    then raises AttributeError at garbage collection. run_node's filter drops exactly that one, once a
+    signal was recorded; without a signal it is printed, and so is every other unraisable exception.
+    (In a child process: pytest replaces sys.unraisablehook with its own.)"""
+    out = subprocess.run([sys.executable, "-c", _HALF_BUILT, "signalled" if signalled else "quiet"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and out.stdout.strip() == "end", (out.stdout, out.stderr)
+    assert ("_sigint_gc" in out.stderr) is not signalled, out.stderr
+    assert "an unrelated failure in a finaliser" in out.stderr

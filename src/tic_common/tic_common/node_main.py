@@ -404,11 +404,37 @@ def run_node(name: str, make_node: Callable[[], object], body: Callable[[object]
     return code
 
 
+def _is_half_built_executor(unraisable) -> bool:
+    """The one unraisable exception a signal may leave behind: rclpy's Executor.__init__ raises when a
+    signal shut the context down while it ran (its guard condition needs a valid context; seen when
+    SIGTERM lands while rclpy.spin builds its global executor), and the half-built object's __del__
+    then reads the attribute __init__ never set (_sigint_gc). Nothing was lost: the spin never began."""
+    return (_signalled.is_set() and unraisable.exc_type is AttributeError
+            and getattr(unraisable.exc_value, "name", None) == "_sigint_gc"
+            and getattr(unraisable.object, "__qualname__", "") == "Executor.__del__")
+
+
+def _install_unraisable_filter() -> None:
+    """Keep the stopping node's log free of that traceback; every other unraisable exception is printed
+    as before (sys.unraisablehook chained, installed once per process)."""
+    previous = sys.unraisablehook
+    if getattr(previous, "_tic_filter", False):
+        return
+
+    def hook(unraisable):
+        if not _is_half_built_executor(unraisable):
+            previous(unraisable)
+
+    hook._tic_filter = True
+    sys.unraisablehook = hook
+
+
 def _run_node(name, make_node, body, args, errors, interrupted_code, bad_input_code, rclpy_signal_handlers,
               main_thread, watchdog) -> int:
     previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)} if main_thread else {}
     if main_thread:
         install_signal_handlers()
+        _install_unraisable_filter()
         faulthandler.register(signal.SIGUSR1, all_threads=True)   # where it hangs, see the docstring
     node = None
     initialised = False
