@@ -41,11 +41,17 @@ NUMPY_TOL = {"M": 1e-9,        # 3.1e-10 (cancelling case, the float64 beta's co
              "dM_dm": 1e-8, "dC_dm": 1e-8, "dM_ds": 1e-8, "dC_ds": 1e-8,    # <= 2.5e-9
              "dS_dm": 1e-6,    # 3.2e-8 (was 61 before)
              "dS_ds": 1e-7}    # 9.1e-9 (was 3.0e-6: the heat-equation form subtracted M H from B^-1 U2 B^-1 / 2)
-# the compiled kernel (unchanged in C by issue 25): its measured maxima outside the cancelling case's tiny spreads
+# the compiled kernel (issue 25: off-diagonal pairs in the ratio form, dS/dmu of every ratio pair from the
+# expm1 row and column sums); measured maxima over both cases and all spreads in the comments
 COMPILED_TOL = {**{k: 3 * v for k, v in NUMPY_TOL.items()},
-                "S": 1e-5,       # 4.9e-6 (cancelling, spread 0.3)
-                "dS_dm": 5e-6,   # 1.7e-6 (cancelling, spread 0.3)
-                "dS_ds": 5e-6}   # 1.3e-6
+                "S": 3e-6,       # 1.5e-6 (cancelling, spread 1e-4: S_11; the float64 pair matrix beta beta^T - W,
+                                 # entries 2e11, carries eps of them: numpy's sum is 2.6e-7 there by its order, and
+                                 # 0.2-1.7e-6 for either code over 6 permutations of the support points)
+                "dS_dm": 1e-7,   # 3.1e-8 (cancelling, spread 1e-4; was 64 before)
+                "dS_ds": 5e-6}   # 1.3e-6 (cancelling, spread 1e-6: still B^-1 U2 B^-1 - M H in C; gp0d 1.6e-6)
+# where pilco-matlab's gp0d is within 1e-6 (the benign case, 4e-11 at worst, docs/pilco.md "Accuracy") the
+# compiled kernel must be within 1e-12 in S and dS/dm
+BENIGN_TOL = {"S": 1e-12, "dS_dm": 1e-12}    # 1.4e-13, 9.3e-14 measured
 
 
 def _case(seed, length, noise, offset, away, n=30, D=3, E=2):
@@ -96,14 +102,29 @@ def test_numpy_path_matches_the_60_digit_reference(name, spread):
 @pytest.mark.parametrize("name", list(CASES))
 def test_compiled_kernel_against_the_60_digit_reference(name, spread):
     err = _errors(name, spread, "compiled")
-    if name == "cancelling" and spread < 0.3:
-        # measured: S 3e-3 .. 5e-2 and dS/dm 3 .. 61 off. The C kernel (native/mm_step.c, mm_pairs.c)
-        # still forms the off-diagonal S and every dS/dm as a full sum minus M_a M_b; issue 25's ratio
-        # form is in the numpy path only. The other fields must hold; this test fails once C is fixed.
-        assert err["S"] > 1e-4 and err["dS_dm"] > 1e-2
-        err = {k: v for k, v in err.items() if k not in ("S", "dS_dm")}
-    bad = {k: f"{v:.2g}" for k, v in err.items() if not v < COMPILED_TOL[k]}
+    tol = {**COMPILED_TOL, **(BENIGN_TOL if name == "benign" else {})}
+    bad = {k: f"{v:.2g}" for k, v in err.items() if not v < tol[k]}
     assert not bad, f"{name}, spread {spread:g}: {bad}"
+
+
+@pytest.mark.skipif(not native_kernel.available(), reason="compiled kernel not built (scripts/setup.sh)")
+@pytest.mark.parametrize("spread", SPREADS)
+def test_compiled_kernel_with_and_without_its_series_forms(spread):
+    # the ratio form's series (mm_pairs.c series_pair, constant monomial split off) and short expm1 polynomial
+    # against the entry-by-entry pass with the full exp routine: the same S and dS/dm to their round-off
+    summary, _, mu, shape = _setup("cancelling")
+    ref = _reference("cancelling", spread)
+    errs = []
+    for series in (True, False):
+        native_kernel.set_series(series)
+        try:
+            got = gaussian_moments(summary, mu, spread**2 * shape, grad=True, backend="compiled")
+        finally:
+            native_kernel.set_series(None)
+        errs.append({k: float(np.max(np.abs(getattr(got, k) - np.array(ref[k]))) / np.max(np.abs(ref[k])))
+                     for k in ("S", "dS_dm")})
+    for e in errs:
+        assert e["S"] < COMPILED_TOL["S"] and e["dS_dm"] < COMPILED_TOL["dS_dm"], errs
 
 
 def test_reference_matches_monte_carlo_of_the_gp():

@@ -55,7 +55,7 @@ def _load():
     # arrays are passed as plain addresses (c_void_p from ndarray.ctypes.data): ctypes' typed
     # pointers (data_as) cost ~10 us each, 14 per call, which showed in the profile at n = 176
     signatures = {
-        "tic_mm_moments": [ctypes.c_int] * 4 + [ctypes.c_void_p] * 20,
+        "tic_mm_moments": [ctypes.c_int] * 4 + [ctypes.c_void_p] * 22,
         "tic_mm_gaussian_moments": [ctypes.c_int] * 5 + [ctypes.c_void_p] * 23,
         "tic_policy_linear": [ctypes.c_int] * 4 + [ctypes.c_void_p] * 16,
         "tic_step": [ctypes.c_int] * 6 + [ctypes.c_void_p] * 12,
@@ -183,7 +183,7 @@ def moments(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, weights, s, s_col, flags, grad: 
         sum_G = sum_u = U2 = None
         out = (None, None, None)
     rc = lib.tic_mm_moments(P, n, D, int(bool(grad)), *(_ptr(a) for a in arrs), _ptr(flags), _ptr(S), *out,
-                            _ptr(Lb), _ptr(Rb), None if degrees_out is None else _ptr(degrees_out))
+                            _ptr(Lb), _ptr(Rb), None if degrees_out is None else _ptr(degrees_out), None, None)
     if rc != 0:
         raise MemoryError("native moments kernel could not allocate its scratch memory")
     return S, sum_G, sum_u, U2

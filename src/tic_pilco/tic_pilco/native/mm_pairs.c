@@ -13,7 +13,11 @@
  *     ratio pairs:  S_p = sum_ij a_i Wt_ij expm1(z_ij) b_j,    G_ij = a_i Wt_ij exp(z_ij) b_j
  *     exp pairs:    S_p = sum_ij a_i Wt_ij exp(z_ij) b_j,      G_ij = a_i Wt_ij exp(z_ij) b_j
  *     with grad:    sum_ij G_ij, sum_ij G_ij u_ij, sum_ij G_ij u_ij u_ij^T  (u_ij = A_i + Bm_j)
- * A pair may have no weight matrix (Wt = 1, flag bit 3): the off-diagonal output pairs, whose
+ * Ratio pairs with derivatives also return the row and column sums of a_i Wt_ij expm1(z_ij) b_j (row1, col1:
+ * the stable dS/dmu of mm_step.c, issue 25; a symmetric pair's col1, its row1, is not written), from the same pass (one more store and FMA per entry for the
+ * column sums of an unweighted pair, whose G column sums then follow from them) or series.
+ * A pair may have no weight matrix (Wt = 1, flag bit 3): the off-diagonal output pairs (ratio form since
+ * issue 25: z = log(Q_ij / (q^a_i q^b_j)), a = beta_a o q^a, b = beta_b o q^b; or the bounded form), whose
  * input-independent matrix beta_a beta_b^T o exp(quadratic form) the caller folds into z (the
  * quadratic form) and into a, b (beta): nothing n x n is read for them. One pass over the rows
  * (one_pair) does the n x n part with one exp per entry and no n x n temporary; with derivatives
@@ -88,9 +92,9 @@ static inline double hsum(vd v) {
 /* One block of LANES entries (j .. j + LANES - 1) of row i of a pair: the exponent z_ij from the rank-K
  * factors, exp or expm1 of it, the weighted row sum into *racc and the fused GB sums into acc. */
 static inline __attribute__((always_inline)) void
-pair_block(int j, int K, int Dg, int ratio, int weighted, int poly, int fused, int keep_e, int np, const double *pc,
-           const double *Li, const double *RT, const double *wrow, const double *srow, const double *RgT, double *e,
-           vd *racc, vd *acc) {
+pair_block(int j, int K, int Dg, int ratio, int weighted, int poly, int fused, int keep_e, int keep_m, int np,
+           const double *pc, const double *Li, const double *RT, const double *wrow, const double *srow,
+           const double *RgT, double *e, double *em, vd *racc, vd *acc) {
     /* the rank-K product in three independent partial sums: one chain of K dependent FMAs
      * made the loop latency-bound (measured 1.6x slower at K = 9) */
     /* the last two columns are the row term (left_i[K-2], times right's column of ones) and the
@@ -115,11 +119,11 @@ pair_block(int j, int K, int Dg, int ratio, int weighted, int poly, int fused, i
     vd src = ratio ? mv : ev;
     if (weighted) {
         vd w = loadv(wrow + j);
-        *racc += (w * src) * loadv(srow + j);
+        src *= w;
         ev *= w;                                      /* G_ij / (a_i b_j) */
-    } else {
-        *racc += src * loadv(srow + j);
     }
+    *racc += src * loadv(srow + j);
+    if (keep_m) storev(em + j, src);                  /* Wt_ij expm1(z_ij): the ratio pair's column sums */
     if (fused) {
         for (int d = 0; d < Dg; ++d) acc[d] += ev * loadv(RgT + (size_t)d * np + j);
     }
@@ -136,9 +140,9 @@ static inline __attribute__((always_inline)) void
 one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col, int weighted, int poly,
                      const double *pc, const double *left, const double *RT, const double *Wt, const double *s,
                      const double *sc, const double *RgT, double *S_out, double *GBT, double *colw,
-                     double *buf) {
+                     double *rowm, double *colm, double *buf) {
     const int np = n + LANES;
-    double *e = buf, *wlast = buf + np, *srow = buf + 2 * np;
+    double *e = buf, *wlast = buf + np, *srow = buf + 2 * np, *em = buf + 3 * np;
     /* the column scale, zero-padded to whole blocks (the padding lanes then add nothing); s is the
      * row scale (the same vector for a symmetric pair) */
     memcpy(srow, sc, sizeof(double) * (size_t)n);
@@ -149,6 +153,12 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col, int weigh
     symmetric = symmetric && Dg == 0;
     if (Dg) memset(GBT, 0, sizeof(double) * (size_t)Dg * n);
     if (want_col) memset(colw, 0, sizeof(double) * (size_t)n);
+    /* a ratio pair with derivatives also gives the row and column sums of a_i Wt_ij expm1(z_ij) b_j (rowm,
+     * colm: the stable dS/dmu of mm_step.c); for an unweighted pair G's column sums follow from colm as
+     * colw_j = colm_j / b_j + sum_i a_i (exp = expm1 + 1), so the entries e_ij need not be kept for them */
+    const int keep_m = ratio && want_col && colm != NULL;
+    const int colw_from_m = keep_m && !weighted;
+    if (keep_m) memset(colm, 0, sizeof(double) * (size_t)n);
     for (int i = 0; i < n; ++i) {
         const int j0 = symmetric ? (i & ~(LANES - 1)) : 0;              /* lane-aligned start */
         const double *Li = left + (size_t)i * K;
@@ -177,17 +187,19 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col, int weigh
         const int fused = Dg > 0 && Dg <= 9;
         /* the entries e_ij are kept only where a later loop reads them (the unfused GB sums, the column
          * sums); J alone needs none (a store per block saved) */
-        const int keep_e = (Dg > 0 && !fused) || want_col;
+        const int keep_e = (Dg > 0 && !fused) || (want_col && !colw_from_m);
         vd acc[9] = {{0.0}};
         int j = j0;
         /* unrolled for S alone; with GB's sums the blocks share acc (no chain to break) */
         for (; Dg == 0 && j + LANES < n; j += 2 * LANES) {
-            pair_block(j, K, Dg, ratio, weighted, poly, fused, keep_e, np, pc, Li, RT, wrow, srow, RgT, e, &racc0, acc);
-            pair_block(j + LANES, K, Dg, ratio, weighted, poly, fused, keep_e, np, pc, Li, RT, wrow, srow, RgT, e,
+            pair_block(j, K, Dg, ratio, weighted, poly, fused, keep_e, keep_m, np, pc, Li, RT, wrow, srow, RgT, e, em,
+                       &racc0, acc);
+            pair_block(j + LANES, K, Dg, ratio, weighted, poly, fused, keep_e, keep_m, np, pc, Li, RT, wrow, srow, RgT, e, em,
                        &racc1, acc);
         }
         for (; j < n; j += LANES)
-            pair_block(j, K, Dg, ratio, weighted, poly, fused, keep_e, np, pc, Li, RT, wrow, srow, RgT, e, &racc0, acc);
+            pair_block(j, K, Dg, ratio, weighted, poly, fused, keep_e, keep_m, np, pc, Li, RT, wrow, srow, RgT, e, em,
+                       &racc0, acc);
         vd racc = racc0 + racc1;
         if (fused)
             for (int d = 0; d < Dg; ++d) GBT[(size_t)d * n + i] = hsum(acc[d]);
@@ -196,6 +208,7 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col, int weigh
         double row = hsum(racc);
         if (symmetric) row *= 2.0;
         S += s[i] * row;
+        if (rowm) rowm[i] = s[i] * row;
         for (int d0 = 0; !fused && d0 < Dg; d0 += 4) {
             const int nd = Dg - d0 < 4 ? Dg - d0 : 4;
             const double *R0 = RgT + (size_t)d0 * np;
@@ -213,9 +226,21 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col, int weigh
             if (nd > 2) GBT[(size_t)(d0 + 2) * n + i] = hsum(a2);
             if (nd > 3) GBT[(size_t)(d0 + 3) * n + i] = hsum(a3);
         }
-        if (want_col) {
+        if (want_col && !colw_from_m) {
             const double si = s[i];
             for (int j = 0; j < n; ++j) colw[j] += si * e[j];
+        }
+        if (keep_m) {
+            const double si = s[i];
+            for (int j = 0; j < n; ++j) colm[j] += si * em[j];
+        }
+    }
+    if (keep_m) {
+        double sum_a = 0.0;
+        for (int i = 0; i < n; ++i) sum_a += s[i];
+        for (int j = 0; j < n; ++j) {
+            if (colw_from_m) colw[j] = colm[j] + sum_a;
+            colm[j] *= sc[j];
         }
     }
     *S_out = S;
@@ -309,6 +334,21 @@ static int series_degree(double delta) {
     return -1;
 }
 
+/* The ratio form's degree: the remainder relative to |l . r| itself, not to e^(l . r) (the sum is of expm1, whose
+ * entries are of the order of the exponent): smallest p with delta^p/(p+1)! e^(2 delta) <= 2^-53, as
+ * short_series_degree; 0 for delta = 0 (nothing uncertain: expm1 is the row and column terms'), -1 if none. */
+static int ratio_series_degree(double delta) {
+    if (delta == 0.0) return 0;
+    if (!(delta < 0.5)) return -1;
+    const double e2 = exp_2delta_bound(delta);
+    double t = 1.0;
+    for (int p = 1; p <= SERIES_MAX_DEGREE; ++p) {
+        t *= delta / (p + 1);
+        if (t * e2 <= 0x1p-53) return p;
+    }
+    return -1;
+}
+
 /* number of monomials of total degree <= p in D variables, C(D + p, p), or SERIES_MAX_TERMS + 1 when larger */
 static int series_terms(int D, int p) {
     double m = 1.0;
@@ -340,13 +380,20 @@ static int series_monomials(int D, int p, int *parent, int *var, double *coef, i
  * on |l_i . r_j| is the smaller of Cauchy-Schwarz (max |l| max |r|) and sum_c max|l_c| max|r_c|. The cost
  * rule compares vector operations: the pass does ~37 (J) or ~45 (with derivatives) per 4 entries, the series
  * 3 (J) or 2 Dg + 5 per monomial and 4 rows; a factor 2 margin for the series' memory traffic. */
-static int series_choice(int n, int D, int Dg, const double *LT, const double *RT, int np) {
+static int series_choice(int n, int D, int Dg, int ratio, const double *LT, const double *RT, int np, int *pg_out) {
     const double delta = cross_bound(n, D, LT, RT, np);
-    const int p = series_degree(delta);
+    const int p = ratio ? ratio_series_degree(delta) : series_degree(delta);
     if (p < 0) return -1;
-    const double M = series_terms(D, p);
+    /* the G sums (GB, colw: dS/dSigma's B^-1 U2 B^-1 - sum G B^-1, a difference at the precision of G itself)
+     * need the series only relative to e^(l . r): their degree pg <= p (the ratio form's S, row and column
+     * sums are relative to l . r, one or two degrees more) */
+    int pg = ratio ? series_degree(delta) : p;
+    if (pg < 0 || pg > p) pg = p;
+    *pg_out = pg;
+    const double M = series_terms(D, p), MG = series_terms(D, pg);
     if (M > SERIES_MAX_TERMS || Dg > 16) return -1;
-    const double cost_series = M * (Dg ? 2.0 * Dg + 5.0 : 3.0) * 2.0, cost_pass = (double)n * (Dg ? 45.0 : 37.0);
+    const double cost_series = (M * (Dg ? 5.0 : 3.0) + (Dg ? MG * 2.0 * Dg : 0.0)) * 2.0;
+    const double cost_pass = (double)n * (Dg ? 45.0 : 37.0);
     return cost_series < cost_pass ? p : -1;
 }
 
@@ -355,18 +402,26 @@ static int series_choice(int n, int D, int Dg, const double *LT, const double *R
  * doubles, mono 4 M ints. */
 static size_t series_scratch(int n, int M, int Dg) {
     const size_t np = (size_t)n + LANES;
-    return (size_t)M * (1 + (Dg > 0 ? Dg : 1)) + (2 * (size_t)M + 2 + (Dg > 0 ? Dg : 1)) * np;
+    return (size_t)M * (2 + (Dg > 0 ? Dg : 1)) + (2 * (size_t)M + 4 + (Dg > 0 ? Dg : 1)) * np;
 }
 
-static void series_pair(int n, int D, int Dg, int p, const double *LT, const double *RT, const double *a,
-                        const double *b, const double *RgT, double *S_out, double *GBT, double *colw,
-                        double *scratch, int *mono) {
+/* ratio != 0: the pair is in the ratio form (S = sum_ij a_i expm1(z_ij) b_j, issue 25), the exponent's row and
+ * column terms are bounded (z <= 300, mm_step.c) and taken unshifted, and
+ *     expm1(z_ij) = e^row_i e^col_j (exp(l_i . r_j) - 1) + expm1(row_i) e^col_j + expm1(col_j),
+ * so the constant monomial leaves the sum: S = sum_{alpha != 0} (1/alpha!) wl_alpha wr_alpha
+ * + (sum_i a_i expm1(row_i)) wr_0 + (sum_i a_i)(sum_j b_j expm1(col_j)), every term of the order of S itself
+ * (the 1 of exp(l . r) would otherwise be summed and subtracted again); with Dg the row and column sums of
+ * a_i expm1(z_ij) b_j go to rowm, colm (as one_pair's). */
+static void series_pair(int n, int D, int Dg, int p, int pg, int ratio, const double *LT, const double *RT, const double *a,
+                        const double *b, const double *RgT, double *S_out, double *GBT, double *colw, double *rowm,
+                        double *colm, double *scratch, int *mono) {
     const int np = n + LANES;
     const int M = series_terms(D, p);
     int *parent = mono, *var = mono + M, *lastv = mono + 2 * M, *mult = mono + 3 * M;
     double *coef = scratch;
     double *PL = scratch + M, *PR = PL + (size_t)M * np, *er = PR + (size_t)M * np, *ec = er + np;
     double *G = ec + np, *wl = G + (size_t)(Dg > 0 ? Dg : 1) * np;
+    double *wr = wl + (size_t)M * (Dg > 0 ? Dg : 1), *erm = wr + M, *ecm = erm + np;
     series_monomials(D, p, parent, var, coef, lastv, mult);
     const double *row = LT + (size_t)D * np, *col = RT + (size_t)(D + 1) * np;
     double rmax = row[0], cmax = col[0];
@@ -374,9 +429,14 @@ static void series_pair(int n, int D, int Dg, int p, const double *LT, const dou
         if (row[i] > rmax) rmax = row[i];
         if (col[i] > cmax) cmax = col[i];
     }
+    if (ratio) rmax = cmax = 0.0;
     const double scale = exp(rmax + cmax);
     for (int i = 0; i < n; ++i) { er[i] = exp(row[i] - rmax); ec[i] = exp(col[i] - cmax); }
     for (int i = n; i < np; ++i) er[i] = ec[i] = 0.0;
+    if (ratio) {
+        for (int i = 0; i < n; ++i) { erm[i] = expm1(row[i]); ecm[i] = expm1(col[i]); }
+        for (int i = n; i < np; ++i) erm[i] = ecm[i] = 0.0;
+    }
     /* monomial features, column-major over the support points: PL[alpha] = PL[parent] o l[var] */
     for (int i = 0; i < np; ++i) PL[i] = PR[i] = 1.0;
     for (int m = 1; m < M; ++m) {
@@ -391,12 +451,38 @@ static void series_pair(int n, int D, int Dg, int p, const double *LT, const dou
     for (int m = 0; m < M; ++m) wl[m] = dot3(G, PL + (size_t)m * np, NULL, n);
     double S = 0.0;
     for (int i = 0; i < n; ++i) G[i] = b[i] * ec[i];
-    for (int m = 0; m < M; ++m) S += coef[m] * wl[m] * dot3(G, PR + (size_t)m * np, NULL, n);
-    *S_out = scale * S;
+    for (int m = 0; m < M; ++m) wr[m] = dot3(G, PR + (size_t)m * np, NULL, n);
+    if (ratio) {
+        /* the constant monomial by the split above (S small against wl_0 wr_0 where nothing is uncertain) */
+        double sum_a = 0.0, sum_b = 0.0;
+        for (int i = 0; i < n; ++i) { sum_a += a[i]; sum_b += b[i]; }
+        const double am1 = dot3(a, erm, NULL, n), bm1 = dot3(b, ecm, NULL, n);
+        for (int m = 1; m < M; ++m) S += coef[m] * wl[m] * wr[m];
+        S += am1 * wr[0] + sum_a * bm1;
+        *S_out = S;
+        if (Dg) {
+            /* rowm_i = a_i (e^row_i sum_{alpha != 0} coef l_i^alpha wr_alpha + expm1(row_i) wr_0 + sum_j b_j
+             * expm1(col_j)), colm_j likewise */
+            for (int i = 0; i < n; ++i) rowm[i] = colm[i] = 0.0;
+            for (int m = 1; m < M; ++m) {
+                const double cl = coef[m] * wr[m], cr = coef[m] * wl[m];
+                const double *pl = PL + (size_t)m * np, *pr = PR + (size_t)m * np;
+                for (int i = 0; i < n; ++i) { rowm[i] += cl * pl[i]; colm[i] += cr * pr[i]; }
+            }
+            for (int i = 0; i < n; ++i) {
+                rowm[i] = a[i] * (er[i] * rowm[i] + erm[i] * wr[0] + bm1);
+                colm[i] = b[i] * (ec[i] * colm[i] + ecm[i] * wl[0] + am1);
+            }
+        }
+    } else {
+        for (int m = 0; m < M; ++m) S += coef[m] * wl[m] * wr[m];
+        *S_out = scale * S;
+    }
     if (!Dg) return;
+    const int MG = series_terms(D, pg);              /* the G sums' monomials: the first MG (graded) */
     /* colw_j = e^(col_j - cmax) scale sum_alpha coef r_j^alpha wl[alpha] */
     memset(colw, 0, sizeof(double) * (size_t)n);
-    for (int m = 0; m < M; ++m) {
+    for (int m = 0; m < MG; ++m) {
         const double w = scale * coef[m] * wl[m];
         const double *pr = PR + (size_t)m * np;
         for (int j = 0; j < n; ++j) colw[j] += w * pr[j];
@@ -407,14 +493,14 @@ static void series_pair(int n, int D, int Dg, int p, const double *LT, const dou
     for (int d = 0; d < Dg; ++d)
         for (int j = 0; j < n; ++j) G[(size_t)d * np + j] = ec[j] * RgT[(size_t)d * np + j];
     double *WR = wl;
-    for (int m = 0; m < M; ++m) {
+    for (int m = 0; m < MG; ++m) {
         const double *pr = PR + (size_t)m * np;
         for (int d = 0; d < Dg; ++d) WR[(size_t)m * Dg + d] = scale * coef[m] * dot3(pr, G + (size_t)d * np, NULL, n);
     }
     for (int i0 = 0; i0 < n; i0 += LANES) {
         vd acc[16];
         for (int d = 0; d < Dg; ++d) acc[d] = (vd){0.0};
-        for (int m = 0; m < M; ++m) {
+        for (int m = 0; m < MG; ++m) {
             const vd ph = loadv(PL + (size_t)m * np + i0);
             const double *w = WR + (size_t)m * Dg;
             for (int d = 0; d < Dg; ++d) acc[d] += w[d] * ph;
@@ -456,7 +542,7 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
                    const double *cl, const double *Rm, const double *Qr, const double *cr, const double *am,
                    const double *bm, const double *weights, const double *s, const double *s_col,
                    const int *flags, double *S, double *sumG, double *sumu, double *U2, const double *Lb,
-                   const double *Rb, int *series_degree_out) {
+                   const double *Rb, int *series_degree_out, double *row1, double *col1) {
     const int K = D + 2, Dg = grad ? D + 1 : 0, np = n + LANES;
     double *left = malloc(sizeof(double) * (size_t)n * K);
     double *LT = malloc(sizeof(double) * (size_t)np * K);
@@ -464,7 +550,7 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
     double *RgT = calloc((size_t)np * (Dg > 0 ? Dg : 1), sizeof(double));
     double *GBT = malloc(sizeof(double) * (size_t)n * (Dg > 0 ? Dg : 1));
     double *colw = malloc(sizeof(double) * (size_t)n);
-    double *buf = calloc((size_t)3 * np, sizeof(double));
+    double *buf = calloc((size_t)4 * np, sizeof(double));
     double *nuT = calloc((size_t)np * D, sizeof(double));
     double *work = calloc((size_t)np * 4, sizeof(double));
     double *bl = calloc((size_t)np * K, sizeof(double)), *br = calloc((size_t)np * K, sizeof(double));
@@ -494,7 +580,8 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
          * asked for the entry-by-entry pass (flag bit 4); its pass factors Lm nu, Rm nu are then only
          * formed if the series is not chosen (the same numbers, later) */
         const int direct = (f >> 4) & 1;
-        const int series_candidate = !weighted && !(f & 1) && !symmetric && !direct;
+        const int ratio = f & 1;
+        const int series_candidate = !weighted && !symmetric && !direct;
         for (int side = 0; side < 2; ++side) {
             const double *M = side ? rm : lm, *Q = side ? qr : ql;
             double *out = side ? RT : LT;
@@ -528,17 +615,20 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
         const double *Wp = weighted ? weights + w_next * n * n : NULL;
         w_next += (size_t)weighted;
         const int want_col = grad && !symmetric;
-        const int poly = ((f & 1) && !direct) ? short_series_degree(cross_bound(n, K, LT, RT, np)) : 0;
-        int sp = -1;
-        if (!weighted && !(f & 1) && !symmetric && !direct) {
+        /* the ratio pairs' row and column sums of a_i Wt_ij expm1(z_ij) b_j (row1, col1: P x n, with grad) */
+        double *r1 = (grad && ratio && row1) ? row1 + (size_t)p * n : NULL;
+        double *c1 = (grad && ratio && col1) ? col1 + (size_t)p * n : NULL;
+        int sp = -1, spg = -1;
+        if (series_candidate) {
             /* the series' cross factors l = Lb nu, r = Rb nu (rows 0..D-1 of bl, br; rows D, D+1 the pair's
              * own row and column terms, as in LT and RT) */
             pass_columns(n, D, np, Lb + pd, nuT, bl);
             pass_columns(n, D, np, Rb + pd, nuT, br);
             memcpy(bl + (size_t)D * np, LT + (size_t)D * np, sizeof(double) * (size_t)np);
             memcpy(br + (size_t)(D + 1) * np, RT + (size_t)(D + 1) * np, sizeof(double) * (size_t)np);
-            sp = series_choice(n, D, Dg, bl, br, np);
+            sp = series_choice(n, D, Dg, ratio, bl, br, np, &spg);
         }
+        int poly = 0;
         if (sp < 0) {
             if (series_candidate) {                   /* the pass after all: its factors now */
                 pass_columns(n, D, np, lm, nuT, LT);
@@ -546,6 +636,7 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
             }
             for (int i = 0; i < n; ++i)
                 for (int c = 0; c < K; ++c) left[(size_t)i * K + c] = LT[(size_t)c * np + i];
+            poly = (ratio && !direct) ? short_series_degree(cross_bound(n, K, LT, RT, np)) : 0;
         }
         if (sp >= 0) {
             const int M = series_terms(D, sp);
@@ -557,20 +648,20 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
                 free(bl); free(br);
                 return -1;
             }
-            series_pair(n, D, Dg, sp, bl, br, a, b, RgT, S + p, GBT, colw, scratch, mono);
+            series_pair(n, D, Dg, sp, spg, ratio, bl, br, a, b, RgT, S + p, GBT, colw, r1, c1, scratch, mono);
             free(scratch); free(mono);
             if (series_degree_out) series_degree_out[p] = sp;
         } else {
         if (series_degree_out) series_degree_out[p] = poly ? -1 - poly : -1;
 #define MOM_PAIR(KK, RR, DG, WW) one_pair(n, KK, DG, RR, symmetric, want_col, WW, poly, pc, left, RT, Wp, a, b, RgT, \
-                                          S + p, GBT, colw, buf)
+                                          S + p, GBT, colw, DG ? r1 : NULL, DG ? c1 : NULL, buf)
 #define MOM_W(KK, RR, WW) (Dg == 0 ? MOM_PAIR(KK, RR, 0, WW) : MOM_PAIR(KK, RR, KK - 1, WW))
 /* J's ratio pairs with weights (the diagonal pairs) are the pass's bulk: their short expm1 degree is made a
  * compile-time constant too (the Horner loop unrolled, no per-block branch on it) */
 #define MOM_JP(KK, PP) (Dg == 0 ? one_pair(n, KK, 0, 1, symmetric, 0, 1, PP, pc, left, RT, Wp, a, b, RgT, S + p, GBT, \
-                                           colw, buf) \
+                                           colw, NULL, NULL, buf) \
                                   : one_pair(n, KK, KK - 1, 1, symmetric, want_col, 1, PP, pc, left, RT, Wp, a, b, RgT, \
-                                             S + p, GBT, colw, buf))
+                                             S + p, GBT, colw, r1, c1, buf))
 #define MOM_J(KK) do { switch (poly) { \
             case 1: MOM_JP(KK, 1); break; case 2: MOM_JP(KK, 2); break; case 3: MOM_JP(KK, 3); break; \
             case 4: MOM_JP(KK, 4); break; case 5: MOM_JP(KK, 5); break; case 6: MOM_JP(KK, 6); break; \

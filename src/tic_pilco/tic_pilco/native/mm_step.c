@@ -22,7 +22,7 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
                    const double *cl, const double *Rm, const double *Qr, const double *cr, const double *am,
                    const double *bm, const double *weights, const double *s, const double *s_col,
                    const int *flags, double *S, double *sumG, double *sumu, double *U2, const double *Lb,
-                   const double *Rb, int *series_degree_out);
+                   const double *Rb, int *series_degree_out, double *row1, double *col1);
 
 #define RATIO_FORM_MAX_EXPONENT 300.0 /* moment_matching._RATIO_FORM_MAX_EXPONENT */
 #define F_RATIO 1
@@ -219,6 +219,194 @@ static double quadratic_w(int n, int nf, const double *L1, int f1, const double 
     return out;
 }
 
+/* y = L^-T b for the lower-triangular L of solve_lower (same layouts); y may not alias b. */
+static void solve_lower_T(int n, const double *L, int fortran, const double *b, double *y) {
+    if (!fortran) {                               /* row i of L holds L[i][j], j <= i: column updates */
+        memcpy(y, b, sizeof(double) * (size_t)n);
+        for (int i = n - 1; i >= 0; --i) {
+            const double *row = L + (size_t)i * n;
+            const double yi = (y[i] /= row[i]);
+            for (int j = 0; j < i; ++j) y[j] -= row[j] * yi;
+        }
+    } else {                                      /* column i holds L[j][i], j >= i: dot products */
+        for (int i = n - 1; i >= 0; --i) {
+            const double *col = L + (size_t)i * n;
+            double s = b[i];
+            for (int j = i + 1; j < n; ++j) s -= col[j] * y[j];
+            y[i] = s / col[i];
+        }
+    }
+}
+
+/* out = W_a q from quadratic_w's forward solves y = L1^-1 q, z = L2^-1 y (W = L1^-T (I - L2^-T L2^-1) L1^-1),
+ * or with W itself (nf = 0); t: 2 n doubles of scratch. Through the factors, not through the pair matrix
+ * beta beta^T - W: at cond(K) 1e12 the latter's entries are 1e4 times W's (test_mp_reference's cancelling case),
+ * and (beta M - W q) formed from its row sums kept no digit of dS/dmu. */
+static void weighted_w(int n, int nf, const double *L1, int f1, const double *L2, int f2, const double *W,
+                       const double *q, const double *y, const double *z, double *out, double *t) {
+    if (nf == 0) {
+        for (int i = 0; i < n; ++i) {
+            double s = 0.0;
+            for (int j = 0; j < n; ++j) s += W[(size_t)i * n + j] * q[j];
+            out[i] = s;
+        }
+        return;
+    }
+    const double *v = y;
+    if (nf > 1) {
+        solve_lower_T(n, L2, f2, z, t);
+        for (int i = 0; i < n; ++i) t[n + i] = y[i] - t[i];
+        v = t + n;
+    }
+    solve_lower_T(n, L1, f1, v, out);
+}
+
+/* The ratio form of an off-diagonal pair (a, b) (moment_matching._centred_exponent, issue 25):
+ *     z_ij = c0 + nu_i^T Ra nu_i + nu_j^T Rb nu_j + nu_i^T X nu_j = log(Q^ab_ij / (q^a_i q^b_j)),
+ * T = (I + Sigma P)^-1 Sigma with P = Lam_a^-1 + Lam_b^-1, formed as P^-1/2 U diag(mu / (1 + mu)) U^T P^-1/2 from
+ * P^1/2 Sigma P^1/2 = U diag(mu) U^T (no Sigma^-1, no difference), T_a = Lam_a^1/2 V_a diag(lam / (1 + lam)) V_a^T
+ * Lam_a^1/2 likewise; X = Lam_a^-1 T Lam_b^-1 = Lm^T Rm with Lm = diag(sqrt(t)) U^T P^-1/2 Lam_a^-1, Rm the same
+ * with Lam_b^-1 (|Lm nu_i| |Rm nu_j| is the Cauchy-Schwarz bound of the cross term); Ra = -1/2 Lam_a^-1 T Lam_b^-1
+ * T_a Lam_a^-1, Rb with a and b exchanged; c0 = 1/2 (log|I + S~_a| + log|I + S~_b| - sum log1p(mu)).
+ * Writes Lm, Rm, Ra (ql), Rb (qr), c0 and returns 1 when the exponent's bound c0 + max |Lm nu| max |Rm nu| is below
+ * RATIO_FORM_MAX_EXPONENT, else 0 (nothing written: the bounded form stays). VL_a = Lam_a^-1/2 V_a (mm_step's
+ * layout), nuT (D, n). work: 8 D^2 + 6 D doubles. */
+static int ratio_off_pair(int n, int D, const double *Sigma, const double *ea, const double *eb, const double *lam_a,
+                          const double *VLa, const double *lam_b, const double *VLb, double logdet_ab,
+                          const double *nuT, double *lm, double *rm, double *ql, double *qr, double *c0_out,
+                          double *work) {
+    const int DD = D * D;
+    double *A = work, *U = A + DD, *T = U + DD, *Ta = T + DD, *Tb = Ta + DD, *tmp = Tb + DD, *Lw = tmp + DD,
+           *Rw = Lw + DD, *mu = Rw + DD, *sp = mu + D, *ila = sp + D, *ilb = ila + D, *tk = ilb + D, *ev = tk + D;
+    (void)ev;
+    for (int d = 0; d < D; ++d) {
+        ila[d] = 1.0 / (ea[d] * ea[d]);
+        ilb[d] = 1.0 / (eb[d] * eb[d]);
+        sp[d] = sqrt(ila[d] + ilb[d]);
+    }
+    for (int i = 0; i < D; ++i)
+        for (int j = 0; j < D; ++j) A[i * D + j] = sp[i] * Sigma[i * D + j] * sp[j];
+    tic_sym_eig(D, A, mu, U, tmp);
+    double logdet_p = 0.0;
+    for (int k = 0; k < D; ++k) {
+        const double m = mu[k] > 0.0 ? mu[k] : 0.0;      /* PSD: a -1e-17 eigenvalue is round-off */
+        tk[k] = m / (1.0 + m);
+        logdet_p += log1p(m);
+    }
+    const double c0 = 0.5 * (logdet_ab - logdet_p);
+    for (int k = 0; k < D; ++k) {
+        const double r = sqrt(tk[k]);
+        for (int d = 0; d < D; ++d) {
+            Lw[k * D + d] = r * U[d * D + k] / sp[d] * ila[d];
+            Rw[k * D + d] = r * U[d * D + k] / sp[d] * ilb[d];
+        }
+    }
+    /* the bound first: the ratio form only where exp(z) cannot overflow */
+    double l2 = 0.0, r2 = 0.0;
+    for (int i = 0; i < n; ++i) {
+        double sl = 0.0, sr = 0.0;
+        for (int k = 0; k < D; ++k) {
+            double x = 0.0, y = 0.0;
+            for (int d = 0; d < D; ++d) {
+                x += Lw[k * D + d] * nuT[(size_t)d * n + i];
+                y += Rw[k * D + d] * nuT[(size_t)d * n + i];
+            }
+            sl += x * x;
+            sr += y * y;
+        }
+        if (sl > l2) l2 = sl;
+        if (sr > r2) r2 = sr;
+    }
+    if (!(c0 + sqrt(l2 * r2) < RATIO_FORM_MAX_EXPONENT)) return 0;
+    for (int i = 0; i < D; ++i)
+        for (int j = 0; j < D; ++j) {
+            double t = 0.0, ta = 0.0, tb = 0.0;
+            for (int k = 0; k < D; ++k) {
+                t += U[i * D + k] * tk[k] * U[j * D + k];
+                ta += VLa[i * D + k] * (lam_a[k] / (1.0 + lam_a[k])) * VLa[j * D + k];
+                tb += VLb[i * D + k] * (lam_b[k] / (1.0 + lam_b[k])) * VLb[j * D + k];
+            }
+            T[i * D + j] = t / (sp[i] * sp[j]);
+            Ta[i * D + j] = ta * (ea[i] * ea[i]) * (ea[j] * ea[j]);
+            Tb[i * D + j] = tb * (eb[i] * eb[i]) * (eb[j] * eb[j]);
+        }
+    /* Ra = -1/2 La T Lb Ta La: tmp = T Lb Ta, then scaled; Rb = -1/2 Lb T La Tb Lb */
+    for (int side = 0; side < 2; ++side) {
+        const double *l1 = side ? ilb : ila, *l2v = side ? ila : ilb, *Tx = side ? Tb : Ta;
+        double *out = side ? qr : ql;
+        for (int i = 0; i < D; ++i)
+            for (int j = 0; j < D; ++j) {
+                double s = 0.0;
+                for (int k = 0; k < D; ++k) s += T[i * D + k] * l2v[k] * Tx[k * D + j];
+                tmp[i * D + j] = -0.5 * l1[i] * s * l1[j];
+            }
+        for (int i = 0; i < D; ++i)
+            for (int j = 0; j < D; ++j) out[i * D + j] = 0.5 * (tmp[i * D + j] + tmp[j * D + i]);
+    }
+    memcpy(lm, Lw, sizeof(double) * (size_t)DD);
+    memcpy(rm, Rw, sizeof(double) * (size_t)DD);
+    *c0_out = c0;
+    return 1;
+}
+
+/* dS_ab/dmu of a ratio pair without cancellation (moment_matching._ratio_dmu, issue 25): with r, c the row and
+ * column sums of sa_i Wt_ij expm1(z_ij) sb_j (tic_mm_moments' row1, col1), alpha_i = (2 Ra + X)^T nu_i,
+ * beta_j = (2 Rb + X^T)^T nu_j (X = Lm^T Rm, Ra = Ql, Rb = Qr of the pair), w the outputs' B^-1 nu:
+ *     sum_i r_i (w^a_i - alpha_i) + sum_j c_j (w^b_j - beta_j)
+ *     - diagonal: sum_i q_i (beta M - W q)_i (alpha_i + beta_i) + 2 sum_i (W q)_i q_i w_i  (W q by the factors)
+ *     - off-diagonal: M_b sum_i bq^a_i alpha_i + M_a sum_j bq^b_j beta_j.
+ * The sums over i of vectors linear in nu_i are taken as D x D matrices times sum_i c_i nu_i (for a diagonal pair
+ * r = c and beta_i = alpha_i: X, Ra = Rb symmetric); q, beta, Wq: output a's (diagonal pair), nwork 2 n doubles. Aal, Bbe: D x D, Nr, Nc, Nx, Ny: D of scratch. Writes dmu (D). */
+static void ratio_dmu(int n, int D, int a, int b, int p, const double *Lm, const double *Rm, const double *Ql,
+                      const double *Qr, const double *r1, const double *c1, const double *nuT, const double *wa,
+                      const double *wb, const double *bq, const double *M, const double *q,
+                      const double *beta, const double *Wq, double *nwork, double *Aal, double *Bbe, double *Nr, double *Nc, double *Nx, double *Ny, double *dmu) {
+    const size_t DD = (size_t)D * D;
+    const double *lm = Lm + p * DD, *rm = Rm + p * DD, *ql = Ql + p * DD, *qr = Qr + p * DD;
+    for (int d = 0; d < D; ++d)
+        for (int e = 0; e < D; ++e) {
+            double x = 0.0, xt = 0.0;                 /* X[d][e], X[e][d] */
+            for (int k = 0; k < D; ++k) {
+                x += lm[k * D + d] * rm[k * D + e];
+                xt += lm[k * D + e] * rm[k * D + d];
+            }
+            Aal[d * D + e] = 2.0 * ql[d * D + e] + x;
+            Bbe[d * D + e] = 2.0 * qr[d * D + e] + xt;
+        }
+    for (int d = 0; d < D; ++d) {
+        Nr[d] = vsum(r1, nuT + (size_t)d * n, n);
+        Nc[d] = a == b ? Nr[d] : vsum(c1, nuT + (size_t)d * n, n);
+    }
+    if (a == b) {
+        /* a symmetric pair: column sums = row sums (col1 not written), beta_i = alpha_i; Wq = W_a q_a (weighted_w),
+         * c = q o (beta M - W q) and Wq o q (not M beta o q - c: that difference of 1e6-sized terms kept 1e-4 of
+         * dS/dmu in test_mp_reference's cancelling case) */
+        double *c = nwork, *wqq = nwork + n;
+        for (int i = 0; i < n; ++i) {
+            c[i] = q[i] * (beta[i] * M[a] - Wq[i]);
+            wqq[i] = Wq[i] * q[i];
+        }
+        for (int d = 0; d < D; ++d) Nx[d] = vsum(c, nuT + (size_t)d * n, n);
+        for (int e = 0; e < D; ++e) {
+            const double rw = vsum(r1, wa + (size_t)e * n, n);
+            double s = 2.0 * rw - 2.0 * vsum(wqq, wa + (size_t)e * n, n);
+            for (int d = 0; d < D; ++d) s -= (Nr[d] + Nx[d]) * (Aal[d * D + e] + Bbe[d * D + e]);
+            dmu[e] = s;
+        }
+    } else {
+        for (int d = 0; d < D; ++d) {
+            Nx[d] = vsum(bq + (size_t)a * n, nuT + (size_t)d * n, n);
+            Ny[d] = vsum(bq + (size_t)b * n, nuT + (size_t)d * n, n);
+        }
+        for (int e = 0; e < D; ++e) {
+            double s = vsum(r1, wa + (size_t)e * n, n) + vsum(c1, wb + (size_t)e * n, n);
+            for (int d = 0; d < D; ++d)
+                s -= (Nr[d] + M[b] * Nx[d]) * Aal[d * D + e] + (Nc[d] + M[a] * Ny[d]) * Bbe[d * D + e];
+            dmu[e] = s;
+        }
+    }
+}
+
 /* One moment-matching call (gaussian_moments' compiled path), normalised units.
  * Inputs: X (n, D) support points, beta (E, n), ell (E, D) lengthscales, sf2 (E), diag_w (E, n, n) the diagonal
  * pairs' matrices beta beta^T - W, W (E, n, n) (read only for outputs with nf = 0), per output nf[a] factors at
@@ -244,8 +432,14 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
     double *small = malloc(sizeof(double) * ((size_t)E * (3 * DD + 6 * D) + (size_t)P * (9 * DD + 3 * D + 6)
                                               + 4 * DD + 4 * D + 2 * (size_t)n + E));
     int *flags = malloc(sizeof(int) * (size_t)P);
-    if (!nu || !nuT || !wT || !q || !bq || !sa || !sb || !small || !flags) {
+    /* the ratio pairs' row and column sums of sa_i Wt_ij expm1(z_ij) sb_j (P x n each); ratio_off_pair's scratch */
+    double *row1 = grad ? malloc(sizeof(double) * (size_t)n * P * 2) : NULL, *col1 = row1 ? row1 + (size_t)n * P : NULL;
+    double *nwork = malloc(sizeof(double) * (8 * (size_t)DD + 6 * (size_t)D + 3 * (size_t)n));
+    /* W_a q_a of the ratio outputs (dS/dmu, with grad), from quadratic_w's forward solves */
+    double *Wq = grad ? malloc(sizeof(double) * (size_t)n * E) : NULL;
+    if (!nu || !nuT || !wT || !q || !bq || !sa || !sb || !small || !flags || (grad && (!row1 || !Wq)) || !nwork) {
         free(nu); free(nuT); free(wT); free(q); free(bq); free(sa); free(sb); free(small); free(flags);
+        free(row1); free(nwork); free(Wq);
         return -1;
     }
     double *ptr = small;
@@ -369,6 +563,9 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
             const double *L1 = (const double *)(size_t)fac[2 * a], *L2 = (const double *)(size_t)fac[2 * a + 1];
             extra[a] = sf2[a] - quadratic_w(n, nf[a], L1, ford[2 * a], L2, ford[2 * a + 1],
                                             W + (size_t)a * n * n, q + (size_t)a * n, y1, y2);
+            if (grad)
+                weighted_w(n, nf[a], L1, ford[2 * a], L2, ford[2 * a + 1], W + (size_t)a * n * n, q + (size_t)a * n, y1,
+                           y2, Wq + (size_t)a * n, nwork);
         } else {
             extra[a] = sf2[a] - M[a] * M[a];
         }
@@ -418,10 +615,23 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
             memcpy(sb + (size_t)p * n, beta + (size_t)b * n, sizeof(double) * (size_t)n);
             flags[p] = F_UNWEIGHTED | (direct ? F_DIRECT : 0);
             extra[p] = -M[a] * M[b];
+            if (ratio_off_pair(n, D, Sigma, ea, eb, lam + (size_t)a * D, VL + (size_t)a * DD, lam + (size_t)b * D,
+                               VL + (size_t)b * DD, log1p_sum[a] + log1p_sum[b], nuT, lm, rm, ql, qr, cl + p,
+                               nwork)) {
+                /* the ratio form (issue 25): z_ij = log(Q_ij / (q^a_i q^b_j)), S_ab = sum_ij bq^a_i expm1(z_ij) bq^b_j;
+                 * G = bq^a exp(z) bq^b is the bounded form's G, so am, bm and Bab (dS/dSigma) stay */
+                cr[p] = 0.0;
+                memcpy(lb, lm, sizeof(double) * (size_t)DD);
+                memcpy(rb, rm, sizeof(double) * (size_t)DD);
+                memcpy(sa + (size_t)p * n, bq + (size_t)a * n, sizeof(double) * (size_t)n);
+                memcpy(sb + (size_t)p * n, bq + (size_t)b * n, sizeof(double) * (size_t)n);
+                flags[p] |= F_RATIO;
+                extra[p] = 0.0;
+            }
         }
     if (flags_out) memcpy(flags_out, flags, sizeof(int) * (size_t)P);
     if (tic_mm_moments(P, n, D, grad, nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, diag_w, sa, sb, flags, Spairs,
-                       grad ? sumG : NULL, grad ? sumu : NULL, grad ? U2 : NULL, Lb, Rb, degrees_out) != 0) {
+                       grad ? sumG : NULL, grad ? sumu : NULL, grad ? U2 : NULL, Lb, Rb, degrees_out, row1, col1) != 0) {
         rc = -1;
         goto done;
     }
@@ -475,6 +685,10 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
                     for (int k = 0; k < D; ++k) s += bab[i * D + k] * su[k];
                     dmu[i] = s - (ga[i] * M[b] + M[a] * gb[i]);
                 }
+                if (flags[p] & F_RATIO)
+                    ratio_dmu(n, D, a, b, p, Lm, Rm, Ql, Qr, row1 + (size_t)p * n, col1 + (size_t)p * n, nuT,
+                              wT + nD * a, wT + nD * b, bq, M, q + (size_t)a * n, beta + (size_t)a * n,
+                              Wq + (size_t)a * n, nwork, St, V, il, pinv, pa, pb, dmu);
                 double *xw = Xw + (size_t)p * DD;           /* B^-1 U2 B^-1 */
                 for (int i = 0; i < D; ++i)
                     for (int j = 0; j < D; ++j) {
@@ -519,6 +733,7 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
         }
 done:
     free(nu); free(nuT); free(wT); free(q); free(bq); free(sa); free(sb); free(small); free(flags);
+    free(row1); free(nwork); free(Wq);
     return rc;
 }
 
