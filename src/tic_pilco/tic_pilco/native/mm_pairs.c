@@ -431,11 +431,21 @@ static void series_pair(int n, int D, int Dg, int p, int pg, int ratio, const do
     }
     if (ratio) rmax = cmax = 0.0;
     const double scale = exp(rmax + cmax);
-    for (int i = 0; i < n; ++i) { er[i] = exp(row[i] - rmax); ec[i] = exp(col[i] - cmax); }
-    for (int i = n; i < np; ++i) er[i] = ec[i] = 0.0;
-    if (ratio) {
-        for (int i = 0; i < n; ++i) { erm[i] = expm1(row[i]); ecm[i] = expm1(col[i]); }
-        for (int i = n; i < np; ++i) erm[i] = ecm[i] = 0.0;
+    /* exp (and expm1) of the row and column terms by the kernel's vector routine, a block of LANES at a time
+     * (the padding's arguments 0: exp 1, expm1 0, zeroed below) */
+    for (int i = 0; i < np; i += LANES) {
+        vd xr = {0.0}, xc = {0.0}, e1, m1, e2, m2;
+        for (int l = 0; l < LANES; ++l)
+            if (i + l < n) { xr[l] = row[i + l] - rmax; xc[l] = col[i + l] - cmax; }
+        exp_expm1(xr, &e1, &m1, 1);
+        exp_expm1(xc, &e2, &m2, 1);
+        for (int l = 0; l < LANES && i + l < np; ++l) {
+            const int in = i + l < n;
+            er[i + l] = in ? e1[l] : 0.0;
+            ec[i + l] = in ? e2[l] : 0.0;
+            erm[i + l] = in ? m1[l] : 0.0;
+            ecm[i + l] = in ? m2[l] : 0.0;
+        }
     }
     /* monomial features, column-major over the support points: PL[alpha] = PL[parent] o l[var] */
     for (int i = 0; i < np; ++i) PL[i] = PR[i] = 1.0;

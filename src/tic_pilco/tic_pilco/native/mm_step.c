@@ -270,7 +270,7 @@ static void weighted_w(int n, int nf, const double *L1, int f1, const double *L2
  * T_a Lam_a^-1, Rb with a and b exchanged; c0 = 1/2 (log|I + S~_a| + log|I + S~_b| - sum log1p(mu)).
  * Writes Lm, Rm, Ra (ql), Rb (qr), c0 and returns 1 when the exponent's bound c0 + max |Lm nu| max |Rm nu| is below
  * RATIO_FORM_MAX_EXPONENT, else 0 (nothing written: the bounded form stays). VL_a = Lam_a^-1/2 V_a (mm_step's
- * layout), nuT (D, n). work: 8 D^2 + 6 D doubles. */
+ * layout), nuT (D, n). work: 8 D^2 + 6 D + (D + 1) n doubles. */
 static int ratio_off_pair(int n, int D, const double *Sigma, const double *ea, const double *eb, const double *lam_a,
                           const double *VLa, const double *lam_b, const double *VLb, double logdet_ab,
                           const double *nuT, double *lm, double *rm, double *ql, double *qr, double *c0_out,
@@ -278,7 +278,6 @@ static int ratio_off_pair(int n, int D, const double *Sigma, const double *ea, c
     const int DD = D * D;
     double *A = work, *U = A + DD, *T = U + DD, *Ta = T + DD, *Tb = Ta + DD, *tmp = Tb + DD, *Lw = tmp + DD,
            *Rw = Lw + DD, *mu = Rw + DD, *sp = mu + D, *ila = sp + D, *ilb = ila + D, *tk = ilb + D, *ev = tk + D;
-    (void)ev;
     for (int d = 0; d < D; ++d) {
         ila[d] = 1.0 / (ea[d] * ea[d]);
         ilb[d] = 1.0 / (eb[d] * eb[d]);
@@ -303,19 +302,14 @@ static int ratio_off_pair(int n, int D, const double *Sigma, const double *ea, c
     }
     /* the bound first: the ratio form only where exp(z) cannot overflow */
     double l2 = 0.0, r2 = 0.0;
-    for (int i = 0; i < n; ++i) {
-        double sl = 0.0, sr = 0.0;
-        for (int k = 0; k < D; ++k) {
-            double x = 0.0, y = 0.0;
-            for (int d = 0; d < D; ++d) {
-                x += Lw[k * D + d] * nuT[(size_t)d * n + i];
-                y += Rw[k * D + d] * nuT[(size_t)d * n + i];
-            }
-            sl += x * x;
-            sr += y * y;
-        }
-        if (sl > l2) l2 = sl;
-        if (sr > r2) r2 = sr;
+    for (int side = 0; side < 2; ++side) {        /* by columns (D, n): the loops over the points vectorise */
+        double *cols = ev, *sq = ev + (size_t)D * n, mx = 0.0;
+        rows_times(D, D, n, side ? Rw : Lw, D, 1, nuT, (size_t)n, cols, (size_t)n, 0);
+        for (int i = 0; i < n; ++i) sq[i] = 0.0;
+        for (int k = 0; k < D; ++k)
+            for (int i = 0; i < n; ++i) sq[i] += cols[(size_t)k * n + i] * cols[(size_t)k * n + i];
+        for (int i = 0; i < n; ++i) mx = sq[i] > mx ? sq[i] : mx;
+        if (side) r2 = mx; else l2 = mx;
     }
     if (!(c0 + sqrt(l2 * r2) < RATIO_FORM_MAX_EXPONENT)) return 0;
     for (int i = 0; i < D; ++i)
@@ -434,7 +428,7 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
     int *flags = malloc(sizeof(int) * (size_t)P);
     /* the ratio pairs' row and column sums of sa_i Wt_ij expm1(z_ij) sb_j (P x n each); ratio_off_pair's scratch */
     double *row1 = grad ? malloc(sizeof(double) * (size_t)n * P * 2) : NULL, *col1 = row1 ? row1 + (size_t)n * P : NULL;
-    double *nwork = malloc(sizeof(double) * (8 * (size_t)DD + 6 * (size_t)D + 3 * (size_t)n));
+    double *nwork = malloc(sizeof(double) * (8 * (size_t)DD + 6 * (size_t)D + (size_t)(D + 3) * n));
     /* W_a q_a of the ratio outputs (dS/dmu, with grad), from quadratic_w's forward solves */
     double *Wq = grad ? malloc(sizeof(double) * (size_t)n * E) : NULL;
     if (!nu || !nuT || !wT || !q || !bq || !sa || !sb || !small || !flags || (grad && (!row1 || !Wq)) || !nwork) {
