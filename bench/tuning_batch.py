@@ -1,7 +1,7 @@
 """Tuning batches (tuning seeds only): in-process trials, one JSON line per trial ("ROW {...}") with the
 final yaw, reactions, mean E_r, each rollout's detail (largest turn rate in deg/s of the
 measured yaw, smallest grip, largest step change of u_p, slip) and the policy optimiser's
-(iterations, status, J before, J after, predicted final yaw) per update, then one SUMMARY line
+(iterations, status, J before, J after, predicted final yaw, its predicted std) per update, then one SUMMARY line
 per (object, row). What docs/experiment.md's tuning tables were measured with:
 
     python bench/tuning_batch.py --objects cup bottle --strategies tic --trials 10
@@ -9,6 +9,7 @@ per (object, row). What docs/experiment.md's tuning tables were measured with:
     python bench/tuning_batch.py --objects cup --trials 20 --max-policy-iter 150
     python bench/tuning_batch.py --objects cup --first 4 --trials 1 --noise-offsets 0 1 2 3 --reflex-burst 5
     python bench/tuning_batch.py --objects cup --trials 20 --camera-latency 0.07
+    python bench/tuning_batch.py --objects cup --trials 12 --sim-scale roll_gain_rad=0.5
 
 (Until session 9 the default latency was 0; it is now the graph's 94 ms, as in the experiment runner.)
 
@@ -65,11 +66,14 @@ def main(argv=None) -> int:
     p.add_argument("--noise-offsets", type=int, nargs="*", default=[0],
                    help="run each trial again with the simulator's and camera's noise drawn from seed + offset "
                         "(the same hand, object and random first actions): how much an outcome owes to the noise")
+    p.add_argument("--sim-scale", nargs="*", default=[], metavar="FIELD=FACTOR",
+                   help="SimParams fields scaled after each trial's randomisation, as the band's levels do "
+                        "(the object file's slip calibration is kept, not taken again as the band does)")
     a = p.parse_args(argv)
     from tic_bringup import learning
-    from tic_bringup.experiment import trial_seed
     from tic_bringup.rollout import Strategy
-    from tic_bringup.sim_env import run_inprocess_trial
+    from tic_experiment.experiment import trial_seed
+    from tic_experiment.sim_env import run_inprocess_trial
 
     updates = []
     original = learning.TicLearner.update
@@ -79,12 +83,13 @@ def main(argv=None) -> int:
         r = self.last_report
         updates.append(None if r is None else (
             r.optimisation.n_iterations, r.optimisation.status.name, round(r.optimisation.J_initial, 3),
-            round(r.optimisation.J, 3), round(float(np.degrees(r.prediction.means[-1][0])), 1)))
+            round(r.optimisation.J, 3), round(float(np.degrees(r.prediction.means[-1][0])), 1),
+            round(float(np.degrees(np.sqrt(r.prediction.covs[-1][0, 0]))), 1)))
         return policy
 
     learning.TicLearner.update = update
 
-    from tic_bringup import sim_env
+    from tic_experiment import sim_env
     details = []
     run_rollout = sim_env.InProcessHandEnv.run_rollout
 
@@ -119,7 +124,8 @@ def main(argv=None) -> int:
     sim_env.InProcessHandEnv.__init__ = init
     args = Namespace(dt=0.25, horizon=16, hold_time=10.0, max_rollouts=a.max_rollouts,
                      max_policy_iter=a.max_policy_iter, additions=tuple(a.additions), camera_latency=a.camera_latency,
-                     learner_overrides={k: float(v) for k, v in (x.split("=") for x in a.set)})
+                     learner_overrides={k: float(v) for k, v in (x.split("=") for x in a.set)},
+                     sim_scales={k: float(v) for k, v in (x.split("=") for x in a.sim_scale)})
     rows = []
     for obj in a.objects:
         for name in a.strategies:
