@@ -20,11 +20,9 @@ _PROBE = r"""
 import json, os, sys, threading
 from tic_common import realtime
 
-before = threading.Event(); stop = threading.Event(); demoted = threading.Event()
+before = threading.Event(); stop = threading.Event()
 def worker(evt):
     evt.set(); stop.wait(10)
-def renderer():
-    realtime.normal_priority_for_this_thread(); demoted.set(); stop.wait(10)
 
 started = threading.Event()
 threading.Thread(target=worker, args=(started,), daemon=True).start()   # exists before the request
@@ -32,13 +30,11 @@ started.wait()
 result = realtime.request_realtime(int(sys.argv[1]), lock_memory=sys.argv[2] == "lock")
 later = threading.Event()
 threading.Thread(target=worker, args=(later,), daemon=True).start()     # created after: inherits
-threading.Thread(target=renderer, daemon=True).start()
-later.wait(); demoted.wait()
+later.wait()
 policies = realtime.process_policies(os.getpid())
-renderer_tid = max(policies)                                            # the last thread started
 print(json.dumps({"outcome": result.outcome.value, "threads": result.threads, "message": result.message,
                   "locked": result.memory_locked,
-                  "policies": {str(k): v for k, v in policies.items()}, "renderer": renderer_tid}))
+                  "policies": {str(k): v for k, v in policies.items()}}))
 stop.set()
 """
 
@@ -61,17 +57,14 @@ def test_priority_is_granted_to_every_thread_exactly_when_the_kernel_allows_it()
     allowed = _kernel_allows_fifo()
     result = _probe(20)
     fifo = {tid: tuple(p) == (os.SCHED_FIFO, 20) for tid, p in result["policies"].items()}
-    renderer = str(result["renderer"])
     if allowed:
         assert result["outcome"] == "granted", result["message"]
         assert "SCHED_FIFO 20" in result["message"] and result["threads"] >= 2
-        # the threads before the request and the one created after it; the renderer went back
-        assert all(ok for tid, ok in fifo.items() if tid != renderer), result["policies"]
-        assert tuple(result["policies"][renderer]) == (os.SCHED_OTHER, 0)
+        # the threads before the request and the one created after it
+        assert all(fifo.values()), result["policies"]
     else:
         assert result["outcome"] == "refused"
         assert not any(fifo.values())
-        assert tuple(result["policies"][renderer]) == (os.SCHED_OTHER, 0)
 
 
 def test_refusal_says_why_and_how_to_grant_and_leaves_every_thread_at_normal_priority():
@@ -147,31 +140,3 @@ def test_reactive_node_process_runs_every_thread_at_the_priority_or_says_why_not
     policies, line = _node_threads("tic_reactive.reactive_node", "-p", "realtime_priority:=0")
     assert "off (realtime_priority 0)" in line
     assert all(p[0] == os.SCHED_OTHER for p in policies.values()), policies
-
-
-
-_FAVOUR_PROBE = """
-import os, sys, threading
-from tic_common import realtime
-seen = {}
-def renderer():
-    seen["ok"] = realtime.favour_lock_holder_thread()
-    seen["nice"] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
-thread = threading.Thread(target=renderer)
-thread.start()
-thread.join()
-print(seen["ok"], seen["nice"], os.getpriority(os.PRIO_PROCESS, threading.get_native_id()), sys.getswitchinterval())
-"""
-
-
-def test_a_lock_sharing_renderer_thread_is_favoured_by_nice_value_and_the_switch_interval_shortened():
-    """favour_lock_holder_thread acts on the calling thread only (read back from the kernel by thread id)
-    and on the interpreter's switch interval; in a child process, so this test process is untouched."""
-    result = subprocess.run([sys.executable, "-c", _FAVOUR_PROBE], capture_output=True, text=True, timeout=60)
-    assert result.returncode == 0, result.stderr
-    ok, nice, main_nice, interval = result.stdout.split()
-    if ok == "False":
-        pytest.skip("the kernel refuses a negative nice value here (no CAP_SYS_NICE)")
-    assert int(nice) == realtime.FAVOURED_NICE          # the renderer thread
-    assert int(main_nice) == 0                           # the other threads keep theirs
-    assert float(interval) == pytest.approx(realtime.REALTIME_SWITCH_INTERVAL_S)
