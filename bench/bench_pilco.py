@@ -130,16 +130,20 @@ def min_ms(fn, calls: int = 40) -> float:
     return best * 1e3
 
 
-def series_degrees(model, policy, cost, s0=None, quiet: bool = False):
+def series_degrees(model, policy, cost, s0=None, quiet: bool = False, grad: bool = False):
     """Which form each output pair took at each of the 40 steps of one J (native_kernel.gaussian_moments'
     degrees_out and flags_out): counts of the off-diagonal pairs' series degree (-1: the entry-by-entry pass)
     and of the ratio pairs' short expm1 degree (0: the full exp routine). Taken on the step-by-step path
     (propagate_step, each moment-matching call one C call), whose inputs are the C trajectory's up to round-off.
-    s0: the initial state covariance (default the workload's S0). Returns (off, ratio, spread): the two counts
-    and the largest ratio predicted input std_d / lengthscale_ad (over outputs a, dimensions d, steps)."""
+    s0: the initial state covariance (default the workload's S0). Returns (off, ratio, spread, off_ratio): the
+    two counts, the largest ratio predicted input std_d / lengthscale_ad (over outputs a, dimensions d, steps)
+    and how many off-diagonal pair-steps took the ratio form (mm_step.c off_pair_bounded; the rest the bounded
+    form). grad: which call's choice is counted (J + dJ's also bounds dS/dmu's cancellation, so it may take the
+    ratio form where J's does not)."""
     original = native_kernel.gaussian_moments
     off, ratio = {}, {}
     spread = [0.0]
+    off_ratio = [0]
 
     def record(gp, mu, Sigma, grad, **k):
         spread[0] = max(spread[0], float(np.max(np.sqrt(np.diag(Sigma))[None, :] / gp.lengthscales)))
@@ -149,6 +153,7 @@ def series_degrees(model, policy, cost, s0=None, quiet: bool = False):
         for p, flag in enumerate(flags):
             if flag & native_kernel.UNWEIGHTED:
                 off[int(deg[p])] = off.get(int(deg[p]), 0) + 1
+                off_ratio[0] += bool(flag & native_kernel.RATIO)
             elif flag & native_kernel.RATIO:
                 short = -1 - int(deg[p])
                 ratio[short] = ratio.get(short, 0) + 1
@@ -159,7 +164,7 @@ def series_degrees(model, policy, cost, s0=None, quiet: bool = False):
     compiled_step = propagation._compiled_step
     propagation._compiled_step = lambda *a: None        # the step by step path, whose calls can be watched
     try:
-        predict_trajectory(policy, model, cost, M0, S0 if s0 is None else s0, 40, grad=False)
+        predict_trajectory(policy, model, cost, M0, S0 if s0 is None else s0, 40, grad=grad)
     finally:
         native_kernel.gaussian_moments = original
         propagation._compiled_step = compiled_step
@@ -169,7 +174,8 @@ def series_degrees(model, policy, cost, s0=None, quiet: bool = False):
               ", ".join(f"{d}: {c}" for d, c in sorted(off.items())))
         print("  ratio pairs, short expm1 degree (0: full exp routine) x count:",
               ", ".join(f"{d}: {c}" for d, c in sorted(ratio.items())))
-    return off, ratio, spread[0]
+        print(f"  off-diagonal pairs in the ratio form: {off_ratio[0]} of {sum(off.values())}")
+    return off, ratio, spread[0], off_ratio[0]
 
 
 # issue 25: the workload's initial covariance S0 = c I for these c, from the library's near-deterministic
@@ -178,18 +184,22 @@ SPREAD_SUITE = (0.01, 0.1, 1.0, 10.0, 100.0)
 
 
 def spread_suite(model, policy, cost, repeats: int) -> None:
-    """J and J + dJ (compiled) and the share of pair-steps per form, per initial covariance of SPREAD_SUITE."""
-    print("| S0 | max std_d / l_ad | J [s] | J + dJ [s] | off-diagonal pair-steps: series "
-          "/ pass | diagonal pair-steps: short expm1 / full exp |")
-    print("|---|---|---|---|---|---|")
+    """J and J + dJ (compiled) and the share of pair-steps per form, per initial covariance of SPREAD_SUITE: the
+    off-diagonal pairs' ratio / bounded form (in J's calls and in J + dJ's), their series / pass, the diagonal
+    pairs' short expm1 / full exp."""
+    print("| S0 | max std_d / l_ad | J [s] | J + dJ [s] | off-diagonal pair-steps, ratio / bounded form: J, J + dJ "
+          "| off-diagonal: series / pass | diagonal: short expm1 / full exp |")
+    print("|---|---|---|---|---|---|---|")
     for c in SPREAD_SUITE:
         s0 = c * np.eye(4)
-        off, ratio, spread = series_degrees(model, policy, cost, s0, quiet=True)
+        off, ratio, spread, off_ratio = series_degrees(model, policy, cost, s0, quiet=True)
+        off_ratio_grad = series_degrees(model, policy, cost, s0, quiet=True, grad=True)[3]
         use("compiled")
         t = [cpu_median(lambda g=g, s0=s0: predict_trajectory(policy, model, cost, M0, s0, 40, grad=g), repeats)
              for g in (False, True)]
         n_off, n_ratio = sum(off.values()), sum(ratio.values())
-        print(f"| {c:g} I | {spread:.3g} | {t[0]:.3f} | {t[1]:.3f} | {n_off - off.get(-1, 0)} / {off.get(-1, 0)} "
+        print(f"| {c:g} I | {spread:.3g} | {t[0]:.3f} | {t[1]:.3f} | {off_ratio} / {n_off - off_ratio}, "
+              f"{off_ratio_grad} / {n_off - off_ratio_grad} | {n_off - off.get(-1, 0)} / {off.get(-1, 0)} "
               f"of {n_off} | {n_ratio - ratio.get(0, 0)} / {ratio.get(0, 0)} of {n_ratio} |")
 
 

@@ -50,8 +50,10 @@ COMPILED_TOL = {**{k: 3 * v for k, v in NUMPY_TOL.items()},
                 "dS_dm": 1e-7,   # 3.1e-8 (cancelling, spread 1e-4; was 64 before)
                 "dS_ds": 5e-6}   # 1.3e-6 (cancelling, spread 1e-6: still B^-1 U2 B^-1 - M H in C; gp0d 1.6e-6)
 # where pilco-matlab's gp0d is within 1e-6 (the benign case, 4e-11 at worst, docs/pilco.md "Accuracy") the
-# compiled kernel must be within 1e-12 in S and dS/dm
-BENIGN_TOL = {"S": 1e-12, "dS_dm": 1e-12}    # 1.4e-13, 9.3e-14 measured
+# compiled kernel must be within 1e-11 in S and dS/dm: there its off-diagonal pair keeps the bounded form
+# (mm_step.c off_pair_bounded: error estimate 2e-11 of the scale, below 1e-6), measured 1.4e-12 (S, spread 1e-4)
+# and 5.9e-13 (dS/dm, spread 0.3); all pairs in the ratio form: 1.4e-13, 9.3e-14
+BENIGN_TOL = {"S": 1e-11, "dS_dm": 1e-11}
 
 
 def _case(seed, length, noise, offset, away, n=30, D=3, E=2):
@@ -125,6 +127,41 @@ def test_compiled_kernel_with_and_without_its_series_forms(spread):
                      for k in ("S", "dS_dm")})
     for e in errs:
         assert e["S"] < COMPILED_TOL["S"] and e["dS_dm"] < COMPILED_TOL["dS_dm"], errs
+
+
+def _pair_form_errors(name, spread, form):
+    """The off-diagonal pair's flags and the compiled kernel's S and dS/dm errors against the reference, with the
+    off-diagonal pairs' form chosen per pair (form None) or forced (native_kernel.set_off_pair_form)."""
+    summary, _, mu, shape = _setup(name)
+    ref = _reference(name, spread)
+    flags = np.zeros(3, dtype=np.intc)
+    native_kernel.set_off_pair_form(form)
+    try:
+        native_kernel.gaussian_moments(summary, mu, spread**2 * shape, True, flags_out=flags)
+        got = gaussian_moments(summary, mu, spread**2 * shape, grad=True, backend="compiled")
+    finally:
+        native_kernel.set_off_pair_form(None)
+    err = {k: float(np.max(np.abs(getattr(got, k) - np.array(ref[k]))) / np.max(np.abs(ref[k])))
+           for k in ("S", "dS_dm")}
+    return int(flags[2]), err
+
+
+@pytest.mark.skipif(not native_kernel.available(), reason="compiled kernel not built (scripts/setup.sh)")
+@pytest.mark.parametrize("spread", SPREADS)
+def test_off_diagonal_form_is_chosen_where_the_bounded_form_cancels(spread):
+    # issue 25: the off-diagonal pair takes the ratio form exactly where the bounded form (sum minus M_a M_b)
+    # loses the 1e-6 against the 60-digit reference: in the cancelling case at every spread (bounded: S 4.9e-6 ..
+    # 1.6e-2, dS/dm 5.6e-7 .. 1.3e-3 off), and keeps the faster bounded form in the benign case (1.4e-12 at most)
+    flag, err = _pair_form_errors("cancelling", spread, None)
+    forced, err_bounded = _pair_form_errors("cancelling", spread, "bounded")
+    assert flag & native_kernel.RATIO and not forced & native_kernel.RATIO
+    assert max(err_bounded.values()) > 1e-6, err_bounded                 # the bounded form would fail here
+    assert err["S"] < COMPILED_TOL["S"] and err["dS_dm"] < COMPILED_TOL["dS_dm"], err
+    flag, err = _pair_form_errors("benign", spread, None)
+    ratio, err_ratio = _pair_form_errors("benign", spread, "ratio")
+    assert not flag & native_kernel.RATIO and ratio & native_kernel.RATIO
+    assert err["S"] < BENIGN_TOL["S"] and err["dS_dm"] < BENIGN_TOL["dS_dm"], (err, err_ratio)
+    assert err_ratio["S"] < BENIGN_TOL["S"] and err_ratio["dS_dm"] < BENIGN_TOL["dS_dm"], err_ratio
 
 
 def test_reference_matches_monte_carlo_of_the_gp():

@@ -22,7 +22,7 @@ import weakref
 import numpy as np
 
 __all__ = ["Backend", "set_backend", "resolve_backend", "library_path", "available", "moments", "set_series",
-           "series_enabled", "gaussian_moments", "linear_policy_moments", "CompiledStep",
+           "series_enabled", "set_off_pair_form", "gaussian_moments", "linear_policy_moments", "CompiledStep",
            "CostProgram"]
 
 
@@ -32,7 +32,7 @@ class Backend(enum.StrEnum):
 
 
 _LIB_NAME = "libtic_mm.so"
-_state = {"lib": None, "tried": False, "warned": False, "backend": None, "series": None}
+_state = {"lib": None, "tried": False, "warned": False, "backend": None, "series": None, "off_pair_form": None}
 
 
 def library_path() -> str:
@@ -129,6 +129,27 @@ def series_enabled() -> bool:
     if _state["series"] is not None:
         return _state["series"]
     return os.environ.get("TIC_PILCO_SERIES", "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+# the off-diagonal output pairs' form in the compiled kernel: chosen per pair (None, the default), or one form for
+# every pair (tests and benchmarks only): bit 1 / bit 2 of tic_mm_gaussian_moments' `direct` argument
+OFF_PAIR_FORMS = {None: 0, "ratio": 2, "bounded": 4}
+
+
+def set_off_pair_form(form: str | None) -> None:
+    """The form of the off-diagonal output pairs in later compiled calls: None (default) chooses per pair
+    (native/mm_step.c off_pair_bounded: the bounded form where its error estimate is below 1e-6 of the scale of S
+    and dS/dmu, else the ratio form, issue 25); "ratio" every pair in the ratio form (as on branch i25kernel: never
+    less accurate, slower); "bounded" every pair in the bounded form (as before issue 25: the sum minus M_a M_b)."""
+    if form not in OFF_PAIR_FORMS:
+        raise ValueError(f"set_off_pair_form: form must be one of {sorted(map(str, OFF_PAIR_FORMS))}, got {form!r}")
+    _state["off_pair_form"] = form
+
+
+def _mode() -> int:
+    """tic_mm_gaussian_moments' `direct` argument: bit 0 forbids the series forms, bits 1 and 2 the off-diagonal
+    pairs' form (OFF_PAIR_FORMS)."""
+    return int(not series_enabled()) | OFF_PAIR_FORMS[_state["off_pair_form"]]
 
 
 def moments(nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, weights, s, s_col, flags, grad: bool, series: bool | None = None,
@@ -262,7 +283,7 @@ def gaussian_moments(gp, mu, Sigma, grad: bool, degrees_out: np.ndarray | None =
     else:
         dptr = [None] * 7
     rc = lib.tic_mm_gaussian_moments(
-        n, D, E, int(bool(grad)), int(not series_enabled()), *(_ptr(prep[k]) for k in (
+        n, D, E, int(bool(grad)), _mode(), *(_ptr(prep[k]) for k in (
             "support", "beta", "lengthscales", "signal_var", "diag_w", "W", "nf", "fac", "ford")),
         _ptr(mu), _ptr(Sigma), _ptr(out["M"]), _ptr(out["S"]), _ptr(out["C"]), *dptr,
         None if flags_out is None else _ptr(flags_out), None if degrees_out is None else _ptr(degrees_out))
@@ -360,7 +381,7 @@ class CompiledStep:
             grads = (None, None, _ptr(m1), _ptr(s1), None, None)
         noise = None if noise is None else np.ascontiguousarray(noise, dtype=float)
         self.repairs[0] = 0
-        rc = self.lib.tic_step(D, self.F, self.n, int(grad), self.kind, int(not series_enabled()), _ptr(self.pol),
+        rc = self.lib.tic_step(D, self.F, self.n, int(grad), self.kind, _mode(), _ptr(self.pol),
                                _ptr(self.gp), None if noise is None else _ptr(noise), _ptr(m), _ptr(s), *grads,
                                _ptr(self.repairs))
         return (m1, s1, dm1, ds1) if self._accepted(rc, "tic_step") else None
@@ -375,7 +396,7 @@ class CompiledStep:
         total = np.empty(P) if grad else None
         noise = None if noise is None else np.ascontiguousarray(noise, dtype=float)
         self.repairs[0] = 0
-        rc = self.lib.tic_trajectory(D, self.F, self.n, H, int(bool(grad)), self.kind, int(not series_enabled()),
+        rc = self.lib.tic_trajectory(D, self.F, self.n, H, int(bool(grad)), self.kind, _mode(),
                                      _ptr(self.pol), _ptr(self.gp), None if noise is None else _ptr(noise),
                                      _ptr(program.addresses), program.n_terms, program.constant, _ptr(m0), _ptr(s0),
                                      _ptr(means), _ptr(covs), _ptr(costs), None if total is None else _ptr(total),

@@ -401,11 +401,79 @@ static void ratio_dmu(int n, int D, int a, int b, int p, const double *Lm, const
     }
 }
 
+/* The pair (a, b)'s dS_ab/dmu (p its index): B_ab^-1 sum_ij G_ij u_ij - (g_a M_b + M_a g_b) (the bounded form's),
+ * or for a ratio pair (flag F_RATIO) ratio_dmu's form without cancellation. sc: 2 D^2 + 4 D doubles of scratch,
+ * nwork 2 n. Writes dmu (D). */
+static void pair_dmu(int n, int D, int a, int b, int p, int flag, const double *Bab, const double *sumu,
+                     const double *g, const double *M, const double *Lm, const double *Rm, const double *Ql,
+                     const double *Qr, const double *row1, const double *col1, const double *nuT, const double *wT,
+                     const double *bq, const double *q, const double *beta, const double *Wq, double *nwork,
+                     double *sc, double *dmu) {
+    const size_t DD = (size_t)D * D, nD = (size_t)n * D;
+    const double *bab = Bab + (size_t)p * DD, *su = sumu + (size_t)p * D, *ga = g + (size_t)a * D,
+                 *gb = g + (size_t)b * D;
+    for (int i = 0; i < D; ++i) {
+        double s = 0.0;
+        for (int k = 0; k < D; ++k) s += bab[i * D + k] * su[k];
+        dmu[i] = s - (ga[i] * M[b] + M[a] * gb[i]);
+    }
+    if (flag & F_RATIO)
+        ratio_dmu(n, D, a, b, p, Lm, Rm, Ql, Qr, row1 + (size_t)p * n, col1 + (size_t)p * n, nuT, wT + nD * a,
+                  wT + nD * b, bq, M, q + (size_t)a * n, beta + (size_t)a * n, Wq + (size_t)a * n, nwork, sc,
+                  sc + DD, sc + 2 * DD, sc + 2 * DD + D, sc + 2 * DD + 2 * D, sc + 2 * DD + 3 * D, dmu);
+}
+
+/* Which off-diagonal pairs need the ratio form (issue 25). The bounded form sums
+ *     S_ab = sum_ij t_ij - M_a M_b,   t_ij = beta_a,i Q^ab_ij beta_b,j,
+ * and where the input is nearly deterministic, or beta is large against M (cond(K) high), both terms are far
+ * larger than S_ab: the rounding of every t_ij (a few u, u = 2^-53: the exp routine's <= 2 ulp, the exponent's
+ * rounding, u |x| on a term of size e^-x) is left in S_ab while S_ab itself is small. The error estimate: a row's
+ * sum (or, in the series form, a column's) accumulates its terms' errors coherently, at most
+ * u sum_j |t_ij| (the worst case), and the n rows' errors are independent, so they add as a random walk,
+ * sqrt(sum_i (u sum_j |t_ij|)^2); either order of summation:
+ *     |error S_ab| ~ u (|s_a|_2 T_b + T_a |s_b|_2),   T_a = sum_i s_ai,  |s_a|_2 = (sum_i s_ai^2)^1/2,
+ * with s_ai = |beta_a,i| r_ai and Q^ab_ij <= r_ai r_bj (Cauchy-Schwarz in the input's distribution), r_ai =
+ * E[k_a(x, x_i)^2]^1/2 = sf_a^2 |I + 2 S~_a|^-1/4 exp(-1/4 nu_i^T (Lam_a / 2 + Sigma)^-1 nu_i); M_a M_b (|M_a| <= T_a)
+ * is below it. The bounded dS_ab/dmu = B_ab^-1 sum_ij t_ij u_ij - (g_a M_b + M_a g_b) (u_ij = pa o nu_i + pb o nu_j,
+ * pa, pb in (0, 1)) carries the same estimate times the terms' weighted derivative factor
+ *     omega_ab = |B_ab^-1|_inf (Tn_a / T_a + Tn_b / T_b) + Tw_a / T_a + Tw_b / T_b,
+ * Tn_a = sum_i s_ai |nu_i|_inf, Tw_a = sum_i s_ai |w_ai|_inf (w = B^-1 nu, g_a's factor). Measured against the
+ * bounded form's actual error (bench/bench_pilco.py's workload at S0 = 0.01 I .. 100 I, against numpy's ratio
+ * form, and test_mp_reference's cases against the 60-digit reference) the estimate is 4x to 1e4x above it (error /
+ * estimate 0.26 at most for S, 0.07 for dS/dmu), never below. The pair keeps the bounded form (the faster one: its
+ * series has one or two degrees fewer, no expm1 row and column sums, no ratio_dmu) when both estimates are below
+ * OFF_PAIR_TOLERANCE times the scale the errors are judged against: max_c S_cc for S (|S_ab| <= (S_aa S_bb)^1/2:
+ * the normwise scale of S) and max_c |dS_cc/dmu|_inf for dS/dmu, both from the diagonal pairs, which are always in
+ * the ratio form and computed first. A zero, negative or NaN scale takes the ratio form. The tolerance is the 1e-6
+ * (normwise relative, against the 60-digit reference) the kernel is held to (issue 25, test_mp_reference.py). */
+#ifndef OFF_PAIR_TOLERANCE
+#define OFF_PAIR_TOLERANCE 1e-6
+#endif
+
+/* Tc: the per-output sums T, |s|_2, Tn, Tw above (4 E); returns 1 when the bounded form suffices for the pair. */
+static int off_pair_bounded(int D, int E, int grad, int a, int b, const double *Tc, const double *bab,
+                            double scale_S, double scale_dS) {
+    const double u = 0x1p-53;
+    const double *T = Tc, *T2 = Tc + E, *Tn = Tc + 2 * E, *Tw = Tc + 3 * E;
+    const double est = u * (T2[a] * T[b] + T[a] * T2[b]);
+    if (!(est <= OFF_PAIR_TOLERANCE * scale_S)) return 0;
+    if (!grad) return 1;
+    double binf = 0.0;                            /* |B_ab^-1|_inf, the largest absolute row sum */
+    for (int i = 0; i < D; ++i) {
+        double r = 0.0;
+        for (int k = 0; k < D; ++k) r += fabs(bab[i * D + k]);
+        binf = r > binf ? r : binf;
+    }
+    const double omega = binf * (Tn[a] / T[a] + Tn[b] / T[b]) + Tw[a] / T[a] + Tw[b] / T[b];
+    return est * omega <= OFF_PAIR_TOLERANCE * scale_dS;
+}
+
 /* One moment-matching call (gaussian_moments' compiled path), normalised units.
  * Inputs: X (n, D) support points, beta (E, n), ell (E, D) lengthscales, sf2 (E), diag_w (E, n, n) the diagonal
  * pairs' matrices beta beta^T - W, W (E, n, n) (read only for outputs with nf = 0), per output nf[a] factors at
- * fac[2a], fac[2a+1] (addresses) with fortran flags ford[2a], ford[2a+1]; mu (D), Sigma (D, D); direct != 0
- * forbids the series forms (native_kernel.DIRECT).
+ * fac[2a], fac[2a+1] (addresses) with fortran flags ford[2a], ford[2a+1]; mu (D), Sigma (D, D); direct bit 0
+ * forbids the series forms (native_kernel.DIRECT); bit 1 takes the ratio form, bit 2 the bounded form for every
+ * off-diagonal pair instead of off_pair_bounded's choice (native_kernel.set_off_pair_form; tests and benchmarks).
  * Outputs: M (E), S (E, E), C (D, E); with grad dM_dm (E, D), dM_ds (E, D, D), dS_dm (E, E, D),
  * dS_ds (E, E, D, D), dC_dm (D, E, D), dC_ds (D, E, D, D), dMdm_ds (E, D, D, D); flags_out, degrees_out
  * (P = E(E+1)/2 ints each) if not NULL: each pair's flags and series degree (as native_kernel.moments). */
@@ -417,6 +485,8 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
                             int *flags_out, int *degrees_out) {
     const int P = E * (E + 1) / 2, DD = D * D;
     const size_t nD = (size_t)n * D;
+    const int ratio_everywhere = (direct >> 1) & 1, bounded_everywhere = (direct >> 2) & 1;
+    direct &= 1;
     /* per-output and per-pair scratch */
     double *nu = malloc(sizeof(double) * nD);
     double *nuT = malloc(sizeof(double) * nD * 2), *wT = malloc(sizeof(double) * nD * E);
@@ -424,7 +494,7 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
     double *q = malloc(sizeof(double) * (size_t)n * E), *bq = malloc(sizeof(double) * (size_t)n * E);
     double *sa = malloc(sizeof(double) * (size_t)n * P), *sb = malloc(sizeof(double) * (size_t)n * P);
     double *small = malloc(sizeof(double) * ((size_t)E * (3 * DD + 6 * D) + (size_t)P * (9 * DD + 3 * D + 6)
-                                              + 4 * DD + 4 * D + 2 * (size_t)n + E));
+                                              + 4 * DD + 4 * D + 2 * (size_t)n + 5 * (size_t)E));
     int *flags = malloc(sizeof(int) * (size_t)P);
     /* the ratio pairs' row and column sums of sa_i Wt_ij expm1(z_ij) sb_j (P x n each); ratio_off_pair's scratch */
     double *row1 = grad ? malloc(sizeof(double) * (size_t)n * P * 2) : NULL, *col1 = row1 ? row1 + (size_t)n * P : NULL;
@@ -449,7 +519,7 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
     TAKE(sumG, (size_t)P); TAKE(sumu, (size_t)P * D);
     TAKE(St, DD); TAKE(V, DD); TAKE(work, DD); TAKE(Lc, DD);
     TAKE(il, D); TAKE(pinv, D); TAKE(pa, D); TAKE(pb, D);
-    TAKE(y1, n); TAKE(y2, n); TAKE(vmax_out, E);
+    TAKE(y1, n); TAKE(y2, n); TAKE(vmax_out, E); TAKE(Tc, 4 * (size_t)E);
 #undef TAKE
     int rc = 0;
     for (size_t k = 0; k < nD; ++k) nu[k] = X[k] - mu[k % D];
@@ -505,6 +575,35 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
         const double Ma = vsum(bqa, NULL, n);
         for (int d = 0; d < D; ++d) ga[d] = vsum(bqa, wa + (size_t)d * n, n);
         M[a] = Ma;
+        /* the off-diagonal pairs' error estimate (off_pair_bounded): T_a, |s_a|_2, Tn_a, Tw_a from
+         * r_ai = sf_a^2 |I + 2 S~_a|^-1/4 exp(-1/4 sum_k v_k^2 / (lam_k + 1/2)) */
+        {
+            double *quad2 = nwork, l2s = 0.0, t = 0.0, t2 = 0.0, tn = 0.0, tw = 0.0;
+            for (int i = 0; i < n; ++i) quad2[i] = 0.0;
+            for (int k = 0; k < D; ++k) {
+                const double *col = vT + (size_t)k * n, h = 1.0 / (la[k] + 0.5);
+                for (int i = 0; i < n; ++i) quad2[i] += col[i] * col[i] * h;
+                l2s += log1p(2.0 * la[k]);
+            }
+            const double cr2 = log(sf2[a]) - 0.25 * l2s;
+            for (int i = 0; i < n; ++i) {
+                const double r = fabs(beta[(size_t)a * n + i]) * exp(cr2 - 0.25 * quad2[i]);
+                double nm = 0.0, wm = 0.0;
+                for (int d = 0; d < D; ++d) {
+                    const double x = fabs(nu[(size_t)i * D + d]), w = fabs(wa[(size_t)d * n + i]);
+                    nm = x > nm ? x : nm;
+                    wm = w > wm ? w : wm;
+                }
+                t += r;
+                t2 += r * r;
+                tn += r * nm;
+                tw += r * wm;
+            }
+            Tc[a] = t;
+            Tc[E + a] = sqrt(t2);
+            Tc[2 * E + a] = tn;
+            Tc[3 * E + a] = tw;
+        }
     }
     for (int k = 0; k < D; ++k)
         for (int a = 0; a < E; ++a) {
@@ -564,6 +663,23 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
             extra[a] = sf2[a] - M[a] * M[a];
         }
     }
+    /* the diagonal pairs first (their S and dS/dmu are the scales off_pair_bounded judges the off-diagonal
+     * pairs' bounded form against), then the off-diagonal ones */
+    if (tic_mm_moments(E, n, D, grad, nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, diag_w, sa, sb, flags, Spairs,
+                       grad ? sumG : NULL, grad ? sumu : NULL, grad ? U2 : NULL, Lb, Rb, degrees_out, row1, col1) != 0) {
+        rc = -1;
+        goto done;
+    }
+    double scale_S = 0.0, scale_dS = 0.0;
+    for (int a = 0; a < E; ++a) {
+        const double saa = Spairs[a] + extra[a];
+        scale_S = saa > scale_S ? saa : scale_S;
+        if (!grad) continue;
+        double *dmu = dS_dm + ((size_t)a * E + a) * D;
+        pair_dmu(n, D, a, a, a, flags[a], Bab, sumu, g, M, Lm, Rm, Ql, Qr, row1, col1, nuT, wT, bq, q, beta, Wq,
+                 nwork, St, dmu);
+        for (int d = 0; d < D; ++d) scale_dS = fabs(dmu[d]) > scale_dS ? fabs(dmu[d]) : scale_dS;
+    }
     int p = E;
     for (int a = 0; a < E; ++a)
         for (int b = a + 1; b < E; ++b, ++p) {
@@ -609,9 +725,11 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
             memcpy(sb + (size_t)p * n, beta + (size_t)b * n, sizeof(double) * (size_t)n);
             flags[p] = F_UNWEIGHTED | (direct ? F_DIRECT : 0);
             extra[p] = -M[a] * M[b];
-            if (ratio_off_pair(n, D, Sigma, ea, eb, lam + (size_t)a * D, VL + (size_t)a * DD, lam + (size_t)b * D,
-                               VL + (size_t)b * DD, log1p_sum[a] + log1p_sum[b], nuT, lm, rm, ql, qr, cl + p,
-                               nwork)) {
+            if (!bounded_everywhere
+                && (ratio_everywhere || !off_pair_bounded(D, E, grad, a, b, Tc, bab, scale_S, scale_dS))
+                && ratio_off_pair(n, D, Sigma, ea, eb, lam + (size_t)a * D, VL + (size_t)a * DD, lam + (size_t)b * D,
+                                  VL + (size_t)b * DD, log1p_sum[a] + log1p_sum[b], nuT, lm, rm, ql, qr, cl + p,
+                                  nwork)) {
                 /* the ratio form (issue 25): z_ij = log(Q_ij / (q^a_i q^b_j)), S_ab = sum_ij bq^a_i expm1(z_ij) bq^b_j;
                  * G = bq^a exp(z) bq^b is the bounded form's G, so am, bm and Bab (dS/dSigma) stay */
                 cr[p] = 0.0;
@@ -624,10 +742,16 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
             }
         }
     if (flags_out) memcpy(flags_out, flags, sizeof(int) * (size_t)P);
-    if (tic_mm_moments(P, n, D, grad, nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, diag_w, sa, sb, flags, Spairs,
-                       grad ? sumG : NULL, grad ? sumu : NULL, grad ? U2 : NULL, Lb, Rb, degrees_out, row1, col1) != 0) {
-        rc = -1;
-        goto done;
+    if (P > E) {
+        const size_t o = (size_t)E * DD, od = (size_t)E * D, on = (size_t)E * n;
+        if (tic_mm_moments(P - E, n, D, grad, nu, Lm + o, Ql + o, cl + E, Rm + o, Qr + o, cr + E, am + od, bm + od,
+                           NULL, sa + on, sb + on, flags + E, Spairs + E, grad ? sumG + E : NULL,
+                           grad ? sumu + od : NULL, grad ? U2 + o : NULL, Lb + o, Rb + o,
+                           degrees_out ? degrees_out + E : NULL, row1 ? row1 + on : NULL,
+                           col1 ? col1 + on : NULL) != 0) {
+            rc = -1;
+            goto done;
+        }
     }
     p = 0;
     for (int pass = 0; pass < 2; ++pass)
@@ -670,19 +794,12 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
     for (int pass = 0; pass < 2; ++pass)
         for (int a = 0; a < E; ++a)
             for (int b = a + pass; b < (pass ? E : a + 1); ++b, ++p) {
-                const double *bab = Bab + (size_t)p * DD, *u2 = U2 + (size_t)p * DD, *su = sumu + (size_t)p * D;
-                const double *ga = g + (size_t)a * D, *gb = g + (size_t)b * D;
+                const double *bab = Bab + (size_t)p * DD, *u2 = U2 + (size_t)p * DD;
                 const double *ha = H + (size_t)a * DD, *hb = H + (size_t)b * DD;
                 double *dmu = dS_dm + ((size_t)a * E + b) * D, *dsg = dS_ds + ((size_t)a * E + b) * DD;
-                for (int i = 0; i < D; ++i) {
-                    double s = 0.0;
-                    for (int k = 0; k < D; ++k) s += bab[i * D + k] * su[k];
-                    dmu[i] = s - (ga[i] * M[b] + M[a] * gb[i]);
-                }
-                if (flags[p] & F_RATIO)
-                    ratio_dmu(n, D, a, b, p, Lm, Rm, Ql, Qr, row1 + (size_t)p * n, col1 + (size_t)p * n, nuT,
-                              wT + nD * a, wT + nD * b, bq, M, q + (size_t)a * n, beta + (size_t)a * n,
-                              Wq + (size_t)a * n, nwork, St, V, il, pinv, pa, pb, dmu);
+                if (pass)                                   /* the diagonal pairs' before the off-diagonal setup */
+                    pair_dmu(n, D, a, b, p, flags[p], Bab, sumu, g, M, Lm, Rm, Ql, Qr, row1, col1, nuT, wT, bq, q,
+                             beta, Wq, nwork, St, dmu);
                 double *xw = Xw + (size_t)p * DD;           /* B^-1 U2 B^-1 */
                 for (int i = 0; i < D; ++i)
                     for (int j = 0; j < D; ++j) {
