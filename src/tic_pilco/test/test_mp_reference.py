@@ -50,10 +50,11 @@ COMPILED_TOL = {**{k: 3 * v for k, v in NUMPY_TOL.items()},
                 "dS_dm": 1e-7,   # 3.1e-8 (cancelling, spread 1e-4; was 64 before)
                 "dS_ds": 5e-6}   # 1.3e-6 (cancelling, spread 1e-6: still B^-1 U2 B^-1 - M H in C; gp0d 1.6e-6)
 # where pilco-matlab's gp0d is within 1e-6 (the benign case, 4e-11 at worst, docs/pilco.md "Accuracy") the
-# compiled kernel must be within 1e-11 in S and dS/dm: there its off-diagonal pair keeps the bounded form
-# (mm_step.c off_pair_bounded: error estimate 2e-11 of the scale, below 1e-6), measured 1.4e-12 (S, spread 1e-4)
-# and 5.9e-13 (dS/dm, spread 0.3); all pairs in the ratio form: 1.4e-13, 9.3e-14
-BENIGN_TOL = {"S": 1e-11, "dS_dm": 1e-11}
+# compiled kernel must be within 3e-11 in S and dS/dm: there it keeps the bounded form of the off-diagonal pair
+# and of the diagonal pairs' dS/dmu (mm_step.c off_pair_bounded, diag_pair_bounded: error estimates ~2e-11 of the
+# scale, below their 1e-6), measured 1.4e-12 (S, spread 1e-4) and 7.8e-12 (dS/dm, spread 1e-6; gp0d 8.1e-12);
+# everything in the ratio form (set_off_pair_form("ratio")): 1.4e-13, 9.3e-14
+BENIGN_TOL = {"S": 3e-11, "dS_dm": 3e-11}
 
 
 def _case(seed, length, noise, offset, away, n=30, D=3, E=2):
@@ -151,7 +152,8 @@ def _pair_form_errors(name, spread, form):
 def test_off_diagonal_form_is_chosen_where_the_bounded_form_cancels(spread):
     # issue 25: the off-diagonal pair takes the ratio form exactly where the bounded form (sum minus M_a M_b)
     # loses the 1e-6 against the 60-digit reference: in the cancelling case at every spread (bounded: S 4.9e-6 ..
-    # 1.6e-2, dS/dm 5.6e-7 .. 1.3e-3 off), and keeps the faster bounded form in the benign case (1.4e-12 at most)
+    # 1.6e-2, dS/dm 5.6e-7 .. 1.3e-3 off), and keeps the faster bounded form in the benign case (1.4e-12 at most);
+    # everything in the ratio form is as accurate there (the choice costs nothing that the tolerance would see)
     flag, err = _pair_form_errors("cancelling", spread, None)
     forced, err_bounded = _pair_form_errors("cancelling", spread, "bounded")
     assert flag & native_kernel.RATIO and not forced & native_kernel.RATIO

@@ -468,6 +468,25 @@ static int off_pair_bounded(int D, int E, int grad, int a, int b, const double *
     return est * omega <= OFF_PAIR_TOLERANCE * scale_dS;
 }
 
+/* The same estimate for a diagonal pair's dS_aa/dmu, whose bounded form B_aa^-1 sum_ij G_ij u_ij - 2 g_a M_a has
+ * G_ij = q_i (beta beta^T - W)_ij e^(z_ij) q_j, |W_ij| <= (W_ii W_jj)^1/2 (W positive definite): s_ai = (|beta_a,i| +
+ * W_ii^1/2) r_ai in T, |s|_2, Tn, Tw (Td: 4 E), u_ij = (nu_i + nu_j) / 2. The value's own |dmu|_inf is the scale: where
+ * the estimate is below OFF_PAIR_TOLERANCE of it the value is that accurate relative to itself (and so to max_c
+ * |dS_cc/dmu|); a zero or NaN value takes ratio_dmu. Returns 1 when the bounded dmu suffices. */
+static int diag_pair_bounded(int D, int E, int a, const double *Td, const double *bab, const double *dmu) {
+    const double u = 0x1p-53;
+    const double T = Td[a], T2 = Td[E + a], Tn = Td[2 * E + a], Tw = Td[3 * E + a];
+    double binf = 0.0, vmax = 0.0;
+    for (int i = 0; i < D; ++i) {
+        double r = 0.0;
+        for (int k = 0; k < D; ++k) r += fabs(bab[i * D + k]);
+        binf = r > binf ? r : binf;
+        vmax = fabs(dmu[i]) > vmax ? fabs(dmu[i]) : vmax;
+    }
+    const double est = u * 2.0 * T2 * T * (binf * Tn / T + 2.0 * Tw / T);
+    return est <= OFF_PAIR_TOLERANCE * vmax;
+}
+
 /* One moment-matching call (gaussian_moments' compiled path), normalised units.
  * Inputs: X (n, D) support points, beta (E, n), ell (E, D) lengthscales, sf2 (E), diag_w (E, n, n) the diagonal
  * pairs' matrices beta beta^T - W, W (E, n, n) (read only for outputs with nf = 0), per output nf[a] factors at
@@ -494,16 +513,19 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
     double *q = malloc(sizeof(double) * (size_t)n * E), *bq = malloc(sizeof(double) * (size_t)n * E);
     double *sa = malloc(sizeof(double) * (size_t)n * P), *sb = malloc(sizeof(double) * (size_t)n * P);
     double *small = malloc(sizeof(double) * ((size_t)E * (3 * DD + 6 * D) + (size_t)P * (9 * DD + 3 * D + 6)
-                                              + 4 * DD + 4 * D + 2 * (size_t)n + 5 * (size_t)E));
+                                              + 4 * DD + 4 * D + 2 * (size_t)n + 9 * (size_t)E));
     int *flags = malloc(sizeof(int) * (size_t)P);
     /* the ratio pairs' row and column sums of sa_i Wt_ij expm1(z_ij) sb_j (P x n each); ratio_off_pair's scratch */
     double *row1 = grad ? malloc(sizeof(double) * (size_t)n * P * 2) : NULL, *col1 = row1 ? row1 + (size_t)n * P : NULL;
     double *nwork = malloc(sizeof(double) * (8 * (size_t)DD + 6 * (size_t)D + (size_t)(D + 3) * n));
     /* W_a q_a of the ratio outputs (dS/dmu, with grad), from quadratic_w's forward solves */
     double *Wq = grad ? malloc(sizeof(double) * (size_t)n * E) : NULL;
-    if (!nu || !nuT || !wT || !q || !bq || !sa || !sb || !small || !flags || (grad && (!row1 || !Wq)) || !nwork) {
+    /* quadratic_w's forward solves per output (y, z: 2 n each), kept for weighted_w where ratio_dmu is needed */
+    double *yz = grad ? malloc(sizeof(double) * (size_t)n * E * 2) : NULL;
+    if (!nu || !nuT || !wT || !q || !bq || !sa || !sb || !small || !flags || (grad && (!row1 || !Wq || !yz))
+        || !nwork) {
         free(nu); free(nuT); free(wT); free(q); free(bq); free(sa); free(sb); free(small); free(flags);
-        free(row1); free(nwork); free(Wq);
+        free(row1); free(nwork); free(Wq); free(yz);
         return -1;
     }
     double *ptr = small;
@@ -519,7 +541,7 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
     TAKE(sumG, (size_t)P); TAKE(sumu, (size_t)P * D);
     TAKE(St, DD); TAKE(V, DD); TAKE(work, DD); TAKE(Lc, DD);
     TAKE(il, D); TAKE(pinv, D); TAKE(pa, D); TAKE(pb, D);
-    TAKE(y1, n); TAKE(y2, n); TAKE(vmax_out, E); TAKE(Tc, 4 * (size_t)E);
+    TAKE(y1, n); TAKE(y2, n); TAKE(vmax_out, E); TAKE(Tc, 4 * (size_t)E); TAKE(Td, 4 * (size_t)E);
 #undef TAKE
     int rc = 0;
     for (size_t k = 0; k < nD; ++k) nu[k] = X[k] - mu[k % D];
@@ -579,6 +601,8 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
          * r_ai = sf_a^2 |I + 2 S~_a|^-1/4 exp(-1/4 sum_k v_k^2 / (lam_k + 1/2)) */
         {
             double *quad2 = nwork, l2s = 0.0, t = 0.0, t2 = 0.0, tn = 0.0, tw = 0.0;
+            double dt = 0.0, dt2 = 0.0, dtn = 0.0, dtw = 0.0;     /* the diagonal pair's: |beta_i| + W_ii^1/2 */
+            const double *Wa = W + (size_t)a * n * n;
             for (int i = 0; i < n; ++i) quad2[i] = 0.0;
             for (int k = 0; k < D; ++k) {
                 const double *col = vT + (size_t)k * n, h = 1.0 / (la[k] + 0.5);
@@ -587,7 +611,8 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
             }
             const double cr2 = log(sf2[a]) - 0.25 * l2s;
             for (int i = 0; i < n; ++i) {
-                const double r = fabs(beta[(size_t)a * n + i]) * exp(cr2 - 0.25 * quad2[i]);
+                const double ri = exp(cr2 - 0.25 * quad2[i]), r = fabs(beta[(size_t)a * n + i]) * ri;
+                const double rd = r + sqrt(fabs(Wa[(size_t)i * n + i])) * ri;
                 double nm = 0.0, wm = 0.0;
                 for (int d = 0; d < D; ++d) {
                     const double x = fabs(nu[(size_t)i * D + d]), w = fabs(wa[(size_t)d * n + i]);
@@ -598,11 +623,19 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
                 t2 += r * r;
                 tn += r * nm;
                 tw += r * wm;
+                dt += rd;
+                dt2 += rd * rd;
+                dtn += rd * nm;
+                dtw += rd * wm;
             }
             Tc[a] = t;
             Tc[E + a] = sqrt(t2);
             Tc[2 * E + a] = tn;
             Tc[3 * E + a] = tw;
+            Td[a] = dt;
+            Td[E + a] = sqrt(dt2);
+            Td[2 * E + a] = dtn;
+            Td[3 * E + a] = dtw;
         }
     }
     for (int k = 0; k < D; ++k)
@@ -656,9 +689,10 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
             const double *L1 = (const double *)(size_t)fac[2 * a], *L2 = (const double *)(size_t)fac[2 * a + 1];
             extra[a] = sf2[a] - quadratic_w(n, nf[a], L1, ford[2 * a], L2, ford[2 * a + 1],
                                             W + (size_t)a * n * n, q + (size_t)a * n, y1, y2);
-            if (grad)
-                weighted_w(n, nf[a], L1, ford[2 * a], L2, ford[2 * a + 1], W + (size_t)a * n * n, q + (size_t)a * n, y1,
-                           y2, Wq + (size_t)a * n, nwork);
+            if (grad) {
+                memcpy(yz + (size_t)a * 2 * n, y1, sizeof(double) * (size_t)n);
+                memcpy(yz + (size_t)a * 2 * n + n, y2, sizeof(double) * (size_t)n);
+            }
         } else {
             extra[a] = sf2[a] - M[a] * M[a];
         }
@@ -675,9 +709,18 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
         const double saa = Spairs[a] + extra[a];
         scale_S = saa > scale_S ? saa : scale_S;
         if (!grad) continue;
+        /* dS_aa/dmu: the bounded form's B^-1 sum G u - 2 g_a M_a, kept where diag_pair_bounded's estimate is below
+         * OFF_PAIR_TOLERANCE of the value itself, else the ratio pair's ratio_dmu (W_a q_a by the factors first) */
         double *dmu = dS_dm + ((size_t)a * E + a) * D;
-        pair_dmu(n, D, a, a, a, flags[a], Bab, sumu, g, M, Lm, Rm, Ql, Qr, row1, col1, nuT, wT, bq, q, beta, Wq,
-                 nwork, St, dmu);
+        pair_dmu(n, D, a, a, a, 0, Bab, sumu, g, M, Lm, Rm, Ql, Qr, row1, col1, nuT, wT, bq, q, beta, Wq, nwork, St,
+                 dmu);
+        if ((flags[a] & F_RATIO) && (ratio_everywhere || !diag_pair_bounded(D, E, a, Td, Bab + (size_t)a * DD, dmu))) {
+            const double *L1 = (const double *)(size_t)fac[2 * a], *L2 = (const double *)(size_t)fac[2 * a + 1];
+            weighted_w(n, nf[a], L1, ford[2 * a], L2, ford[2 * a + 1], W + (size_t)a * n * n, q + (size_t)a * n,
+                       yz + (size_t)a * 2 * n, yz + (size_t)a * 2 * n + n, Wq + (size_t)a * n, nwork);
+            pair_dmu(n, D, a, a, a, flags[a], Bab, sumu, g, M, Lm, Rm, Ql, Qr, row1, col1, nuT, wT, bq, q, beta, Wq,
+                     nwork, St, dmu);
+        }
         for (int d = 0; d < D; ++d) scale_dS = fabs(dmu[d]) > scale_dS ? fabs(dmu[d]) : scale_dS;
     }
     int p = E;
@@ -844,7 +887,7 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
         }
 done:
     free(nu); free(nuT); free(wT); free(q); free(bq); free(sa); free(sb); free(small); free(flags);
-    free(row1); free(nwork); free(Wq);
+    free(row1); free(nwork); free(Wq); free(yz);
     return rc;
 }
 
