@@ -186,21 +186,39 @@ SPREAD_SUITE = (0.01, 0.1, 1.0, 10.0, 100.0)
 def spread_suite(model, policy, cost, repeats: int) -> None:
     """J and J + dJ (compiled) and the share of pair-steps per form, per initial covariance of SPREAD_SUITE: the
     off-diagonal pairs' ratio / bounded form (in J's calls and in J + dJ's), their series / pass, the diagonal
-    pairs' short expm1 / full exp."""
-    print("| S0 | max std_d / l_ad | J [s] | J + dJ [s] | off-diagonal pair-steps, ratio / bounded form: J, J + dJ "
-          "| off-diagonal: series / pass | diagonal: short expm1 / full exp |")
+    pairs' short expm1 / full exp. J and J + dJ with the form chosen per pair (the default) and with every
+    off-diagonal pair in the ratio form (native_kernel.set_off_pair_form("ratio"), branch i25kernel's kernel),
+    the two calls alternating (same load), medians of CPU seconds."""
+    print("| S0 | max std_d / l_ad | J [s] chosen / all ratio | J + dJ [s] chosen / all ratio | off-diagonal "
+          "pair-steps, ratio / bounded form: J, J + dJ | off-diagonal: series / pass | diagonal: short expm1 / "
+          "full exp |")
     print("|---|---|---|---|---|---|---|")
     for c in SPREAD_SUITE:
         s0 = c * np.eye(4)
         off, ratio, spread, off_ratio = series_degrees(model, policy, cost, s0, quiet=True)
         off_ratio_grad = series_degrees(model, policy, cost, s0, quiet=True, grad=True)[3]
         use("compiled")
-        t = [cpu_median(lambda g=g, s0=s0: predict_trajectory(policy, model, cost, M0, s0, 40, grad=g), repeats)
-             for g in (False, True)]
+        t = {}
+        for g in (False, True):
+            def run(g=g, s0=s0):
+                return predict_trajectory(policy, model, cost, M0, s0, 40, grad=g)
+
+            for form in (None, "ratio"):                              # warm-up of each
+                native_kernel.set_off_pair_form(form)
+                run()
+            for _ in range(repeats):
+                for form in (None, "ratio"):
+                    native_kernel.set_off_pair_form(form)
+                    t0 = time.process_time()
+                    run()
+                    t.setdefault((g, form), []).append(time.process_time() - t0)
+            native_kernel.set_off_pair_form(None)
+        t = {k: statistics.median(v) for k, v in t.items()}
         n_off, n_ratio = sum(off.values()), sum(ratio.values())
-        print(f"| {c:g} I | {spread:.3g} | {t[0]:.3f} | {t[1]:.3f} | {off_ratio} / {n_off - off_ratio}, "
-              f"{off_ratio_grad} / {n_off - off_ratio_grad} | {n_off - off.get(-1, 0)} / {off.get(-1, 0)} "
-              f"of {n_off} | {n_ratio - ratio.get(0, 0)} / {ratio.get(0, 0)} of {n_ratio} |")
+        print(f"| {c:g} I | {spread:.3g} | {t[False, None]:.3f} / {t[False, 'ratio']:.3f} | {t[True, None]:.3f} / "
+              f"{t[True, 'ratio']:.3f} | {off_ratio} / {n_off - off_ratio}, {off_ratio_grad} / "
+              f"{n_off - off_ratio_grad} | {n_off - off.get(-1, 0)} / {off.get(-1, 0)} of {n_off} | "
+              f"{n_ratio - ratio.get(0, 0)} / {ratio.get(0, 0)} of {n_ratio} |")
 
 
 def step_times(model, policy, cost, backends):
