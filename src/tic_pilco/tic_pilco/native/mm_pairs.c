@@ -402,7 +402,7 @@ static int series_choice(int n, int D, int Dg, int ratio, const double *LT, cons
  * doubles, mono 4 M ints. */
 static size_t series_scratch(int n, int M, int Dg) {
     const size_t np = (size_t)n + LANES;
-    return (size_t)M * (2 + (Dg > 0 ? Dg : 1)) + (2 * (size_t)M + 4 + (Dg > 0 ? Dg : 1)) * np;
+    return (size_t)M * (2 + (Dg > 0 ? Dg : 1)) + (2 * (size_t)M + 5 + (Dg > 0 ? Dg : 1)) * np;
 }
 
 /* ratio != 0: the pair is in the ratio form (S = sum_ij a_i expm1(z_ij) b_j, issue 25), the exponent's row and
@@ -421,7 +421,7 @@ static void series_pair(int n, int D, int Dg, int p, int pg, int ratio, const do
     double *coef = scratch;
     double *PL = scratch + M, *PR = PL + (size_t)M * np, *er = PR + (size_t)M * np, *ec = er + np;
     double *G = ec + np, *wl = G + (size_t)(Dg > 0 ? Dg : 1) * np;
-    double *wr = wl + (size_t)M * (Dg > 0 ? Dg : 1), *erm = wr + M, *ecm = erm + np;
+    double *wr = wl + (size_t)M * (Dg > 0 ? Dg : 1), *erm = wr + M, *ecm = erm + np, *Gc = ecm + np;
     series_monomials(D, p, parent, var, coef, lastv, mult);
     const double *row = LT + (size_t)D * np, *col = RT + (size_t)(D + 1) * np;
     double rmax = row[0], cmax = col[0];
@@ -447,21 +447,31 @@ static void series_pair(int n, int D, int Dg, int p, int pg, int ratio, const do
             ecm[i + l] = in ? m2[l] : 0.0;
         }
     }
-    /* monomial features, column-major over the support points: PL[alpha] = PL[parent] o l[var] */
+    /* monomial features, column-major over the support points: PL[alpha] = PL[parent] o l[var], and
+     * wl[alpha] = sum_i a_i e^(row_i - rmax) l_i^alpha (the row side; the column side the same with b), each
+     * feature's dot product while it is in cache. Without derivatives the features of the top degree are
+     * nobody's parent and nothing reads them later: their sums come from the parent's and l[var] directly,
+     * never stored (at D = 7, p = 3: 84 of 120 features, the bulk of the memory traffic). */
     for (int i = 0; i < np; ++i) PL[i] = PR[i] = 1.0;
+    for (int i = 0; i < n; ++i) { G[i] = a[i] * er[i]; Gc[i] = b[i] * ec[i]; }
+    wl[0] = dot3(G, PL, NULL, n);
+    wr[0] = dot3(Gc, PR, NULL, n);
+    const int M_store = Dg ? M : (p > 0 ? series_terms(D, p - 1) : 1);
     for (int m = 1; m < M; ++m) {
         const double *pl = PL + (size_t)parent[m] * np, *pr = PR + (size_t)parent[m] * np;
         const double *x = LT + (size_t)var[m] * np, *y = RT + (size_t)var[m] * np;
+        if (m >= M_store) {
+            wl[m] = dot3(G, pl, x, n);
+            wr[m] = dot3(Gc, pr, y, n);
+            continue;
+        }
         double *ol = PL + (size_t)m * np, *orr = PR + (size_t)m * np;
         for (int i = 0; i < n; ++i) { ol[i] = pl[i] * x[i]; orr[i] = pr[i] * y[i]; }
         for (int i = n; i < np; ++i) ol[i] = orr[i] = 0.0;
+        wl[m] = dot3(G, ol, NULL, n);
+        wr[m] = dot3(Gc, orr, NULL, n);
     }
-    /* row side: wl[alpha] = sum_i a_i e^(row_i - rmax) l_i^alpha; column side the same with b */
-    for (int i = 0; i < n; ++i) G[i] = a[i] * er[i];
-    for (int m = 0; m < M; ++m) wl[m] = dot3(G, PL + (size_t)m * np, NULL, n);
     double S = 0.0;
-    for (int i = 0; i < n; ++i) G[i] = b[i] * ec[i];
-    for (int m = 0; m < M; ++m) wr[m] = dot3(G, PR + (size_t)m * np, NULL, n);
     if (ratio) {
         /* the constant monomial by the split above (S small against wl_0 wr_0 where nothing is uncertain) */
         double sum_a = 0.0, sum_b = 0.0;
