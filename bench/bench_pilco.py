@@ -137,13 +137,14 @@ def series_degrees(model, policy, cost, s0=None, quiet: bool = False, grad: bool
     (propagate_step, each moment-matching call one C call), whose inputs are the C trajectory's up to round-off.
     s0: the initial state covariance (default the workload's S0). Returns (off, ratio, spread, off_ratio): the
     two counts, the largest ratio predicted input std_d / lengthscale_ad (over outputs a, dimensions d, steps)
-    and how many off-diagonal pair-steps took the ratio form (mm_step.c off_pair_bounded; the rest the bounded
-    form). grad: which call's choice is counted (J + dJ's also bounds dS/dmu's cancellation, so it may take the
-    ratio form where J's does not)."""
+    and (off-diagonal pair-steps in the ratio form (mm_step.c off_pair_bounded; the rest the bounded form),
+    diagonal pair-steps whose dS/dmu took ratio_dmu (diag_pair_bounded; 0 without grad)). grad: which call's
+    choice is counted (J + dJ's also bounds dS/dmu's cancellation, so it may take the ratio form where J's does
+    not)."""
     original = native_kernel.gaussian_moments
     off, ratio = {}, {}
     spread = [0.0]
-    off_ratio = [0]
+    off_ratio = [0, 0]
 
     def record(gp, mu, Sigma, grad, **k):
         spread[0] = max(spread[0], float(np.max(np.sqrt(np.diag(Sigma))[None, :] / gp.lengthscales)))
@@ -154,7 +155,9 @@ def series_degrees(model, policy, cost, s0=None, quiet: bool = False, grad: bool
             if flag & native_kernel.UNWEIGHTED:
                 off[int(deg[p])] = off.get(int(deg[p]), 0) + 1
                 off_ratio[0] += bool(flag & native_kernel.RATIO)
-            elif flag & native_kernel.RATIO:
+            else:
+                off_ratio[1] += bool(flag & native_kernel.RATIO_DMU)
+            if not flag & native_kernel.UNWEIGHTED and flag & native_kernel.RATIO:
                 short = -1 - int(deg[p])
                 ratio[short] = ratio.get(short, 0) + 1
         return out
@@ -174,8 +177,9 @@ def series_degrees(model, policy, cost, s0=None, quiet: bool = False, grad: bool
               ", ".join(f"{d}: {c}" for d, c in sorted(off.items())))
         print("  ratio pairs, short expm1 degree (0: full exp routine) x count:",
               ", ".join(f"{d}: {c}" for d, c in sorted(ratio.items())))
-        print(f"  off-diagonal pairs in the ratio form: {off_ratio[0]} of {sum(off.values())}")
-    return off, ratio, spread[0], off_ratio[0]
+        print(f"  off-diagonal pairs in the ratio form: {off_ratio[0]} of {sum(off.values())}"
+              + (f"; diagonal pairs' dS/dmu by ratio_dmu: {off_ratio[1]}" if grad else ""))
+    return off, ratio, spread[0], off_ratio
 
 
 # issue 25: the workload's initial covariance S0 = c I for these c, from the library's near-deterministic
@@ -190,13 +194,13 @@ def spread_suite(model, policy, cost, repeats: int) -> None:
     off-diagonal pair in the ratio form (native_kernel.set_off_pair_form("ratio"), branch i25kernel's kernel),
     the two calls alternating (same load), medians of CPU seconds."""
     print("| S0 | max std_d / l_ad | J [s] chosen / all ratio | J + dJ [s] chosen / all ratio | off-diagonal "
-          "pair-steps, ratio / bounded form: J, J + dJ | off-diagonal: series / pass | diagonal: short expm1 / "
-          "full exp |")
-    print("|---|---|---|---|---|---|---|")
+          "pair-steps, ratio / bounded form: J, J + dJ | diagonal pair-steps' dS/dmu, ratio / bounded | "
+          "off-diagonal: series / pass | diagonal: short expm1 / full exp |")
+    print("|---|---|---|---|---|---|---|---|")
     for c in SPREAD_SUITE:
         s0 = c * np.eye(4)
-        off, ratio, spread, off_ratio = series_degrees(model, policy, cost, s0, quiet=True)
-        off_ratio_grad = series_degrees(model, policy, cost, s0, quiet=True, grad=True)[3]
+        off, ratio, spread, (off_ratio, _) = series_degrees(model, policy, cost, s0, quiet=True)
+        off_ratio_grad, diag_dmu = series_degrees(model, policy, cost, s0, quiet=True, grad=True)[3]
         use("compiled")
         t = {}
         for g in (False, True):
@@ -217,7 +221,8 @@ def spread_suite(model, policy, cost, repeats: int) -> None:
         n_off, n_ratio = sum(off.values()), sum(ratio.values())
         print(f"| {c:g} I | {spread:.3g} | {t[False, None]:.3f} / {t[False, 'ratio']:.3f} | {t[True, None]:.3f} / "
               f"{t[True, 'ratio']:.3f} | {off_ratio} / {n_off - off_ratio}, {off_ratio_grad} / "
-              f"{n_off - off_ratio_grad} | {n_off - off.get(-1, 0)} / {off.get(-1, 0)} of {n_off} | "
+              f"{n_off - off_ratio_grad} | {diag_dmu} / {n_ratio - diag_dmu} | "
+              f"{n_off - off.get(-1, 0)} / {off.get(-1, 0)} of {n_off} | "
               f"{n_ratio - ratio.get(0, 0)} / {ratio.get(0, 0)} of {n_ratio} |")
 
 

@@ -115,8 +115,9 @@ def _ptr(a: np.ndarray) -> int:
     return a.ctypes.data
 
 
-# flags of native_kernel.moments (bits, as in native/mm_pairs.c); DIRECT: never the series form
-RATIO, SYMMETRIC, UNWEIGHTED, DIRECT = 1, 2, 8, 16
+# flags of native_kernel.moments (bits, as in native/mm_pairs.c); DIRECT: never the series form; RATIO_DMU (in
+# gaussian_moments' flags_out only): a diagonal pair whose dS/dmu took the ratio form (mm_step.c diag_pair_bounded)
+RATIO, SYMMETRIC, UNWEIGHTED, DIRECT, RATIO_DMU = 1, 2, 8, 16, 32
 
 
 def set_series(enabled: bool | None) -> None:

@@ -29,6 +29,7 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
 #define F_SYMMETRIC 2
 #define F_UNWEIGHTED 8
 #define F_DIRECT 16
+#define F_RATIO_DMU 32 /* flags_out only: a diagonal pair whose dS/dmu took ratio_dmu (diag_pair_bounded) */
 #define TIC_PI 3.14159265358979323846 /* M_PI is POSIX, not C99 */
 
 /* sum_i x_i (y_i when y), in four-lane partial sums (gcc keeps a plain double reduction scalar without
@@ -229,11 +230,9 @@ static void solve_lower_T(int n, const double *L, int fortran, const double *b, 
             for (int j = 0; j < i; ++j) y[j] -= row[j] * yi;
         }
     } else {                                      /* column i holds L[j][i], j >= i: dot products */
-        for (int i = n - 1; i >= 0; --i) {
+        for (int i = n - 1; i >= 0; --i) {        /* in vsum's four partial sums: one chain was latency-bound */
             const double *col = L + (size_t)i * n;
-            double s = b[i];
-            for (int j = i + 1; j < n; ++j) s -= col[j] * y[j];
-            y[i] = s / col[i];
+            y[i] = (b[i] - vsum(col + i + 1, y + i + 1, n - i - 1)) / col[i];
         }
     }
 }
@@ -720,6 +719,7 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
                        yz + (size_t)a * 2 * n, yz + (size_t)a * 2 * n + n, Wq + (size_t)a * n, nwork);
             pair_dmu(n, D, a, a, a, flags[a], Bab, sumu, g, M, Lm, Rm, Ql, Qr, row1, col1, nuT, wT, bq, q, beta, Wq,
                      nwork, St, dmu);
+            flags[a] |= F_RATIO_DMU;              /* after the diagonal pairs' tic_mm_moments: flags_out only */
         }
         for (int d = 0; d < D; ++d) scale_dS = fabs(dmu[d]) > scale_dS ? fabs(dmu[d]) : scale_dS;
     }
