@@ -259,6 +259,23 @@ static inline double dot3(const double *x, const double *y, const double *z, int
     return out;
 }
 
+/* out_i = exp(x_i) by the kernel's vector routine (arguments below -708 give exp(-708)); for mm_step.c's
+ * per-point sums. */
+void tic_exp_array(int n, const double *x, double *out) {
+    int i = 0;
+    for (; i + LANES <= n; i += LANES) {
+        vd e, m;
+        exp_expm1(loadv(x + i), &e, &m, 0);
+        storev(out + i, e);
+    }
+    if (i < n) {
+        vd xv = {0.0}, e, m;
+        for (int l = 0; i + l < n; ++l) xv[l] = x[i + l];
+        exp_expm1(xv, &e, &m, 0);
+        for (int l = 0; i + l < n; ++l) out[i + l] = e[l];
+    }
+}
+
 /* ---- The series form of an exp pair (no weight matrix, not the ratio form) ----------------------------
  * The exponent of such a pair is z_ij = row_i + col_j + l_i . r_j (row_i = left_i[D], col_j = right_j[D+1],
  * l_i, r_j the first D columns of the factors). When the input is narrow against the lengthscales the cross
@@ -437,14 +454,14 @@ static void series_pair(int n, int D, int Dg, int p, int pg, int ratio, const do
         vd xr = {0.0}, xc = {0.0}, e1, m1, e2, m2;
         for (int l = 0; l < LANES; ++l)
             if (i + l < n) { xr[l] = row[i + l] - rmax; xc[l] = col[i + l] - cmax; }
-        exp_expm1(xr, &e1, &m1, 1);
-        exp_expm1(xc, &e2, &m2, 1);
+        exp_expm1(xr, &e1, &m1, ratio);             /* expm1 only for the ratio form's split */
+        exp_expm1(xc, &e2, &m2, ratio);
         for (int l = 0; l < LANES && i + l < np; ++l) {
             const int in = i + l < n;
             er[i + l] = in ? e1[l] : 0.0;
             ec[i + l] = in ? e2[l] : 0.0;
-            erm[i + l] = in ? m1[l] : 0.0;
-            ecm[i + l] = in ? m2[l] : 0.0;
+            erm[i + l] = in && ratio ? m1[l] : 0.0;
+            ecm[i + l] = in && ratio ? m2[l] : 0.0;
         }
     }
     /* monomial features, column-major over the support points: PL[alpha] = PL[parent] o l[var], and

@@ -23,6 +23,7 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
                    const double *bm, const double *weights, const double *s, const double *s_col,
                    const int *flags, double *S, double *sumG, double *sumu, double *U2, const double *Lb,
                    const double *Rb, int *series_degree_out, double *row1, double *col1);
+void tic_exp_array(int n, const double *x, double *out);      /* mm_pairs.c: the kernel's vector exp */
 
 #define RATIO_FORM_MAX_EXPONENT 300.0 /* moment_matching._RATIO_FORM_MAX_EXPONENT */
 #define F_RATIO 1
@@ -609,8 +610,11 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
                 l2s += log1p(2.0 * la[k]);
             }
             const double cr2 = log(sf2[a]) - 0.25 * l2s;
+            double *rexp = nwork + n;
+            for (int i = 0; i < n; ++i) quad2[i] = cr2 - 0.25 * quad2[i];
+            tic_exp_array(n, quad2, rexp);
             for (int i = 0; i < n; ++i) {
-                const double ri = exp(cr2 - 0.25 * quad2[i]), r = fabs(beta[(size_t)a * n + i]) * ri;
+                const double ri = rexp[i], r = fabs(beta[(size_t)a * n + i]) * ri;
                 const double rd = r + sqrt(fabs(Wa[(size_t)i * n + i])) * ri;
                 double nm = 0.0, wm = 0.0;
                 for (int d = 0; d < D; ++d) {
