@@ -16,7 +16,10 @@ Standalone: python bench/bench_pilco.py [--repeats N] [--quick] [--profile] [--b
    the numpy path, beside numpy's own round-off (the same GP with its support points permuted).
 6. (only when asked: --sections 6) The spread suite (issue 25): the workload with S0 = c I, c from 0.01
    (the library's, near-deterministic) to 100, compiled: the largest predicted input std_d / l_ad
-   (any output a, dimension d, step), J, J + dJ, and how many pair-steps took the series / short expm1 or the full pass.
+   (any output a, dimension d, step), J and J + dJ with the off-diagonal pairs' form chosen per pair and with
+   every one in the ratio form (alternating calls), how many off-diagonal pair-steps took the ratio / bounded
+   form, how many diagonal ones' dS/dmu took ratio_dmu, and how many took the series / short expm1 or the full
+   pass.
 --steps times one moment-matching call alone at the workload's step-20 input (its input from the
 numpy path; numpy and compiled, the latter one C call (native/mm_step.c)) and the whole compiled step
 (policy, joint Gaussian, that call, chain rule; native_kernel.CompiledStep): minima of 40 calls, wall ms.
