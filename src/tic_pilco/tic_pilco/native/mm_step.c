@@ -22,13 +22,15 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
                    const double *cl, const double *Rm, const double *Qr, const double *cr, const double *am,
                    const double *bm, const double *weights, const double *s, const double *s_col,
                    const int *flags, double *S, double *sumG, double *sumu, double *U2, const double *Lb,
-                   const double *Rb, int *series_degree_out);
+                   const double *Rb, int *series_degree_out, double *row1, double *col1);
+void tic_exp_array(int n, const double *x, double *out);      /* mm_pairs.c: the kernel's vector exp */
 
 #define RATIO_FORM_MAX_EXPONENT 300.0 /* moment_matching._RATIO_FORM_MAX_EXPONENT */
 #define F_RATIO 1
 #define F_SYMMETRIC 2
 #define F_UNWEIGHTED 8
 #define F_DIRECT 16
+#define F_RATIO_DMU 32 /* flags_out only: a diagonal pair whose dS/dmu took ratio_dmu (diag_pair_bounded) */
 #define TIC_PI 3.14159265358979323846 /* M_PI is POSIX, not C99 */
 
 /* sum_i x_i (y_i when y), in four-lane partial sums (gcc keeps a plain double reduction scalar without
@@ -219,11 +221,278 @@ static double quadratic_w(int n, int nf, const double *L1, int f1, const double 
     return out;
 }
 
+/* y = L^-T b for the lower-triangular L of solve_lower (same layouts); y may not alias b. */
+static void solve_lower_T(int n, const double *L, int fortran, const double *b, double *y) {
+    if (!fortran) {                               /* row i of L holds L[i][j], j <= i: column updates */
+        memcpy(y, b, sizeof(double) * (size_t)n);
+        for (int i = n - 1; i >= 0; --i) {
+            const double *row = L + (size_t)i * n;
+            const double yi = (y[i] /= row[i]);
+            for (int j = 0; j < i; ++j) y[j] -= row[j] * yi;
+        }
+    } else {                                      /* column i holds L[j][i], j >= i: dot products */
+        for (int i = n - 1; i >= 0; --i) {        /* in vsum's four partial sums: one chain was latency-bound */
+            const double *col = L + (size_t)i * n;
+            y[i] = (b[i] - vsum(col + i + 1, y + i + 1, n - i - 1)) / col[i];
+        }
+    }
+}
+
+/* out = W_a q from quadratic_w's forward solves y = L1^-1 q, z = L2^-1 y (W = L1^-T (I - L2^-T L2^-1) L1^-1),
+ * or with W itself (nf = 0); t: 2 n doubles of scratch. Through the factors, not through the pair matrix
+ * beta beta^T - W: at cond(K) 1e12 the latter's entries are 1e4 times W's (test_mp_reference's cancelling case),
+ * and (beta M - W q) formed from its row sums kept no digit of dS/dmu. */
+static void weighted_w(int n, int nf, const double *L1, int f1, const double *L2, int f2, const double *W,
+                       const double *q, const double *y, const double *z, double *out, double *t) {
+    if (nf == 0) {
+        for (int i = 0; i < n; ++i) {
+            double s = 0.0;
+            for (int j = 0; j < n; ++j) s += W[(size_t)i * n + j] * q[j];
+            out[i] = s;
+        }
+        return;
+    }
+    const double *v = y;
+    if (nf > 1) {
+        solve_lower_T(n, L2, f2, z, t);
+        for (int i = 0; i < n; ++i) t[n + i] = y[i] - t[i];
+        v = t + n;
+    }
+    solve_lower_T(n, L1, f1, v, out);
+}
+
+/* The ratio form of an off-diagonal pair (a, b) (moment_matching._centred_exponent, issue 25):
+ *     z_ij = c0 + nu_i^T Ra nu_i + nu_j^T Rb nu_j + nu_i^T X nu_j = log(Q^ab_ij / (q^a_i q^b_j)),
+ * T = (I + Sigma P)^-1 Sigma with P = Lam_a^-1 + Lam_b^-1, formed as P^-1/2 U diag(mu / (1 + mu)) U^T P^-1/2 from
+ * P^1/2 Sigma P^1/2 = U diag(mu) U^T (no Sigma^-1, no difference), T_a = Lam_a^1/2 V_a diag(lam / (1 + lam)) V_a^T
+ * Lam_a^1/2 likewise; X = Lam_a^-1 T Lam_b^-1 = Lm^T Rm with Lm = diag(sqrt(t)) U^T P^-1/2 Lam_a^-1, Rm the same
+ * with Lam_b^-1 (|Lm nu_i| |Rm nu_j| is the Cauchy-Schwarz bound of the cross term); Ra = -1/2 Lam_a^-1 T Lam_b^-1
+ * T_a Lam_a^-1, Rb with a and b exchanged; c0 = 1/2 (log|I + S~_a| + log|I + S~_b| - sum log1p(mu)).
+ * Writes Lm, Rm, Ra (ql), Rb (qr), c0 and returns 1 when the exponent's bound c0 + max |Lm nu| max |Rm nu| is below
+ * RATIO_FORM_MAX_EXPONENT, else 0 (nothing written: the bounded form stays). VL_a = Lam_a^-1/2 V_a (mm_step's
+ * layout), nuT (D, n). work: 8 D^2 + 6 D + (D + 1) n doubles. */
+static int ratio_off_pair(int n, int D, const double *Sigma, const double *ea, const double *eb, const double *lam_a,
+                          const double *VLa, const double *lam_b, const double *VLb, double logdet_ab,
+                          const double *nuT, double *lm, double *rm, double *ql, double *qr, double *c0_out,
+                          double *work) {
+    const int DD = D * D;
+    double *A = work, *U = A + DD, *T = U + DD, *Ta = T + DD, *Tb = Ta + DD, *tmp = Tb + DD, *Lw = tmp + DD,
+           *Rw = Lw + DD, *mu = Rw + DD, *sp = mu + D, *ila = sp + D, *ilb = ila + D, *tk = ilb + D, *ev = tk + D;
+    for (int d = 0; d < D; ++d) {
+        ila[d] = 1.0 / (ea[d] * ea[d]);
+        ilb[d] = 1.0 / (eb[d] * eb[d]);
+        sp[d] = sqrt(ila[d] + ilb[d]);
+    }
+    for (int i = 0; i < D; ++i)
+        for (int j = 0; j < D; ++j) A[i * D + j] = sp[i] * Sigma[i * D + j] * sp[j];
+    tic_sym_eig(D, A, mu, U, tmp);
+    double logdet_p = 0.0;
+    for (int k = 0; k < D; ++k) {
+        const double m = mu[k] > 0.0 ? mu[k] : 0.0;      /* PSD: a -1e-17 eigenvalue is round-off */
+        tk[k] = m / (1.0 + m);
+        logdet_p += log1p(m);
+    }
+    const double c0 = 0.5 * (logdet_ab - logdet_p);
+    for (int k = 0; k < D; ++k) {
+        const double r = sqrt(tk[k]);
+        for (int d = 0; d < D; ++d) {
+            Lw[k * D + d] = r * U[d * D + k] / sp[d] * ila[d];
+            Rw[k * D + d] = r * U[d * D + k] / sp[d] * ilb[d];
+        }
+    }
+    /* the bound first: the ratio form only where exp(z) cannot overflow */
+    double l2 = 0.0, r2 = 0.0;
+    for (int side = 0; side < 2; ++side) {        /* by columns (D, n): the loops over the points vectorise */
+        double *cols = ev, *sq = ev + (size_t)D * n, mx = 0.0;
+        rows_times(D, D, n, side ? Rw : Lw, D, 1, nuT, (size_t)n, cols, (size_t)n, 0);
+        for (int i = 0; i < n; ++i) sq[i] = 0.0;
+        for (int k = 0; k < D; ++k)
+            for (int i = 0; i < n; ++i) sq[i] += cols[(size_t)k * n + i] * cols[(size_t)k * n + i];
+        for (int i = 0; i < n; ++i) mx = sq[i] > mx ? sq[i] : mx;
+        if (side) r2 = mx; else l2 = mx;
+    }
+    if (!(c0 + sqrt(l2 * r2) < RATIO_FORM_MAX_EXPONENT)) return 0;
+    for (int i = 0; i < D; ++i)
+        for (int j = 0; j < D; ++j) {
+            double t = 0.0, ta = 0.0, tb = 0.0;
+            for (int k = 0; k < D; ++k) {
+                t += U[i * D + k] * tk[k] * U[j * D + k];
+                ta += VLa[i * D + k] * (lam_a[k] / (1.0 + lam_a[k])) * VLa[j * D + k];
+                tb += VLb[i * D + k] * (lam_b[k] / (1.0 + lam_b[k])) * VLb[j * D + k];
+            }
+            T[i * D + j] = t / (sp[i] * sp[j]);
+            Ta[i * D + j] = ta * (ea[i] * ea[i]) * (ea[j] * ea[j]);
+            Tb[i * D + j] = tb * (eb[i] * eb[i]) * (eb[j] * eb[j]);
+        }
+    /* Ra = -1/2 La T Lb Ta La: tmp = T Lb Ta, then scaled; Rb = -1/2 Lb T La Tb Lb */
+    for (int side = 0; side < 2; ++side) {
+        const double *l1 = side ? ilb : ila, *l2v = side ? ila : ilb, *Tx = side ? Tb : Ta;
+        double *out = side ? qr : ql;
+        for (int i = 0; i < D; ++i)
+            for (int j = 0; j < D; ++j) {
+                double s = 0.0;
+                for (int k = 0; k < D; ++k) s += T[i * D + k] * l2v[k] * Tx[k * D + j];
+                tmp[i * D + j] = -0.5 * l1[i] * s * l1[j];
+            }
+        for (int i = 0; i < D; ++i)
+            for (int j = 0; j < D; ++j) out[i * D + j] = 0.5 * (tmp[i * D + j] + tmp[j * D + i]);
+    }
+    memcpy(lm, Lw, sizeof(double) * (size_t)DD);
+    memcpy(rm, Rw, sizeof(double) * (size_t)DD);
+    *c0_out = c0;
+    return 1;
+}
+
+/* dS_ab/dmu of a ratio pair without cancellation (moment_matching._ratio_dmu, issue 25): with r, c the row and
+ * column sums of sa_i Wt_ij expm1(z_ij) sb_j (tic_mm_moments' row1, col1), alpha_i = (2 Ra + X)^T nu_i,
+ * beta_j = (2 Rb + X^T)^T nu_j (X = Lm^T Rm, Ra = Ql, Rb = Qr of the pair), w the outputs' B^-1 nu:
+ *     sum_i r_i (w^a_i - alpha_i) + sum_j c_j (w^b_j - beta_j)
+ *     - diagonal: sum_i q_i (beta M - W q)_i (alpha_i + beta_i) + 2 sum_i (W q)_i q_i w_i  (W q by the factors)
+ *     - off-diagonal: M_b sum_i bq^a_i alpha_i + M_a sum_j bq^b_j beta_j.
+ * The sums over i of vectors linear in nu_i are taken as D x D matrices times sum_i c_i nu_i (for a diagonal pair
+ * r = c and beta_i = alpha_i: X, Ra = Rb symmetric); q, beta, Wq: output a's (diagonal pair), nwork 2 n doubles. Aal, Bbe: D x D, Nr, Nc, Nx, Ny: D of scratch. Writes dmu (D). */
+static void ratio_dmu(int n, int D, int a, int b, int p, const double *Lm, const double *Rm, const double *Ql,
+                      const double *Qr, const double *r1, const double *c1, const double *nuT, const double *wa,
+                      const double *wb, const double *bq, const double *M, const double *q,
+                      const double *beta, const double *Wq, double *nwork, double *Aal, double *Bbe, double *Nr, double *Nc, double *Nx, double *Ny, double *dmu) {
+    const size_t DD = (size_t)D * D;
+    const double *lm = Lm + p * DD, *rm = Rm + p * DD, *ql = Ql + p * DD, *qr = Qr + p * DD;
+    for (int d = 0; d < D; ++d)
+        for (int e = 0; e < D; ++e) {
+            double x = 0.0, xt = 0.0;                 /* X[d][e], X[e][d] */
+            for (int k = 0; k < D; ++k) {
+                x += lm[k * D + d] * rm[k * D + e];
+                xt += lm[k * D + e] * rm[k * D + d];
+            }
+            Aal[d * D + e] = 2.0 * ql[d * D + e] + x;
+            Bbe[d * D + e] = 2.0 * qr[d * D + e] + xt;
+        }
+    for (int d = 0; d < D; ++d) {
+        Nr[d] = vsum(r1, nuT + (size_t)d * n, n);
+        Nc[d] = a == b ? Nr[d] : vsum(c1, nuT + (size_t)d * n, n);
+    }
+    if (a == b) {
+        /* a symmetric pair: column sums = row sums (col1 not written), beta_i = alpha_i; Wq = W_a q_a (weighted_w),
+         * c = q o (beta M - W q) and Wq o q (not M beta o q - c: that difference of 1e6-sized terms kept 1e-4 of
+         * dS/dmu in test_mp_reference's cancelling case) */
+        double *c = nwork, *wqq = nwork + n;
+        for (int i = 0; i < n; ++i) {
+            c[i] = q[i] * (beta[i] * M[a] - Wq[i]);
+            wqq[i] = Wq[i] * q[i];
+        }
+        for (int d = 0; d < D; ++d) Nx[d] = vsum(c, nuT + (size_t)d * n, n);
+        for (int e = 0; e < D; ++e) {
+            const double rw = vsum(r1, wa + (size_t)e * n, n);
+            double s = 2.0 * rw - 2.0 * vsum(wqq, wa + (size_t)e * n, n);
+            for (int d = 0; d < D; ++d) s -= (Nr[d] + Nx[d]) * (Aal[d * D + e] + Bbe[d * D + e]);
+            dmu[e] = s;
+        }
+    } else {
+        for (int d = 0; d < D; ++d) {
+            Nx[d] = vsum(bq + (size_t)a * n, nuT + (size_t)d * n, n);
+            Ny[d] = vsum(bq + (size_t)b * n, nuT + (size_t)d * n, n);
+        }
+        for (int e = 0; e < D; ++e) {
+            double s = vsum(r1, wa + (size_t)e * n, n) + vsum(c1, wb + (size_t)e * n, n);
+            for (int d = 0; d < D; ++d)
+                s -= (Nr[d] + M[b] * Nx[d]) * Aal[d * D + e] + (Nc[d] + M[a] * Ny[d]) * Bbe[d * D + e];
+            dmu[e] = s;
+        }
+    }
+}
+
+/* The pair (a, b)'s dS_ab/dmu (p its index): B_ab^-1 sum_ij G_ij u_ij - (g_a M_b + M_a g_b) (the bounded form's),
+ * or for a ratio pair (flag F_RATIO) ratio_dmu's form without cancellation. sc: 2 D^2 + 4 D doubles of scratch,
+ * nwork 2 n. Writes dmu (D). */
+static void pair_dmu(int n, int D, int a, int b, int p, int flag, const double *Bab, const double *sumu,
+                     const double *g, const double *M, const double *Lm, const double *Rm, const double *Ql,
+                     const double *Qr, const double *row1, const double *col1, const double *nuT, const double *wT,
+                     const double *bq, const double *q, const double *beta, const double *Wq, double *nwork,
+                     double *sc, double *dmu) {
+    const size_t DD = (size_t)D * D, nD = (size_t)n * D;
+    const double *bab = Bab + (size_t)p * DD, *su = sumu + (size_t)p * D, *ga = g + (size_t)a * D,
+                 *gb = g + (size_t)b * D;
+    for (int i = 0; i < D; ++i) {
+        double s = 0.0;
+        for (int k = 0; k < D; ++k) s += bab[i * D + k] * su[k];
+        dmu[i] = s - (ga[i] * M[b] + M[a] * gb[i]);
+    }
+    if (flag & F_RATIO)
+        ratio_dmu(n, D, a, b, p, Lm, Rm, Ql, Qr, row1 + (size_t)p * n, col1 + (size_t)p * n, nuT, wT + nD * a,
+                  wT + nD * b, bq, M, q + (size_t)a * n, beta + (size_t)a * n, Wq + (size_t)a * n, nwork, sc,
+                  sc + DD, sc + 2 * DD, sc + 2 * DD + D, sc + 2 * DD + 2 * D, sc + 2 * DD + 3 * D, dmu);
+}
+
+/* Which off-diagonal pairs need the ratio form (issue 25). The bounded form sums
+ *     S_ab = sum_ij t_ij - M_a M_b,   t_ij = beta_a,i Q^ab_ij beta_b,j,
+ * and where the input is nearly deterministic, or beta is large against M (cond(K) high), both terms are far
+ * larger than S_ab: the rounding of every t_ij (a few u, u = 2^-53: the exp routine's <= 2 ulp, the exponent's
+ * rounding, u |x| on a term of size e^-x) is left in S_ab while S_ab itself is small. The error estimate: a row's
+ * sum (or, in the series form, a column's) accumulates its terms' errors coherently, at most
+ * u sum_j |t_ij| (the worst case), and the n rows' errors are independent, so they add as a random walk,
+ * sqrt(sum_i (u sum_j |t_ij|)^2); either order of summation:
+ *     |error S_ab| ~ u (|s_a|_2 T_b + T_a |s_b|_2),   T_a = sum_i s_ai,  |s_a|_2 = (sum_i s_ai^2)^1/2,
+ * with s_ai = |beta_a,i| r_ai and Q^ab_ij <= r_ai r_bj (Cauchy-Schwarz in the input's distribution), r_ai =
+ * E[k_a(x, x_i)^2]^1/2 = sf_a^2 |I + 2 S~_a|^-1/4 exp(-1/4 nu_i^T (Lam_a / 2 + Sigma)^-1 nu_i); M_a M_b (|M_a| <= T_a)
+ * is below it. The bounded dS_ab/dmu = B_ab^-1 sum_ij t_ij u_ij - (g_a M_b + M_a g_b) (u_ij = pa o nu_i + pb o nu_j,
+ * pa, pb in (0, 1)) carries the same estimate times the terms' weighted derivative factor
+ *     omega_ab = |B_ab^-1|_inf (Tn_a / T_a + Tn_b / T_b) + Tw_a / T_a + Tw_b / T_b,
+ * Tn_a = sum_i s_ai |nu_i|_inf, Tw_a = sum_i s_ai |w_ai|_inf (w = B^-1 nu, g_a's factor). Measured against the
+ * bounded form's actual error (bench/bench_pilco.py's workload at S0 = 0.01 I .. 100 I, against numpy's ratio
+ * form, and test_mp_reference's cases against the 60-digit reference) the estimate is 4x to 1e4x above it (error /
+ * estimate 0.26 at most for S, 0.07 for dS/dmu), never below. The pair keeps the bounded form (the faster one: its
+ * series has one or two degrees fewer, no expm1 row and column sums, no ratio_dmu) when both estimates are below
+ * OFF_PAIR_TOLERANCE times the scale the errors are judged against: max_c S_cc for S (|S_ab| <= (S_aa S_bb)^1/2:
+ * the normwise scale of S) and max_c |dS_cc/dmu|_inf for dS/dmu, both from the diagonal pairs, which are always in
+ * the ratio form and computed first. A zero, negative or NaN scale takes the ratio form. The tolerance is the 1e-6
+ * (normwise relative, against the 60-digit reference) the kernel is held to (issue 25, test_mp_reference.py). */
+#ifndef OFF_PAIR_TOLERANCE
+#define OFF_PAIR_TOLERANCE 1e-6
+#endif
+
+/* Tc: the per-output sums T, |s|_2, Tn, Tw above (4 E); returns 1 when the bounded form suffices for the pair. */
+static int off_pair_bounded(int D, int E, int grad, int a, int b, const double *Tc, const double *bab,
+                            double scale_S, double scale_dS) {
+    const double u = 0x1p-53;
+    const double *T = Tc, *T2 = Tc + E, *Tn = Tc + 2 * E, *Tw = Tc + 3 * E;
+    const double est = u * (T2[a] * T[b] + T[a] * T2[b]);
+    if (!(est <= OFF_PAIR_TOLERANCE * scale_S)) return 0;
+    if (!grad) return 1;
+    double binf = 0.0;                            /* |B_ab^-1|_inf, the largest absolute row sum */
+    for (int i = 0; i < D; ++i) {
+        double r = 0.0;
+        for (int k = 0; k < D; ++k) r += fabs(bab[i * D + k]);
+        binf = r > binf ? r : binf;
+    }
+    const double omega = binf * (Tn[a] / T[a] + Tn[b] / T[b]) + Tw[a] / T[a] + Tw[b] / T[b];
+    return est * omega <= OFF_PAIR_TOLERANCE * scale_dS;
+}
+
+/* The same estimate for a diagonal pair's dS_aa/dmu, whose bounded form B_aa^-1 sum_ij G_ij u_ij - 2 g_a M_a has
+ * G_ij = q_i (beta beta^T - W)_ij e^(z_ij) q_j, |W_ij| <= (W_ii W_jj)^1/2 (W positive definite): s_ai = (|beta_a,i| +
+ * W_ii^1/2) r_ai in T, |s|_2, Tn, Tw (Td: 4 E), u_ij = (nu_i + nu_j) / 2. The value's own |dmu|_inf is the scale: where
+ * the estimate is below OFF_PAIR_TOLERANCE of it the value is that accurate relative to itself (and so to max_c
+ * |dS_cc/dmu|); a zero or NaN value takes ratio_dmu. Returns 1 when the bounded dmu suffices. */
+static int diag_pair_bounded(int D, int E, int a, const double *Td, const double *bab, const double *dmu) {
+    const double u = 0x1p-53;
+    const double T = Td[a], T2 = Td[E + a], Tn = Td[2 * E + a], Tw = Td[3 * E + a];
+    double binf = 0.0, vmax = 0.0;
+    for (int i = 0; i < D; ++i) {
+        double r = 0.0;
+        for (int k = 0; k < D; ++k) r += fabs(bab[i * D + k]);
+        binf = r > binf ? r : binf;
+        vmax = fabs(dmu[i]) > vmax ? fabs(dmu[i]) : vmax;
+    }
+    const double est = u * 2.0 * T2 * T * (binf * Tn / T + 2.0 * Tw / T);
+    return est <= OFF_PAIR_TOLERANCE * vmax;
+}
+
 /* One moment-matching call (gaussian_moments' compiled path), normalised units.
  * Inputs: X (n, D) support points, beta (E, n), ell (E, D) lengthscales, sf2 (E), diag_w (E, n, n) the diagonal
  * pairs' matrices beta beta^T - W, W (E, n, n) (read only for outputs with nf = 0), per output nf[a] factors at
- * fac[2a], fac[2a+1] (addresses) with fortran flags ford[2a], ford[2a+1]; mu (D), Sigma (D, D); direct != 0
- * forbids the series forms (native_kernel.DIRECT).
+ * fac[2a], fac[2a+1] (addresses) with fortran flags ford[2a], ford[2a+1]; mu (D), Sigma (D, D); direct bit 0
+ * forbids the series forms (native_kernel.DIRECT); bit 1 takes the ratio form, bit 2 the bounded form for every
+ * off-diagonal pair instead of off_pair_bounded's choice (native_kernel.set_off_pair_form; tests and benchmarks).
  * Outputs: M (E), S (E, E), C (D, E); with grad dM_dm (E, D), dM_ds (E, D, D), dS_dm (E, E, D),
  * dS_ds (E, E, D, D), dC_dm (D, E, D), dC_ds (D, E, D, D), dMdm_ds (E, D, D, D); flags_out, degrees_out
  * (P = E(E+1)/2 ints each) if not NULL: each pair's flags and series degree (as native_kernel.moments). */
@@ -235,6 +504,8 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
                             int *flags_out, int *degrees_out) {
     const int P = E * (E + 1) / 2, DD = D * D;
     const size_t nD = (size_t)n * D;
+    const int ratio_everywhere = (direct >> 1) & 1, bounded_everywhere = (direct >> 2) & 1;
+    direct &= 1;
     /* per-output and per-pair scratch */
     double *nu = malloc(sizeof(double) * nD);
     double *nuT = malloc(sizeof(double) * nD * 2), *wT = malloc(sizeof(double) * nD * E);
@@ -242,10 +513,19 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
     double *q = malloc(sizeof(double) * (size_t)n * E), *bq = malloc(sizeof(double) * (size_t)n * E);
     double *sa = malloc(sizeof(double) * (size_t)n * P), *sb = malloc(sizeof(double) * (size_t)n * P);
     double *small = malloc(sizeof(double) * ((size_t)E * (3 * DD + 6 * D) + (size_t)P * (9 * DD + 3 * D + 6)
-                                              + 4 * DD + 4 * D + 2 * (size_t)n + E));
+                                              + 4 * DD + 4 * D + 2 * (size_t)n + 9 * (size_t)E));
     int *flags = malloc(sizeof(int) * (size_t)P);
-    if (!nu || !nuT || !wT || !q || !bq || !sa || !sb || !small || !flags) {
+    /* the ratio pairs' row and column sums of sa_i Wt_ij expm1(z_ij) sb_j (P x n each); ratio_off_pair's scratch */
+    double *row1 = grad ? malloc(sizeof(double) * (size_t)n * P * 2) : NULL, *col1 = row1 ? row1 + (size_t)n * P : NULL;
+    double *nwork = malloc(sizeof(double) * (8 * (size_t)DD + 6 * (size_t)D + (size_t)(D + 3) * n));
+    /* W_a q_a of the ratio outputs (dS/dmu, with grad), from quadratic_w's forward solves */
+    double *Wq = grad ? malloc(sizeof(double) * (size_t)n * E) : NULL;
+    /* quadratic_w's forward solves per output (y, z: 2 n each), kept for weighted_w where ratio_dmu is needed */
+    double *yz = grad ? malloc(sizeof(double) * (size_t)n * E * 2) : NULL;
+    if (!nu || !nuT || !wT || !q || !bq || !sa || !sb || !small || !flags || (grad && (!row1 || !Wq || !yz))
+        || !nwork) {
         free(nu); free(nuT); free(wT); free(q); free(bq); free(sa); free(sb); free(small); free(flags);
+        free(row1); free(nwork); free(Wq); free(yz);
         return -1;
     }
     double *ptr = small;
@@ -261,7 +541,7 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
     TAKE(sumG, (size_t)P); TAKE(sumu, (size_t)P * D);
     TAKE(St, DD); TAKE(V, DD); TAKE(work, DD); TAKE(Lc, DD);
     TAKE(il, D); TAKE(pinv, D); TAKE(pa, D); TAKE(pb, D);
-    TAKE(y1, n); TAKE(y2, n); TAKE(vmax_out, E);
+    TAKE(y1, n); TAKE(y2, n); TAKE(vmax_out, E); TAKE(Tc, 4 * (size_t)E); TAKE(Td, 4 * (size_t)E);
 #undef TAKE
     int rc = 0;
     for (size_t k = 0; k < nD; ++k) nu[k] = X[k] - mu[k % D];
@@ -317,6 +597,49 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
         const double Ma = vsum(bqa, NULL, n);
         for (int d = 0; d < D; ++d) ga[d] = vsum(bqa, wa + (size_t)d * n, n);
         M[a] = Ma;
+        /* the off-diagonal pairs' error estimate (off_pair_bounded): T_a, |s_a|_2, Tn_a, Tw_a from
+         * r_ai = sf_a^2 |I + 2 S~_a|^-1/4 exp(-1/4 sum_k v_k^2 / (lam_k + 1/2)) */
+        {
+            double *quad2 = nwork, l2s = 0.0, t = 0.0, t2 = 0.0, tn = 0.0, tw = 0.0;
+            double dt = 0.0, dt2 = 0.0, dtn = 0.0, dtw = 0.0;     /* the diagonal pair's: |beta_i| + W_ii^1/2 */
+            const double *Wa = W + (size_t)a * n * n;
+            for (int i = 0; i < n; ++i) quad2[i] = 0.0;
+            for (int k = 0; k < D; ++k) {
+                const double *col = vT + (size_t)k * n, h = 1.0 / (la[k] + 0.5);
+                for (int i = 0; i < n; ++i) quad2[i] += col[i] * col[i] * h;
+                l2s += log1p(2.0 * la[k]);
+            }
+            const double cr2 = log(sf2[a]) - 0.25 * l2s;
+            double *rexp = nwork + n;
+            for (int i = 0; i < n; ++i) quad2[i] = cr2 - 0.25 * quad2[i];
+            tic_exp_array(n, quad2, rexp);
+            for (int i = 0; i < n; ++i) {
+                const double ri = rexp[i], r = fabs(beta[(size_t)a * n + i]) * ri;
+                const double rd = r + sqrt(fabs(Wa[(size_t)i * n + i])) * ri;
+                double nm = 0.0, wm = 0.0;
+                for (int d = 0; d < D; ++d) {
+                    const double x = fabs(nu[(size_t)i * D + d]), w = fabs(wa[(size_t)d * n + i]);
+                    nm = x > nm ? x : nm;
+                    wm = w > wm ? w : wm;
+                }
+                t += r;
+                t2 += r * r;
+                tn += r * nm;
+                tw += r * wm;
+                dt += rd;
+                dt2 += rd * rd;
+                dtn += rd * nm;
+                dtw += rd * wm;
+            }
+            Tc[a] = t;
+            Tc[E + a] = sqrt(t2);
+            Tc[2 * E + a] = tn;
+            Tc[3 * E + a] = tw;
+            Td[a] = dt;
+            Td[E + a] = sqrt(dt2);
+            Td[2 * E + a] = dtn;
+            Td[3 * E + a] = dtw;
+        }
     }
     for (int k = 0; k < D; ++k)
         for (int a = 0; a < E; ++a) {
@@ -369,9 +692,40 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
             const double *L1 = (const double *)(size_t)fac[2 * a], *L2 = (const double *)(size_t)fac[2 * a + 1];
             extra[a] = sf2[a] - quadratic_w(n, nf[a], L1, ford[2 * a], L2, ford[2 * a + 1],
                                             W + (size_t)a * n * n, q + (size_t)a * n, y1, y2);
+            if (grad) {
+                memcpy(yz + (size_t)a * 2 * n, y1, sizeof(double) * (size_t)n);
+                memcpy(yz + (size_t)a * 2 * n + n, y2, sizeof(double) * (size_t)n);
+            }
         } else {
             extra[a] = sf2[a] - M[a] * M[a];
         }
+    }
+    /* the diagonal pairs first (their S and dS/dmu are the scales off_pair_bounded judges the off-diagonal
+     * pairs' bounded form against), then the off-diagonal ones */
+    if (tic_mm_moments(E, n, D, grad, nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, diag_w, sa, sb, flags, Spairs,
+                       grad ? sumG : NULL, grad ? sumu : NULL, grad ? U2 : NULL, Lb, Rb, degrees_out, row1, col1) != 0) {
+        rc = -1;
+        goto done;
+    }
+    double scale_S = 0.0, scale_dS = 0.0;
+    for (int a = 0; a < E; ++a) {
+        const double saa = Spairs[a] + extra[a];
+        scale_S = saa > scale_S ? saa : scale_S;
+        if (!grad) continue;
+        /* dS_aa/dmu: the bounded form's B^-1 sum G u - 2 g_a M_a, kept where diag_pair_bounded's estimate is below
+         * OFF_PAIR_TOLERANCE of the value itself, else the ratio pair's ratio_dmu (W_a q_a by the factors first) */
+        double *dmu = dS_dm + ((size_t)a * E + a) * D;
+        pair_dmu(n, D, a, a, a, 0, Bab, sumu, g, M, Lm, Rm, Ql, Qr, row1, col1, nuT, wT, bq, q, beta, Wq, nwork, St,
+                 dmu);
+        if ((flags[a] & F_RATIO) && (ratio_everywhere || !diag_pair_bounded(D, E, a, Td, Bab + (size_t)a * DD, dmu))) {
+            const double *L1 = (const double *)(size_t)fac[2 * a], *L2 = (const double *)(size_t)fac[2 * a + 1];
+            weighted_w(n, nf[a], L1, ford[2 * a], L2, ford[2 * a + 1], W + (size_t)a * n * n, q + (size_t)a * n,
+                       yz + (size_t)a * 2 * n, yz + (size_t)a * 2 * n + n, Wq + (size_t)a * n, nwork);
+            pair_dmu(n, D, a, a, a, flags[a], Bab, sumu, g, M, Lm, Rm, Ql, Qr, row1, col1, nuT, wT, bq, q, beta, Wq,
+                     nwork, St, dmu);
+            flags[a] |= F_RATIO_DMU;              /* after the diagonal pairs' tic_mm_moments: flags_out only */
+        }
+        for (int d = 0; d < D; ++d) scale_dS = fabs(dmu[d]) > scale_dS ? fabs(dmu[d]) : scale_dS;
     }
     int p = E;
     for (int a = 0; a < E; ++a)
@@ -418,12 +772,33 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
             memcpy(sb + (size_t)p * n, beta + (size_t)b * n, sizeof(double) * (size_t)n);
             flags[p] = F_UNWEIGHTED | (direct ? F_DIRECT : 0);
             extra[p] = -M[a] * M[b];
+            if (!bounded_everywhere
+                && (ratio_everywhere || !off_pair_bounded(D, E, grad, a, b, Tc, bab, scale_S, scale_dS))
+                && ratio_off_pair(n, D, Sigma, ea, eb, lam + (size_t)a * D, VL + (size_t)a * DD, lam + (size_t)b * D,
+                                  VL + (size_t)b * DD, log1p_sum[a] + log1p_sum[b], nuT, lm, rm, ql, qr, cl + p,
+                                  nwork)) {
+                /* the ratio form (issue 25): z_ij = log(Q_ij / (q^a_i q^b_j)), S_ab = sum_ij bq^a_i expm1(z_ij) bq^b_j;
+                 * G = bq^a exp(z) bq^b is the bounded form's G, so am, bm and Bab (dS/dSigma) stay */
+                cr[p] = 0.0;
+                memcpy(lb, lm, sizeof(double) * (size_t)DD);
+                memcpy(rb, rm, sizeof(double) * (size_t)DD);
+                memcpy(sa + (size_t)p * n, bq + (size_t)a * n, sizeof(double) * (size_t)n);
+                memcpy(sb + (size_t)p * n, bq + (size_t)b * n, sizeof(double) * (size_t)n);
+                flags[p] |= F_RATIO;
+                extra[p] = 0.0;
+            }
         }
     if (flags_out) memcpy(flags_out, flags, sizeof(int) * (size_t)P);
-    if (tic_mm_moments(P, n, D, grad, nu, Lm, Ql, cl, Rm, Qr, cr, am, bm, diag_w, sa, sb, flags, Spairs,
-                       grad ? sumG : NULL, grad ? sumu : NULL, grad ? U2 : NULL, Lb, Rb, degrees_out) != 0) {
-        rc = -1;
-        goto done;
+    if (P > E) {
+        const size_t o = (size_t)E * DD, od = (size_t)E * D, on = (size_t)E * n;
+        if (tic_mm_moments(P - E, n, D, grad, nu, Lm + o, Ql + o, cl + E, Rm + o, Qr + o, cr + E, am + od, bm + od,
+                           NULL, sa + on, sb + on, flags + E, Spairs + E, grad ? sumG + E : NULL,
+                           grad ? sumu + od : NULL, grad ? U2 + o : NULL, Lb + o, Rb + o,
+                           degrees_out ? degrees_out + E : NULL, row1 ? row1 + on : NULL,
+                           col1 ? col1 + on : NULL) != 0) {
+            rc = -1;
+            goto done;
+        }
     }
     p = 0;
     for (int pass = 0; pass < 2; ++pass)
@@ -466,15 +841,12 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
     for (int pass = 0; pass < 2; ++pass)
         for (int a = 0; a < E; ++a)
             for (int b = a + pass; b < (pass ? E : a + 1); ++b, ++p) {
-                const double *bab = Bab + (size_t)p * DD, *u2 = U2 + (size_t)p * DD, *su = sumu + (size_t)p * D;
-                const double *ga = g + (size_t)a * D, *gb = g + (size_t)b * D;
+                const double *bab = Bab + (size_t)p * DD, *u2 = U2 + (size_t)p * DD;
                 const double *ha = H + (size_t)a * DD, *hb = H + (size_t)b * DD;
                 double *dmu = dS_dm + ((size_t)a * E + b) * D, *dsg = dS_ds + ((size_t)a * E + b) * DD;
-                for (int i = 0; i < D; ++i) {
-                    double s = 0.0;
-                    for (int k = 0; k < D; ++k) s += bab[i * D + k] * su[k];
-                    dmu[i] = s - (ga[i] * M[b] + M[a] * gb[i]);
-                }
+                if (pass)                                   /* the diagonal pairs' before the off-diagonal setup */
+                    pair_dmu(n, D, a, b, p, flags[p], Bab, sumu, g, M, Lm, Rm, Ql, Qr, row1, col1, nuT, wT, bq, q,
+                             beta, Wq, nwork, St, dmu);
                 double *xw = Xw + (size_t)p * DD;           /* B^-1 U2 B^-1 */
                 for (int i = 0; i < D; ++i)
                     for (int j = 0; j < D; ++j) {
@@ -519,6 +891,7 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
         }
 done:
     free(nu); free(nuT); free(wT); free(q); free(bq); free(sa); free(sb); free(small); free(flags);
+    free(row1); free(nwork); free(Wq); free(yz);
     return rc;
 }
 
