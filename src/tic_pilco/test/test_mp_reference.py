@@ -48,7 +48,10 @@ COMPILED_TOL = {**{k: 3 * v for k, v in NUMPY_TOL.items()},
                                  # entries 2e11, carries eps of them: numpy's sum is 2.6e-7 there by its order, and
                                  # 0.2-1.7e-6 for either code over 6 permutations of the support points)
                 "dS_dm": 1e-7,   # 3.1e-8 (cancelling, spread 1e-4; was 64 before)
-                "dS_ds": 5e-6}   # 1.3e-6 (cancelling, spread 1e-6: still B^-1 U2 B^-1 - M H in C; gp0d 1.6e-6)
+                "dS_ds": 2e-5}   # 7.0e-6 (cancelling, spread 1e-6: still B^-1 U2 B^-1 - M H in C, whose round-off
+                                 # depends on the support points' order and on OpenBLAS's kernel for the inputs:
+                                 # max 5.1 / 7.0 / 5.1e-6, median 2.7 / 1.5 / 2.7e-6 over 16 orders with
+                                 # OPENBLAS_CORETYPE Haswell / SkylakeX / Zen, on an AMD EPYC; gp0d 1.6e-6)
 # where pilco-matlab's gp0d is within 1e-6 (the benign case, 4e-11 at worst, docs/pilco.md "Accuracy") the
 # compiled kernel must be within 3e-11 in S and dS/dm: there it keeps the bounded form of the off-diagonal pair
 # and of the diagonal pairs' dS/dmu (mm_step.c off_pair_bounded, diag_pair_bounded: error estimates ~2e-11 of the

@@ -451,7 +451,7 @@ static void series_pair(int n, int D, int Dg, int p, int pg, int ratio, const do
     /* exp (and expm1) of the row and column terms by the kernel's vector routine, a block of LANES at a time
      * (the padding's arguments 0: exp 1, expm1 0, zeroed below) */
     for (int i = 0; i < np; i += LANES) {
-        vd xr = {0.0}, xc = {0.0}, e1, m1, e2, m2;
+        vd xr = {0.0}, xc = {0.0}, e1, e2, m1 = {0.0}, m2 = {0.0};  /* m1, m2 read only in the ratio form; zeroed so the compiler can see it */
         for (int l = 0; l < LANES; ++l)
             if (i + l < n) { xr[l] = row[i + l] - rmax; xc[l] = col[i + l] - cmax; }
         exp_expm1(xr, &e1, &m1, ratio);             /* expm1 only for the ratio form's split */
