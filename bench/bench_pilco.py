@@ -16,7 +16,10 @@ Standalone: python bench/bench_pilco.py [--repeats N] [--quick] [--profile] [--b
    the numpy path, beside numpy's own round-off (the same GP with its support points permuted).
 6. (only when asked: --sections 6) The spread suite (issue 25): the workload with S0 = c I, c from 0.01
    (the library's, near-deterministic) to 100, compiled: the largest predicted input std_d / l_ad
-   (any output a, dimension d, step), J, J + dJ, and how many pair-steps took the series / short expm1 or the full pass.
+   (any output a, dimension d, step), J and J + dJ with the off-diagonal pairs' form chosen per pair and with
+   every one in the ratio form (alternating calls), how many off-diagonal pair-steps took the ratio / bounded
+   form, how many diagonal ones' dS/dmu took ratio_dmu, and how many took the series / short expm1 or the full
+   pass.
 --steps times one moment-matching call alone at the workload's step-20 input (its input from the
 numpy path; numpy and compiled, the latter one C call (native/mm_step.c)) and the whole compiled step
 (policy, joint Gaussian, that call, chain rule; native_kernel.CompiledStep): minima of 40 calls, wall ms.
@@ -130,16 +133,21 @@ def min_ms(fn, calls: int = 40) -> float:
     return best * 1e3
 
 
-def series_degrees(model, policy, cost, s0=None, quiet: bool = False):
+def series_degrees(model, policy, cost, s0=None, quiet: bool = False, grad: bool = False):
     """Which form each output pair took at each of the 40 steps of one J (native_kernel.gaussian_moments'
     degrees_out and flags_out): counts of the off-diagonal pairs' series degree (-1: the entry-by-entry pass)
     and of the ratio pairs' short expm1 degree (0: the full exp routine). Taken on the step-by-step path
     (propagate_step, each moment-matching call one C call), whose inputs are the C trajectory's up to round-off.
-    s0: the initial state covariance (default the workload's S0). Returns (off, ratio, spread): the two counts
-    and the largest ratio predicted input std_d / lengthscale_ad (over outputs a, dimensions d, steps)."""
+    s0: the initial state covariance (default the workload's S0). Returns (off, ratio, spread, off_ratio): the
+    two counts, the largest ratio predicted input std_d / lengthscale_ad (over outputs a, dimensions d, steps)
+    and (off-diagonal pair-steps in the ratio form (mm_step.c off_pair_bounded; the rest the bounded form),
+    diagonal pair-steps whose dS/dmu took ratio_dmu (diag_pair_bounded; 0 without grad)). grad: which call's
+    choice is counted (J + dJ's also bounds dS/dmu's cancellation, so it may take the ratio form where J's does
+    not)."""
     original = native_kernel.gaussian_moments
     off, ratio = {}, {}
     spread = [0.0]
+    off_ratio = [0, 0]
 
     def record(gp, mu, Sigma, grad, **k):
         spread[0] = max(spread[0], float(np.max(np.sqrt(np.diag(Sigma))[None, :] / gp.lengthscales)))
@@ -149,7 +157,10 @@ def series_degrees(model, policy, cost, s0=None, quiet: bool = False):
         for p, flag in enumerate(flags):
             if flag & native_kernel.UNWEIGHTED:
                 off[int(deg[p])] = off.get(int(deg[p]), 0) + 1
-            elif flag & native_kernel.RATIO:
+                off_ratio[0] += bool(flag & native_kernel.RATIO)
+            else:
+                off_ratio[1] += bool(flag & native_kernel.RATIO_DMU)
+            if not flag & native_kernel.UNWEIGHTED and flag & native_kernel.RATIO:
                 short = -1 - int(deg[p])
                 ratio[short] = ratio.get(short, 0) + 1
         return out
@@ -159,7 +170,7 @@ def series_degrees(model, policy, cost, s0=None, quiet: bool = False):
     compiled_step = propagation._compiled_step
     propagation._compiled_step = lambda *a: None        # the step by step path, whose calls can be watched
     try:
-        predict_trajectory(policy, model, cost, M0, S0 if s0 is None else s0, 40, grad=False)
+        predict_trajectory(policy, model, cost, M0, S0 if s0 is None else s0, 40, grad=grad)
     finally:
         native_kernel.gaussian_moments = original
         propagation._compiled_step = compiled_step
@@ -169,7 +180,9 @@ def series_degrees(model, policy, cost, s0=None, quiet: bool = False):
               ", ".join(f"{d}: {c}" for d, c in sorted(off.items())))
         print("  ratio pairs, short expm1 degree (0: full exp routine) x count:",
               ", ".join(f"{d}: {c}" for d, c in sorted(ratio.items())))
-    return off, ratio, spread[0]
+        print(f"  off-diagonal pairs in the ratio form: {off_ratio[0]} of {sum(off.values())}"
+              + (f"; diagonal pairs' dS/dmu by ratio_dmu: {off_ratio[1]}" if grad else ""))
+    return off, ratio, spread[0], off_ratio
 
 
 # issue 25: the workload's initial covariance S0 = c I for these c, from the library's near-deterministic
@@ -178,19 +191,42 @@ SPREAD_SUITE = (0.01, 0.1, 1.0, 10.0, 100.0)
 
 
 def spread_suite(model, policy, cost, repeats: int) -> None:
-    """J and J + dJ (compiled) and the share of pair-steps per form, per initial covariance of SPREAD_SUITE."""
-    print("| S0 | max std_d / l_ad | J [s] | J + dJ [s] | off-diagonal pair-steps: series "
-          "/ pass | diagonal pair-steps: short expm1 / full exp |")
-    print("|---|---|---|---|---|---|")
+    """J and J + dJ (compiled) and the share of pair-steps per form, per initial covariance of SPREAD_SUITE: the
+    off-diagonal pairs' ratio / bounded form (in J's calls and in J + dJ's), their series / pass, the diagonal
+    pairs' short expm1 / full exp. J and J + dJ with the form chosen per pair (the default) and with every
+    off-diagonal pair in the ratio form (native_kernel.set_off_pair_form("ratio"), branch i25kernel's kernel),
+    the two calls alternating (same load), medians of CPU seconds."""
+    print("| S0 | max std_d / l_ad | J [s] chosen / all ratio | J + dJ [s] chosen / all ratio | off-diagonal "
+          "pair-steps, ratio / bounded form: J, J + dJ | diagonal pair-steps' dS/dmu, ratio / bounded | "
+          "off-diagonal: series / pass | diagonal: short expm1 / full exp |")
+    print("|---|---|---|---|---|---|---|---|")
     for c in SPREAD_SUITE:
         s0 = c * np.eye(4)
-        off, ratio, spread = series_degrees(model, policy, cost, s0, quiet=True)
+        off, ratio, spread, (off_ratio, _) = series_degrees(model, policy, cost, s0, quiet=True)
+        off_ratio_grad, diag_dmu = series_degrees(model, policy, cost, s0, quiet=True, grad=True)[3]
         use("compiled")
-        t = [cpu_median(lambda g=g, s0=s0: predict_trajectory(policy, model, cost, M0, s0, 40, grad=g), repeats)
-             for g in (False, True)]
+        t = {}
+        for g in (False, True):
+            def run(g=g, s0=s0):
+                return predict_trajectory(policy, model, cost, M0, s0, 40, grad=g)
+
+            for form in (None, "ratio"):                              # warm-up of each
+                native_kernel.set_off_pair_form(form)
+                run()
+            for _ in range(repeats):
+                for form in (None, "ratio"):
+                    native_kernel.set_off_pair_form(form)
+                    t0 = time.process_time()
+                    run()
+                    t.setdefault((g, form), []).append(time.process_time() - t0)
+            native_kernel.set_off_pair_form(None)
+        t = {k: statistics.median(v) for k, v in t.items()}
         n_off, n_ratio = sum(off.values()), sum(ratio.values())
-        print(f"| {c:g} I | {spread:.3g} | {t[0]:.3f} | {t[1]:.3f} | {n_off - off.get(-1, 0)} / {off.get(-1, 0)} "
-              f"of {n_off} | {n_ratio - ratio.get(0, 0)} / {ratio.get(0, 0)} of {n_ratio} |")
+        print(f"| {c:g} I | {spread:.3g} | {t[False, None]:.3f} / {t[False, 'ratio']:.3f} | {t[True, None]:.3f} / "
+              f"{t[True, 'ratio']:.3f} | {off_ratio} / {n_off - off_ratio}, {off_ratio_grad} / "
+              f"{n_off - off_ratio_grad} | {diag_dmu} / {n_ratio - diag_dmu} | "
+              f"{n_off - off.get(-1, 0)} / {off.get(-1, 0)} of {n_off} | "
+              f"{n_ratio - ratio.get(0, 0)} / {ratio.get(0, 0)} of {n_ratio} |")
 
 
 def step_times(model, policy, cost, backends):
