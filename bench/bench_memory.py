@@ -2,7 +2,7 @@
 
 Standalone: python bench/bench_memory.py [--rollouts N] [--no-graph] [--no-pilco]
 
-1. One PILCO policy update at the hand problem's size (bench_pilco.one_update: state 4, action 3,
+1. One PILCO policy update at the hand problem's size (bench_pilco.hand_update: state 4, action 3,
    linear policy, TIC cost) for 11 and for 22 rollouts of 15 steps. Each update runs in a fresh
    interpreter. It reports the peak of the Python-visible allocations (tracemalloc, which numpy
    reports to), i.e. the algorithm's working memory, and the process's peak resident set
@@ -46,7 +46,7 @@ def _update_child(n_rollouts: int, baseline: bool) -> None:
     tracemalloc.start()
     seconds = 0.0
     if not baseline:
-        seconds, _ = bench_pilco.one_update("linear", seed=0, horizon=15, n_rollouts=n_rollouts, max_iter=50)
+        seconds, _, _ = bench_pilco.hand_update(seed=0, n_rollouts=n_rollouts, horizon=15, max_iter=50)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     print(json.dumps({"traced_peak": peak, "maxrss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
