@@ -240,11 +240,7 @@ def _bfgs_line_search(objective, theta0, max_line_searches: int, max_evals: int)
         if point.a > 0 and point.f <= f:
             x_new, g_new = x + point.a * direction, point.g
             if ok:
-                t, y = x_new - x, g_new - g
-                ty = float(t @ y)
-                if ty > 0:                           # the Wolfe slope condition makes it so; guard round-off
-                    Hy = H @ y
-                    H = H + (ty + y @ Hy) / ty ** 2 * np.outer(t, t) - (np.outer(Hy, t) + np.outer(t, Hy)) / ty
+                H = _bfgs_inverse_update(H, x_new - x, g_new - g)
             x, f, g = x_new, point.f, g_new
             step = point.a
         if not ok:
@@ -258,6 +254,33 @@ def _bfgs_line_search(objective, theta0, max_line_searches: int, max_evals: int)
         slope = float(direction @ g)
     return PolicyOptimResult(theta=x, J=f, J_initial=J0, n_iterations=searches, n_evaluations=n_evals[0],
                              status=status, message=message)
+
+
+# Below this curvature t.y the update's 1 / (t.y)^2 loses precision and, below about 2e-162, is 1 / 0.
+_SMALL_CURVATURE = 1e-150
+
+
+def _bfgs_inverse_update(H: np.ndarray, t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """BFGS's update of the inverse Hessian H for the step t and the gradient change y (minimize.m's
+    form): H + (t.y + y'Hy) / (t.y)^2 t t' - (H y t' + t y'H) / t.y, so that the new H maps y to t.
+
+    H is returned unchanged when the curvature t.y is not positive (the Wolfe slope condition makes
+    it positive; round-off can undo that) or when 1 / t.y is not finite. Where t.y is so small that
+    its square underflows (a flat stretch of J on a tiny step: a Table I trial of Visual RL raised
+    ZeroDivisionError here) the same update is taken with rho = 1 / t.y in place of the square."""
+    ty = float(t @ y)
+    if not ty > 0.0:
+        return H
+    Hy = H @ y
+    if ty > _SMALL_CURVATURE:                        # the form the runs before this guard used, bit for bit
+        return H + (ty + y @ Hy) / ty ** 2 * np.outer(t, t) - (np.outer(Hy, t) + np.outer(t, Hy)) / ty
+    rho = 1.0 / ty
+    if not np.isfinite(rho):
+        return H
+    with np.errstate(over="ignore", invalid="ignore"):
+        u = rho * t                                  # t / t.y: each factor of a product stays in range
+        updated = H + (1.0 + rho * float(y @ Hy)) * np.outer(u, t) - (np.outer(Hy, u) + np.outer(u, Hy))
+    return updated if np.all(np.isfinite(updated)) else H
 
 
 def _line_search(evaluate, x0, f0, g0, d, s0, a, max_evals):
