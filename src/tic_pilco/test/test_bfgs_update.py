@@ -3,14 +3,15 @@
 Oracle: the product form (I - rho t y') H (I - rho y t') + rho t t' (Nocedal & Wright, eq. 6.17),
 algebraically equal to the expanded form the module uses, computed here independently, on unit-scale
 vectors, with the step's scale put back by hand (the product form is unchanged when t and y are scaled,
-its last term scales by alpha / beta). The tiny-curvature case is the one that raised ZeroDivisionError in
-five Visual RL + minimize_search + prev_command trials of each object (t.y about 1e-170, so (t.y)^2 = 0).
+its last term scales by alpha / beta). The tiny-curvature case divided by zero before ((t.y)^2 = 0).
+And the search itself where |g|^2 underflows: five Visual RL + minimize_search + prev_command trials of
+each object raised ZeroDivisionError on 1 / |g| there (Table I, e574f1e).
 """
 
 import numpy as np
 import pytest
 
-from tic_pilco.optimize import _bfgs_inverse_update
+from tic_pilco.optimize import OptimStatus, _bfgs_inverse_update, _bfgs_line_search
 
 
 def product_form(H, t, y):
@@ -74,3 +75,33 @@ def test_no_update_when_one_over_the_curvature_overflows():
     y = np.array([1e-120, 0.0, 0.0])                                      # t.y = 1e-320 (subnormal), 1 / t.y = inf
     assert float(t @ y) > 0.0
     assert _bfgs_inverse_update(H, t, y) is H
+
+
+@pytest.mark.parametrize("scale", [1e-170, 1e-200, 1e-300])
+def test_a_gradient_whose_square_underflows_ends_the_search_as_stationary(scale):
+    """J = 1 + scale * sum(theta): g is not zero, but g.g underflows, so no descent can be measured."""
+    direction = np.linspace(1.0, 2.0, 6)
+    calls = []
+
+    def objective(theta):
+        calls.append(theta.copy())
+        return 1.0 + scale * float(direction @ theta), scale * direction
+
+    theta0 = np.full(6, 0.3)
+    result = _bfgs_line_search(objective, theta0, max_line_searches=20, max_evals=30)
+    assert result.status is OptimStatus.CONVERGED
+    np.testing.assert_array_equal(result.theta, theta0)          # nothing measurable to improve: stays put
+    assert result.J == pytest.approx(1.0 + scale * float(direction @ theta0))
+
+
+def test_the_search_still_descends_where_the_gradient_is_small_but_representable():
+    """The guard acts only below float's range: a gradient of 1e-100 (|g|^2 = 1e-200) still moves theta."""
+    target = np.array([1.0, -2.0, 0.5])
+
+    def objective(theta):
+        r = theta - target
+        return 1e-100 * float(r @ r), 2e-100 * r
+
+    result = _bfgs_line_search(objective, np.zeros(3), max_line_searches=30, max_evals=30)
+    assert result.status is not OptimStatus.CONVERGED or np.linalg.norm(result.theta - target) < 1e-6
+    assert np.linalg.norm(result.theta - target) < 0.5 * np.linalg.norm(target)

@@ -234,6 +234,12 @@ def _bfgs_line_search(objective, theta0, max_line_searches: int, max_evals: int)
                 status, message = OptimStatus.CONVERGED, "zero gradient"
                 break
             direction, slope, norm = -g, -float(g @ g), float(np.linalg.norm(g))   # not a descent direction
+            if norm == 0.0 or not slope < 0.0:
+                # g is not zero but |g|^2 underflows (entries below ~1e-162: J flat where a rollout's cost
+                # saturates; five Visual RL + minimize_search + prev_command trials of each object divided
+                # by this norm): no descent is measurable in float, so this is a stationary point
+                status, message = OptimStatus.CONVERGED, "gradient below floating-point resolution (|g|^2 underflows)"
+                break
         step = max(min(step, 1.0 / norm), 1e-7 / norm)   # at most unit length in parameter space
         point, ok = _line_search(evaluate, x, f, g, direction, slope, step, max_evals)
         searches += 1
@@ -266,8 +272,8 @@ def _bfgs_inverse_update(H: np.ndarray, t: np.ndarray, y: np.ndarray) -> np.ndar
 
     H is returned unchanged when the curvature t.y is not positive (the Wolfe slope condition makes
     it positive; round-off can undo that) or when 1 / t.y is not finite. Where t.y is so small that
-    its square underflows (a flat stretch of J on a tiny step: a Table I trial of Visual RL raised
-    ZeroDivisionError here) the same update is taken with rho = 1 / t.y in place of the square."""
+    its square underflows (below about 2e-162: a flat stretch of J, a tiny step) the same update is
+    taken with rho = 1 / t.y in place of the square, which would otherwise divide by zero."""
     ty = float(t @ y)
     if not ty > 0.0:
         return H
