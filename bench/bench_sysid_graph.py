@@ -6,8 +6,8 @@ Starts the graph on sim_hand (the object file's constants with --nominal; else r
 --sim-seed, as a trial's hand is: tic_experiment's start_rollout_nodes), runs `excite_graph` in it
 (reflex on, every rollout recorded by the rollout executor), stops the graph, runs `identify` on the
 recordings as a user would, and compares each fitted constant with the simulated hand's own (the FSR
-gains as true / calibrated gain). Randomised, the constants identify does not fit (mass, radius,
-finger stiffness, rolling arms, the FSRs' placement) stay the object file's while sim_hand's are drawn
+gains as true / calibrated gain; comparable_truth). Randomised, the constants identify does not fit (mass,
+radius, the force saturations, the thumb's rolling arm) stay the object file's while sim_hand's are drawn
 around them, as on a real hand measured with some error. The graph's camera latency has no single
 true value here (the tracker's processing behind the frame's stamp), so it is printed, not judged.
 """
@@ -29,10 +29,27 @@ def true_values(spec, sim_seed: int | None) -> dict:
 
     params = params_from_object(spec) if sim_seed is None else randomized_params(spec, sim_seed)
     values = dict(zip([p.name for p in DEFAULT_PARAMETERS], nominal_values(DEFAULT_PARAMETERS, params), strict=True))
-    for i, finger in enumerate(("thumb", "index", "middle")):
-        values[f"fsr_gain_{finger}"] = params.fsr_gain[i] / params.fsr_calibration_gain[i]
+    values.update(comparable_truth(params, params_from_object(spec)))
     values.pop("camera_latency_s", None)
     return values
+
+
+def comparable_truth(params, nominal) -> dict:
+    """The hand `params`'s values of the combinations identify can know, with `nominal` (the object file's)
+    for the constants it keeps: the FSR gain as true / calibrated gain x F_sat / the file's F_sat and the
+    stiffness / that ratio (the readings know g F_sat and k / F_sat), the rolling gain G_roll a_thumb / the
+    file's a_thumb and the fingers' arms relative to the thumb's (R1 knows only those; parameters.py)."""
+    from tic_sysid.parameters import DEFAULT_PARAMETERS
+
+    names = {p.name for p in DEFAULT_PARAMETERS}
+    thumb = params.roll_arm[0] / nominal.roll_arm[0]
+    values = {"roll_gain_rad": params.roll_gain_rad * thumb}
+    for i, finger in enumerate(("thumb", "index", "middle")):
+        saturation = params.force_saturation_n[i] / nominal.force_saturation_n[i]
+        values[f"fsr_gain_{finger}"] = params.fsr_gain[i] / params.fsr_calibration_gain[i] * saturation
+        values[f"finger_stiffness_{finger}"] = params.finger_stiffness_n_per_m[i] / saturation
+        values[f"roll_arm_{finger}"] = params.roll_arm[i] / thumb
+    return {name: value for name, value in values.items() if name in names}
 
 
 def main(argv=None) -> int:

@@ -126,14 +126,13 @@ def test_recordings_stamped_in_epoch_seconds_read_as_those_stamped_near_zero(tmp
 
 def test_a_constant_is_added_by_one_line(cup):
     _, base, _ = cup
-    extra = DEFAULT_PARAMETERS + (FitParameter("finger_stiffness_index", "physical.finger_stiffness_n_per_m[1]",
-                                               (150.0, 400.0), unit="N/m"),)
+    extra = DEFAULT_PARAMETERS + (FitParameter("force_saturation_index", "physical.force_saturation_n[1]",
+                                               (2.0, 8.0), unit="N"),)
     values = nominal_values(extra, base)
-    assert values[-1] == base.finger_stiffness_n_per_m[1]
-    values[-1] = 321.0
+    assert values[-1] == base.force_saturation_n[1]
+    values[-1] = 3.21
     params, observation = apply(extra, values, base)
-    assert params.finger_stiffness_n_per_m == (base.finger_stiffness_n_per_m[0], 321.0,
-                                               base.finger_stiffness_n_per_m[2])
+    assert params.force_saturation_n == (base.force_saturation_n[0], 3.21, base.force_saturation_n[2])
     with pytest.raises(ValueError, match="where"):
         FitParameter("x", "physical.no such", (0.1, 1.0))
 
@@ -254,3 +253,40 @@ def test_the_likelihood_describes_the_recordings_and_the_intervals_hold_the_trut
                                                                               hidden_draw.expected_gap)
     inside = sum(hidden_draw.covered.values())
     assert inside >= len(hidden_draw.covered) - 2, hidden_draw.covered
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)   # 5 rollouts of 8 s recorded (~5 s) and one fit of 23 constants (~1-3 min)
+def test_a_trials_randomised_hand_is_identified_with_its_fsr_placement_and_rolling_arms(tmp_path, cup):
+    """The hidden hand is a trial's (hand_model.randomized_params(cup, 7): mass, stiffness, force
+    saturation, rolling arms, FSR gains and the FSRs' placement drawn around the object file's), which
+    identify fits with the object file's values for what it does not fit. Before the FSR contact
+    offsets, the fingers' rolling arms and stiffness were fitted, -log L stayed at ~23 million on these
+    recordings (the thumb's FSR 4.7 mm off the file's placement) and ~73,000 with the offsets alone,
+    against ~11,500 the noise model expects. The oracle is the hidden hand itself: the fit must be
+    consistent with the noise model, and the placement and the arms must hold the truth inside their
+    95 % intervals, within 0.2 mm and 1 %. The object's radius is kept at the file's (identify does
+    not fit it: a 1.7 % error moves the offsets by 0.1 mm, parameters.py)."""
+    from tic_hand_driver.hand_model import randomized_params
+    from tic_sysid.fit import Identification
+    from tic_sysid.synthetic import calibration_for
+
+    spec, base, calibration = cup
+    hidden = replace(randomized_params(spec, 7), radius_m=base.radius_m)
+    assert abs(hidden.fsr_contact_offset_m[0] - base.fsr_contact_offset_m[0]) > 0.004   # far off the file's
+    for i in range(5):
+        record_excitation(tmp_path / f"r{i}.mcap", hidden, 7000 + i, calibration_for(calibration, base, hidden),
+                          CameraTruth(0.03), ExcitationSettings(duration_s=8.0))
+    recordings, rejected = load_recordings(sorted(tmp_path.glob("*.mcap")), base.drop_distance_m)
+    assert len(recordings) == 5 and not rejected
+    result = Identification(recordings, base, progress=None).fit()
+    assert result.consistent, (result.cost, result.expected_cost, result.expected_cost_sd)
+    thumb = hidden.roll_arm[0] / base.roll_arm[0]   # (R1) knows the arms relative to the thumb's
+    truth = {**{f"fsr_contact_offset_{f}": hidden.fsr_contact_offset_m[i]
+                for i, f in enumerate(("thumb", "index", "middle"))},
+             "roll_arm_index": hidden.roll_arm[1] / thumb, "roll_arm_middle": hidden.roll_arm[2] / thumb}
+    for name, value in truth.items():
+        estimate = result.estimate(name)
+        assert estimate.identifiable and estimate.contains(value), (name, value, estimate)
+        tolerance = 0.0002 if name.startswith("fsr_contact_offset") else 0.01 * value
+        assert abs(estimate.value - value) < tolerance, (name, value, estimate.value)

@@ -63,6 +63,9 @@ MOTIONS = {
     "viscous_friction_s_per_m": "loosening the grip slowly until the object creeps (reflex on catches it)",
     "viscous_saturation_m_per_s": "a fast slide: loosen the grip quickly with the reflex off over a soft catch",
     "camera_latency_s": "fast turns seen by the camera (the lag between the strokes and the yaw)",
+    "finger_stiffness": "pressing that finger from the contact to a firm grip in small steps (the force's curvature)",
+    "roll_arm": "differential strokes of that finger alone against the thumb over the yaw range",
+    "fsr_contact_offset": "turns that carry that finger's contact to the edge of its FSR's active area and back",
 }
 
 

@@ -27,6 +27,28 @@ Why these ranges (the source of each, or "assumed" with the range it could take)
   viscous_friction_s_per_m 5-60 s/m, viscous_saturation_m_per_s 0.003-0.03 m/s: creep law (S2), assumed
       around hand_model's 20 s/m and 0.01 m/s
   camera_latency_s 0-0.2 s: the graph's yaw is 66-146 ms old (p10-p90, rollout.GRAPH_CAMERA_LATENCY_S)
+  finger_stiffness 150-400 N/m: k_i in (C2), hand_model's 250 N/m (assumed: soft enough that holding needs
+      about a third of the closing span) -40 %/+60 %; a trial's hand draws it by 8 %. Its force saturation
+      stays the object file's: the readings g F_sat tanh(k L_n (s - c) / F_sat) know g F_sat and k / F_sat
+      only, so a saturation off by x moves the fitted gain by x and the stiffness by 1 / x (the true
+      normal force differs by x; the turn's and the slide's laws alone would tell them apart)
+  Not fitted, measured without effect on the excitation's -log L: the mass (no slide in these recordings)
+      and the FSRs' calibration gain (only true / calibrated gain enters: fsr_gain)
+  Not fitted: the object's radius (measured with a ruler; a trial's hand draws it by 3 %). It moves each
+      contact's walk on its FSR (R phi / 2, C1); a 1.7 % error (randomized_params(cup, 7)) leaves the fit
+      consistent but moves the offsets by 0.1 mm and the gains by 2-3 %, outside their intervals. Fitted as
+      one more line (+-2 mm) the optimiser ended in a wrong optimum on that draw (docs/identification.md)
+  roll_arm_index, roll_arm_middle 0.75-1.1: each finger's rolling lever in (R1) relative to the thumb's
+      (docs/simulator.md: 0.8-1.0, assumed; widened by the 4 % a trial's hand draws on each arm,
+      hand_model.randomized_params). The thumb's arm stays at the object file's value: (R1) has only
+      G_roll a_thumb, a_index / a_thumb and a_middle / a_thumb, so roll_gain_rad is G_roll a_thumb / the
+      file's a_thumb. Unfitted, 4 % arms (randomized_params(cup, 7)) left -log L at 72,000 (expected ~11,500)
+  fsr_contact_offset +-6 mm around the object file's: where each contact sits on its FSR's active area
+      (fsr_model A1); the sensors are glued on by hand, 2 mm one sigma (hand_model.randomized_params,
+      docs/simulator.md "FSR contact offset"), so +-3 sigma. Unfitted, a 4.7 mm error of the thumb's moved
+      its readings near the strip's edge so far that -log L was 23.5 million against ~11,000 expected
+      (docs/identification.md "Constants identify must fit"). Identifiable only from motions that carry a
+      contact to the strip's edge (the share of its force on the active area then depends on it)
 """
 
 from __future__ import annotations
@@ -105,6 +127,12 @@ DEFAULT_PARAMETERS: tuple[FitParameter, ...] = (
     FitParameter("viscous_friction_s_per_m", "physical.viscous_friction_s_per_m", (5.0, 60.0), unit="s/m"),
     FitParameter("viscous_saturation_m_per_s", "physical.viscous_saturation_m_per_s", (0.003, 0.03), unit="m/s"),
     FitParameter("camera_latency_s", "observation.camera_latency_s", (0.0, 0.2), Transform.LINEAR, unit="s"),
+    *(FitParameter(f"finger_stiffness_{f}", f"physical.finger_stiffness_n_per_m[{i}]", (150.0, 400.0), unit="N/m")
+      for i, f in enumerate(("thumb", "index", "middle"))),
+    *(FitParameter(f"roll_arm_{f}", f"physical.roll_arm[{i}]", (0.75, 1.1)) for i, f in ((1, "index"), (2, "middle"))),
+    *(FitParameter(f"fsr_contact_offset_{f}", f"physical.fsr_contact_offset_m[{i}]", (-0.006, 0.006),
+                   Transform.LINEAR, unit="m", relative_to_nominal=True)
+      for i, f in enumerate(("thumb", "index", "middle"))),
 )
 
 # The observation model's constants and their values when not fitted.
