@@ -168,6 +168,29 @@ def test_rezero_service_resets_the_reference(rig, wait):
     assert latest.detected and latest.yaw == 0.0 and latest.height == 0.0
 
 
+def test_a_frame_exposed_before_a_rezero_does_not_become_the_reference(rig, wait):
+    """A frame stamped just before object/rezero (the object before the caller's re-grasp, still in the
+    camera's pipeline) is dropped; the first frame stamped after it is the reference (yaw 0). Before the
+    guard the stale frame became the reference and the later frame read 0.4 rad instead of 0."""
+    from tic_tracker.tracker_node import STALE_WINDOW_S
+
+    assert wait(lambda: rig.tracker._tracker.has_intrinsics or rig.info_pub.publish(rig.camera_info()), 3.0,
+                period=0.1)
+    assert rig.rezero.wait_for_service(timeout_sec=3.0)
+    before = rig.node.get_clock().now().nanoseconds * 1e-9
+    future = rig.rezero.call_async(Trigger.Request())
+    assert wait(future.done, 3.0) and future.result().success
+    stale = rig.image(0.1, sec=0)
+    stale.header.stamp = Time(sec=int(before - 0.2 * STALE_WINDOW_S), nanosec=0)
+    assert wait(lambda: rig.tracker.stale_frames > 0 or rig.image_pub.publish(stale), 3.0, period=0.1)
+    fresh = rig.image(0.5, sec=0)
+    fresh.header.stamp = Time(sec=int(before) + 2, nanosec=0)
+    assert publish_until(wait, rig, fresh, 0)
+    states = list(rig.states)
+    assert all(s.header.stamp.sec == fresh.header.stamp.sec for s in states), [s.header.stamp.sec for s in states]
+    assert states[0].detected and states[0].yaw == 0.0
+
+
 def test_missing_marker_gives_detected_false_and_nan(rig, wait):
     assert wait(lambda: rig.tracker._tracker.has_intrinsics or rig.info_pub.publish(rig.camera_info()), 3.0,
                 period=0.1)

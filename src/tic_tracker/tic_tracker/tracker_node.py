@@ -6,6 +6,10 @@ Publishes   object/state (tic_msgs/ObjectState) for every processed frame, detec
             object/pose (geometry_msgs/PoseStamped, marker centre in the camera frame) when detected;
             both carry the image's header (stamp and frame_id).
 Service     object/rezero (std_srvs/Trigger): the next detection becomes the yaw / height reference.
+            Frames exposed before the request (stamped up to STALE_WINDOW_S before the node's clock at
+            the request) are dropped: they show the object before the re-grasp the caller has just made,
+            and one of them taken as the reference offset every later yaw by the re-grasp's jump (measured
+            on sim_hand: three of five excitation rollouts read 7-26 deg off, docs/identification.md).
 
 All estimation is in tic_tracker.marker_pose; image decoding in tic_tracker.image_conversion.
 """
@@ -76,6 +80,12 @@ _NODE_PARAMETERS = {
 }
 
 
+# [s] how far before a re-zero a frame's stamp counts as exposed before it (and is dropped): the graph's frames
+# are 66-146 ms old when processed (docs/identification.md); a stamp further back is another clock's (a
+# replay, a test's synthetic stamps), not a stale frame, and is processed as before
+STALE_WINDOW_S = 1.0
+
+
 @dataclass(frozen=True)
 class NodeConfig:
     tracker: TrackerConfig
@@ -91,6 +101,8 @@ class TrackerNode(Node):
         self._tracker = MarkerTracker(self.config.tracker)
         self._frame_count = 0
         self._bad_images = 0
+        self._rezero_time: float | None = None   # [s] the node's clock at the last object/rezero
+        self.stale_frames = 0                     # diagnostic: frames dropped as exposed before a re-zero
         self._state_pub = self.create_publisher(
             ObjectState, "object/state", QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         self._pose_pub = self.create_publisher(
@@ -158,6 +170,12 @@ class TrackerNode(Node):
                                     throttle_duration_sec=2.0)
             return
         stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        if self._rezero_time is not None:
+            if self._rezero_time - STALE_WINDOW_S < stamp < self._rezero_time:
+                self.stale_frames += 1
+                return   # exposed before the re-zero: the object before its re-grasp, not the new reference
+            if stamp >= self._rezero_time:
+                self._rezero_time = None   # the first frame after the re-zero has come
         observation = self._tracker.process(grey, stamp)
         if observation.duplicate_ids:
             self.get_logger().warning(
@@ -196,6 +214,7 @@ class TrackerNode(Node):
 
     def _on_rezero(self, _request, response):
         self._tracker.rezero()
+        self._rezero_time = self.get_clock().now().nanoseconds * 1e-9
         response.success = True
         response.message = (f"reference cleared: the next detection becomes yaw = "
                             f"{self.config.tracker.yaw_at_reference:.4f} rad, height = 0")
