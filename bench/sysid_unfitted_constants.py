@@ -12,7 +12,8 @@ finger stiffness) unless --current. Prints -log L and its share per stream: stro
 gains' prior (gprior), yaw, height. --bags evaluates recordings made elsewhere (the graph's) instead;
 their start yaw is then each recording's first frames' mean, and the latency --latency. --fit then runs
 identify's fit (today's constants, the object file's values for the rest) on the recordings and prints
-each constant against the hidden hand's (bench_sysid_graph.comparable_truth's combinations).
+each constant against the hidden hand's (bench_sysid_graph.comparable_truth's combinations); --keep-true
+FIELD ... gives that fit the hidden hand's value of those SimParams fields instead of the object file's.
 """
 
 import argparse
@@ -46,6 +47,8 @@ def main(argv=None) -> int:
     parser.add_argument("--bags", type=Path, help="evaluate these recordings instead (a folder of .mcap)")
     parser.add_argument("--current", action="store_true", help="today's fitted set, not the one before the fix")
     parser.add_argument("--fit", action="store_true", help="then fit today's constants and compare with the truth")
+    parser.add_argument("--keep-true", nargs="*", default=[], metavar="FIELD",
+                        help="SimParams fields the fit takes from the hidden hand (e.g. radius_m)")
     args = parser.parse_args(argv)
     spec = load_object(args.object)
     base = params_from_object(spec)
@@ -102,7 +105,8 @@ def main(argv=None) -> int:
         truth = dict(zip([p.name for p in DEFAULT_PARAMETERS], nominal_values(DEFAULT_PARAMETERS, hidden),
                          strict=True))
         truth.update(comparable_truth(hidden, base), camera_latency_s=args.latency)
-        result = Identification(recordings, base, progress=None).fit()
+        known = replace(base, **{name: getattr(hidden, name) for name in args.keep_true})
+        result = Identification(recordings, known, progress=None).fit()
         print(result.summary())
         inside = []
         print("| constant | hidden hand | identified | 95 % interval | identifiable | truth inside |\n"
