@@ -45,7 +45,10 @@ from tic_sysid.replay import simulate
 Z95 = 1.959963984540054   # two-sided 95 % quantile of the standard normal
 FLAT_SIGMA = 0.25          # [prior ranges] one-sigma spread along an eigenvector that counts as flat
 STRONG_CORRELATION = 0.95
-SCREENING_STARTS = 7       # starting points spread over the prior ranges (Latin hypercube), besides the nominal
+# starting points spread over the prior ranges (Latin hypercube), besides the nominal: at least this many, and
+# one per constant (the screening batch then costs what a Jacobian batch does). With 7 for 23 constants draw
+# 102 ended 74677 above the truth's -log L in every restart; with 23 it converged (gap 52, 73 expected)
+SCREENING_STARTS = 7
 CONSISTENT_SIGMAS = 4.0    # an optimum's -log L above the noise model's expectation by more: restart
 START_YAW_RANGE_RAD = math.radians(3.0)   # the start yaw's nuisance range around the frames' mean
 NOISE_REPLICATES = 200     # redrawn recordings for the noise model's covariance (its sigmas to ~5 %)
@@ -270,7 +273,7 @@ class Identification:
     def fit(self, start=None, max_batches: int = 60, restarts: int = 3) -> FitResult:
         """The maximum-likelihood fit, from the best of a screening batch of starting points.
 
-        The screening batch (one replay of SCREENING_STARTS + 1 parameter sets: the object file's
+        The screening batch (one replay of max(SCREENING_STARTS, constants) + 1 parameter sets: the object file's
         constants or `start`, and points spread over the prior ranges) orders the starts by -log L. A fit
         whose -log L stays above what the sensors' noise model expects at an optimum (a local optimum, or
         data the model does not describe) starts again from the next screening point; a run that spent
@@ -282,7 +285,7 @@ class Identification:
         self.progress(f"fitting {len(self.parameters)} constants to {n} recordings "
                       f"({sum(r.duration for r in self.recordings):.0f} s of data)")
         first = np.clip(self.to_unit(self.nominal if start is None else start), 1e-3, 1 - 1e-3)
-        spread = qmc.LatinHypercube(len(first), seed=0).random(SCREENING_STARTS)
+        spread = qmc.LatinHypercube(len(first), seed=0).random(max(SCREENING_STARTS, len(first)))
         candidates = np.vstack([first, 0.05 + 0.9 * spread])
         candidates = np.hstack([candidates, np.full((len(candidates), n), 0.5)])
         screening = self.residuals_batch(candidates)
