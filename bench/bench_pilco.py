@@ -55,6 +55,7 @@ import numpy as np
 
 from tic_pilco import gp as gp_module
 from tic_pilco import moment_matching, native_kernel, propagation
+from tic_pilco.benchmarks.spread import input_spread
 from tic_pilco.benchmarks.toy_hand import ToyHand, hand_initial_state
 from tic_pilco.benchmarks.workload import LOG_HYP, M0, S0, workload_cost, workload_data, workload_policy
 from tic_pilco.costs import tic_cost
@@ -156,7 +157,7 @@ def series_degrees(model, policy, cost, s0=None, quiet: bool = False, grad: bool
     off_ratio = [0, 0]
 
     def record(gp, mu, Sigma, grad, **k):
-        spread[0] = max(spread[0], float(np.max(np.sqrt(np.diag(Sigma))[None, :] / gp.lengthscales)))
+        spread[0] = max(spread[0], input_spread(gp.lengthscales, Sigma))
         P = gp.beta.shape[0] * (gp.beta.shape[0] + 1) // 2
         deg, flags = np.zeros(P, dtype=np.intc), np.zeros(P, dtype=np.intc)
         out = original(gp, mu, Sigma, grad, degrees_out=deg, flags_out=flags)

@@ -100,11 +100,9 @@ def main(argv=None) -> int:
         import sys
 
         sys.path.insert(0, str(Path(__file__).parent))
-        from bench_sysid_graph import comparable_truth
+        from bench_sysid_graph import true_values
 
-        truth = dict(zip([p.name for p in DEFAULT_PARAMETERS], nominal_values(DEFAULT_PARAMETERS, hidden),
-                         strict=True))
-        truth.update(comparable_truth(hidden, base), camera_latency_s=args.latency)
+        truth = dict(true_values(spec, args.sim_seed), camera_latency_s=args.latency)
         known = replace(base, **{name: getattr(hidden, name) for name in args.keep_true})
         result = Identification(recordings, known, progress=None).fit()
         print(result.summary())

@@ -230,15 +230,13 @@ def _bfgs_line_search(objective, theta0, max_line_searches: int, max_evals: int)
     while searches < max_line_searches:
         norm = float(np.linalg.norm(direction))
         if norm == 0.0 or not slope < 0.0:
-            if not np.any(g):
-                status, message = OptimStatus.CONVERGED, "zero gradient"
-                break
             direction, slope, norm = -g, -float(g @ g), float(np.linalg.norm(g))   # not a descent direction
             if norm == 0.0 or not slope < 0.0:
-                # g is not zero but |g|^2 underflows (entries below ~1e-162: J flat where a rollout's cost
+                # g is zero, or its square underflows (entries below ~1e-162: J flat where a rollout's cost
                 # saturates; five Visual RL + minimize_search + prev_command trials of each object divided
                 # by this norm): no descent is measurable in float, so this is a stationary point
-                status, message = OptimStatus.CONVERGED, "gradient below floating-point resolution (|g|^2 underflows)"
+                status, message = OptimStatus.CONVERGED, ("zero gradient" if not np.any(g) else
+                                                          "gradient below floating-point resolution (|g|^2 underflows)")
                 break
         step = max(min(step, 1.0 / norm), 1e-7 / norm)   # at most unit length in parameter space
         point, ok = _line_search(evaluate, x, f, g, direction, slope, step, max_evals)

@@ -13,12 +13,17 @@ from tic_pilco import gp as gp_module
 from tic_pilco import native_kernel
 
 
+def input_spread(lengthscales, Sigma) -> float:
+    """One moment-matching call's max over outputs a and input dimensions d of sqrt(Sigma_dd) / l_ad."""
+    return float(np.max(np.sqrt(np.diag(Sigma))[None, :] / lengthscales))
+
+
 def max_input_spread(run) -> float:
     original = gp_module.gaussian_moments
     spread = [0.0]
 
     def record(summary, mu, Sigma, grad=True, backend=None):
-        spread[0] = max(spread[0], float(np.max(np.sqrt(np.diag(Sigma))[None, :] / summary.lengthscales)))
+        spread[0] = max(spread[0], input_spread(summary.lengthscales, Sigma))
         return original(summary, mu, Sigma, grad=grad, backend=backend)
 
     gp_module.gaussian_moments = record
