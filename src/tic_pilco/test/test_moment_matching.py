@@ -275,3 +275,28 @@ def test_bad_gaussian_inputs_get_clear_errors(full_model):
         full_model.predict_moments(M_IN, -s)
     with pytest.raises(ValueError, match="NaN"):
         full_model.predict_moments(np.array([np.nan, 0, 0]), s)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "compiled"])
+@pytest.mark.parametrize("cov_name", list(COVS))
+def test_mean_gradient_without_derivatives_is_the_finite_difference_of_the_mean(fd_model, cov_name, backend,
+                                                                                 monkeypatch):
+    """grad=False still gives dM/dm (the mean's by-product, what a J-only augmented step needs): the central
+    difference of M over m (h = 1e-5 of each input's scale; its truncation ~h^2, round-off ~1e-11 / h), and
+    bit for bit the dM_dm of grad=True. The other derivatives stay absent."""
+    from tic_pilco import native_kernel
+    if backend == "compiled" and not native_kernel.available():
+        pytest.skip("compiled kernel not built (scripts/setup.sh needs gcc)")
+    monkeypatch.setenv("TIC_PILCO_BACKEND", backend)
+    s = COVS[cov_name]
+    r = fd_model.predict_moments(M_IN, s, grad=False)
+    assert r.dM_dm is not None and r.dM_ds is None and r.dS_ds is None and r.dMdm_ds is None
+    np.testing.assert_array_equal(r.dM_dm, fd_model.predict_moments(M_IN, s, grad=True).dM_dm)
+    fd = np.empty_like(r.dM_dm)
+    for j in range(3):
+        h = 1e-5 * X_SCALE[j]
+        e = np.zeros(3)
+        e[j] = h
+        fd[:, j] = (fd_model.predict_moments(M_IN + e, s, grad=False).M
+                    - fd_model.predict_moments(M_IN - e, s, grad=False).M) / (2 * h)
+    np.testing.assert_allclose(r.dM_dm, fd, rtol=1e-6, atol=1e-7 * np.abs(fd).max())

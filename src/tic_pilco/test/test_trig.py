@@ -23,6 +23,7 @@ References and tolerances:
   test_propagation.py).
 """
 
+import dataclasses
 import math
 
 import numpy as np
@@ -278,3 +279,39 @@ def test_learner_with_angle_indices_builds_augmented_training_data():
     with pytest.raises(ValueError, match="state_dim=3"):
         PilcoLearner(RBFPolicy(2, 1, -2.5, 2.5), SCENARIO.cost(), GPDynamicsModel, 5, np.zeros(2),
                      0.01 * np.eye(2), angle_indices=[1])
+
+
+class _GradOnlyMeanGradient:
+    """A duck-typed dynamics model that, like an older or a third-party one, gives no dM_dm without grad."""
+
+    def __init__(self, model):
+        self.model, self.calls = model, []
+
+    def predict_moments(self, m, s, grad=True):
+        self.calls.append(grad)
+        r = self.model.predict_moments(m, s, grad=grad)
+        return r if grad else dataclasses.replace(r, dM_dm=None)
+
+
+@pytest.mark.parametrize("kind", ["rbf", "linear"])
+def test_J_without_gradients_is_the_J_of_the_gradient_path(kind, pendulum_model):
+    """A J-only augmented prediction asks the GP for its mean gradient only (grad=False): the same means,
+    covariances and J as the call with dJ/dtheta, and a model without that by-product is asked again with
+    grad=True and gives the gradient path's J exactly. Not bit for bit between the two paths: without
+    derivatives the compiled kernel takes the series form for more pairs (their derivatives would need
+    the full pass), each within its own tolerance, so S differs by up to ~1e-7 relative per step (measured
+    on the cart-pole workload: J 3e-11, means 1.5e-8, covariances 8e-9 relative over 40 steps)."""
+    policy = _augmented_policy(kind, np.random.default_rng(21))
+    aug, cost = SCENARIO.augmentation(), SCENARIO.cost()
+    m0, s0 = np.array([0.0, 0.3]), np.diag([0.05, 0.05])
+    full = predict_trajectory(policy, pendulum_model, cost, m0, s0, SCENARIO.horizon, augmentation=aug)
+    fast = predict_trajectory(policy, pendulum_model, cost, m0, s0, SCENARIO.horizon, grad=False,
+                              augmentation=aug)
+    assert fast.grad is None
+    np.testing.assert_allclose(fast.means, full.means, rtol=0, atol=1e-7 * np.abs(full.means).max())
+    np.testing.assert_allclose(fast.covs, full.covs, rtol=0, atol=1e-7 * np.abs(full.covs).max())
+    assert fast.J == pytest.approx(full.J, rel=1e-9)
+    duck = _GradOnlyMeanGradient(pendulum_model)
+    again = predict_trajectory(policy, duck, cost, m0, s0, SCENARIO.horizon, grad=False, augmentation=aug)
+    assert again.J == full.J
+    assert duck.calls == [False, True] * SCENARIO.horizon

@@ -97,7 +97,7 @@ __all__ = ["MomentResult", "SEGPSummary", "gaussian_moments", "check_gaussian_in
 
 @dataclass(frozen=True)
 class MomentResult:
-    """Moments of f(x) for x ~ N(m, s), and their derivatives (None when grad=False).
+    """Moments of f(x) for x ~ N(m, s), and their derivatives (None when grad=False, except dM_dm).
 
     M (E,), S (E, E), C (D, E) = cov[x, f]; dM_dm (E, D), dM_ds (E, D, D), dS_dm (E, E, D),
     dS_ds (E, E, D, D), dC_dm (D, E, D), dC_ds (D, E, D, D). Derivatives w.r.t. s are symmetric in
@@ -106,7 +106,8 @@ class MomentResult:
     dMdm_ds (E, D, D, D): d(dM_a/dm_l)/ds_jk, the covariance derivative of the mean's gradient. By
     Stein's lemma dM/dm = E[grad f] is the "gradient form" of C (C = s dM/dm^T), which the
     trigonometrically augmented propagation chains (tic_pilco.propagation); its m-derivative is
-    2 dM_ds (heat equation), its s-derivative is this array.
+    2 dM_ds (heat equation), its s-derivative is this array. gaussian_moments gives dM_dm also when
+    grad=False (it is the mean's by-product), so that a J-only augmented step needs no other derivative.
     """
 
     M: np.ndarray
@@ -599,7 +600,7 @@ def gaussian_moments(gp: SEGPSummary, mu: np.ndarray, Sigma: np.ndarray, grad: b
     S[ia, ib] = S[ib, ia] = S_pairs + extra
 
     if not grad:
-        return MomentResult(M=M, S=S, C=C)
+        return MomentResult(M=M, S=S, C=C, dM_dm=g.copy())
 
     wq = (Binv_nu * bq[:, :, None]).transpose(0, 2, 1)          # (E, D, n): beta q w_i, as columns
     # H_a = d^2 M_a / dmu^2 = sum_i beta q (w_i w_i^T - B_a^-1) = 2 dM_a/dSigma (heat equation); one
@@ -654,11 +655,12 @@ def to_original_units(r: MomentResult, x_scale: np.ndarray, y_scale: np.ndarray,
     M = y_offset + ky * r.M
     S = np.outer(ky, ky) * r.S
     C = np.outer(kx, ky) * r.C
-    if r.dM_dm is None:
-        return MomentResult(M=M, S=S, C=C)
+    dM_dm = None if r.dM_dm is None else ky[:, None] * r.dM_dm * inv_kx[None, :]
+    if r.dM_ds is None:
+        return MomentResult(M=M, S=S, C=C, dM_dm=dM_dm)
     return MomentResult(
         M=M, S=S, C=C,
-        dM_dm=ky[:, None] * r.dM_dm * inv_kx[None, :],
+        dM_dm=dM_dm,
         dM_ds=ky[:, None, None] * r.dM_ds * inv_kxx[None],
         dS_dm=np.outer(ky, ky)[:, :, None] * r.dS_dm * inv_kx[None, None, :],
         dS_ds=np.outer(ky, ky)[:, :, None, None] * r.dS_ds * inv_kxx[None, None],

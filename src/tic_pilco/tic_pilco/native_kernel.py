@@ -275,14 +275,16 @@ def gaussian_moments(gp, mu, Sigma, grad: bool, degrees_out: np.ndarray | None =
     for arr in (degrees_out, flags_out):
         if arr is not None and (arr.dtype != np.intc or arr.shape != (P,) or not arr.flags.c_contiguous):
             raise ValueError(f"degrees_out and flags_out must be C-contiguous int32 arrays of shape ({P},)")
-    out = {"M": np.empty(E), "S": np.empty((E, E)), "C": np.empty((D, E))}
+    # dM_dm always: the mean's gradient is a by-product of M (mm_step.c), which the augmented propagation needs
+    # for a J-only call too (propagation._policy_then_model's T_d)
+    out = {"M": np.empty(E), "S": np.empty((E, E)), "C": np.empty((D, E)), "dM_dm": np.empty((E, D))}
     if grad:
-        out.update(dM_dm=np.empty((E, D)), dM_ds=np.empty((E, D, D)), dS_dm=np.empty((E, E, D)),
+        out.update(dM_ds=np.empty((E, D, D)), dS_dm=np.empty((E, E, D)),
                    dS_ds=np.empty((E, E, D, D)), dC_dm=np.empty((D, E, D)), dC_ds=np.empty((D, E, D, D)),
                    dMdm_ds=np.empty((E, D, D, D)))
         dptr = [_ptr(out[k]) for k in ("dM_dm", "dM_ds", "dS_dm", "dS_ds", "dC_dm", "dC_ds", "dMdm_ds")]
     else:
-        dptr = [None] * 7
+        dptr = [_ptr(out["dM_dm"])] + [None] * 6
     rc = lib.tic_mm_gaussian_moments(
         n, D, E, int(bool(grad)), _mode(), *(_ptr(prep[k]) for k in (
             "support", "beta", "lengthscales", "signal_var", "diag_w", "W", "nf", "fac", "ford")),

@@ -222,7 +222,11 @@ def _policy_then_model(joint, policy_inputs, state_inputs, policy, model, n_raw,
     # A3: the GP on (state inputs, u); T_d = E[df/dz] = dM/dm (Stein), exact without any inversion.
     zin = np.concatenate([state_inputs, u_idx])
     m_z, s_z, _, _ = joint.inputs(zin)
-    gp = model.predict_moments(m_z, s_z, grad=True)
+    # T_d needs dM/dm only: without gradients the GP's other derivatives (most of its cost) are not asked
+    # for; a duck-typed model that gives no dM_dm without grad is asked again with it
+    gp = model.predict_moments(m_z, s_z, grad=want_grad)
+    if getattr(gp, "dM_dm", None) is None:
+        gp = model.predict_moments(m_z, s_z, grad=True)
     E = gp.M.shape[0]
     if E != n_raw:
         raise ValueError(f"the dynamics model predicts {E} state differences for a state of dimension {n_raw}")

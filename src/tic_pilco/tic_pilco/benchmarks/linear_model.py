@@ -19,9 +19,9 @@ class LinearGaussianModel:
     def predict_moments(self, m, s, grad=True):
         G = self.G
         E, Dz = G.shape
-        r = SimpleNamespace(M=G @ m + self.g, S=G @ s @ G.T + self.Q, C=s @ G.T)
+        r = SimpleNamespace(M=G @ m + self.g, S=G @ s @ G.T + self.Q, C=s @ G.T, dM_dm=G)   # dM_dm always, as the GP
         if grad:
-            r.dM_dm, r.dM_ds = G, np.zeros((E, Dz, Dz))
+            r.dM_ds = np.zeros((E, Dz, Dz))
             r.dS_dm, r.dS_ds = np.zeros((E, E, Dz)), np.einsum("ea,fb->efab", G, G)
             r.dC_dm, r.dC_ds = np.zeros((Dz, E, Dz)), np.einsum("ac,eb->aecb", np.eye(Dz), G)
             r.dMdm_ds = np.zeros((E, Dz, Dz, Dz))

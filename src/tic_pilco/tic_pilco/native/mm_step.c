@@ -493,7 +493,8 @@ static int diag_pair_bounded(int D, int E, int a, const double *Td, const double
  * fac[2a], fac[2a+1] (addresses) with fortran flags ford[2a], ford[2a+1]; mu (D), Sigma (D, D); direct bit 0
  * forbids the series forms (native_kernel.DIRECT); bit 1 takes the ratio form, bit 2 the bounded form for every
  * off-diagonal pair instead of off_pair_bounded's choice (native_kernel.set_off_pair_form; tests and benchmarks).
- * Outputs: M (E), S (E, E), C (D, E); with grad dM_dm (E, D), dM_ds (E, D, D), dS_dm (E, E, D),
+ * Outputs: M (E), S (E, E), C (D, E); dM_dm (E, D) if not NULL (also without grad); with grad dM_ds (E, D, D),
+ * dS_dm (E, E, D),
  * dS_ds (E, E, D, D), dC_dm (D, E, D), dC_ds (D, E, D, D), dMdm_ds (E, D, D, D); flags_out, degrees_out
  * (P = E(E+1)/2 ints each) if not NULL: each pair's flags and series degree (as native_kernel.moments). */
 int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const double *X, const double *beta,
@@ -805,6 +806,10 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
         for (int a = 0; a < E; ++a)
             for (int b = a + pass; b < (pass ? E : a + 1); ++b, ++p)
                 S[a * E + b] = S[b * E + a] = Spairs[p] + extra[p];
+    /* dM/dmu = g is the mean's own by-product: given without grad too, for the augmented propagation's
+     * gradient form T_d = dM/dmu^T (Stein), which a J-only call needs but none of the other derivatives */
+    if (dM_dm)
+        for (size_t k = 0; k < (size_t)E * D; ++k) dM_dm[k] = g[k];
     if (!grad) goto done;
 
     /* ---- derivatives ---- */
@@ -834,7 +839,6 @@ int tic_mm_gaussian_moments(int n, int D, int E, int grad, int direct, const dou
                     double *t = t3 + (size_t)(l * D + j) * D + k;
                     *t = 0.5 * (*t - ga[l] * bi[j * D + k] - bi[l * D + j] * ga[k] - bi[l * D + k] * ga[j]);
                 }
-        for (int d = 0; d < D; ++d) dM_dm[(size_t)a * D + d] = ga[d];
         for (int k = 0; k < DD; ++k) dM_ds[(size_t)a * DD + k] = 0.5 * ha[k];
     }
     p = 0;
