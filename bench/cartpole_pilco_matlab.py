@@ -55,6 +55,21 @@ def scratch_copy(root: Path, into: Path) -> Path:
     return dest
 
 
+def octave_and_checkout(octave_name: str, pilco_root: str, needed: str):
+    """(Octave's path, the checkout's root), or None after saying which one is missing (the caller skips)."""
+    octave = shutil.which(octave_name)
+    root = Path(pilco_root)
+    if octave is None:
+        print(f"SKIPPED: Octave ('{octave_name}') is not on PATH; install GNU Octave (e.g. apt-get install "
+              "octave) or give --octave")
+        return None
+    if not (root / needed).exists():
+        print(f"SKIPPED: no pilco-matlab checkout at {root} ({needed} missing); git clone "
+              "https://github.com/ICL-SML/pilco-matlab and give --pilco-root or PILCO_MATLAB_ROOT")
+        return None
+    return octave, root
+
+
 def run_seed(octave: str, pilco: Path, seed: int, max_updates: int, n_check: int, workdir: Path,
              timeout: float) -> dict:
     out = workdir / f"seed{seed}.txt"
@@ -112,16 +127,10 @@ def main():
     parser.add_argument("--json", help="write per-seed results and the summary here (after every seed)")
     parser.add_argument("--compare", help="a bench/cartpole_trials.py --json file to print side by side")
     args = parser.parse_args()
-    octave = shutil.which(args.octave)
-    root = Path(args.pilco_root)
-    if octave is None:
-        print(f"SKIPPED: Octave ('{args.octave}') is not on PATH; install GNU Octave (e.g. apt-get install "
-              "octave) or give --octave")
+    found = octave_and_checkout(args.octave, args.pilco_root, "scenarios/cartPole/settings_cp.m")
+    if found is None:
         return 0
-    if not (root / "scenarios" / "cartPole" / "settings_cp.m").exists():
-        print(f"SKIPPED: no pilco-matlab checkout at {root} (scenarios/cartPole/settings_cp.m missing); "
-              "git clone https://github.com/ICL-SML/pilco-matlab and give --pilco-root or PILCO_MATLAB_ROOT")
-        return 0
+    octave, root = found
     commit = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True,
                             text=True).stdout.strip() or "unknown"
     results = []

@@ -44,7 +44,6 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse
 import json
-import shutil
 import statistics
 import subprocess
 import sys
@@ -66,7 +65,7 @@ from tic_pilco.propagation import predict_trajectory
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-from cartpole_pilco_matlab import scratch_copy  # noqa: E402
+from cartpole_pilco_matlab import octave_and_checkout, scratch_copy  # noqa: E402
 
 DEFAULT_ROOT = "/work/ref/pilco-matlab"
 GOAL_RATIO = 20.0            # issue 25: J + dJ at least 20x pilco-matlab under Octave
@@ -193,20 +192,14 @@ def main() -> int:
     parser.add_argument("--timeout", type=float, default=900.0, help="seconds per Octave call")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
-    octave = shutil.which(args.octave)
-    root = Path(args.pilco_root)
-    if octave is None:
-        print(f"SKIPPED: Octave ('{args.octave}') is not on PATH; install GNU Octave (e.g. apt-get install octave) "
-              "or give --octave")
+    found = octave_and_checkout(args.octave, args.pilco_root, "base/value.m")
+    if found is None:
         return 0
-    if not (root / "base" / "value.m").exists():
-        print(f"SKIPPED: no pilco-matlab checkout at {root} (base/value.m missing); fetch ICL-SML/pilco-matlab and "
-              "give --pilco-root or PILCO_MATLAB_ROOT")
-        return 0
+    octave, _ = found
     results = {}
     with tempfile.TemporaryDirectory(prefix="tic_speed_vs_pilco_") as tmp:
         tmp = Path(tmp)
-        pilco = scratch_copy(root, tmp)
+        pilco = scratch_copy(Path(args.pilco_root), tmp)
         workloads = [WORKLOADS[name]() for name in args.workloads]
         for w in workloads:
             savemat(tmp / f"{w.name}.mat", to_pilco(w))
