@@ -171,3 +171,11 @@ def test_take_sample_marks_a_pressing_finger_whose_fsr_reads_nothing():
     open_hand = sc.take_sample(model, np.zeros(3), procedure=sc.Procedure.STATIC)
     assert far.sensor_blind and not held.sensor_blind and not open_hand.sensor_blind
     assert open_hand.label is GraspClass.SLIPPED and open_hand.force_norm == 0.0
+
+
+def test_all_samples_blind_says_why_in_the_error():
+    """A sensing width so small that every grip presses beside the film: the error names the left-out samples
+    and the constant, not only the empty classes."""
+    blind = [sc.CalibrationSample(np.zeros(3), np.full(3, 3.0), 0.0, None, GraspClass.FIRMLY_HELD, True)] * 4
+    with pytest.raises(ValueError, match=r"4 of 4 samples were left out .*fsr_active_width_m"):
+        sc.fit_thresholds(blind)

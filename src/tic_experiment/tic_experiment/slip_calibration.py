@@ -224,8 +224,11 @@ def fit_thresholds(samples: list[CalibrationSample]) -> ThresholdFit:
     counts = {c.name: int(np.sum(labels == c)) for c in grasp_class}
     missing = [name for name, n in counts.items() if n == 0]
     if missing:
+        blind_note = (f"; {unread} of {unread + len(samples)} samples were left out because a pressing contact "
+                      "sat beyond its FSR's active area (fsr_active_width_m: the sensor does not see that grip)"
+                      if unread else "")
         raise ValueError(f"no calibration sample was labelled {missing}: the boundaries cannot be "
-                         f"placed; take more samples or another seed (counts: {counts})")
+                         f"placed; take more samples or another seed (counts: {counts}{blind_note})")
     held_b, held_err = best_boundary(norms, labels != grasp_class.FIRMLY_HELD)
     slip_b, slip_err = best_boundary(norms, labels == grasp_class.SLIPPED)
     if not 0.0 < slip_b < held_b:
