@@ -112,3 +112,24 @@ def test_report_and_plot_from_trial_results(tmp_path):
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     json.dumps(lines)
     assert math.isclose(lines[0]["factor"], 0.75)
+
+
+def test_a_level_without_calibration_is_reported_with_its_reason(tmp_path):
+    """A level whose slip calibration failed: its cells say so, BAND.md quotes the calibration's error, the plot
+    still renders; the trials' commit is named beside the report's own code."""
+    args = band.parse_args(["--out", str(tmp_path), "--rows", "tic", "--objects", "cup", "--constants",
+                            "fsr_sensing_width", "--trials", "1"])
+    failed = tmp_path / "fsr_sensing_width_low" / "cup"
+    failed.mkdir(parents=True)
+    (failed / "CALIBRATION_FAILED.txt").write_text("all 50 calibration samples were left out: in every one a pressing "
+                                                   "contact sat beyond its FSR's active area (fsr_active_width_m)\n")
+    ran = tmp_path / "nominal" / "cup"
+    ran.mkdir(parents=True)
+    result = TrialResult("tic_cup", "tic", "cup", 0, 1000, "learned", commit="abc1234")
+    (ran / "tic_cup_trial00.json").write_text(result.to_json())
+    lines = band.collect(args)
+    text = band.report_text(args, lines, "python -m tic_experiment.band ...")
+    assert "| fsr_sensing_width | low | 0.32 | cup | tic | calibration failed | - |" in text
+    assert "- fsr_sensing_width_low, cup: all 50 calibration samples were left out" in text
+    assert "trials run on commit abc1234" in text
+    assert band.plot_band(args, lines, tmp_path / "band.png").read_bytes()[:4] == b"\x89PNG"

@@ -177,5 +177,8 @@ def test_all_samples_blind_says_why_in_the_error():
     """A sensing width so small that every grip presses beside the film: the error names the left-out samples
     and the constant, not only the empty classes."""
     blind = [sc.CalibrationSample(np.zeros(3), np.full(3, 3.0), 0.0, None, GraspClass.FIRMLY_HELD, True)] * 4
-    with pytest.raises(ValueError, match=r"4 of 4 samples were left out .*fsr_active_width_m"):
+    with pytest.raises(ValueError, match=r"all 4 calibration samples were left out.*fsr_active_width_m"):
         sc.fit_thresholds(blind)
+    readable = sc.CalibrationSample(np.zeros(3), np.full(3, 3.0), 0.0, None, GraspClass.FIRMLY_HELD, False)
+    with pytest.raises(ValueError, match=r"4 of 5 samples were left out .*fsr_active_width_m"):
+        sc.fit_thresholds(blind + [readable])

@@ -187,8 +187,23 @@ def collect(args) -> list[dict]:
                                   "object": object_name, "row": row, "n": len(trials),
                                   "learned": sum(r.status == "learned" for r in trials),
                                   "slipped": sum(r.status == "slipped" for r in trials),
-                                  "calibration_failed": (folder / "CALIBRATION_FAILED.txt").exists()})
+                                  "calibration_failed": (folder / "CALIBRATION_FAILED.txt").exists(),
+                                  "commits": sorted({(r.commit or "unknown") + (" (dirty)" if r.dirty else "")
+                                                     for r in trials})})
     return lines
+
+
+def calibration_failures(args) -> list[tuple[str, str, str]]:
+    """(run, object, the calibration's error) of every level whose slip calibration could not be placed."""
+    out = []
+    for name in args.constants:
+        for level in args.levels:
+            run = level_name(BAND[name], level)
+            for object_name in args.objects:
+                path = args.out / run / object_name / "CALIBRATION_FAILED.txt"
+                if path.is_file():
+                    out.append((run, object_name, path.read_text().strip()))
+    return sorted(set(out))
 
 
 def report_text(args, lines: list[dict], command: str) -> str:
@@ -197,8 +212,10 @@ def report_text(args, lines: list[dict], command: str) -> str:
     from tic_experiment.stats import wilson_interval
 
     version = code_version()
+    trial_commits = sorted({c for line in lines for c in line["commits"]}) or ["none"]
     out = ["# Sensitivity band (issue 21)", "",
-           f"Command: `{command}`; code {version.version} ({version.commit}); {args.trials} trials a cell, "
+           f"Command: `{command}`; report by code {version.version} ({version.commit}), trials run on commit "
+           f"{', '.join(trial_commits)}; {args.trials} trials a cell, "
            f"{args.seed_set} seeds, at most {args.max_rollouts} rollouts a trial. Each level's hand has its own "
            "slip calibration (Fig. 4 procedure).", "",
            "| constant | level | factor | object | row | success (95 % CI) | slipping (95 % CI) |",
@@ -210,6 +227,11 @@ def report_text(args, lines: list[dict], command: str) -> str:
             continue
         learned, slipped = (wilson_interval(line[k], line["n"]) for k in ("learned", "slipped"))
         out.append(cell + f"| {_rate_text(learned)} | {_rate_text(slipped)} |")
+    failures = calibration_failures(args)
+    if failures:
+        out += ["", "Levels without a slip calibration (no row can run as the paper's: the reflex and the TIC cost "
+                "need the thresholds):", ""]
+        out += [f"- {run}, {object_name}: {error}" for run, object_name, error in failures]
     out += ["", "Constants (docs/simulator.md, 'Constants and their sources'):", ""]
     out += [f"- `{BAND[n].name}`: fields {', '.join(BAND[n].fields)}; factors {BAND[n].factors} = "
             f"{BAND[n].unit_text}; {BAND[n].source}" for n in args.constants]
@@ -220,6 +242,7 @@ def plot_band(args, lines: list[dict], path: Path) -> Path:
     from tic_experiment.report import _plt
 
     plt = _plt()
+    failures = calibration_failures(args)
     figure, axes = plt.subplots(1, len(args.constants), figsize=(4.2 * len(args.constants), 3.6), squeeze=False)
     for ax, name in zip(axes[0], args.constants, strict=True):
         for object_name, colour in zip(args.objects, ("tab:blue", "tab:orange"), strict=False):
@@ -233,6 +256,12 @@ def plot_band(args, lines: list[dict], path: Path) -> Path:
                         label=f"{object_name} {row} learned")
                 ax.plot(x, [ln["slipped"] / ln["n"] for ln in mine], marker=marker, color=colour, linestyle=":",
                         label=f"{object_name} {row} slipped")
+        for factor in sorted({ln["factor"] for ln in lines if ln["constant"] == name and ln["calibration_failed"]}):
+            blind = any("active area" in error for run, _, error in failures
+                        if run == level_name(BAND[name], LEVELS[BAND[name].factors.index(factor)]))
+            ax.axvline(factor, color="grey", linestyle="--", linewidth=0.8)
+            ax.text(factor, 0.5, " no slip calibration" + ("\n (contacts off the FSRs)" if blind else ""),
+                    rotation=90, fontsize=6, va="center", color="grey")
         ax.set_title(name.replace("_", " "), fontsize=10)
         ax.set_xlabel(BAND[name].unit_text, fontsize=7)
         ax.set_ylim(-0.03, 1.03)

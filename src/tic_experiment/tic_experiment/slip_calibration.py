@@ -223,6 +223,10 @@ def fit_thresholds(samples: list[CalibrationSample]) -> ThresholdFit:
     labels = np.array([s.label for s in samples])
     counts = {c.name: int(np.sum(labels == c)) for c in grasp_class}
     missing = [name for name, n in counts.items() if n == 0]
+    if missing and unread and not samples:
+        raise ValueError(f"all {unread} calibration samples were left out: in every one a pressing contact sat "
+                         "beyond its FSR's active area (fsr_active_width_m), so no sample measures the grip; "
+                         "the sensors must cover where the fingers press (more samples cannot help)")
     if missing:
         blind_note = (f"; {unread} of {unread + len(samples)} samples were left out because a pressing contact "
                       "sat beyond its FSR's active area (fsr_active_width_m: the sensor does not see that grip)"
