@@ -24,6 +24,7 @@ from tic_bringup.launch import Graph  # noqa: E402
 from tic_bringup.outcome import RolloutOutcome  # noqa: E402
 from tic_bringup.rollout import RolloutSettings, Strategy  # noqa: E402
 from tic_bringup.trial import RolloutRequest  # noqa: E402
+from tic_msgs.msg import PolicyCommand  # noqa: E402
 from tic_experiment.experiment import start_rollout_nodes  # noqa: E402
 from tic_pilco.policies import RandomActionPolicy  # noqa: E402
 from tic_recording.bag_reader import read_bag  # noqa: E402
@@ -48,10 +49,31 @@ def open_graph_environment(graph, ros_context, record_dir, node_name, seed):
     return env, policy
 
 
+STEPS_BEFORE_THE_FAULT = 20   # policy steps (2 s at DT) the rollout has made when the fault is injected
+
+
 def start_long_rollout(env, policy, name):
-    """A HORIZON-step rollout in a thread, about 2 s into its steps when this returns."""
+    """A HORIZON-step rollout in a thread, STEPS_BEFORE_THE_FAULT steps into it when this returns.
+
+    The steps are counted on policy/command, the executor's own output, as changes of the command (the
+    random policy draws a new one each step; the executor re-publishes the current one at 50 Hz, and the
+    hold of an earlier rollout before this one starts): a fixed sleep assumed the goal was accepted within
+    a second, and on a loaded machine the action server was not yet even discovered when the fault came
+    (the executor then died before it accepted the goal, which nobody answers)."""
     request = RolloutRequest(Strategy.TIC, RolloutSettings(DT, HORIZON, 1.0), name, 0, 1, {"test": True})
     answer = {}
+    steps = threading.Semaphore(0)
+
+    last = []
+
+    def on_command(message):
+        stroke = tuple(message.stroke)
+        if last and stroke != last[-1]:
+            answer.setdefault("first_step", time.monotonic())
+            steps.release()
+        last[:] = [stroke]
+
+    listener = env.node.create_subscription(PolicyCommand, "policy/command", on_command, 10)
 
     def run():
         answer["started"] = time.monotonic()
@@ -60,7 +82,13 @@ def start_long_rollout(env, policy, name):
 
     runner = threading.Thread(target=run, daemon=True)
     runner.start()
-    time.sleep(2.0 + 1.0)   # about 1 s to accept the goal and wait for a fresh state, then 2 s of steps
+    deadline = time.monotonic() + 90.0        # the goal's discovery and acceptance under load, then the steps
+    try:
+        for _ in range(STEPS_BEFORE_THE_FAULT):
+            assert steps.acquire(timeout=max(0.0, deadline - time.monotonic())), \
+                f"the rollout made fewer than {STEPS_BEFORE_THE_FAULT} steps within 90 s: {answer}"
+    finally:
+        env.node.destroy_subscription(listener)
     assert runner.is_alive(), f"the rollout ended before the node was stopped: {answer}"
     return runner, answer
 
@@ -98,7 +126,7 @@ def test_hand_killed_mid_rollout_aborts_it_and_keeps_the_recording(ros_context, 
     assert "recording up to here is kept" in message
     # It ended within the stream timeout plus a few control periods, not at the end of the horizon.
     assert answer["finished"] - killed < ABORT_BOUND, answer["finished"] - killed
-    assert answer["finished"] - answer["started"] < HORIZON * DT
+    assert answer["finished"] - answer["first_step"] < HORIZON * DT
 
     recordings = sorted(record_dir.glob("dying_trial00_rollout01*.mcap"))
     assert len(recordings) == 1, list(record_dir.iterdir())
