@@ -24,8 +24,8 @@ from tic_bringup.launch import Graph  # noqa: E402
 from tic_bringup.outcome import RolloutOutcome  # noqa: E402
 from tic_bringup.rollout import RolloutSettings, Strategy  # noqa: E402
 from tic_bringup.trial import RolloutRequest  # noqa: E402
-from tic_msgs.msg import PolicyCommand  # noqa: E402
 from tic_experiment.experiment import start_rollout_nodes  # noqa: E402
+from tic_msgs.msg import PolicyCommand  # noqa: E402
 from tic_pilco.policies import RandomActionPolicy  # noqa: E402
 from tic_recording.bag_reader import read_bag  # noqa: E402
 from tic_recording.mcap_writer import END_METADATA_NAME  # noqa: E402

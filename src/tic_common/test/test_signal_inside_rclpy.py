@@ -226,7 +226,8 @@ def make():
     return node
 
 code = node_main.run_node("probe_idle", make, interrupted_code=143)
-print(code, marks["context_up_in_handler"], marks.get("spin_ended_by"), "%.3f" % (time.monotonic() - marks["sent"]), flush=True)
+print(code, marks["context_up_in_handler"], marks.get("spin_ended_by"),
+      "%.3f" % (time.monotonic() - marks["sent"]), flush=True)
 # The 60000 executors exist only to widen the race window; collecting them at interpreter exit took
 # longer than the exit watchdog allows at load 10+ (SIGALRM while "Garbage-collecting"). The exit
 # path under test ended above; leave without that collection.
@@ -255,7 +256,8 @@ def test_an_idle_spin_ends_when_rclpy_shuts_the_context_down_after_the_executor_
         code, context_up, ended_by, after_s = out.split()
         assert code == "143", (out, err)
         assert ended_by == "ExternalShutdownException", out   # the spin ended on the context, nothing raised in it
-        assert float(after_s) < 5.0, out        # SIGNAL_AGAIN_S plus the teardown under load: bounded, not a speed figure
+        # SIGNAL_AGAIN_S plus the teardown under load: bounded, not a speed figure
+        assert float(after_s) < 5.0, out
         assert "Traceback" not in err, err
         raced += context_up == "True"
         if raced:
