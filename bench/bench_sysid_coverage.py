@@ -39,7 +39,9 @@ def main(argv=None) -> int:
                   f"not identifiable {draw.non_identifiable}, held-out yaw RMS "
                   f"{[round(v, 2) for v in draw.yaw_rms_deg]} deg, slide diff "
                   f"{[round(v, 2) for v in draw.slide_difference_mm]} mm, left out {draw.left_out}; -log L truth - fit "
-                  f"{draw.cost_gap:.1f} (noise model expects {draw.expected_gap:.1f}); errors / sigma "
+                  f"{draw.cost_gap:.1f} (noise model expects {draw.expected_gap:.1f}); "
+                  f"{'consistent' if draw.consistent else 'FLAGGED: not consistent with the noise model'}; "
+                  "errors / sigma "
                   f"{ {n: round(v, 2) for n, v in draw.errors_in_sigma.items() if n in draw.covered} }", flush=True)
     total = sum(len(d.covered) for d in draws)
     inside = sum(sum(d.covered.values()) for d in draws)
@@ -58,6 +60,15 @@ def main(argv=None) -> int:
     yaw = [v for d in draws for v in d.yaw_rms_deg]
     slide = [v for d in draws for v in d.slide_difference_mm]
     print(f"| all identifiable | | {inside}/{total} = {100 * inside / max(1, total):.0f} % |")
+    # what a user is told with confidence: the fits the tool itself does not flag (FitResult.consistent)
+    trusted = [d for d in draws if d.consistent]
+    t_total = sum(len(d.covered) for d in trusted)
+    t_inside = sum(sum(d.covered.values()) for d in trusted)
+    print(f"| identifiable, fits not flagged ({len(trusted)} of {len(draws)} draws) | | {t_inside}/{t_total} = "
+          f"{100 * t_inside / max(1, t_total):.0f} % |")
+    flagged = [d for d in draws if not d.consistent]
+    print(f"flagged fits (the report says NOT consistent): {[d.seed for d in flagged]}, their misses "
+          f"{sum(len(d.covered) - sum(d.covered.values()) for d in flagged)} of {total - inside}")
     print(f"held-out yaw RMS (identified vs true simulator): median {np.median(yaw):.2f} deg, "
           f"max {np.max(yaw):.2f} deg over {len(yaw)} rollouts; largest-slide difference median "
           f"{np.median(slide):.2f} mm, max {np.max(slide):.2f} mm")

@@ -38,6 +38,7 @@ class DrawResult:
     expected_gap: float = float("nan")   # what the noise model expects of it
     covered_by_variant: dict = None      # covariance variant -> {name: truth inside its 95 % interval}
     errors_in_sigma: dict = None         # name -> (estimate - truth) / sigma, in the fit's coordinates
+    consistent: bool = True              # the tool's own check (FitResult.consistent): False is a flagged fit
 
 
 def held_out_schedule(hold, lower, upper, seed: int, duration: float):
@@ -117,7 +118,7 @@ def run_draw(seed: int, workdir: Path, object_name: str = "cup", rollouts: int =
         slide.append(1000.0 * abs(float(fitted_run.slip[0].max()) - float(true_run.slip[0].max())))
     return DrawResult(seed, truth, result.estimates, covered,
                       [e.name for e in result.estimates if not e.identifiable], yaw_rms, slide, seconds, len(rejected),
-                      cost_gap, result.expected_gap, by_variant, errors)
+                      cost_gap, result.expected_gap, by_variant, errors, bool(result.consistent))
 
 
 def coverage_table(draws: list[DrawResult]) -> list[tuple[str, int, int]]:
