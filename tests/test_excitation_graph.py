@@ -75,13 +75,19 @@ def test_excitation_runs_through_the_graph_and_identify_reads_its_recordings(tmp
         if steps is None:   # only a prefix of the schedule ran
             wanted = wanted[:len(recorded)]
         np.testing.assert_array_equal(recorded, wanted)
-        # and in time: each new command was published at its step's time (k dt after the first)
+        # and in time: each new command was published at its step's time (k dt after the first). The
+        # executor's step clock is absolute (a late step does not shift the later ones), but the executor is
+        # not a real-time thread: under the suite's load one step was seen 0.27 s late (session 17's CI; its
+        # stalls of 0.05-0.14 s at load 15 are in docs/reactive.md). So the pacing is judged by the median
+        # lateness over every change, each change within a bound that a stall explains, never a drift.
         changes = np.flatnonzero(np.any(expected[1:] != expected[:-1], axis=1)) + 1
         times = bag["policy/command"].time
-        first_change = np.flatnonzero(np.any(sent[1:] != sent[:-1], axis=1)) + 1
-        if len(first_change):
-            seen = times[first_change[0]] - times[0]
-            assert abs(seen - changes[0] * DT) < 0.25, (seen, changes[0] * DT)
+        seen_changes = np.flatnonzero(np.any(sent[1:] != sent[:-1], axis=1)) + 1
+        k = min(len(changes), len(seen_changes))      # a slip ends the schedule early
+        if k:
+            lateness = (times[seen_changes[:k]] - times[0]) - changes[:k] * DT
+            assert abs(float(np.median(lateness))) < DT, lateness
+            assert np.all(np.abs(lateness) < 0.5), lateness      # the last change too: no drift
 
         # The reflex was on and added its part: hand/command = u_p + u_r differs from u_p
         reactive = bag["reactive/state"]
