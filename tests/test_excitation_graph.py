@@ -75,13 +75,15 @@ def test_excitation_runs_through_the_graph_and_identify_reads_its_recordings(tmp
         if steps is None:   # only a prefix of the schedule ran
             wanted = wanted[:len(recorded)]
         np.testing.assert_array_equal(recorded, wanted)
-        # and in time: each new command was published at its step's time (k dt after the first). The
-        # executor's step clock is absolute (a late step does not shift the later ones), but the executor is
-        # not a real-time thread: under the suite's load one step was seen 0.27 s late (session 17's CI; its
-        # stalls of 0.05-0.14 s at load 15 are in docs/reactive.md). So the pacing is judged by the median
-        # lateness over every change, each change within a bound that a stall explains, never a drift.
+        # and in time: each new command was published at its step's time (k dt after the first), by the
+        # messages' own stamps (the executor's clock at publication; the recorder's log time adds its delivery,
+        # 0.1 s late at times under the suite's load). The executor's step clock is absolute (a late step does
+        # not shift the later ones), but it is not a real-time thread: under the suite's load one step was
+        # 0.27 s late by log time (session 17's CI; its stalls of 0.05-0.14 s at load 15 are in
+        # docs/reactive.md). So the pacing is judged by the median lateness over every change, each change
+        # within a bound that a stall explains, never a drift.
         changes = np.flatnonzero(np.any(expected[1:] != expected[:-1], axis=1)) + 1
-        times = bag["policy/command"].time
+        times = bag["policy/command"].stamp
         seen_changes = np.flatnonzero(np.any(sent[1:] != sent[:-1], axis=1)) + 1
         k = min(len(changes), len(seen_changes))      # a slip ends the schedule early
         if k:
