@@ -80,16 +80,17 @@ def test_excitation_runs_through_the_graph_and_identify_reads_its_recordings(tmp
         # 0.1 s late at times under the suite's load). The executor's step clock is absolute (a late step does
         # not shift the later ones), but it is not a real-time thread: under the suite's load one step was
         # 0.27 s late by log time (session 17's CI; its stalls of 0.05-0.14 s at load 15 are in
-        # docs/reactive.md). So the pacing is judged by the median lateness over every change, each change
-        # within a bound that a stall explains, never a drift.
+        # docs/reactive.md), and in a CI run the first steps ran 0.14 s late by stamp and caught up by the last
+        # (0.015 s). So every change is held to a bound that a stall explains, and the last one, which the
+        # absolute clock has caught up, to a tighter one: a wrong or drifting step clock fails it.
         changes = np.flatnonzero(np.any(expected[1:] != expected[:-1], axis=1)) + 1
         times = bag["policy/command"].stamp
         seen_changes = np.flatnonzero(np.any(sent[1:] != sent[:-1], axis=1)) + 1
         k = min(len(changes), len(seen_changes))      # a slip ends the schedule early
         if k:
             lateness = (times[seen_changes[:k]] - times[0]) - changes[:k] * DT
-            assert abs(float(np.median(lateness))) < DT, lateness
-            assert np.all(np.abs(lateness) < 0.5), lateness      # the last change too: no drift
+            assert np.all(np.abs(lateness) < 0.5), lateness
+            assert abs(float(lateness[-1])) < 0.25, lateness
 
         # The reflex was on and added its part: hand/command = u_p + u_r differs from u_p
         reactive = bag["reactive/state"]
