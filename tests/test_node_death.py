@@ -35,7 +35,8 @@ pytestmark = [pytest.mark.graph, pytest.mark.slow]
 STREAM_TIMEOUT = 1.0   # [s] the executor's stream_timeout in this test
 HORIZON, DT = 150, 0.1  # a 15 s rollout; sim_hand is killed after about 2 s of it, so a rollout that
 # ran to its end would finish ~13 s after the kill: the bound below tells an abort from that with room
-ABORT_BOUND = STREAM_TIMEOUT + 6.0   # [s] after the kill (CI under load once took 5.4 s)
+ABORT_BOUND = STREAM_TIMEOUT + 9.0   # [s] after the kill (CI under load took 5.4 s once, 8.5 s in session 17);
+                                     # still well before the 15 s horizon's end
 
 
 def open_graph_environment(graph, ros_context, record_dir, node_name, seed):

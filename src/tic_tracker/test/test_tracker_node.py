@@ -181,7 +181,9 @@ def test_a_frame_exposed_before_a_rezero_does_not_become_the_reference(rig, wait
     future = rig.rezero.call_async(Trigger.Request())
     assert wait(future.done, 3.0) and future.result().success
     stale = rig.image(0.1, sec=0)
-    stale.header.stamp = Time(sec=int(before - 0.2 * STALE_WINDOW_S), nanosec=0)
+    # the exact time, not whole seconds: int() of it fell before the window when before's fraction was < 0.2
+    exposed = before - 0.2 * STALE_WINDOW_S
+    stale.header.stamp = Time(sec=int(exposed), nanosec=int((exposed - int(exposed)) * 1e9))
     assert wait(lambda: rig.tracker.stale_frames > 0 or rig.image_pub.publish(stale), 3.0, period=0.1)
     fresh = rig.image(0.5, sec=0)
     fresh.header.stamp = Time(sec=int(before) + 2, nanosec=0)
