@@ -181,29 +181,25 @@ def collect(args) -> list[dict]:
             for object_name in args.objects:
                 folder = args.out / level_name(constant, level) / object_name
                 results = load_results(folder) if folder.is_dir() else []
+                failed = folder / "CALIBRATION_FAILED.txt"
+                calibration_error = failed.read_text().strip() if failed.is_file() else None
                 for row in args.rows:
                     trials = [r for r in results if row_of(r).name == row and r.status != "aborted"]
                     lines.append({"constant": name, "level": level, "factor": constant.factors[LEVELS.index(level)],
                                   "object": object_name, "row": row, "n": len(trials),
                                   "learned": sum(r.status == "learned" for r in trials),
                                   "slipped": sum(r.status == "slipped" for r in trials),
-                                  "calibration_failed": (folder / "CALIBRATION_FAILED.txt").exists(),
+                                  "calibration_failed": calibration_error is not None,
+                                  "calibration_error": calibration_error,
                                   "commits": sorted({(r.commit or "unknown") + (" (dirty)" if r.dirty else "")
                                                      for r in trials})})
     return lines
 
 
-def calibration_failures(args) -> list[tuple[str, str, str]]:
+def calibration_failures(lines: list[dict]) -> list[tuple[str, str, str]]:
     """(run, object, the calibration's error) of every level whose slip calibration could not be placed."""
-    out = []
-    for name in args.constants:
-        for level in args.levels:
-            run = level_name(BAND[name], level)
-            for object_name in args.objects:
-                path = args.out / run / object_name / "CALIBRATION_FAILED.txt"
-                if path.is_file():
-                    out.append((run, object_name, path.read_text().strip()))
-    return sorted(set(out))
+    return sorted({(level_name(BAND[ln["constant"]], ln["level"]), ln["object"], ln["calibration_error"])
+                   for ln in lines if ln["calibration_failed"]})
 
 
 def report_text(args, lines: list[dict], command: str) -> str:
@@ -227,7 +223,7 @@ def report_text(args, lines: list[dict], command: str) -> str:
             continue
         learned, slipped = (wilson_interval(line[k], line["n"]) for k in ("learned", "slipped"))
         out.append(cell + f"| {_rate_text(learned)} | {_rate_text(slipped)} |")
-    failures = calibration_failures(args)
+    failures = calibration_failures(lines)
     if failures:
         out += ["", "Levels without a slip calibration (no row can run as the paper's: the reflex and the TIC cost "
                 "need the thresholds):", ""]
@@ -242,7 +238,6 @@ def plot_band(args, lines: list[dict], path: Path) -> Path:
     from tic_experiment.report import _plt
 
     plt = _plt()
-    failures = calibration_failures(args)
     figure, axes = plt.subplots(1, len(args.constants), figsize=(4.2 * len(args.constants), 3.6), squeeze=False)
     for ax, name in zip(axes[0], args.constants, strict=True):
         for object_name, colour in zip(args.objects, ("tab:blue", "tab:orange"), strict=False):
@@ -256,9 +251,9 @@ def plot_band(args, lines: list[dict], path: Path) -> Path:
                         label=f"{object_name} {row} learned")
                 ax.plot(x, [ln["slipped"] / ln["n"] for ln in mine], marker=marker, color=colour, linestyle=":",
                         label=f"{object_name} {row} slipped")
-        for factor in sorted({ln["factor"] for ln in lines if ln["constant"] == name and ln["calibration_failed"]}):
-            blind = any("active area" in error for run, _, error in failures
-                        if run == level_name(BAND[name], LEVELS[BAND[name].factors.index(factor)]))
+        failed = [ln for ln in lines if ln["constant"] == name and ln["calibration_failed"]]
+        for factor in sorted({ln["factor"] for ln in failed}):
+            blind = any("active area" in ln["calibration_error"] for ln in failed if ln["factor"] == factor)
             ax.axvline(factor, color="grey", linestyle="--", linewidth=0.8)
             ax.text(factor, 0.5, " no slip calibration" + ("\n (contacts off the FSRs)" if blind else ""),
                     rotation=90, fontsize=6, va="center", color="grey")
