@@ -136,6 +136,25 @@ def _object_run(case, distance, sampling, obj="cup", step=5.0, overrides=None):
                                              obj=obj, sampling=sampling, case=case), overrides)
 
 
+def test_far_steep_view_of_the_ring_keeps_its_yaw():
+    """Both object files' rings at 0.5 m, looked down on at 35 deg (roll -10), noisy JPEG, point and area
+    sampled, the task range plus 30 deg each side at 2.5 deg a frame: 15 mm markers of 18 px, 3 px a cell,
+    foreshortened by the tilt and the cylinder, where OpenCV's default bit sampling (4 px a cell) and
+    threshold windows (3, 13, 23 px) lost them. Measured (the tracker's detector parameters, marker_pose.py):
+    yaw in 201 of 204 frames (98.5 %), 8.5 % flagged, none more than 10 deg off unflagged; with OpenCV's
+    defaults 185 of 204 (90.7 %) and 35 % flagged, which fails both bounds."""
+    runs = []
+    for obj, sampling in itertools.product(("cup", "bottle"), (1, 3)):
+        lo, hi = suite.TASK_RANGE_DEG[obj]
+        runs.append(suite.run_sequence(suite.Sequence(0.5, 35.0, -10.0, suite.object_layout(obj).cylinder_radius,
+                                                      "noise3_blur0.8_jpeg50", True, lo - 30.0, hi + 30.0, 2.5,
+                                                      obj=obj, sampling=sampling)))
+    s = suite.summary(runs)
+    assert s["unflagged_over_10"] == 0, s
+    assert s["detected"] >= 0.96, s
+    assert s["ambiguous"] <= 0.20, s
+
+
 @pytest.mark.parametrize(("case", "distance", "sampling"), [
     ("fingers", 0.25, 1), ("spare", 0.25, 3), ("spoilt_reference", 0.35, 1), ("spoilt_reference", 0.25, 3),
 ])

@@ -380,6 +380,16 @@ class MarkerTracker:
         # most 6 px: median error 3.1 -> 0.8 deg for the ring at 0.5 m (docs/tracker.md).
         params.cornerRefinementWinSize = 6
         params.relativeCornerRefinmentWinSize = 1.0
+        # A 15 mm marker at 0.5 m is 18 px, 3 px a cell, fewer where the cylinder and a 35 deg tilt
+        # foreshorten it. OpenCV reads the bits from the marker warped to perspectiveRemovePixelPerCell px a
+        # cell (default 4) less a 13 % margin: about two samples a cell, which a blurred edge decides. At 8
+        # each cell's interior gets about 35 samples. And its adaptive threshold windows 3, 13, 23 px
+        # (step 10) leave none near the marker's own scale: step 4 adds 7, 11, 15 and 19. Chosen on tuning
+        # sequences (0.40-0.50 m, yaws shifted 2.5 deg, seeds 1000+ of bench_tracker_accuracy's renderer):
+        # frames with a yaw 99.0 -> 99.9 %, flagged 102 -> 11 of 1800, p95 2.13 -> 1.83 deg, process()
+        # 0.78 -> 0.95 ms. docs/tracker.md, "Detector parameters".
+        params.perspectiveRemovePixelPerCell = 8
+        params.adaptiveThreshWinSizeStep = 4
         self._detector = cv2.aruco.ArucoDetector(_dictionary(self.layout.dictionary), params)
         self._detector_params = params
         # OpenCV's marker size limits are rates of the input image's larger side: a search box gets the rates
