@@ -17,7 +17,9 @@ replay needed). The same replicates say how far below the truth's -log L the fit
 -log L an optimum should have; a fit above that is started again (fit's restarts). Each variance is at
 least the cluster-robust one (each stream's channel in one recording a cluster: what the noise model
 misses but is common inside a part) and the white-noise one. Each recording's start yaw is a nuisance
-constant fitted with the others (one more set in the Jacobian's batch covers all of them).
+constant fitted with the others (one more set in the Jacobian's batch covers all of them); each
+recording's height level (where the object stands at zero slide, in the tracker's frame) is one
+too, profiled out in closed form (the residual is linear in it).
 
 z is each constant's transform (log or linear, parameters.py) scaled so that its prior range is
 [0, 1]: an interval of width > 1 in z is wider than the prior range, and the Hessian's eigenvalues
@@ -231,7 +233,15 @@ class Identification:
                 parts.append(np.array([(g - 1.0) / sigma_d]))
             when = r.camera_times - latency
             parts.append((np.interp(when, r.tick_times, pr.yaw[s]) - r.yaw) / r.yaw_sigma)
-            parts.append((r.height0 - np.interp(when, r.tick_times, pr.slip[s]) - r.height) / HEIGHT_SIGMA_M)
+            # The height is the tracker's, relative to its reference frame: where the object stood at zero
+            # slide is a constant of each recording that no sensor gives. The mean of the frames before the
+            # first command (height0) is not it when the object creeps while they are taken (0.2-0.6 mm in
+            # sysid draw 408, which the fit then absorbed into the unidentifiable creep constants and left
+            # -log L 1185 below the truth's on this part alone). So the level is profiled out in closed
+            # form, a nuisance like the start yaw: only the shape of the slide informs the constants.
+            slide = np.interp(when, r.tick_times, pr.slip[s])
+            level = float(np.mean(r.height + slide))
+            parts.append((level - slide - r.height) / HEIGHT_SIGMA_M)
             length = sum(len(p) for p in parts[first_part:])
             rows.append((row, row + length))
             row += length
