@@ -155,6 +155,27 @@ def _short(path, params, calibration, seed, **kwargs):
                              **kwargs)
 
 
+def test_the_height_level_is_a_nuisance_not_the_first_frames(tmp_path, cup):
+    """The tracker's height is relative to its reference frame, so where the object stands at zero slide
+    is unknown: the likelihood must not change when every recorded height moves by the same amount, nor
+    with the mean of the first frames (height0: it is off by the slide while they are taken, 0.2-0.6 mm
+    in sysid draw 408, which the fit then absorbed into the creep constants). Exact up to round-off."""
+    from tic_sysid.fit import Identification
+
+    _, base, calibration = cup
+    _short(tmp_path / "r.mcap", base, calibration, 3)
+    recording = load_recording(tmp_path / "r.mcap", base.drop_distance_m)
+    variants = [recording, replace(recording, height=recording.height + 0.0005),
+                replace(recording, height0=recording.height0 - 0.0004)]
+    residuals = []
+    for rec in variants:
+        ident = Identification([rec], base, progress=None)
+        u = np.concatenate([ident.to_unit(ident.nominal), [0.5]])
+        residuals.append(ident.residuals_batch(u[None, :])[0])
+    for r in residuals[1:]:
+        np.testing.assert_allclose(r, residuals[0], rtol=0.0, atol=1e-6)
+
+
 def test_bad_recordings_are_left_out_with_their_file_named(tmp_path, cup):
     spec, base, calibration = cup
     good = tmp_path / "good.mcap"
