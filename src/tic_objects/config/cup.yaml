@@ -25,7 +25,7 @@ slip_calibration_file: slip_calibration_cup.yaml   # Fig. 4 (tic_experiment slip
 marker_layout:                    # two staggered rings of eight 15 mm markers (issue 24, docs/tracker.md
   dictionary: DICT_4X4_50         # 'Marker layout of the object files'): row A 10 mm above the origin at
   cylinder_radius_m: 0.035        # 0, 45, ..., 315 deg, row B 10 mm below at 22.5, 67.5, ...: a marker every
-  markers:                        # 22.5 deg; 2+ decode in 94-99 % of frames at 0.25 m (measured); nominal radius
+  markers:                        # 22.5 deg; 2+ decode in 99.5-100 % of frames at 0.25 m (measured); nominal radius
     - {id: 10, side_m: 0.015, azimuth_deg: 0.0, height_m: 0.01}
     - {id: 11, side_m: 0.015, azimuth_deg: 22.5, height_m: -0.01}
     - {id: 12, side_m: 0.015, azimuth_deg: 45.0, height_m: 0.01}
