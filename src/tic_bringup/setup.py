@@ -25,6 +25,7 @@ setup(
             'interface_echo = tic_bringup.interface_check:echo_main',
             'rollout_executor = tic_bringup.executor_node:main',
             'learner = tic_bringup.learner_node:main',
+            'watch = tic_bringup.watch:main',
         ],
     },
 )
