@@ -56,8 +56,8 @@ def main(argv=None) -> int:
     em = load_emulators()
     calibration = None
     if args.fsr_calibration is not None:
-        from tic_hand_driver.fsr_calibration import FsrCalibration
         from tic_common.files import FileFormatError
+        from tic_hand_driver.fsr_calibration import FsrCalibration
 
         try:
             calibration = FsrCalibration.from_yaml(str(args.fsr_calibration))
