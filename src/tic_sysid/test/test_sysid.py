@@ -176,6 +176,40 @@ def test_the_height_level_is_a_nuisance_not_the_first_frames(tmp_path, cup):
         np.testing.assert_allclose(r, residuals[0], rtol=0.0, atol=1e-6)
 
 
+def test_one_channel_off_is_flagged_where_the_total_hides_it(tmp_path, cup):
+    """The consistency check per channel: at the hidden truth no channel is above what the noise model's
+    replicates give it; with the index FSR's gain 0.05 of its prior range off, the total -log L is still
+    inside the total's 4-sigma spread (measured: 1313 against 1216 + 4 x 53), but the index's channel is
+    not, and the fit says which. (Sysid draw 419 ended in such an optimum, unflagged before: the index's
+    forces 2459 against 1651 +- 110, the total inside +-209.)"""
+    from tic_sysid.fit import CONSISTENT_SIGMAS, START_YAW_RANGE_RAD, Identification
+    from tic_sysid.synthetic import calibration_for, true_simulator
+
+    spec, base, calibration = cup
+    truth_params, observation, truth = draw_truth(base, DEFAULT_PARAMETERS, 11)
+    record_excitation(tmp_path / "r.mcap", true_simulator(truth_params, observation), 11000,
+                      calibration_for(calibration, base, truth_params), CameraTruth(observation["camera_latency_s"]),
+                      ExcitationSettings(duration_s=4.0))
+    recording = load_recording(tmp_path / "r.mcap", base.drop_distance_m)
+    ident = Identification([recording], base, progress=None)
+    names = [p.name for p in ident.parameters]
+    at_truth = np.concatenate([ident.to_unit([truth[n] for n in names]),
+                               [0.5 - recording.yaw0 / (2.0 * START_YAW_RANGE_RAD)]])
+    results = []
+    for shift in (0.0, 0.05):
+        u = at_truth.copy()
+        k = names.index("fsr_gain_index")
+        u[k] += shift if u[k] + shift <= 1.0 else -shift
+        residual, jacobian = ident._evaluate(u, True)
+        results.append(ident._laplace(u, residual, jacobian, 0.0, ""))
+    truth_fit, off = results
+    assert truth_fit.consistent and truth_fit.inconsistent_channels == (), truth_fit.inconsistent_channels
+    assert off.cost <= off.expected_cost + CONSISTENT_SIGMAS * off.expected_cost_sd   # the total hides it
+    assert not off.consistent
+    assert [c[0] for c in off.inconsistent_channels] == ["the index's FSR drift prior"], off.inconsistent_channels
+    assert "NOT consistent in the index's FSR drift prior" in off.summary()
+
+
 def test_bad_recordings_are_left_out_with_their_file_named(tmp_path, cup):
     spec, base, calibration = cup
     good = tmp_path / "good.mcap"

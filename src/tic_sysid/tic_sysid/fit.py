@@ -39,7 +39,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.stats import qmc
 
-from tic_hand_driver.hand_model import SimParams
+from tic_hand_driver.hand_model import FINGERS, SimParams
 from tic_sysid.parameters import DEFAULT_PARAMETERS, FitParameter, apply, check_unique, nominal_values
 from tic_sysid.recordings import HEIGHT_SIGMA_M, STROKE_SIGMA, STROKE_STEP, Recording
 from tic_sysid.replay import simulate
@@ -119,11 +119,15 @@ class FitResult:
     expected_cost: float = float("nan")     # -log L the noise model expects at an optimum
     expected_cost_sd: float = float("nan")
     starts: int = 1                    # optimiser runs (restarts after a failed consistency check + 1)
+    # channels whose -log L is above what the noise model's replicates give them: (channel, cost, mean, sd)
+    inconsistent_channels: tuple = ()
 
     @property
     def consistent(self) -> bool:
-        """-log L within what the noise model expects at an optimum (CONSISTENT_SIGMAS of its spread)."""
-        return self.cost <= self.expected_cost + CONSISTENT_SIGMAS * self.expected_cost_sd
+        """-log L within what the noise model expects at an optimum (CONSISTENT_SIGMAS of its spread), in total
+        and in every channel (a stream's channel over all recordings: one finger's forces, the yaw, ...)."""
+        return (self.cost <= self.expected_cost + CONSISTENT_SIGMAS * self.expected_cost_sd
+                and not self.inconsistent_channels)
 
     def estimate(self, name: str) -> ConstantEstimate:
         for e in self.estimates:
@@ -138,6 +142,9 @@ class FitResult:
                  f"{self.expected_cost:.1f} +- {self.expected_cost_sd:.1f} at an optimum"
                  f"{'' if self.consistent else ' (NOT consistent: the model may not describe the recordings)'}, "
                  f"{self.starts} optimiser run(s)"]
+        for channel, cost, mean, sd in self.inconsistent_channels:
+            lines.append(f"  NOT consistent in {channel}: -log L {cost:.1f} against {mean:.1f} +- {sd:.1f} of the "
+                         "noise model's replicates (a wrong optimum, or a model that misses this stream)")
         for e in self.estimates:
             flag = "identified" if e.identifiable else "NOT identifiable: " + "; ".join(e.reasons)
             lines.append(f"  {e.name:28s} {e.value:10.4g} {e.unit:6s} 95 % [{e.interval[0]:.4g}, {e.interval[1]:.4g}]"
@@ -213,12 +220,13 @@ class Identification:
         exponent = 1.0 / self.base_params.fsr.exponent
         ratio = np.asarray(observation["fsr_gain_ratio"], dtype=float) ** exponent
         latency = float(observation["camera_latency_s"])
-        parts, rows, row = [], [], 0
+        parts, rows, row, channels = [], [], 0, []
         for r, pr in zip(recordings or self.recordings, predictions, strict=True):
             first_part = len(parts)
             # one part per stream and channel: the covariance treats each part's autocorrelation
             for i in range(3):
                 parts.append((pr.stroke[s, 1:, i] - r.stroke[1:, i]) / STROKE_SIGMA)
+                channels.append(f"the {FINGERS[i]}'s stroke")
             predicted = pr.reading[s] * ratio   # the FSR model's reading (sensed share, hysteresis), gain ratio
             # The FSR's drift is a random walk of its log gain common to a recording: each recording and
             # finger gets its own gain factor g around 1, profiled out in closed form (the minimum over g
@@ -231,6 +239,7 @@ class Identification:
                 g = (float(p @ (m * w)) + sigma_d ** -2) / (float(p @ (p * w)) + sigma_d ** -2)
                 parts.append((g * p - m) / r.force_sigma[used, i])
                 parts.append(np.array([(g - 1.0) / sigma_d]))
+                channels += [f"the {FINGERS[i]}'s force", f"the {FINGERS[i]}'s FSR drift prior"]
             when = r.camera_times - latency
             parts.append((np.interp(when, r.tick_times, pr.yaw[s]) - r.yaw) / r.yaw_sigma)
             # The height is the tracker's, relative to its reference frame: where the object stood at zero
@@ -242,10 +251,12 @@ class Identification:
             slide = np.interp(when, r.tick_times, pr.slip[s])
             level = float(np.mean(r.height + slide))
             parts.append((level - slide - r.height) / HEIGHT_SIGMA_M)
+            channels += ["the yaw", "the height"]
             length = sum(len(p) for p in parts[first_part:])
             rows.append((row, row + length))
             row += length
         self.part_lengths = [len(p) for p in parts]
+        self.part_channels = channels   # each part's channel (the consistency check sums a channel's parts)
         self.recording_rows = rows   # each recording's rows of the residual vector
         return np.concatenate(parts)
 
@@ -345,7 +356,7 @@ class Identification:
         # (a) the sensors' noise model: the scores J^T r of recordings redrawn around the fit's prediction
         # with the noise they really carry (an FSR's drift a random walk, a held stroke's quantisation error
         # constant, the tracker's frames independent); cov(z) = A^-1 E[s s^T] A^-1, A = J^T J
-        scores, replicate_costs = self.noise_scores(u, jacobian)
+        scores, replicate_costs, replicate_channels = self.noise_scores(u, jacobian, by_channel=True)
         meat = scores.T @ scores / len(scores)
         noise_model = bread @ meat @ bread
         # how far below the truth's -log L the fit lies when that noise model holds (a check of it)
@@ -353,6 +364,16 @@ class Identification:
         # and what -log L at an optimum is: a replicate's at the prediction minus that gap
         expected_cost = float(np.mean(replicate_costs)) - expected_gap
         expected_cost_sd = float(np.std(replicate_costs))
+        # the same check per channel: a wrong optimum can sit in one finger's forces (sysid draw 419: 2459
+        # against 1784 at the truth) while the total stays inside its spread, which the drift's random walk
+        # makes wide (+-209 there). The replicates' mean is the cost at the prediction, an upper bound of the
+        # optimum's: the check errs towards passing.
+        fit_channels = self._channel_costs(residual)
+        inconsistent = []
+        for k, channel in enumerate(self._channel_names()):
+            mean, sd = float(np.mean(replicate_channels[:, k])), float(np.std(replicate_channels[:, k]))
+            if fit_channels[k] > mean + CONSISTENT_SIGMAS * max(sd, 1.0):
+                inconsistent.append((channel, float(fit_channels[k]), mean, sd))
         # (b) cluster-robust (sandwich) with each part (a stream's channel in one recording) a cluster:
         # whatever the noise model misses but is common inside a part counts once
         clusters, start = [], 0
@@ -409,10 +430,26 @@ class Identification:
                          cov_values, 0.5 * float(residual @ residual), len(residual), len(self.recordings),
                          self.evaluations, seconds, str(message), expected_gap,
                          {name: np.sqrt(np.maximum(np.diag(c), 0.0))[:n] for name, c in variants.items()},
-                         self.start_yaw(u[None, :])[0], u[n:].copy(), expected_cost, expected_cost_sd)
+                         self.start_yaw(u[None, :])[0], u[n:].copy(), expected_cost, expected_cost_sd,
+                         inconsistent_channels=tuple(inconsistent))
 
-    def noise_scores(self, u, jacobian, replicates: int = NOISE_REPLICATES, seed: int = 0) -> np.ndarray:
-        """Scores J^T r(u) (replicates, P) and -log L (replicates,) of the recordings redrawn at u.
+    def _channel_names(self) -> list[str]:
+        return list(dict.fromkeys(self.part_channels))
+
+    def _channel_costs(self, residual) -> np.ndarray:
+        """-log L of each channel (_channel_names' order): the sum over its parts in every recording."""
+        names = self._channel_names()
+        index = {name: k for k, name in enumerate(names)}
+        out, start = np.zeros(len(names)), 0
+        for n, channel in zip(self.part_lengths, self.part_channels, strict=True):
+            e = residual[start:start + n]
+            out[index[channel]] += 0.5 * float(e @ e)
+            start += n
+        return out
+
+    def noise_scores(self, u, jacobian, replicates: int = NOISE_REPLICATES, seed: int = 0, by_channel: bool = False):
+        """Scores J^T r(u) (replicates, P) and -log L (replicates,) of the recordings redrawn at u; with
+        by_channel also each replicate's -log L per channel (replicates, channels).
 
         Each replicate keeps the recordings' commands and sample times and replaces what was measured by
         the prediction at u plus noise drawn as the sensors make it (noise_replicate). No replay: the
@@ -426,12 +463,15 @@ class Identification:
         latency = float(observation["camera_latency_s"])
         rng = np.random.default_rng(seed)
         scores, costs = np.empty((replicates, jacobian.shape[1])), np.empty(replicates)
+        channels = []
         for b in range(replicates):
             redrawn = [noise_replicate(r, pr, ratio, latency, chain, rng)
                        for r, pr in zip(self.recordings, predictions, strict=True)]
             residual = self._residuals(predictions, 0, observation, redrawn)
             scores[b], costs[b] = jacobian.T @ residual, 0.5 * float(residual @ residual)
-        return scores, costs
+            if by_channel:
+                channels.append(self._channel_costs(residual))
+        return (scores, costs, np.asarray(channels)) if by_channel else (scores, costs)
 
     def part_weights(self, residual) -> list[float]:
         """Each part's information share: 1 / (integrated autocorrelation time x excess variance).

@@ -61,6 +61,8 @@ def identification_report(result, rejected) -> dict:
         # the noise model's check: -log L an optimum should have, and whether this fit's is within it
         "expected_cost": float(result.expected_cost), "expected_cost_sd": float(result.expected_cost_sd),
         "consistent_with_noise_model": bool(result.consistent),
+        "inconsistent_channels": [{"channel": c, "cost": float(cost), "replicates_mean": float(mean),
+                                   "replicates_sd": float(sd)} for c, cost, mean, sd in result.inconsistent_channels],
         "start_yaw_rad": [float(v) for v in result.start_yaw],
         "camera_latency_s": float(result.observation["camera_latency_s"]),
         "constants": [{"name": e.name, "unit": e.unit, "value": float(e.value),
