@@ -208,6 +208,14 @@ def test_one_channel_off_is_flagged_where_the_total_hides_it(tmp_path, cup):
     assert not off.consistent
     assert [c[0] for c in off.inconsistent_channels] == ["the index's FSR drift prior"], off.inconsistent_channels
     assert "NOT consistent in the index's FSR drift prior" in off.summary()
+    # the restart re-spreads the constants that channel is most sensitive to, the index's gain among them,
+    # and keeps every other constant and the start yaws where the wrong optimum had them
+    residual, jacobian = ident._evaluate(u, True)
+    restart = ident._channel_restart(u, jacobian, off.inconsistent_channels, 0)
+    changed = {names[i] for i in np.flatnonzero(restart[:len(names)] != u[:len(names)])}
+    assert "fsr_gain_index" in changed and len(changed) == 5, changed
+    assert np.array_equal(restart[len(names):], u[len(names):])
+    assert np.all((restart >= 0.0) & (restart <= 1.0))
 
 
 def test_bad_recordings_are_left_out_with_their_file_named(tmp_path, cup):

@@ -51,6 +51,8 @@ STRONG_CORRELATION = 0.95
 # one per constant (the screening batch then costs what a Jacobian batch does). With 7 for 23 constants draw
 # 102 ended 74677 above the truth's -log L in every restart; with 23 it converged (gap 52, 73 expected)
 SCREENING_STARTS = 7
+CHANNEL_RESTART_CONSTANTS = 5   # constants re-spread after a fit inconsistent in some channels
+CHANNEL_RESTART_POINTS = 16     # the restart's screening batch in their subspace
 CONSISTENT_SIGMAS = 4.0    # an optimum's -log L above the noise model's expectation by more: restart
 START_YAW_RANGE_RAD = math.radians(3.0)   # the start yaw's nuisance range around the frames' mean
 NOISE_REPLICATES = 200     # redrawn recordings for the noise model's covariance (its sigmas to ~5 %)
@@ -297,7 +299,9 @@ class Identification:
         The screening batch (one replay of max(SCREENING_STARTS, constants) + 1 parameter sets: the object file's
         constants or `start`, and points spread over the prior ranges) orders the starts by -log L. A fit
         whose -log L stays above what the sensors' noise model expects at an optimum (a local optimum, or
-        data the model does not describe) starts again from the next screening point; a run that spent
+        data the model does not describe) starts again from the next screening point, or, when the check
+        names channels, from the best of a screening batch in the constants those channels depend on most
+        (_channel_restart); a run that spent
         its budget of `max_batches` goes on from where it stopped (up to `restarts` times in all); the
         lowest -log L is kept and the report says whether it passed that check.
         """
@@ -327,9 +331,7 @@ class Identification:
         for attempt in range(1 + restarts):
             solution = least_squares(fun, point, jac=jac, bounds=(0.0, 1.0), method="trf",
                                      x_scale="jac", max_nfev=max_batches, xtol=1e-6, ftol=1e-8)
-            # out of budget: go on from where it stopped; converged too high: the next screening point
             budget_spent = solution.status == 0
-            point = solution.x if budget_spent or not screened else candidates[screened.pop(0)]
             residual, jacobian = self._evaluate(solution.x, True)
             result = self._laplace(solution.x, residual, jacobian, time.monotonic() - started, solution.message)
             result.starts = attempt + 1
@@ -339,12 +341,24 @@ class Identification:
                 break
             if result.consistent:   # consistent, but the optimiser was still going down: let it finish
                 self.progress(f"  budget of {max_batches} batches spent at -log L {result.cost:.1f}: going on")
+                point = solution.x
                 continue
+            if attempt == restarts:
+                how = "kept the lowest; the model may not describe these recordings"
+            elif budget_spent:      # out of budget: go on from where it stopped
+                how, point = "going on from there (budget spent)", solution.x
+            elif result.inconsistent_channels:   # converged, wrong in some channels: re-spread what they depend on
+                how = "starting again with the constants those channels depend on re-spread"
+                point = self._channel_restart(solution.x, jacobian, result.inconsistent_channels, attempt)
+            elif screened:          # converged too high in total: the next screening point
+                how, point = "starting again from the next screening point", candidates[screened.pop(0)]
+            else:
+                how, point = "going on from there (no screening point left)", solution.x
             self.progress(f"  -log L {result.cost:.1f} is above the noise model's {result.expected_cost:.1f} "
-                          f"+- {result.expected_cost_sd:.1f} at an optimum: "
-                          + ("kept the lowest; the model may not describe these recordings" if attempt == restarts
-                             else "going on from there (budget spent)" if budget_spent
-                             else "starting again from the next screening point"))
+                          f"+- {result.expected_cost_sd:.1f} at an optimum"
+                          + "".join(f"; in {c}: {cost:.1f} against {mean:.1f} +- {sd:.1f}"
+                                    for c, cost, mean, sd in result.inconsistent_channels)
+                          + f": {how}")
         best.seconds = time.monotonic() - started
         best.evaluations = self.evaluations
         return best
@@ -432,6 +446,30 @@ class Identification:
                          {name: np.sqrt(np.maximum(np.diag(c), 0.0))[:n] for name, c in variants.items()},
                          self.start_yaw(u[None, :])[0], u[n:].copy(), expected_cost, expected_cost_sd,
                          inconsistent_channels=tuple(inconsistent))
+
+    def _channel_restart(self, u, jacobian, inconsistent, attempt: int) -> np.ndarray:
+        """A start for a fit whose optimum is wrong in some channels: the constants those channels' residuals
+        depend on most (Jacobian column norms over the channels' rows, the CHANNEL_RESTART_CONSTANTS largest)
+        spread over their prior ranges by a Latin hypercube, the others kept; the best of one screening
+        batch. A wrong optimum in one finger's forces (draw 419) sits in that finger's gain, contact and
+        stiffness: a new point in all constants (the next screening point) loses what the others found."""
+        names = {c[0] for c in inconsistent}
+        rows = np.concatenate([np.full(n, channel in names)
+                               for n, channel in zip(self.part_lengths, self.part_channels, strict=True)])
+        sensitivity = np.linalg.norm(jacobian[rows, :self.n_constants], axis=0)
+        chosen = np.argsort(sensitivity)[::-1][:CHANNEL_RESTART_CONSTANTS]
+        chosen = chosen[sensitivity[chosen] > 0.0]
+        if chosen.size == 0:
+            return np.asarray(u, dtype=float)
+        spread = qmc.LatinHypercube(len(chosen), seed=1 + attempt).random(CHANNEL_RESTART_POINTS)
+        candidates = np.repeat(np.asarray(u, dtype=float)[None, :], CHANNEL_RESTART_POINTS, axis=0)
+        candidates[:, chosen] = 0.05 + 0.9 * spread
+        residuals = self.residuals_batch(candidates)
+        costs = 0.5 * np.einsum("sn,sn->s", residuals, residuals)
+        self.progress(f"  re-spreading {', '.join(self.parameters[i].name for i in chosen)}, the constants "
+                      f"{' and '.join(sorted(names))} are most sensitive to: -log L {costs.min():.1f} at the best "
+                      f"of {CHANNEL_RESTART_POINTS} points")
+        return candidates[int(np.argmin(costs))]
 
     def _channel_names(self) -> list[str]:
         return list(dict.fromkeys(self.part_channels))
