@@ -53,6 +53,8 @@ STRONG_CORRELATION = 0.95
 SCREENING_STARTS = 7
 CHANNEL_RESTART_CONSTANTS = 5   # constants re-spread after a fit inconsistent in some channels
 CHANNEL_RESTART_POINTS = 16     # the restart's screening batch in their subspace
+CHANNEL_RESTART_CHANNELS = 2     # ... when at most this many channels are off
+CHANNEL_RESTART_COST_FACTOR = 2.0   # ... and -log L is within this factor of the expected optimum's
 CONSISTENT_SIGMAS = 4.0    # an optimum's -log L above the noise model's expectation by more: restart
 START_YAW_RANGE_RAD = math.radians(3.0)   # the start yaw's nuisance range around the frames' mean
 NOISE_REPLICATES = 200     # redrawn recordings for the noise model's covariance (its sigmas to ~5 %)
@@ -347,8 +349,12 @@ class Identification:
                 how = "kept the lowest; the model may not describe these recordings"
             elif budget_spent:      # out of budget: go on from where it stopped
                 how, point = "going on from there (budget spent)", solution.x
-            elif result.inconsistent_channels:   # converged, wrong in some channels: re-spread what they depend on
-                how = "starting again with the constants those channels depend on re-spread"
+            elif (result.inconsistent_channels and len(result.inconsistent_channels) <= CHANNEL_RESTART_CHANNELS
+                  and result.cost <= CHANNEL_RESTART_COST_FACTOR * result.expected_cost):
+                # converged near an optimum, wrong in a channel or two: re-spread what they are most sensitive
+                # to and keep the rest (far from it, e.g. draw 5's first runs at 1000 x the expected cost, the
+                # rest is wrong too and the next screening point is the better start)
+                how = "starting again with the constants those channels are most sensitive to re-spread"
                 point = self._channel_restart(solution.x, jacobian, result.inconsistent_channels, attempt)
             elif screened:          # converged too high in total: the next screening point
                 how, point = "starting again from the next screening point", candidates[screened.pop(0)]
