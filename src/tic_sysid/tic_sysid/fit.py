@@ -58,6 +58,11 @@ CHANNEL_RESTART_COST_FACTOR = 2.0   # ... and -log L is within this factor of th
 CONSISTENT_SIGMAS = 4.0    # an optimum's -log L above the noise model's expectation by more: restart
 START_YAW_RANGE_RAD = math.radians(3.0)   # the start yaw's nuisance range around the frames' mean
 NOISE_REPLICATES = 200     # redrawn recordings for the noise model's covariance (its sigmas to ~5 %)
+# The staged start (Identification._staged_start): each stage's screening batch in its own constants, and its
+# least-squares budget in batches (a stage's batch replays 2-7 parameter sets, a full one 25)
+STAGE_SCREENING_POINTS = 16
+STAGE_BATCHES = 25
+FINGER_SCREENING_POINTS = 24
 
 # What makes each kind of constant identifiable: said for the constants the data did not pin down.
 MOTIONS = {
@@ -329,7 +334,11 @@ class Identification:
         def jac(u):
             return self._evaluate(u, True)[1]
 
-        best, point, screened = None, candidates[order[0]], list(order[1:])
+        point = self._staged_start(candidates[order[0]])
+        staged_cost = 0.5 * float(np.sum(self._evaluate(point, False)[0] ** 2))
+        if staged_cost > costs[order[0]]:   # the stages made it worse (never seen): the screening's best
+            point = candidates[order[0]]
+        best, screened = None, list(order[1:])
         for attempt in range(1 + restarts):
             solution = least_squares(fun, point, jac=jac, bounds=(0.0, 1.0), method="trf",
                                      x_scale="jac", max_nfev=max_batches, xtol=1e-6, ftol=1e-8)
@@ -369,6 +378,143 @@ class Identification:
         best.evaluations = self.evaluations
         return best
 
+    # --- the staged start ---------------------------------------------------------------------------
+    def _staged_start(self, u0) -> np.ndarray:
+        """A start that follows the model's causal order: strokes, then the yaw, then each finger's forces.
+
+        The replay is open loop in the recorded commands, so the strokes depend on the actuator's constants
+        alone, the yaw on those and the rolling kinematics (gain, arms) and the camera's latency, and each
+        finger's force on everything, most of all its own contact, stiffness, gain and FSR offset. A fit of
+        all constants at once from a screening point can start where the forces are millions above their
+        noise (sysid draws 413 and 418: the rolling gain and the actuator's speed alone moved them by 12 and
+        7 million, since a wrong yaw walks every contact across its FSR) and end in a wrong optimum there.
+        So: (1) the constants the strokes depend on, fitted to the strokes; (2) with those, the ones the yaw
+        depends on and the start yaws, fitted to strokes and yaw; (3) the constants only the forces depend
+        on, screened by a Latin hypercube in one batch, each finger's taken from the point best in that
+        finger's own channels (they barely couple). Which constant enters which channel is read from the
+        Jacobian's exact zeros at u0, not from their names. The full fit starts from the result."""
+        u = np.asarray(u0, dtype=float).copy()
+        n = self.n_constants
+        _, jacobian = self._evaluate(u, True)
+        masks = self._channel_masks()
+
+        def rows_of(*needles):
+            return np.any([m for c, m in masks.items() if any(x in c for x in needles)], axis=0)
+
+        def depends(rows):
+            norms = np.linalg.norm(jacobian[rows, :n], axis=0)
+            return np.flatnonzero(norms > 1e-9 * max(float(norms.max()), 1e-300))
+
+        strokes, yaw = rows_of("stroke"), rows_of("the yaw")
+        actuator = depends(strokes)
+        u = self._fit_stage(u, actuator, strokes, False, "the strokes")
+        kinematic = np.union1d(actuator, depends(yaw))
+        u = self._fit_stage(u, kinematic, strokes | yaw, True, "the strokes and the yaw")
+        # the other constants, each to the finger whose forces depend on it most; one without effect at u0
+        # (a contact off its FSR's active area there leaves that FSR's offset flat: draw 418's thumb) to the
+        # finger it is a constant of, and one of no finger (friction, creep) left to the full fit
+        finger_rows = [rows_of(f"the {finger}'s force", f"the {finger}'s FSR drift") for finger in FINGERS]
+        forces = np.any(finger_rows, axis=0)
+        rest = np.setdiff1d(np.arange(n), kinematic)
+        sensitivity = np.array([np.linalg.norm(jacobian[rows][:, rest], axis=0) for rows in finger_rows])
+        owner = np.where(sensitivity.max(axis=0) > 0.0, np.argmax(sensitivity, axis=0), -1)
+        for k, i in enumerate(rest):
+            if owner[k] < 0 and self.parameters[i].index is not None:
+                owner[k] = self.parameters[i].index
+        groups = [(finger, rest[owner == k]) for k, finger in enumerate(FINGERS)]
+        return self._finger_screen(u, groups, forces)
+
+    def _fit_stage(self, u, free, rows, start_yaws: bool, label: str) -> np.ndarray:
+        """u with `free` (and, with start_yaws, the start yaws) fitted to the residual `rows` alone: the best of
+        a screening batch in `free`, then least squares with a finite-difference Jacobian of those columns."""
+        u = np.asarray(u, dtype=float).copy()
+        n = self.n_constants
+        if len(free) == 0 or not np.any(rows):
+            return u
+        spread = qmc.LatinHypercube(len(free), seed=2).random(max(STAGE_SCREENING_POINTS, 2 * len(free)))
+        candidates = np.repeat(u[None, :], len(spread) + 1, axis=0)
+        candidates[1:, free] = 0.05 + 0.9 * spread
+        screening = self.residuals_batch(candidates)[:, rows]
+        u = candidates[int(np.argmin(np.einsum("sn,sn->s", screening, screening)))]
+        index = np.concatenate([free, np.arange(n, len(u))]) if start_yaws else np.asarray(free)
+        step, last = 2e-4, {}
+
+        def full(v):
+            w = u.copy()
+            w[index] = v
+            return w
+
+        def residual(v):
+            if last.get("v") is None or not np.array_equal(last["v"], v):
+                last["v"], last["r"] = v.copy(), self.residuals_batch(full(v)[None, :])[0]
+            return last["r"]
+
+        def fun(v):
+            return residual(v)[rows]
+
+        def jac(v):
+            base, r0 = full(v), residual(v)
+            sets, moves = [], []
+            for group in [[j] for j in free] + ([list(range(n, len(u)))] if start_yaws else []):
+                shifted = base.copy()
+                # inwards at the upper bound, as in _evaluate
+                shifted[group] = np.where(base[group] + step <= 1.0, base[group] + step, base[group] - step)
+                sets.append(shifted)
+                moves.append(shifted[group] - base[group])
+            batch = self.residuals_batch(np.asarray(sets))
+            columns = [(batch[c] - r0) / moves[c][0] for c in range(len(free))]
+            if start_yaws:   # one set moved every start yaw; each moves only its own recording's rows
+                moved = batch[-1] - r0
+                for j, (a, b) in enumerate(self.recording_rows):
+                    column = np.zeros_like(r0)
+                    column[a:b] = moved[a:b] / moves[-1][j]
+                    columns.append(column)
+            return np.asarray(columns).T[rows]
+
+        before = 0.5 * float(np.sum(fun(u[index]) ** 2))
+        solution = least_squares(fun, u[index], jac=jac, bounds=(0.0, 1.0), method="trf", x_scale="jac",
+                                 max_nfev=STAGE_BATCHES, xtol=1e-6, ftol=1e-8)
+        self.progress(f"  stage, {label} ({len(free)} constants{' and the start yaws' if start_yaws else ''}): "
+                      f"-log L there {before:.1f} -> {solution.cost:.1f}")
+        return full(solution.x)
+
+    def _finger_screen(self, u, groups, forces) -> np.ndarray:
+        """u with each finger's force-only constants screened in turn (the others kept), by the forces' -log L.
+
+        One finger at a time, and twice round, since the fingers do couple through the grip: the thumb
+        opposes the other two, so its force follows theirs (sysid draw 418: the thumb's forces chosen alone
+        stayed at 2.9 million)."""
+        u = np.asarray(u, dtype=float).copy()
+        for round_ in range(2):
+            for finger, constants in groups:
+                if constants.size == 0:
+                    continue
+                spread = qmc.LatinHypercube(len(constants), seed=3 + round_).random(FINGER_SCREENING_POINTS)
+                candidates = np.repeat(u[None, :], FINGER_SCREENING_POINTS + 1, axis=0)
+                candidates[1:, constants] = 0.05 + 0.9 * spread
+                residuals = self.residuals_batch(candidates)[:, forces]
+                costs = 0.5 * np.einsum("sn,sn->s", residuals, residuals)
+                u = candidates[int(np.argmin(costs))]
+                names = ", ".join(self.parameters[i].name for i in constants)
+                self.progress(f"  stage, the {finger}'s constants ({names}): the forces' -log L "
+                              f"{costs[0]:.1f} -> {costs.min():.1f}")
+        return u
+
+    def _channel_masks(self) -> dict[str, np.ndarray]:
+        """Each channel's rows of the residual vector (boolean masks; the layout of the last evaluation)."""
+        total = sum(self.part_lengths)
+        masks = {c: np.zeros(total, dtype=bool) for c in self._channel_names()}
+        for rows, channel in self._part_slices():
+            masks[channel][rows] = True
+        return masks
+
+    def _part_slices(self):
+        """(slice of the residual vector, channel) of each part, in order."""
+        start = 0
+        for n, channel in zip(self.part_lengths, self.part_channels, strict=True):
+            yield slice(start, start + n), channel
+            start += n
+
     def _laplace(self, u, residual, jacobian, seconds, message) -> FitResult:
         floor = 1e-8   # a flat direction keeps a (huge) variance instead of being dropped by a pseudo-inverse
         plain_values, plain_vectors = np.linalg.eigh(jacobian.T @ jacobian)
@@ -396,11 +542,7 @@ class Identification:
                 inconsistent.append((channel, float(fit_channels[k]), mean, sd))
         # (b) cluster-robust (sandwich) with each part (a stream's channel in one recording) a cluster:
         # whatever the noise model misses but is common inside a part counts once
-        clusters, start = [], 0
-        for n in self.part_lengths:
-            clusters.append(jacobian[start:start + n].T @ residual[start:start + n])
-            start += n
-        clusters = np.asarray(clusters)
+        clusters = np.asarray([jacobian[rows].T @ residual[rows] for rows, _ in self._part_slices()])
         cluster = bread @ (clusters.T @ clusters) @ bread
         # (c) Laplace with each part's samples counted by their autocorrelation time and excess variance
         weights = np.concatenate([np.full(n, w) for n, w in zip(self.part_lengths,
@@ -460,8 +602,8 @@ class Identification:
         batch. A wrong optimum in one finger's forces (draw 419) sits in that finger's gain, contact and
         stiffness: a new point in all constants (the next screening point) loses what the others found."""
         names = {c[0] for c in inconsistent}
-        rows = np.concatenate([np.full(n, channel in names)
-                               for n, channel in zip(self.part_lengths, self.part_channels, strict=True)])
+        masks = self._channel_masks()
+        rows = np.any([masks[c] for c in names], axis=0)
         sensitivity = np.linalg.norm(jacobian[rows, :self.n_constants], axis=0)
         chosen = np.argsort(sensitivity)[::-1][:CHANNEL_RESTART_CONSTANTS]
         chosen = chosen[sensitivity[chosen] > 0.0]
@@ -482,13 +624,10 @@ class Identification:
 
     def _channel_costs(self, residual) -> np.ndarray:
         """-log L of each channel (_channel_names' order): the sum over its parts in every recording."""
-        names = self._channel_names()
-        index = {name: k for k, name in enumerate(names)}
-        out, start = np.zeros(len(names)), 0
-        for n, channel in zip(self.part_lengths, self.part_channels, strict=True):
-            e = residual[start:start + n]
-            out[index[channel]] += 0.5 * float(e @ e)
-            start += n
+        index = {name: k for k, name in enumerate(self._channel_names())}
+        out = np.zeros(len(index))
+        for rows, channel in self._part_slices():
+            out[index[channel]] += 0.5 * float(residual[rows] @ residual[rows])
         return out
 
     def noise_scores(self, u, jacobian, replicates: int = NOISE_REPLICATES, seed: int = 0, by_channel: bool = False):
@@ -527,10 +666,10 @@ class Identification:
         sigma (mean square > 1) is widened by that much too. The estimate is unchanged; only its
         covariance.
         """
-        weights, start = [], 0
-        for n in self.part_lengths:
-            e = residual[start:start + n]
-            start += n
+        weights = []
+        for rows, _ in self._part_slices():
+            e = residual[rows]
+            n = len(e)
             if n < 8:
                 weights.append(1.0)
                 continue
