@@ -218,6 +218,46 @@ def test_one_channel_off_is_flagged_where_the_total_hides_it(tmp_path, cup):
     assert np.all((restart >= 0.0) & (restart <= 1.0))
 
 
+def test_the_staged_start_follows_the_model_from_the_strokes_to_the_forces(tmp_path, cup):
+    """The staged start reads which constants each channel depends on from the Jacobian (the strokes: the
+    actuator alone; the yaw: also the rolling kinematics and the camera's latency; the forces: each
+    finger's own contact, stiffness, gain and FSR offset), and from the object file's constants it brings
+    the strokes and the yaw to the hidden truth's -log L there (the oracle: the truth, which the fit never
+    sees) and the total far below where it started. Sysid draws 413 and 418 started millions above their
+    noise with all constants fitted at once and ended in wrong optima."""
+    from tic_sysid.fit import START_YAW_RANGE_RAD, Identification
+    from tic_sysid.synthetic import calibration_for, true_simulator
+
+    spec, base, calibration = cup
+    truth_params, observation, truth = draw_truth(base, DEFAULT_PARAMETERS, 418)
+    record_excitation(tmp_path / "r.mcap", true_simulator(truth_params, observation), 418000,
+                      calibration_for(calibration, base, truth_params), CameraTruth(observation["camera_latency_s"]),
+                      ExcitationSettings(duration_s=4.0))
+    recording = load_recording(tmp_path / "r.mcap", base.drop_distance_m)
+    ident = Identification([recording], base, progress=None)
+    names = [p.name for p in ident.parameters]
+    start = np.concatenate([np.clip(ident.to_unit(ident.nominal), 1e-3, 1 - 1e-3), [0.5]])
+    staged = ident._staged_start(start)
+    stages = dict(ident.stages)
+    assert set(stages["the strokes"]) == {"actuator_time_constant_s", "actuator_speed_per_s"}, stages
+    kinematic = set(stages["the strokes and the yaw"])
+    assert {"roll_gain_rad", "roll_arm_index", "roll_arm_middle", "camera_latency_s"} <= kinematic, kinematic
+    assert not any(n.startswith(("fsr_gain", "finger_stiffness", "contact_stroke")) for n in kinematic), kinematic
+    for finger in ("thumb", "index", "middle"):
+        own = set(stages[f"the {finger}'s forces"])
+        assert {f"contact_stroke_{finger}", f"fsr_gain_{finger}", f"finger_stiffness_{finger}"} <= own, stages
+    at_truth = np.concatenate([ident.to_unit([truth[n] for n in names]),
+                               [0.5 - recording.yaw0 / (2.0 * START_YAW_RANGE_RAD)]])
+    costs = {}
+    for label, u in (("start", start), ("staged", staged), ("truth", at_truth)):
+        residual = ident.residuals_batch(u[None, :])[0]
+        by_channel = dict(zip(ident._channel_names(), ident._channel_costs(residual), strict=True))
+        kinematic_cost = sum(c for k, c in by_channel.items() if "stroke" in k or k == "the yaw")
+        costs[label] = (kinematic_cost, 0.5 * float(residual @ residual))
+    assert costs["staged"][0] <= 1.05 * costs["truth"][0], costs
+    assert costs["staged"][1] < 0.1 * costs["start"][1], costs
+
+
 def test_bad_recordings_are_left_out_with_their_file_named(tmp_path, cup):
     spec, base, calibration = cup
     good = tmp_path / "good.mcap"

@@ -194,6 +194,7 @@ class Identification:
         # taken, so their mean is off by up to ~1 deg, and where a contact sits near an FSR's edge
         # (A1) its reading moves far beyond the ADC's noise with it. Fitted in +-START_YAW_RANGE_RAD.
         self._yaw0 = np.asarray([r.yaw0 for r in recordings], dtype=float)
+        self.stages = []     # the staged start's stages, (label, constants freed), once fit has run
 
     # --- coordinates ------------------------------------------------------------------------------
     def to_unit(self, values) -> np.ndarray:
@@ -422,6 +423,9 @@ class Identification:
             if owner[k] < 0 and self.parameters[i].index is not None:
                 owner[k] = self.parameters[i].index
         groups = [(finger, rest[owner == k]) for k, finger in enumerate(FINGERS)]
+        self.stages = [(label, tuple(self.parameters[i].name for i in free)) for label, free in
+                       [("the strokes", actuator), ("the strokes and the yaw", kinematic)]
+                       + [(f"the {finger}'s forces", constants) for finger, constants in groups]]
         return self._finger_screen(u, groups, forces)
 
     def _fit_stage(self, u, free, rows, start_yaws: bool, label: str) -> np.ndarray:
