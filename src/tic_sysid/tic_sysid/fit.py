@@ -526,7 +526,7 @@ class Identification:
         # (a) the sensors' noise model: the scores J^T r of recordings redrawn around the fit's prediction
         # with the noise they really carry (an FSR's drift a random walk, a held stroke's quantisation error
         # constant, the tracker's frames independent); cov(z) = A^-1 E[s s^T] A^-1, A = J^T J
-        scores, replicate_costs, replicate_channels = self.noise_scores(u, jacobian, by_channel=True)
+        scores, replicate_costs, replicate_channels = self.noise_scores(u, jacobian)
         meat = scores.T @ scores / len(scores)
         noise_model = bread @ meat @ bread
         # how far below the truth's -log L the fit lies when that noise model holds (a check of it)
@@ -634,9 +634,9 @@ class Identification:
             out[index[channel]] += 0.5 * float(residual[rows] @ residual[rows])
         return out
 
-    def noise_scores(self, u, jacobian, replicates: int = NOISE_REPLICATES, seed: int = 0, by_channel: bool = False):
-        """Scores J^T r(u) (replicates, P) and -log L (replicates,) of the recordings redrawn at u; with
-        by_channel also each replicate's -log L per channel (replicates, channels).
+    def noise_scores(self, u, jacobian, replicates: int = NOISE_REPLICATES, seed: int = 0):
+        """Scores J^T r(u) (replicates, P), -log L (replicates,) and -log L per channel (replicates, channels)
+        of the recordings redrawn at u.
 
         Each replicate keeps the recordings' commands and sample times and replaces what was measured by
         the prediction at u plus noise drawn as the sensors make it (noise_replicate). No replay: the
@@ -656,9 +656,8 @@ class Identification:
                        for r, pr in zip(self.recordings, predictions, strict=True)]
             residual = self._residuals(predictions, 0, observation, redrawn)
             scores[b], costs[b] = jacobian.T @ residual, 0.5 * float(residual @ residual)
-            if by_channel:
-                channels.append(self._channel_costs(residual))
-        return (scores, costs, np.asarray(channels)) if by_channel else (scores, costs)
+            channels.append(self._channel_costs(residual))
+        return scores, costs, np.asarray(channels)
 
     def part_weights(self, residual) -> list[float]:
         """Each part's information share: 1 / (integrated autocorrelation time x excess variance).
