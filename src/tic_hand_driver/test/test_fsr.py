@@ -517,6 +517,24 @@ def test_fsr_calibrate_live_recovers_the_boards_true_curves(tmp_path):
     assert FsrCalibration.from_yaml(tmp_path / "again.yaml").b == pytest.approx(cal.b, rel=1e-3)
 
 
+def test_fsr_calibrate_refuses_readings_that_do_not_follow_the_weights(tmp_path, capsys):
+    # the emulated board of scripts/emulate_hardware.py keeps its forces whatever weight is "put on": the
+    # fit used to write a calibration (log-residual 1.1, exit 0) from readings that describe nothing
+    from tic_hand_driver import fsr_calibrate
+    em = _load_emulators()
+    with em.FsrBoardEmulator(tmp_path / "ttyFSR") as board:
+        board.force[:] = [1.0, 1.5, 0.8]
+        out_path = tmp_path / "fsr.yaml"
+        rc = fsr_calibrate.main(["--port", str(tmp_path / "ttyFSR"), "--weights-g", "20,50,100",
+                                 "--samples", "10", "--settle", "0", "--out", str(out_path)],
+                                prompt=lambda text: "", out=lambda *a: None)
+    assert rc == 1
+    err = capsys.readouterr().err
+    assert "sensor 0: the reading did not change with the load" in err
+    assert not out_path.exists()
+    assert out_path.with_suffix(".csv").exists()          # the readings are kept for a look
+
+
 def test_fsr_calibrate_bad_csv_is_a_clear_error(tmp_path, capsys):
     from tic_hand_driver import fsr_calibrate
     bad = tmp_path / "r.csv"

@@ -105,6 +105,13 @@ class PowerLawFit:
                 f"need samples at two or more distinct known forces >= {self.min_force_n} N with a "
                 f"non-zero reading; got {int(usable.sum())} usable samples at forces "
                 f"{sorted(set(np.round(f[usable], 4)))}. Load the sensor with at least two different weights.")
+        if np.unique(g[usable]).size < 2:
+            # ln G constant: the design matrix has rank 1 and lstsq returns a minimum-norm "fit" that
+            # describes nothing (seen on the emulated board, whose forces do not follow the weights)
+            raise CalibrationError(
+                f"the reading did not change with the load: all {int(usable.sum())} usable samples at forces "
+                f"{sorted({round(float(x), 4) for x in f[usable]})} N read the same (G = {g[usable][0]:.4g} S). "
+                "Check that each weight sits on this sensor's pad and that the FSR is wired to its pin.")
         design = np.column_stack([np.ones(usable.sum()), np.log(g[usable])])
         coef, *_ = np.linalg.lstsq(design, np.log(f[usable]), rcond=None)
         self.a_ = float(np.exp(coef[0]))
