@@ -64,6 +64,8 @@ class LearnerNode(Node):
             max_policy_iter=declare("max_policy_iter", 40, "L-BFGS-B iterations per policy update", (1, 1000)),
             force_scale=declare("force_scale", 5.0, "[N] force normalisation of alpha_slip in the TIC cost",
                                 (0.01, 100.0)),
+            alpha_des=declare("alpha_des", 0.25, "alpha_des of the TIC cost's E_r, eq. (10): reactive_node's set point "
+                              "(paper 0.25)", (0.01, 0.99)),
             additions=self._declare_additions())
         self.env = GraphEnvironment(self, timeout=declare("timeout", 30.0, "[s] wait for other nodes", (1.0, 600.0)))
         self.result: TrialResult | None = None

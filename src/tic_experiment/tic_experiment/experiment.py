@@ -9,7 +9,11 @@ is the shorthand for rows without additions. Seeds: `--seed-set evaluation` (def
 Table I) or `tuning`, disjoint (tic_experiment.plan); every row gets the same seeds at a trial index.
 
 Backends: `graph` starts each trial as a fresh node graph (sim_hand, tracker, reactive_node,
-rollout_executor recording every rollout to MCAP, learner; real time, one trial at a time).
+rollout_executor recording every rollout to MCAP, learner; real time, one trial at a time); with
+`--hand real --hand-driver-config <yaml>` the graph runs on the rig: hand_driver in place of
+sim_hand, the tracker on the camera driver's topics (`--camera-ns`), slip judged by vision.
+The reflex's K and alpha_des (`--gain`, `--alpha-des`; reactive_node's defaults otherwise) are the
+rig's choice: Table I's rows on an identified simulator at a few values tell which (docs/hardware.md).
 `inprocess` runs the same pure modules without ROS (sim_env) on the simulator's clock, spread over
 `--workers` processes or, with `--dask-scheduler tcp://host:8786`, over a Dask cluster.
 
@@ -60,7 +64,8 @@ def trial_seed(object_name: str, strategy: Strategy, trial: int, base: int) -> i
 
 
 def start_rollout_nodes(graph: Graph, obj, seed: int, record: bool, record_dir: Path,
-                        executor_parameters: dict | None = None, additions=(), randomise: bool = True) -> None:
+                        executor_parameters: dict | None = None, additions=(), randomise: bool = True,
+                        reflex_parameters: dict | None = None, hand: HandBackend | None = None) -> None:
     """What a rollout runs on: sim_hand, tracker, reactive_node and rollout_executor for one object
     (a tic_objects ObjectSpec, or its name, loaded here once).
 
@@ -68,22 +73,32 @@ def start_rollout_nodes(graph: Graph, obj, seed: int, record: bool, record_dir: 
     additions: the row's named additions (rollout.Addition); slew_limit sets the reactive node's
     policy_slew_rate (the command path of every strategy), the others act in the learner.
     randomise: sim_hand's constants drawn from the seed (a trial's hand); False: the object file's own.
+    reflex_parameters: reactive_node's gain / alpha_des when the run sets them (--gain, --alpha-des).
+    hand: the real rig (HandBackend.real): hand_driver with its parameters instead of sim_hand, the
+    tracker remapped to the camera driver's topics, and slip judged by vision (no sim/truth there).
     """
     from tic_bringup.rollout import policy_slew_rate
     from tic_objects.objects import load_object
 
     spec = obj if hasattr(obj, "physical") else load_object(obj)
-    graph.start("tic_hand_driver", "sim_hand", "sim_hand", {"object": spec.name, "seed": seed, "randomise": randomise})
+    camera = None
+    if hand is not None and hand.real:
+        graph.start("tic_hand_driver", "hand_driver", "hand_driver", hand.driver_parameters)
+        camera = {f"camera/{topic}": f"{hand.camera_ns}/{topic}" for topic in ("image_raw", "camera_info")}
+    else:
+        graph.start("tic_hand_driver", "sim_hand", "sim_hand",
+                    {"object": spec.name, "seed": seed, "randomise": randomise})
     # The tracker knows the object file's nominal radius (as one would measure it), not the trial's,
     # and the file's marker layout (a tracker without the parameter ignores it).
     graph.start("tic_tracker", "tracker", "tracker", {"cylinder_radius": spec.marker_cylinder_radius_m,
                                                       "marker_id": spec.markers[0].id,
-                                                      "marker_layout_file": str(spec.path)})
+                                                      "marker_layout_file": str(spec.path)}, camera)
     graph.start("tic_reactive", "reactive_node", "reactive", {"calibration_file": str(spec.slip_calibration_file),
-                                                              "policy_slew_rate": policy_slew_rate(additions)})
+                                                              "policy_slew_rate": policy_slew_rate(additions),
+                                                              **(reflex_parameters or {})})
     graph.start("tic_bringup", "rollout_executor", "rollout_executor",
                 {"record": record, "record_dir": str(record_dir), "goal_yaw": spec.goal_turn_rad,
-                 "slip_source": "truth", **(executor_parameters or {})})
+                 "slip_source": "vision" if camera else "truth", **(executor_parameters or {})})
 
 
 def run_graph_trial(args, spec: TrialSpec, out: Path) -> TrialResult:
@@ -102,15 +117,68 @@ def run_graph_trial(args, spec: TrialSpec, out: Path) -> TrialResult:
         "max_policy_iter": args.max_policy_iter, "force_scale": force_scale(obj)}
     if spec.additions:  # a string list parameter of the learner and the executor (docs/experiment.md)
         learner_parameters["additions"] = list(spec.additions)
+    reflex = reflex_parameters(args)
+    if "alpha_des" in reflex:   # the TIC cost's E_r and the visuo-tactile f_des follow the reflex's set point
+        learner_parameters["alpha_des"] = reflex["alpha_des"]
     with Graph(logs, env=dict(os.environ)) as graph:
         start_rollout_nodes(graph, obj, spec.seed, args.record, out / "recordings",
-                            additions=list(spec.additions))
+                            additions=list(spec.additions), reflex_parameters=reflex,
+                            hand=getattr(args, "hand_backend", None))
         learner = graph.start("tic_bringup", "learner", "learner", learner_parameters)
         budget = args.max_rollouts * (args.horizon * args.dt + args.hold_time + 120.0) + 120.0
         graph.wait(learner, timeout=budget, on_line=_show_progress)
     if not result_path.exists():
         raise NodeDied(f"the learner wrote no result; see {logs / 'learner.log'}")
     return TrialResult.from_dict(read_document(result_path, "trial result"))
+
+
+def reflex_parameters(args) -> dict:
+    """reactive_node's gain and alpha_des when the run sets them (--gain, --alpha-des), else {}."""
+    out = {}
+    if getattr(args, "gain", None):
+        out["gain"] = [float(k) for k in (args.gain * 3 if len(args.gain) == 1 else args.gain)]
+    if getattr(args, "alpha_des", None) is not None:
+        out["alpha_des"] = float(args.alpha_des)
+    return out
+
+
+class HandBackend:
+    """Which hand the graph backend runs on: the simulator (default) or the rig (--hand real), with the
+    hand_driver parameters read once from --hand-driver-config and the camera driver's namespace."""
+
+    def __init__(self, real: bool, driver_config: Path | None = None, camera_ns: str = "camera"):
+        self.real, self.camera_ns, self.driver_parameters = real, camera_ns.rstrip("/") or "camera", {}
+        if real:
+            self.driver_parameters = load_driver_parameters(driver_config)
+
+
+def load_driver_parameters(path: Path) -> dict:
+    """hand_driver's parameters from a YAML file: a flat mapping, or ROS's {node: {ros__parameters: {...}}}
+    (src/tic_hand_driver/config/hand_driver.yaml). A clear error names the file and what is wrong."""
+    import yaml
+
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except OSError as error:
+        raise FileFormatError(Path(path), "", f"cannot be read ({error.strerror})",
+                              "give the hand_driver parameter file (docs/hardware.md, step 10)",
+                              "hand_driver parameters") from None
+    except yaml.YAMLError as error:
+        raise FileFormatError(Path(path), "", f"is not YAML ({error})", "fix the file",
+                              "hand_driver parameters") from None
+    if isinstance(data, dict) and len(data) == 1:
+        (inner,) = data.values()
+        if isinstance(inner, dict) and isinstance(inner.get("ros__parameters"), dict):
+            data = inner["ros__parameters"]
+    if not isinstance(data, dict) or not data:
+        raise FileFormatError(Path(path), "", "holds no parameter mapping",
+                              "write hand_driver's parameters (hand_port, fsr_port, ...) as a mapping",
+                              "hand_driver parameters")
+    for key in ("hand_port", "fsr_port"):
+        if not isinstance(data.get(key), str) or not data[key]:
+            raise FileFormatError(Path(path), key, "is missing or not a string",
+                                  f"set {key} to the device (ls -l /dev/serial/by-id/)", "hand_driver parameters")
+    return data
 
 
 def _show_progress(line: str) -> None:
@@ -150,6 +218,11 @@ def settings_of(args) -> dict:
                 "max_rollouts": args.max_rollouts, "max_policy_iter": args.max_policy_iter}
     if args.backend == "inprocess":   # the graph has its own, real latency
         settings["camera_latency"] = args.camera_latency
+    # the reflex's K and alpha_des only when set, so that Table I's hashes stay as they were
+    settings.update({f"reflex_{k}": v for k, v in reflex_parameters(args).items()})
+    if getattr(args, "hand_backend", None) is not None and args.hand_backend.real:
+        settings["hand"] = "real"
+        settings["hand_driver"] = dict(args.hand_backend.driver_parameters)
     # A sensitivity band's level (tic_experiment.band): only when given, so that Table I's hashes stay as they were.
     if getattr(args, "sim_scales", None):
         settings["sim_scales"] = dict(args.sim_scales)
@@ -251,6 +324,16 @@ def parse_args(argv):
     p.add_argument("--calibration-file", type=Path, default=None,
                    help="inprocess: the slip calibration (reflex and TIC cost) instead of the object file's, e.g. "
                         "one taken on the scaled simulator (tic_experiment.band)")
+    p.add_argument("--gain", type=float, nargs="+", metavar="K", default=None,
+                   help="the reflex's K of eq. (8): one value for all fingers or three (default: reactive_node's)")
+    p.add_argument("--alpha-des", type=float, default=None, metavar="A",
+                   help="the reflex's alpha_des of eq. (9), also the TIC cost's (default: the paper's 0.25)")
+    p.add_argument("--hand", choices=("sim", "real"), default="sim",
+                   help="graph backend: the simulator (sim_hand) or the rig (hand_driver; needs --hand-driver-config)")
+    p.add_argument("--hand-driver-config", type=Path, default=None, metavar="YAML",
+                   help="--hand real: hand_driver's parameters (ports, calibration; config/hand_driver.yaml)")
+    p.add_argument("--camera-ns", default="camera", metavar="NS",
+                   help="--hand real: the camera driver's namespace (NS/image_raw, NS/camera_info)")
     p.add_argument("--out", type=Path, default=Path("results/experiment"))
     p.add_argument("--no-record", dest="record", action="store_false", help="graph: do not record rollouts to MCAP")
     p.add_argument("--workers", type=int, default=_cores(),
@@ -276,6 +359,21 @@ def parse_args(argv):
         p.error(str(error))
     if args.calibration_file is not None and not args.calibration_file.is_file():
         p.error(f"--calibration-file {args.calibration_file}: no such file")
+    if args.gain is not None and (len(args.gain) not in (1, 3) or not all(0.0 <= k <= 50.0 for k in args.gain)):
+        p.error(f"--gain takes one K or three (thumb, index, middle), each in [0, 50]; got {args.gain}")
+    if args.alpha_des is not None and not 0.0 < args.alpha_des < 1.0:
+        p.error(f"--alpha-des must lie in (0, 1) (paper: 0.25); got {args.alpha_des}")
+    if args.hand == "real":
+        if args.backend != "graph":
+            p.error("--hand real needs --backend graph (the rig runs in real time through the nodes)")
+        if args.hand_driver_config is None:
+            p.error("--hand real needs --hand-driver-config <yaml> (hand_driver's ports; docs/hardware.md step 10)")
+        try:
+            args.hand_backend = HandBackend(True, args.hand_driver_config, args.camera_ns)
+        except FileFormatError as error:
+            p.error(str(error))
+    elif args.hand_driver_config is not None:
+        p.error("--hand-driver-config is for --hand real")
     if args.trials < 1 or args.first_trial < 0:
         p.error(f"--trials must be >= 1 and --first-trial >= 0, got {args.trials} and {args.first_trial}")
     if args.workers < 0:

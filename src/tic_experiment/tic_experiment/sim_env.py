@@ -40,6 +40,7 @@ from tic_bringup.trial import ObjectDropped, RolloutRequest, TrialResult, run_tr
 class InProcessConfig:
     tactile_rate: float = 100.0  # [Hz] as sim_hand's default
     reactive_gain: tuple | None = None  # default: tic_reactive's DEFAULT_GAIN
+    alpha_des: float | None = None  # the reflex's set point of eq. (9); default: the paper's (SlipLaw's)
     policy_slew_rate: float = 0.0  # [stroke/s] as reactive_node's default (the paper: none); see Addition
     slip_rule: SlipRule = SlipRule()
     camera_rate: float = 30.0  # [Hz] as sim_hand's camera
@@ -75,7 +76,9 @@ class InProcessHandEnv:
         self.calibration = calibration
         gain = self.config.reactive_gain or DEFAULT_GAIN
         self.controller = ReactiveController(ControllerConfig(
-            law=SlipLaw(gain=gain, calibration=self.calibration), tactile_timeout=0.05, policy_timeout=1e9,
+            law=SlipLaw(gain=gain, calibration=self.calibration,
+                        **({} if self.config.alpha_des is None else {"alpha_des": self.config.alpha_des})),
+            tactile_timeout=0.05, policy_timeout=1e9,
             policy_slew_rate=self.config.policy_slew_rate))
         self._rng = camera_rng(seed)
         self._camera = self._tracker = None
@@ -240,18 +243,24 @@ def run_inprocess_trial(args, obj, strategy: Strategy, trial: int, seed: int) ->
 
         calibration = SlipCalibration.load(args.calibration_file)
     sim_scales = tuple((name, float(factor)) for name, factor in (getattr(args, "sim_scales", None) or {}).items())
+    # the reflex's K and alpha_des when the run set them (experiment --gain / --alpha-des: its settings)
+    gain, alpha_des = getattr(args, "reflex_gain", None), getattr(args, "reflex_alpha_des", None)
     env = InProcessHandEnv(obj, seed, InProcessConfig(policy_slew_rate=policy_slew_rate(additions),
                                                       camera_latency=getattr(args, "camera_latency",
                                                                              GRAPH_CAMERA_LATENCY_S),
-                                                      sim_scales=sim_scales),
+                                                      sim_scales=sim_scales,
+                                                      reactive_gain=None if gain is None else tuple(gain),
+                                                      alpha_des=alpha_des),
                            calibration=calibration)
+    overrides = dict(getattr(args, "learner_overrides", {}))
+    if alpha_des is not None:   # the TIC cost's E_r and the visuo-tactile f_des follow the reflex's set point
+        overrides["alpha_des"] = float(alpha_des)
     goal = GoalSpec(obj.goal_turn_rad)
     settings = RolloutSettings(args.dt, args.horizon, args.hold_time)
     learner = TicLearner(strategy, LearnerSettings(horizon=args.horizon, phi_des=goal.phi_des,
                                                    max_policy_iter=args.max_policy_iter,
                                                    force_scale=learner_force_scale(env.calibration),
-                                                   additions=additions,
-                                                   **getattr(args, "learner_overrides", {})),
+                                                   additions=additions, **overrides),
                          seed=seed)
     return run_trial(env, learner, strategy, settings, goal, experiment=f"{strategy.value}_{object_name}",
                      object_name=object_name, trial=trial, seed=seed, max_rollouts=args.max_rollouts,
