@@ -59,10 +59,25 @@ def ros_args(parameters: dict | None = None, remappings: dict | None = None, nam
             text = "true" if value else "false"
         elif isinstance(value, (list, tuple)):
             text = "[" + ",".join(repr(v) if isinstance(v, str) else str(v) for v in value) + "]"
+        elif isinstance(value, str):
+            text = _yaml_string(value)
         else:
             text = str(value)
         args += ["-p", f"{key}:={text}"]
     return args
+
+
+def _yaml_string(value: str) -> str:
+    """value as rcl reads a -p override (YAML): plain when YAML reads it back as that string, else quoted.
+    An empty string ("-p frame_id:=" is refused by rcl), "true", "1.5" or "null" would not survive plain."""
+    import yaml
+
+    try:
+        if value and yaml.safe_load(value) == value:
+            return value
+    except yaml.YAMLError:
+        pass
+    return "'" + value.replace("'", "''") + "'"
 
 
 @dataclass
