@@ -14,6 +14,8 @@
   <exec_depend>tic_tracker</exec_depend>
   <exec_depend>tic_reactive</exec_depend>
   <exec_depend>tic_objects</exec_depend>
+  <exec_depend>tic_recording</exec_depend>
+  <exec_depend>tic_pilco</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>

@@ -22,6 +22,7 @@ setup(
             'experiment = tic_experiment.experiment:main',
             'slip_calibration = tic_experiment.slip_calibration:main',
             'gain_sweep = tic_experiment.gain_sweep:main',
+            'slip_samples = tic_experiment.slip_calibration_rig:main',
         ],
     },
 )

@@ -326,16 +326,23 @@ def main(argv=None) -> int:
                              "next to the object files)")
     parser.add_argument("--plot-dir", type=Path, default=None,
                         help="where slip_calibration_<object>.png goes (default: the --out-dir)")
+    parser.add_argument("--recordings", nargs="+", type=Path, default=None, metavar="MCAP",
+                        help="the rig's samples instead of the simulator: recordings of `slip_samples` (files or "
+                             "their folder), labelled from the tracker's height (slip_calibration_rig); needs --object")
     args = parser.parse_args(argv)
     out_dir = args.out_dir or default_calibration_dir()
     plot_dir = args.plot_dir or out_dir
     objects = sorted(PRESETS) if args.object == "all" else [args.object]
+    if args.recordings is not None and args.object == "all":
+        parser.error("--recordings are of one object: give --object")
     try:   # both folders proved writable before the simulation runs
         check_writable_dir(out_dir, "--out-dir")
         check_writable_dir(plot_dir, "--plot-dir")
     except OutputError as error:
         print(f"slip_calibration: {error}", file=sys.stderr)
         return 2
+    if args.recordings is not None:
+        return _from_recordings(args.recordings, args.object, out_dir, plot_dir)
     for name in objects:
         try:
             from tic_objects.objects import load_object
@@ -357,6 +364,43 @@ def main(argv=None) -> int:
             return 2
         print(report_line(name, fit))
         print(f"  wrote {yaml_path} and {png_path}")
+    return 0
+
+
+def _from_recordings(items, name: str, out_dir: Path, plot_dir: Path) -> int:
+    """The rig's calibration: slip_samples' recordings labelled by the tracker, fitted as above."""
+    from tic_experiment.slip_calibration_rig import label_recordings
+
+    paths = []
+    for item in items:
+        found = sorted(item.glob("*.mcap")) if item.is_dir() else [item]
+        if item.is_dir() and not found:
+            print(f"slip_calibration: {item}: a folder without .mcap files", file=sys.stderr)
+            return 2
+        paths += found
+    from tic_objects.objects import load_object
+
+    params = params_from_object(load_object(name))   # the radius and the FSRs' strips of the object file
+    samples, rejected = label_recordings(paths, params,
+                                         report=lambda line: print(f"slip_calibration: {line}", file=sys.stderr))
+    if not samples:
+        print(f"slip_calibration: none of the {len(paths)} recordings is a usable sample", file=sys.stderr)
+        return 2
+    try:
+        fit = fit_thresholds(samples)
+    except ValueError as exc:
+        print(f"slip_calibration: {name}: {exc}", file=sys.stderr)
+        return 2
+    source = (f"rig calibration (motion procedure, labels from the tracker's height), {len(samples)} samples "
+              f"from {len(paths)} recordings ({len(rejected)} left out)")
+    try:
+        yaml_path = to_slip_calibration(fit, name, source).save(out_dir / f"slip_calibration_{name}.yaml")
+        png_path = plot_samples(samples, fit, plot_dir / f"slip_calibration_{name}.png", f"{name}: {source}")
+    except OutputError as error:
+        print(f"slip_calibration: {name}: {error}", file=sys.stderr)
+        return 2
+    print(report_line(name, fit))
+    print(f"  wrote {yaml_path} and {png_path}")
     return 0
 
 
