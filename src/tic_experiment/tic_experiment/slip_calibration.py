@@ -356,20 +356,28 @@ def main(argv=None) -> int:
         kind = "randomised" if args.randomise else "nominal"
         source = (f"sim calibration ({args.procedure} procedure), {args.samples} samples, seed {args.seed}, "
                   f"{kind} {name} preset")
-        try:
-            yaml_path = to_slip_calibration(fit, name, source).save(out_dir / f"slip_calibration_{name}.yaml")
-            png_path = plot_samples(samples, fit, plot_dir / f"slip_calibration_{name}.png", f"{name}: {source}")
-        except OutputError as error:
-            print(f"slip_calibration: {name}: {error}", file=sys.stderr)
+        if _write(fit, samples, name, source, out_dir, plot_dir):
             return 2
-        print(report_line(name, fit))
-        print(f"  wrote {yaml_path} and {png_path}")
+    return 0
+
+
+def _write(fit, samples, name: str, source: str, out_dir: Path, plot_dir: Path) -> int:
+    """The calibration YAML and Fig. 4's plot, and the report line; 2 (said) when they cannot be written."""
+    try:
+        yaml_path = to_slip_calibration(fit, name, source).save(out_dir / f"slip_calibration_{name}.yaml")
+        png_path = plot_samples(samples, fit, plot_dir / f"slip_calibration_{name}.png", f"{name}: {source}")
+    except OutputError as error:
+        print(f"slip_calibration: {name}: {error}", file=sys.stderr)
+        return 2
+    print(report_line(name, fit))
+    print(f"  wrote {yaml_path} and {png_path}")
     return 0
 
 
 def _from_recordings(items, name: str, out_dir: Path, plot_dir: Path) -> int:
     """The rig's calibration: slip_samples' recordings labelled by the tracker, fitted as above."""
     from tic_experiment.slip_calibration_rig import label_recordings
+    from tic_objects.objects import load_object
 
     paths = []
     for item in items:
@@ -378,8 +386,6 @@ def _from_recordings(items, name: str, out_dir: Path, plot_dir: Path) -> int:
             print(f"slip_calibration: {item}: a folder without .mcap files", file=sys.stderr)
             return 2
         paths += found
-    from tic_objects.objects import load_object
-
     params = params_from_object(load_object(name))   # the radius and the FSRs' strips of the object file
     samples, rejected = label_recordings(paths, params,
                                          report=lambda line: print(f"slip_calibration: {line}", file=sys.stderr))
@@ -393,15 +399,7 @@ def _from_recordings(items, name: str, out_dir: Path, plot_dir: Path) -> int:
         return 2
     source = (f"rig calibration (motion procedure, labels from the tracker's height), {len(samples)} samples "
               f"from {len(paths)} recordings ({len(rejected)} left out)")
-    try:
-        yaml_path = to_slip_calibration(fit, name, source).save(out_dir / f"slip_calibration_{name}.yaml")
-        png_path = plot_samples(samples, fit, plot_dir / f"slip_calibration_{name}.png", f"{name}: {source}")
-    except OutputError as error:
-        print(f"slip_calibration: {name}: {error}", file=sys.stderr)
-        return 2
-    print(report_line(name, fit))
-    print(f"  wrote {yaml_path} and {png_path}")
-    return 0
+    return _write(fit, samples, name, source, out_dir, plot_dir)
 
 
 if __name__ == "__main__":
