@@ -41,6 +41,7 @@ from tic_pilco.policies import (
     RBFPolicy,
     policy_from_fields,
 )
+from tic_pilco import propagation
 from tic_pilco.propagation import predict_trajectory
 from tic_pilco.trig import TrigAugmentation, augment_points, trig_moments
 
@@ -294,7 +295,7 @@ class _GradOnlyMeanGradient:
 
 
 @pytest.mark.parametrize("kind", ["rbf", "linear"])
-def test_J_without_gradients_is_the_J_of_the_gradient_path(kind, pendulum_model):
+def test_J_without_gradients_is_the_J_of_the_gradient_path(kind, pendulum_model, monkeypatch):
     """A J-only augmented prediction asks the GP for its mean gradient only (grad=False): the same means,
     covariances and J as the call with dJ/dtheta, and a model without that by-product is asked again with
     grad=True and gives the gradient path's J exactly. Not bit for bit between the two paths: without
@@ -313,5 +314,10 @@ def test_J_without_gradients_is_the_J_of_the_gradient_path(kind, pendulum_model)
     assert fast.J == pytest.approx(full.J, rel=1e-9)
     duck = _GradOnlyMeanGradient(pendulum_model)
     again = predict_trajectory(policy, duck, cost, m0, s0, SCENARIO.horizon, grad=False, augmentation=aug)
-    assert again.J == full.J
+    # the duck-typed model runs the numpy step: its J is that of the numpy step with gradients, exactly (the
+    # compiled augmented step, which `full` took, agrees with it to round-off: test_native_augmented.py)
+    monkeypatch.setattr(propagation, "_compiled_augmented", lambda *args: None)
+    full_numpy = predict_trajectory(policy, pendulum_model, cost, m0, s0, SCENARIO.horizon, augmentation=aug)
+    assert full_numpy.J == pytest.approx(full.J, rel=1e-12)
+    assert again.J == full_numpy.J
     assert duck.calls == [False, True] * SCENARIO.horizon

@@ -23,7 +23,7 @@ import numpy as np
 
 __all__ = ["Backend", "set_backend", "resolve_backend", "library_path", "available", "moments", "set_series",
            "series_enabled", "set_off_pair_form", "gaussian_moments", "linear_policy_moments", "CompiledStep",
-           "CostProgram"]
+           "CostProgram", "AugmentedStep", "TrigCostProgram"]
 
 
 class Backend(enum.StrEnum):
@@ -62,11 +62,16 @@ def _load():
         "tic_cost_expected": [ctypes.c_int, ctypes.c_void_p, ctypes.c_int, ctypes.c_double] + [ctypes.c_void_p] * 5,
         "tic_trajectory": ([ctypes.c_int] * 7 + [ctypes.c_void_p] * 4 + [ctypes.c_int, ctypes.c_double]
                            + [ctypes.c_void_p] * 7),
+        "tic_aug_begin": [ctypes.c_void_p, ctypes.c_int] + [ctypes.c_void_p] * 12,
+        "tic_aug_finish": [ctypes.c_void_p, ctypes.c_int, ctypes.c_int] + [ctypes.c_void_p] * 10,
+        "tic_aug_trajectory": [ctypes.c_void_p, ctypes.c_int, ctypes.c_int, ctypes.c_int] + [ctypes.c_void_p] * 11,
     }
     try:
         for name, argtypes in signatures.items():
             fn = getattr(lib, name)
             fn.restype, fn.argtypes = ctypes.c_int, argtypes
+        lib.tic_aug_workspace.restype = ctypes.c_longlong
+        lib.tic_aug_workspace.argtypes = [ctypes.c_void_p, ctypes.c_int]
     except AttributeError:
         return None          # a library built from older sources (not rebuilt by setup.sh): numpy, with the warning
     _state["lib"] = lib
@@ -477,3 +482,138 @@ class CostProgram:
         if rc == -1:
             raise MemoryError("native tic_cost_expected could not allocate its scratch memory")
         return None if rc != 0 else (float(value[0]), vm, vs)
+
+
+class TrigCostProgram:
+    """A costs.TrigSaturatingCost the compiled augmented step evaluates itself (native/mm_step.c, aj_trig_cost): its
+    weight root R and target z over v = (x, sin, cos), when its angles are the augmentation's (in the same order).
+    `TrigCostProgram.of(cost, augmentation)` is None for any other cost (it is then evaluated in Python)."""
+
+    def __init__(self, root, target):
+        self._keep = [np.ascontiguousarray(root, dtype=float), np.ascontiguousarray(target, dtype=float)]
+        self.addresses = np.array([a.ctypes.data for a in self._keep], dtype=np.int64)
+
+    @classmethod
+    def of(cls, cost, augmentation):
+        from tic_pilco.costs import TrigSaturatingCost
+
+        if type(cost) is not TrigSaturatingCost or augmentation is None:
+            return None
+        if cost.state_dim != augmentation.state_dim or not np.array_equal(cost.angle_indices,
+                                                                           augmentation.angle_indices):
+            return None
+        return cls(cost._root, cost.target)
+
+
+class AugmentedStep:
+    """propagation.propagate_step_augmented in C (native/mm_step.c, tic_aug_begin / tic_aug_finish /
+    tic_aug_trajectory) for a fitted gp.GPDynamicsModel and a trig.TrigAugmentation: the trig moments of the
+    angles, the policy on the augmented Gaussian, the GP, the joint's bookkeeping and the chain rule of dm/dtheta,
+    ds/dtheta. A LinearPolicy (either squashing) runs wholly in C (with a TrigCostProgram the whole horizon is one
+    call); any other policy (the RBF ones) has its moments computed by its own `moments` between the two C halves
+    of each step, which take its partials.
+
+    Built once per trajectory (theta and the model are fixed while it is used). trajectory() returns
+    (means, covs, costs, total_grad or None), or None where the C code refused (the caller then runs the numpy
+    steps, which raise the error that names the problem or compute the step themselves)."""
+
+    def __init__(self, policy, model, augmentation):
+        from tic_pilco.policies import LinearPolicy
+
+        self.lib = _load()
+        self.model, self.policy = model, policy
+        D = augmentation.state_dim
+        self.D, self.F, self.P = D, policy.action_dim, policy.n_params
+        prep = _prepare(model._summary)
+        self.linear = type(policy) is LinearPolicy
+        if self.linear:
+            kind, pol = _policy_arrays(policy)
+            pol += [np.ascontiguousarray(a, dtype=float) for a in (policy.state_offset, policy.state_scale)]
+        else:
+            kind, pol = 2, []
+        norm = [np.ascontiguousarray(a, dtype=float) for a in (model._x_mean, model._x_std, model._y_mean,
+                                                                model._y_std)]
+        self._keep = (pol, prep, norm)
+        self.pol = np.array([a.ctypes.data for a in pol] or [0], dtype=np.int64)
+        self.gp = np.array([prep[k].ctypes.data for k in ("support", "beta", "lengthscales", "signal_var", "diag_w",
+                                                           "W", "nf", "fac", "ford")]
+                           + [a.ctypes.data for a in norm], dtype=np.int64)
+        ang, pidx, gidx = augmentation.angle_indices, augmentation.policy_inputs, augmentation.model_inputs
+        self.Pn = pidx.size
+        self.spec = np.ascontiguousarray(np.concatenate([[D, ang.size, pidx.size, gidx.size, self.F, self.P,
+                                                          prep["n"], kind], ang, pidx, gidx]), dtype=np.intc)
+        self.ws = {g: np.empty(int(self.lib.tic_aug_workspace(_ptr(self.spec), int(g)))) for g in (False, True)}
+        self.repairs = np.zeros(1, dtype=np.intc)
+
+    def trajectory(self, program, cost, m0, s0, horizon: int, grad: bool, noise=None):
+        """The trajectory's means (H+1, D), covs, costs (H+1,) and total_grad (P,) (None without grad); program a
+        TrigCostProgram or None (then `cost.expected` is called on each state in Python). None: refused."""
+        D, P, H = self.D, self.P, int(horizon)
+        grad = bool(grad)
+        m0 = np.ascontiguousarray(m0, dtype=float)
+        s0 = np.ascontiguousarray(s0, dtype=float)
+        means, covs, costs = np.empty((H + 1, D)), np.empty((H + 1, D, D)), np.empty(H + 1)
+        total = np.zeros(P) if grad else None
+        noise = None if noise is None else np.ascontiguousarray(noise, dtype=float)
+        noise_p = None if noise is None else _ptr(noise)
+        self.repairs[0] = 0
+        if self.linear and program is not None:
+            rc = self.lib.tic_aug_trajectory(_ptr(self.spec), H, int(grad), _mode(), _ptr(self.pol), _ptr(self.gp),
+                                             noise_p, _ptr(program.addresses), _ptr(m0), _ptr(s0), _ptr(means),
+                                             _ptr(covs), _ptr(costs), None if total is None else _ptr(total),
+                                             _ptr(self.repairs))
+            return (means, covs, costs, total) if self._accepted(rc) else None
+        lib, spec, ws, mode = self.lib, _ptr(self.spec), _ptr(self.ws[grad]), _mode()
+        Pn, F = self.Pn, self.F
+        means[0], covs[0] = m0, s0
+        dm, ds = (np.zeros((D, P)), np.zeros((D, D, P))) if grad else (None, None)
+        value = np.zeros(1)
+        cgrad = np.zeros(P) if grad else None
+        m_p, s_p = np.empty(Pn), np.empty((Pn, Pn))
+        given = np.zeros(12, dtype=np.int64)
+        x = slice(0, D)
+        for t in range(H + 1):
+            m, s = means[t], covs[t]
+            rc = lib.tic_aug_begin(spec, int(grad), ws, None if program is None else _ptr(program.addresses),
+                                   _ptr(m), _ptr(s), None if dm is None else _ptr(dm), None if ds is None else _ptr(ds),
+                                   _ptr(value), None if cgrad is None else _ptr(cgrad), _ptr(m_p), _ptr(s_p),
+                                   None, None)
+            if rc != 0:
+                return None
+            if program is not None:
+                costs[t] = value[0]
+            else:
+                c = cost.expected(m, s)
+                costs[t] = c.value
+                if grad:
+                    total += c.d_m @ dm[x] + (c.d_s.reshape(1, D * D) @ ds.reshape(D * D, P))[0]
+            if t == H:
+                break
+            keep = None
+            if not self.linear:
+                pm = self.policy.moments(m_p, s_p)
+                keep = [np.ascontiguousarray(getattr(pm, k), dtype=float) for k in (
+                    "M", "S", "C", "dM_dm", "dM_ds", "dS_dm", "dS_ds", "dC_dm", "dC_ds", "dM_dp", "dS_dp", "dC_dp")]
+                given[:] = [a.ctypes.data for a in keep]
+            dm1, ds1 = (np.empty((D, P)), np.empty((D, D, P))) if grad else (None, None)
+            rc = lib.tic_aug_finish(spec, int(grad), mode, ws, _ptr(self.pol), _ptr(given), _ptr(self.gp), noise_p,
+                                    _ptr(means[t + 1]), _ptr(covs[t + 1]), None if dm1 is None else _ptr(dm1),
+                                    None if ds1 is None else _ptr(ds1), _ptr(self.repairs))
+            del keep
+            if rc == -1:
+                raise MemoryError("native tic_aug_finish could not allocate its scratch memory")
+            if rc != 0:
+                return None
+            dm, ds = dm1, ds1
+        if program is not None and grad:
+            total += cgrad
+        self.model.n_psd_repairs_ += int(self.repairs[0])
+        return means, covs, costs, total
+
+    def _accepted(self, rc: int) -> bool:
+        if rc == -1:
+            raise MemoryError("native tic_aug_trajectory could not allocate its scratch memory")
+        if rc != 0:
+            return False
+        self.model.n_psd_repairs_ += int(self.repairs[0])
+        return True

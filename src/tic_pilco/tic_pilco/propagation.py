@@ -60,7 +60,7 @@ import numpy as np
 from tic_pilco import native_kernel
 from tic_pilco.gaussian_block import cho_solve, cholesky
 from tic_pilco.gp import GPDynamicsModel
-from tic_pilco.policies import LinearPolicy
+from tic_pilco.policies import LinearPolicy, Policy
 
 
 @dataclass(frozen=True)
@@ -332,6 +332,27 @@ def _compiled_step(policy, model, augmentation, carried: int):
     return native_kernel.CompiledStep(policy, model)
 
 
+def _compiled_augmented(policy, model, augmentation):
+    """native_kernel.AugmentedStep when the augmented step can run in C, else None (the numpy step).
+
+    In C: propagate_step_augmented with a fitted GPDynamicsModel whose predict_moments is its own, of matching
+    sizes, on the compiled backend; a LinearPolicy wholly in C, any other tic_pilco Policy (the RBF ones) with its
+    own `moments` between the two C halves of each step.
+    """
+    if augmentation is None or not isinstance(policy, Policy):
+        return None
+    if not isinstance(model, GPDynamicsModel) or type(model).predict_moments is not GPDynamicsModel.predict_moments:
+        return None
+    summary = getattr(model, "_summary", None)
+    D = augmentation.state_dim
+    if (summary is None or summary.support.shape[1] != augmentation.model_inputs.size + policy.action_dim
+            or summary.beta.shape[0] != D):
+        return None
+    if native_kernel.resolve_backend() is not native_kernel.Backend.COMPILED:
+        return None
+    return native_kernel.AugmentedStep(policy, model, augmentation)
+
+
 def predict_trajectory(policy, model, cost, m0, s0, horizon: int, grad: bool = True,
                        add_observation_noise_to_predictions: bool = False,
                        augmentation=None, carried_actions: int = 0) -> PredictedTrajectory:
@@ -387,6 +408,14 @@ def predict_trajectory(policy, model, cost, m0, s0, horizon: int, grad: bool = T
     means, covs, costs = [m], [s], []
     total_grad = np.zeros(P) if grad else None
     x = slice(0, D - carried)                    # what the cost sees (views: no copy without carried actions)
+    if augmentation is not None and not carried:                      # the augmented step in C, or None
+        aug = _compiled_augmented(policy, model, augmentation)
+        if aug is not None:
+            out = aug.trajectory(native_kernel.TrigCostProgram.of(cost, augmentation), cost, m, s, int(horizon),
+                                 grad, noise)
+            if out is not None:
+                means_c, covs_c, costs_c, grad_c = out
+                return PredictedTrajectory(means_c, covs_c, costs_c, float(costs_c.sum()), grad_c)
     compiled = _compiled_step(policy, model, augmentation, carried)   # the whole step in C, or None
     program = None if compiled is None else native_kernel.CostProgram.of(cost)
     if program is not None:                                           # and the cost too: the whole loop in C

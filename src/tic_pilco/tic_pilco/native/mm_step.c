@@ -1446,3 +1446,609 @@ int tic_trajectory(int D, int F, int n, int H, int grad, int kind, int direct, c
     free(mem);
     return rc;
 }
+
+/* ==== The augmented step (propagation.propagate_step_augmented, issue 25/26) ====
+ * The step keeps one joint Gaussian over v = (x, t, u, Delta) (propagation.py, A1-A4), here `ajoint`: its mean,
+ * covariance and their total derivatives along the X theta-directions, grown one block at a time by aj_append
+ * (propagation._JointGaussian.append). The blocks: A1 the exact trig moments of the angles (trig.trig_moments,
+ * forward mode), A2 the policy on v[pidx] (the linear policy by tic_policy_linear; any other policy from its
+ * partials, computed by the caller), A3 the GP on (v[gidx], u) (tic_mm_gaussian_moments with predict_moments'
+ * checks, PSD clip and units; gradient form T_d = dM/dm), A4 x' = x + Delta. The trig cost
+ * (costs.TrigSaturatingCost) is evaluated on the joint after A1, which is the cost's own Gaussian over
+ * (x, sin, cos). spec (ints): D, I, Pn, G, F, X, n, kind, then the I angle indices, the Pn policy inputs and the
+ * G model inputs (indices into v). kind: 0 linear + sine, 1 linear + gSat (pol: tic_step's 6 addresses), 2 the
+ * policy's partials are given (tic_aug_finish's `given`). */
+typedef struct {
+    int D, I, Pn, G, F, E, X, n, kind, nmax, nv;
+    const int *ang, *pidx, *gidx;
+    double *m, *S, *dm, *dS;
+} ajoint;
+
+static void aj_spec(ajoint *J, const int *spec, int grad) {
+    J->D = spec[0]; J->I = spec[1]; J->Pn = spec[2]; J->G = spec[3]; J->F = spec[4];
+    J->X = grad ? spec[5] : 0; J->n = spec[6]; J->kind = spec[7];
+    J->E = J->D;
+    J->ang = spec + 8; J->pidx = J->ang + J->I; J->gidx = J->pidx + J->Pn;
+    J->nmax = J->D + 2 * J->I + J->F + J->E;
+    J->nv = 0;
+}
+
+/* doubles of the joint itself and of the step's scratch (aj_scratch) */
+static size_t aj_joint_doubles(const ajoint *J) {
+    const size_t nm = (size_t)J->nmax;
+    return nm * (1 + nm) * (1 + (size_t)J->X);
+}
+
+static size_t aj_scratch_doubles(const ajoint *J) {
+    const size_t X = (size_t)J->X, nm = (size_t)J->nmax, K = 2 * (size_t)J->I, Pn = (size_t)J->Pn;
+    const size_t F = (size_t)J->F, E = (size_t)J->E, Dz = (size_t)J->G + F, DzDz = Dz * Dz;
+    size_t trig = K * (1 + K + J->D) * (1 + X) + 8 * (X + 1);                /* M, S, T (+ d), aj_cos_sin's */
+    size_t pol = Pn * (1 + Pn) * (1 + X) + F * Pn * X + F * X               /* m_n, s_n, dm_n, ds_n, dA, db */
+                 + F * (1 + F + Pn) * (1 + X)                                 /* Mu, Su, Vu (+ d) */
+                 + 2 * Pn * F * (1 + X) + 2 * Pn * Pn;                        /* C, T_u (+ d), chol, work */
+    size_t gp = Dz * (1 + Dz) * (1 + X) + 3 * DzDz + 2 * Dz + E * (1 + E + Dz)
+                + E * Dz * (1 + Dz) * (1 + E + Dz) + E * Dz * DzDz             /* tic_step's GP block */
+                + E * (1 + E + Dz) * (1 + X) + DzDz + E * E;                    /* M_d, S_d, T_d (+ d), row */
+    size_t cross = nm * (nm + 1) * 2 + 16 * nm * nm;
+    size_t most = trig > pol ? trig : pol;
+    return most + gp + cross + 64;
+}
+
+static void aj_bind(ajoint *J, double *mem) {
+    const size_t nm = (size_t)J->nmax, X = (size_t)J->X;
+    J->m = mem; mem += nm;
+    J->S = mem; mem += nm * nm;
+    J->dm = mem; mem += nm * X;
+    J->dS = mem;
+}
+
+/* the joint over x alone: m, s and, with X, dm (D, X), ds (D, D, X) */
+static void aj_start(ajoint *J, const double *m, const double *s, const double *dm, const double *ds) {
+    const int D = J->D, nm = J->nmax, X = J->X;
+    J->nv = D;
+    for (int i = 0; i < D; ++i) {
+        J->m[i] = m[i];
+        for (int j = 0; j < D; ++j) J->S[i * nm + j] = s[i * D + j];
+        if (X) {
+            memcpy(J->dm + (size_t)i * X, dm + (size_t)i * X, sizeof(double) * X);
+            for (int j = 0; j < D; ++j)
+                memcpy(J->dS + ((size_t)i * nm + j) * X, ds + ((size_t)i * D + j) * X, sizeof(double) * X);
+        }
+    }
+}
+
+/* propagation._JointGaussian.append: a block of K quantities with moments M (K), S (K, K) and gradient form
+ * T (k, K) on the inputs idx (k): cov[v, new] = S_{v,idx} T; dM (K, X), dSb (K, K, X), dT (k, K, X) their
+ * total derivatives (ignored without X). Returns the index of the block's first entry. work: nv K doubles. */
+static int aj_append(ajoint *J, int k, const int *idx, int K, const double *M, const double *Sb, const double *T,
+                     const double *dM, const double *dSb, const double *dT, double *work) {
+    const int n = J->nv, nm = J->nmax, X = J->X;
+    double *S = J->S, *dS = J->dS;
+    double *cross = work;
+    for (int v = 0; v < n; ++v)
+        for (int c = 0; c < K; ++c) {
+            double t = 0.0;
+            for (int i = 0; i < k; ++i) t += S[v * nm + idx[i]] * T[i * K + c];
+            cross[v * K + c] = t;
+        }
+    if (X) {
+        for (int v = 0; v < n; ++v)
+            for (int c = 0; c < K; ++c) {
+                double *o = dS + ((size_t)v * nm + n + c) * X;
+                for (int x = 0; x < X; ++x) o[x] = 0.0;
+                for (int i = 0; i < k; ++i) {
+                    const double t = T[i * K + c], sv = S[v * nm + idx[i]];
+                    const double *d1 = dS + ((size_t)v * nm + idx[i]) * X, *d2 = dT + ((size_t)i * K + c) * X;
+                    for (int x = 0; x < X; ++x) o[x] += d1[x] * t + sv * d2[x];
+                }
+                memcpy(dS + ((size_t)(n + c) * nm + v) * X, o, sizeof(double) * X);
+            }
+        for (int c = 0; c < K; ++c) {
+            memcpy(J->dm + (size_t)(n + c) * X, dM + (size_t)c * X, sizeof(double) * X);
+            for (int d = 0; d < K; ++d) {
+                const double *a = dSb + ((size_t)c * K + d) * X, *b = dSb + ((size_t)d * K + c) * X;
+                double *o = dS + ((size_t)(n + c) * nm + n + d) * X;
+                for (int x = 0; x < X; ++x) o[x] = 0.5 * (a[x] + b[x]);
+            }
+        }
+    }
+    for (int v = 0; v < n; ++v)
+        for (int w = v + 1; w < n; ++w) S[v * nm + w] = S[w * nm + v] = 0.5 * (S[v * nm + w] + S[w * nm + v]);
+    for (int v = 0; v < n; ++v)
+        for (int c = 0; c < K; ++c) S[v * nm + n + c] = S[(n + c) * nm + v] = cross[v * K + c];
+    for (int c = 0; c < K; ++c) {
+        J->m[n + c] = M[c];
+        for (int d = 0; d < K; ++d) S[(n + c) * nm + n + d] = 0.5 * (Sb[c * K + d] + Sb[d * K + c]);
+    }
+    J->nv = n + K;
+    return n;
+}
+
+/* mean, covariance (k, k) and, with X and dm not NULL, their derivatives dm (k, X), ds (k, k, X) of v[idx] */
+static void aj_inputs(const ajoint *J, int k, const int *idx, double *m, double *s, double *dm, double *ds) {
+    const int nm = J->nmax, X = dm ? J->X : 0;
+    for (int i = 0; i < k; ++i) {
+        m[i] = J->m[idx[i]];
+        for (int j = 0; j < k; ++j) s[i * k + j] = J->S[idx[i] * nm + idx[j]];
+        if (X) {
+            memcpy(dm + (size_t)i * X, J->dm + (size_t)idx[i] * X, sizeof(double) * X);
+            for (int j = 0; j < k; ++j)
+                memcpy(ds + ((size_t)i * k + j) * X, J->dS + ((size_t)idx[i] * nm + idx[j]) * X, sizeof(double) * X);
+        }
+    }
+}
+
+/* E[cos(w^T x)], E[sin(w^T x)] for w = e_a + sg e_b (b < 0: w = e_a) and their derivatives along X:
+ * trig._expected_cos_sin in forward mode (dc = -e dphase - c dvar / 2, de = c dphase - e dvar / 2) */
+static void aj_cos_sin(const ajoint *J, int a, int b, double sg, double *c, double *e, double *dc, double *de) {
+    const int nm = J->nmax, X = J->X;
+    const double *S = J->S, *m = J->m;
+    double phase = m[a], var = S[a * nm + a];
+    if (b >= 0) {
+        phase = m[a] + sg * m[b];
+        var = (S[a * nm + a] + sg * S[b * nm + a]) + sg * (S[a * nm + b] + sg * S[b * nm + b]);
+    }
+    const double damp = exp(-0.5 * var);
+    *c = damp * cos(phase);
+    *e = damp * sin(phase);
+    for (int x = 0; x < X; ++x) {
+        double dph = J->dm[(size_t)a * X + x], dv = J->dS[((size_t)a * nm + a) * X + x];
+        if (b >= 0) {
+            dph += sg * J->dm[(size_t)b * X + x];
+            dv += sg * (J->dS[((size_t)a * nm + b) * X + x] + J->dS[((size_t)b * nm + a) * X + x])
+                  + J->dS[((size_t)b * nm + b) * X + x];
+        }
+        dc[x] = -*e * dph - 0.5 * *c * dv;
+        de[x] = *c * dph - 0.5 * *e * dv;
+    }
+}
+
+/* A1: (sin, cos) of the angles appended to the joint over x (trig.trig_moments; T = E[dt/dx]). work: scratch */
+static void aj_trig(ajoint *J, double *work) {
+    const int D = J->D, I = J->I, K = 2 * I, X = J->X;
+    const size_t Xs = (size_t)(X ? X : 1);
+    double *M = work, *S = M + K, *T = S + K * K, *dM = T + (size_t)D * K, *dS = dM + K * Xs, *dT = dS + (size_t)K * K * Xs;
+    double *tmp = dT + (size_t)D * K * Xs;           /* 8 X: dc, de of the a - b and a + b terms */
+    double *dcm = tmp, *dsm = tmp + Xs, *dcp = tmp + 2 * Xs, *dsp = tmp + 3 * Xs;
+    int raw[64];
+    double *after = tmp + 8 * Xs;
+    for (int j = 0; j < I; ++j) {
+        double c, e;
+        aj_cos_sin(J, J->ang[j], -1, 0.0, &c, &e, dcm, dsm);
+        M[2 * j] = e; M[2 * j + 1] = c;
+        if (X) {
+            memcpy(dM + (size_t)(2 * j) * X, dsm, sizeof(double) * X);
+            memcpy(dM + (size_t)(2 * j + 1) * X, dcm, sizeof(double) * X);
+        }
+    }
+    for (int j = 0; j < I; ++j)
+        for (int k = 0; k < I; ++k) {
+            const int a = J->ang[j], b = J->ang[k];
+            double cm, sm, cp, sp;
+            aj_cos_sin(J, a, b, -1.0, &cm, &sm, dcm, dsm);
+            aj_cos_sin(J, a, b, 1.0, &cp, &sp, dcp, dsp);
+            const int ss = 2 * j, cc = 2 * j + 1, sc = 2 * k, cs = 2 * k + 1;
+            S[ss * K + sc] = 0.5 * (cm - cp);
+            S[cc * K + cs] = 0.5 * (cm + cp);
+            S[ss * K + cs] = 0.5 * (sp + sm);
+            S[cc * K + sc] = 0.5 * (sp - sm);
+            for (int x = 0; x < X; ++x) {
+                dS[((size_t)ss * K + sc) * X + x] = 0.5 * (dcm[x] - dcp[x]);
+                dS[((size_t)cc * K + cs) * X + x] = 0.5 * (dcm[x] + dcp[x]);
+                dS[((size_t)ss * K + cs) * X + x] = 0.5 * (dsp[x] + dsm[x]);
+                dS[((size_t)cc * K + sc) * X + x] = 0.5 * (dsp[x] - dsm[x]);
+            }
+        }
+    for (int p = 0; p < K; ++p)
+        for (int q = 0; q < K; ++q) {
+            double *o = dS + ((size_t)p * K + q) * X;
+            for (int x = 0; x < X; ++x) o[x] -= dM[(size_t)p * X + x] * M[q] + M[p] * dM[(size_t)q * X + x];
+        }
+    for (int p = 0; p < K; ++p)
+        for (int q = 0; q < K; ++q) S[p * K + q] -= M[p] * M[q];
+    for (int p = 0; p < K; ++p)
+        for (int q = p + 1; q < K; ++q) S[p * K + q] = S[q * K + p] = 0.5 * (S[p * K + q] + S[q * K + p]);
+    memset(T, 0, sizeof(double) * (size_t)D * K);
+    if (X) memset(dT, 0, sizeof(double) * (size_t)D * K * X);
+    for (int j = 0; j < I; ++j) {
+        const int a = J->ang[j];
+        T[a * K + 2 * j] = M[2 * j + 1];
+        T[a * K + 2 * j + 1] = -M[2 * j];
+        for (int x = 0; x < X; ++x) {
+            dT[((size_t)a * K + 2 * j) * X + x] = dM[(size_t)(2 * j + 1) * X + x];
+            dT[((size_t)a * K + 2 * j + 1) * X + x] = -dM[(size_t)(2 * j) * X + x];
+        }
+    }
+    for (int i = 0; i < D; ++i) raw[i] = i;
+    aj_append(J, D, raw, K, M, S, T, dM, dS, dT, after);
+}
+
+/* y = L^-1 b, then L^-T: A^-1 b for A = L L^T (row-major lower L, k x k), b with `cols` columns (k, cols),
+ * in place */
+static void chol_solve_cols(int k, const double *L, double *b, int cols) {
+    for (int c = 0; c < cols; ++c) {
+        for (int i = 0; i < k; ++i) {
+            double t = b[(size_t)i * cols + c];
+            for (int j = 0; j < i; ++j) t -= L[i * k + j] * b[(size_t)j * cols + c];
+            b[(size_t)i * cols + c] = t / L[i * k + i];
+        }
+        for (int i = k - 1; i >= 0; --i) {
+            double t = b[(size_t)i * cols + c];
+            for (int j = i + 1; j < k; ++j) t -= L[j * k + i] * b[(size_t)j * cols + c];
+            b[(size_t)i * cols + c] = t / L[i * k + i];
+        }
+    }
+}
+
+/* The trig cost (costs.TrigSaturatingCost) 1 - E[exp(-1/2 (v - z)^T W (v - z))] over v = the joint's first
+ * nvt = D + 2I entries, W = R R (R symmetric, nvt x nvt): value and, with X, its total derivative (X) added to
+ * grad. gaussian_block.GaussianBlock.evaluate_weighted. Returns 0 or -2 (I + R S R not positive definite). */
+static int aj_trig_cost(const ajoint *J, const double *R, const double *z, double *value, double *grad, double *work) {
+    const int nv = J->D + 2 * J->I, nm = J->nmax, X = J->X;
+    double *Q = work, *L = Q + nv * nv, *Qi = L + nv * nv, *tmp = Qi + nv * nv, *RS = tmp + nv * nv;
+    double *nu = RS + nv * nv, *y = nu + nv, *a = y + nv, *qinv = a + nv, *gs = qinv + nv * nv;
+    for (int i = 0; i < nv; ++i)                       /* RS = R S */
+        for (int j = 0; j < nv; ++j) {
+            double t = 0.0;
+            for (int k = 0; k < nv; ++k) t += R[i * nv + k] * J->S[k * nm + j];
+            RS[i * nv + j] = t;
+        }
+    for (int i = 0; i < nv; ++i)
+        for (int j = 0; j < nv; ++j) {
+            double t = 0.0;
+            for (int k = 0; k < nv; ++k) t += RS[i * nv + k] * R[k * nv + j];
+            Q[i * nv + j] = t + (i == j ? 1.0 : 0.0);
+        }
+    for (int i = 0; i < nv; ++i)
+        for (int j = i + 1; j < nv; ++j) Q[i * nv + j] = Q[j * nv + i] = 0.5 * (Q[i * nv + j] + Q[j * nv + i]);
+    if (tic_cholesky(nv, Q, L) != 0) return -2;
+    for (int i = 0; i < nv; ++i) nu[i] = J->m[i] - z[i];
+    for (int j = 0; j < nv; ++j) {
+        double t = 0.0;
+        for (int i = 0; i < nv; ++i) t += nu[i] * R[i * nv + j];
+        y[j] = t;
+    }
+    chol_solve_cols(nv, L, y, 1);
+    double logdet = 0.0, quad = 0.0;
+    for (int j = 0; j < nv; ++j) {
+        double t = 0.0;
+        for (int i = 0; i < nv; ++i) t += y[i] * R[i * nv + j];
+        a[j] = t;
+        logdet += 2.0 * log(L[j * nv + j]);
+    }
+    for (int i = 0; i < nv; ++i) quad += nu[i] * a[i];
+    const double G = exp(-0.5 * logdet - 0.5 * quad);
+    *value = 1.0 - G;
+    if (!X) return 0;
+    inverse_from_cholesky(nv, L, Qi, tmp);
+    for (int i = 0; i < nv; ++i)                       /* tmp = R Q^-1, qinv = R Q^-1 R */
+        for (int j = 0; j < nv; ++j) {
+            double t = 0.0;
+            for (int k = 0; k < nv; ++k) t += R[i * nv + k] * Qi[k * nv + j];
+            tmp[i * nv + j] = t;
+        }
+    for (int i = 0; i < nv; ++i)
+        for (int j = 0; j < nv; ++j) {
+            double t = 0.0;
+            for (int k = 0; k < nv; ++k) t += tmp[i * nv + k] * R[k * nv + j];
+            qinv[i * nv + j] = t;
+        }
+    for (int i = 0; i < nv; ++i)
+        for (int j = 0; j < nv; ++j)
+            gs[i * nv + j] = 0.5 * G * (a[i] * a[j] - 0.5 * (qinv[i * nv + j] + qinv[j * nv + i]));
+    for (int x = 0; x < X; ++x) {
+        double g = 0.0;
+        for (int i = 0; i < nv; ++i) {
+            g -= G * a[i] * J->dm[(size_t)i * X + x];
+            for (int j = 0; j < nv; ++j) g += gs[i * nv + j] * J->dS[((size_t)i * nm + j) * X + x];
+        }
+        grad[x] -= g;
+    }
+    return 0;
+}
+
+/* A2 with the linear policy (tic_policy_linear in forward mode, theta = [A row-major, b] the X directions) or
+ * with the policy's partials given (kind 2: M (F), S (F, F), C (Pn, F), dM_dm (F, Pn), dM_ds (F, Pn, Pn),
+ * dS_dm (F, F, Pn), dS_ds (F, F, Pn, Pn), dC_dm (Pn, F, Pn), dC_ds (Pn, F, Pn, Pn), dM_dp (F, X), dS_dp (F, F, X),
+ * dC_dp (Pn, F, X), as 12 addresses). Appends u; returns its index, -1 (memory) or -2 (s_PP not positive
+ * definite). */
+static int aj_policy(ajoint *J, const long long *pol, const long long *given, double *work) {
+#define ADDR(arr, k) ((const double *)(size_t)(arr)[k])
+    const int Pn = J->Pn, F = J->F, X = J->X;
+    const size_t Xs = (size_t)X;
+    double *p = work;
+#define TAKE(name, count) double *name = p; p += (count)
+    TAKE(m_p, Pn); TAKE(s_p, (size_t)Pn * Pn); TAKE(dm_p, (size_t)Pn * Xs); TAKE(ds_p, (size_t)Pn * Pn * Xs);
+    TAKE(dA, (size_t)F * Pn * Xs); TAKE(db, (size_t)F * Xs);
+    TAKE(Mu, F); TAKE(Su, (size_t)F * F); TAKE(Vu, (size_t)Pn * F); TAKE(dMu, (size_t)F * Xs);
+    TAKE(dSu, (size_t)F * F * Xs); TAKE(dVu, (size_t)Pn * F * Xs);
+    TAKE(Cu, (size_t)Pn * F); TAKE(Tu, (size_t)Pn * F); TAKE(dCu, (size_t)Pn * F * Xs); TAKE(dTu, (size_t)Pn * F * Xs);
+    TAKE(Lp, (size_t)Pn * Pn); TAKE(wk, (size_t)Pn * Pn);
+#undef TAKE
+    aj_inputs(J, Pn, J->pidx, m_p, s_p, dm_p, ds_p);
+    if (J->kind == 2) {
+        const double *gM = ADDR(given, 0), *gS = ADDR(given, 1), *gC = ADDR(given, 2);
+        memcpy(Mu, gM, sizeof(double) * F);
+        memcpy(Su, gS, sizeof(double) * F * F);
+        memcpy(Cu, gC, sizeof(double) * Pn * F);
+        if (X) {
+            const int PP = Pn * Pn;
+            /* totals: d/dm . dm_p + d/ds : ds_p + d/dp */
+            memcpy(dMu, ADDR(given, 9), sizeof(double) * F * Xs);
+            rows_times(F, Pn, X, ADDR(given, 3), Pn, 1, dm_p, Xs, dMu, Xs, 1);
+            rows_times(F, PP, X, ADDR(given, 4), PP, 1, ds_p, Xs, dMu, Xs, 1);
+            memcpy(dSu, ADDR(given, 10), sizeof(double) * F * F * Xs);
+            rows_times(F * F, Pn, X, ADDR(given, 5), Pn, 1, dm_p, Xs, dSu, Xs, 1);
+            rows_times(F * F, PP, X, ADDR(given, 6), PP, 1, ds_p, Xs, dSu, Xs, 1);
+            memcpy(dCu, ADDR(given, 11), sizeof(double) * Pn * F * Xs);
+            rows_times(Pn * F, Pn, X, ADDR(given, 7), Pn, 1, dm_p, Xs, dCu, Xs, 1);
+            rows_times(Pn * F, PP, X, ADDR(given, 8), PP, 1, ds_p, Xs, dCu, Xs, 1);
+        }
+    } else {
+        const double *A = ADDR(pol, 0), *b = ADDR(pol, 1), *lower = ADDR(pol, 2), *upper = ADDR(pol, 3);
+        const double *offset = ADDR(pol, 4), *scale = ADDR(pol, 5);
+        double *m_n = Lp, *s_n = wk;                   /* Lp, wk are free until the solve below */
+        for (int i = 0; i < Pn; ++i) {
+            m_n[i] = (m_p[i] - offset[i]) / scale[i];
+            for (int j = 0; j < Pn; ++j) s_n[i * Pn + j] = s_p[i * Pn + j] / (scale[i] * scale[j]);
+        }
+        /* the normalised directions: dm_n = dm_p / sc, ds_n = ds_p / (sc sc^T), in dCu / dTu's room (unused yet) */
+        double *dm_n = dCu, *ds_n = NULL;
+        double *mem = NULL;
+        if (X) {
+            mem = malloc(sizeof(double) * ((size_t)Pn * Pn * Xs + 1));
+            if (!mem) return -1;
+            ds_n = mem;
+            for (int i = 0; i < Pn; ++i) {
+                for (int x = 0; x < X; ++x) dm_n[(size_t)i * X + x] = dm_p[(size_t)i * X + x] / scale[i];
+                for (int j = 0; j < Pn; ++j) {
+                    const double k = 1.0 / (scale[i] * scale[j]);
+                    for (int x = 0; x < X; ++x) ds_n[((size_t)i * Pn + j) * X + x] = ds_p[((size_t)i * Pn + j) * X + x] * k;
+                }
+            }
+            memset(dA, 0, sizeof(double) * (size_t)F * Pn * Xs);
+            memset(db, 0, sizeof(double) * (size_t)F * Xs);
+            for (int k = 0; k < F * Pn; ++k) dA[(size_t)k * X + k] = 1.0;
+            for (int f = 0; f < F; ++f) db[(size_t)f * X + F * Pn + f] = 1.0;
+        }
+        const int rc = tic_policy_linear(F, Pn, X, J->kind, A, b, lower, upper, m_n, s_n, dm_n, ds_n, dA, db, Mu,
+                                         Su, Vu, dMu, dSu, dVu);
+        free(mem);
+        if (rc != 0) return -1;
+        for (int i = 0; i < Pn; ++i)
+            for (int f = 0; f < F; ++f) {
+                Cu[i * F + f] = scale[i] * Vu[i * F + f];
+                for (int x = 0; x < X; ++x) dCu[((size_t)i * F + f) * X + x] = scale[i] * dVu[((size_t)i * F + f) * X + x];
+            }
+    }
+    /* T_u = s_PP^-1 C; dT_u = s_PP^-1 (dC - ds_PP T_u) */
+    if (tic_cholesky(Pn, s_p, Lp) != 0) return -2;
+    memcpy(Tu, Cu, sizeof(double) * Pn * F);
+    chol_solve_cols(Pn, Lp, Tu, F);
+    if (X) {
+        for (int i = 0; i < Pn; ++i)
+            for (int f = 0; f < F; ++f) {
+                double *o = dTu + ((size_t)i * F + f) * X;
+                const double *c = dCu + ((size_t)i * F + f) * X;
+                for (int x = 0; x < X; ++x) o[x] = c[x];
+                for (int j = 0; j < Pn; ++j) {
+                    const double t = Tu[j * F + f], *d = ds_p + ((size_t)i * Pn + j) * X;
+                    for (int x = 0; x < X; ++x) o[x] -= d[x] * t;
+                }
+            }
+        chol_solve_cols(Pn, Lp, dTu, F * X);
+    }
+    return aj_append(J, Pn, J->pidx, F, Mu, Su, Tu, dMu, dSu, dTu, p);
+#undef ADDR
+}
+
+/* A3 (the GP on (v[gidx], u)) and A4 (x' = x + Delta): gp as tic_step's 13 addresses. Returns 0 or tic_step's
+ * codes. */
+static int aj_model(ajoint *J, int u0, int direct, const long long *gp, const double *noise, double *m1,
+                    double *s1, double *dm1, double *ds1, int *repairs, double *work) {
+#define ADDR(arr, k) ((const double *)(size_t)(arr)[k])
+    const double *x_mean = ADDR(gp, 9), *x_std = ADDR(gp, 10), *y_mean = ADDR(gp, 11), *y_std = ADDR(gp, 12);
+    const int D = J->D, E = J->E, F = J->F, G = J->G, Dz = G + F, DzDz = Dz * Dz, X = J->X, nm = J->nmax;
+    const size_t Xs = (size_t)X;
+    const int grad = X > 0;
+    int zin[64];
+    for (int i = 0; i < G; ++i) zin[i] = J->gidx[i];
+    for (int f = 0; f < F; ++f) zin[G + f] = u0 + f;
+    double *p = work;
+#define TAKE(name, count) double *name = p; p += (count)
+    TAKE(m_z, Dz); TAKE(s_z, DzDz); TAKE(dm_z, (size_t)Dz * Xs); TAKE(ds_z, (size_t)DzDz * Xs);
+    TAKE(Sig, DzDz); TAKE(Vz, DzDz); TAKE(wk, DzDz > E * E ? DzDz : E * E); TAKE(mu, Dz); TAKE(lam, Dz);
+    TAKE(M, E); TAKE(S, (size_t)E * E); TAKE(C, (size_t)Dz * E);
+    TAKE(gdM_dm, (size_t)E * Dz); TAKE(gdM_ds, (size_t)E * DzDz); TAKE(gdS_dm, (size_t)E * E * Dz);
+    TAKE(gdS_ds, (size_t)E * E * DzDz); TAKE(gdC_dm, (size_t)Dz * E * Dz); TAKE(gdC_ds, (size_t)Dz * E * DzDz);
+    TAKE(gdMdm_ds, (size_t)E * Dz * DzDz);
+    TAKE(Td, (size_t)Dz * E); TAKE(dMd, (size_t)E * Xs); TAKE(dSd, (size_t)E * E * Xs); TAKE(dTd, (size_t)Dz * E * Xs);
+    TAKE(row, DzDz);
+#undef TAKE
+    aj_inputs(J, Dz, zin, m_z, s_z, dm_z, ds_z);
+    double smax = 0.0;
+    for (int k = 0; k < Dz; ++k)
+        if (!isfinite(m_z[k])) return -3;
+    for (int k = 0; k < DzDz; ++k) {
+        if (!isfinite(s_z[k])) return -3;
+        if (fabs(s_z[k]) > smax) smax = fabs(s_z[k]);
+    }
+    tic_sym_eig(Dz, s_z, lam, Vz, wk);
+    for (int k = 0; k < Dz; ++k)
+        if (lam[k] < -1e-6 * smax) return -3;
+    for (int i = 0; i < Dz; ++i) {
+        mu[i] = (m_z[i] - x_mean[i]) / x_std[i];
+        for (int j = 0; j < Dz; ++j) Sig[i * Dz + j] = s_z[i * Dz + j] / (x_std[i] * x_std[j]);
+    }
+    int rc = tic_mm_gaussian_moments(J->n, Dz, E, grad, direct, ADDR(gp, 0), ADDR(gp, 1), ADDR(gp, 2), ADDR(gp, 3),
+                                     ADDR(gp, 4), ADDR(gp, 5), (const int *)(size_t)gp[6],
+                                     (const long long *)(size_t)gp[7], (const int *)(size_t)gp[8], mu, Sig, M, S, C,
+                                     gdM_dm, gdM_ds, gdS_dm, gdS_ds, gdC_dm, gdC_ds, gdMdm_ds, NULL, NULL);
+    if (rc != 0) return rc;
+    tic_sym_eig(E, S, lam, Vz, wk);
+    int neg = 0;
+    for (int k = 0; k < E; ++k) neg |= lam[k] < 0.0;
+    if (neg) {
+        ++*repairs;
+        for (int i = 0; i < E; ++i)
+            for (int j = 0; j < E; ++j) {
+                double t = 0.0;
+                for (int k = 0; k < E; ++k) t += Vz[i * E + k] * (lam[k] > 0.0 ? lam[k] : 0.0) * Vz[j * E + k];
+                wk[i * E + j] = t;
+            }
+        for (int i = 0; i < E; ++i)
+            for (int j = 0; j < E; ++j) S[i * E + j] = 0.5 * (wk[i * E + j] + wk[j * E + i]);
+    }
+    for (int a = 0; a < E; ++a) {
+        M[a] = y_mean[a] + y_std[a] * M[a];
+        for (int c = 0; c < E; ++c) S[a * E + c] *= y_std[a] * y_std[c];
+        if (noise) S[a * E + a] += noise[a];
+    }
+    for (int j = 0; j < Dz; ++j)
+        for (int a = 0; a < E; ++a) Td[j * E + a] = y_std[a] * gdM_dm[a * Dz + j] / x_std[j];
+    if (grad) {
+        for (int j = 0; j < Dz; ++j) {
+            for (int x = 0; x < X; ++x) dm_z[(size_t)j * X + x] /= x_std[j];
+            for (int k = 0; k < Dz; ++k) {
+                const double q = 1.0 / (x_std[j] * x_std[k]);
+                double *o = ds_z + ((size_t)j * Dz + k) * X;
+                for (int x = 0; x < X; ++x) o[x] *= q;
+            }
+        }
+        rows_times(E, Dz, X, gdM_dm, Dz, 1, dm_z, Xs, dMd, Xs, 0);
+        rows_times(E, DzDz, X, gdM_ds, DzDz, 1, ds_z, Xs, dMd, Xs, 1);
+        for (int a = 0; a < E; ++a)
+            for (int x = 0; x < X; ++x) dMd[(size_t)a * X + x] *= y_std[a];
+        rows_times(E * E, Dz, X, gdS_dm, Dz, 1, dm_z, Xs, dSd, Xs, 0);
+        rows_times(E * E, DzDz, X, gdS_ds, DzDz, 1, ds_z, Xs, dSd, Xs, 1);
+        for (int a = 0; a < E; ++a)
+            for (int c = 0; c < E; ++c) {
+                const double k = y_std[a] * y_std[c];
+                double *o = dSd + ((size_t)a * E + c) * X;
+                for (int x = 0; x < X; ++x) o[x] *= k;
+            }
+        /* dT_d[j, a] = y_a / x_j (2 dM_ds~[a, j, :] . dm~ + dMdm_ds~[a, j] : ds~) */
+        for (int j = 0; j < Dz; ++j)
+            for (int a = 0; a < E; ++a) {
+                double *o = dTd + ((size_t)j * E + a) * X;
+                for (int k = 0; k < Dz; ++k) row[k] = 2.0 * gdM_ds[((size_t)a * Dz + j) * Dz + k];
+                rows_times(1, Dz, X, row, 0, 1, dm_z, Xs, o, Xs, 0);
+                rows_times(1, DzDz, X, gdMdm_ds + ((size_t)a * Dz + j) * DzDz, 0, 1, ds_z, Xs, o, Xs, 1);
+                const double k = y_std[a] / x_std[j];
+                for (int x = 0; x < X; ++x) o[x] *= k;
+            }
+    }
+    const int d0 = aj_append(J, Dz, zin, E, M, S, Td, dMd, dSd, dTd, p);
+    /* A4: x' = x + Delta (the joint's first D entries plus the Delta block), symmetrised */
+    for (int i = 0; i < D; ++i) m1[i] = J->m[i] + J->m[d0 + i];
+    for (int i = 0; i < D; ++i)
+        for (int k = 0; k < D; ++k)
+            s1[i * D + k] = (J->S[i * nm + k] + J->S[(d0 + i) * nm + k])
+                                        + (J->S[i * nm + d0 + k] + J->S[(d0 + i) * nm + d0 + k]);
+    for (int i = 0; i < D; ++i)
+        for (int k = i + 1; k < D; ++k) s1[i * D + k] = s1[k * D + i] = 0.5 * (s1[i * D + k] + s1[k * D + i]);
+    if (!grad) return 0;
+    for (int i = 0; i < D; ++i) {
+        for (int x = 0; x < X; ++x) dm1[(size_t)i * X + x] = J->dm[(size_t)i * X + x] + J->dm[(size_t)(d0 + i) * X + x];
+        for (int k = 0; k < D; ++k) {
+            const double *a1 = J->dS + ((size_t)i * nm + k) * X, *a2 = J->dS + ((size_t)(d0 + i) * nm + k) * X;
+            const double *a3 = J->dS + ((size_t)i * nm + d0 + k) * X, *a4 = J->dS + ((size_t)(d0 + i) * nm + d0 + k) * X;
+            double *o = ds1 + ((size_t)i * D + k) * X;
+            for (int x = 0; x < X; ++x) o[x] = (a1[x] + a2[x]) + (a3[x] + a4[x]);
+        }
+    }
+    for (int i = 0; i < D; ++i)
+        for (int k = i + 1; k < D; ++k) {
+            double *o1 = ds1 + ((size_t)i * D + k) * X, *o2 = ds1 + ((size_t)k * D + i) * X;
+            for (int x = 0; x < X; ++x) o1[x] = o2[x] = 0.5 * (o1[x] + o2[x]);
+        }
+    return 0;
+#undef ADDR
+}
+
+/* Doubles of the workspace tic_aug_begin / tic_aug_finish share (the joint and the step's scratch). */
+long long tic_aug_workspace(const int *spec, int grad) {
+    ajoint J;
+    aj_spec(&J, spec, grad);
+    return (long long)(aj_joint_doubles(&J) + aj_scratch_doubles(&J));
+}
+
+static int aj_check(const ajoint *J) {
+    if (J->D + 2 * J->I > 64 || J->G + J->F > 64 || J->Pn > 64 || J->D > 64) return -4;
+    return 0;
+}
+
+/* The first half of an augmented step: the joint over x (m, s; with grad dm (D, X), ds (D, D, X)) and A1, kept in
+ * ws (tic_aug_workspace doubles); with cost (R (nvt, nvt), z (nvt) addresses, nvt = D + 2I) the trig cost at x:
+ * *value and, with grad, its total derivative added to cgrad (X). With m_p etc. not NULL the policy's inputs
+ * (mean (Pn), cov (Pn, Pn), and with grad dm_p (Pn, X), ds_p (Pn, Pn, X)). Returns 0 or -2 / -4. */
+int tic_aug_begin(const int *spec, int grad, double *ws, const long long *cost, const double *m, const double *s,
+                  const double *dm, const double *ds, double *value, double *cgrad, double *m_p, double *s_p,
+                  double *dm_p, double *ds_p) {
+    ajoint J;
+    aj_spec(&J, spec, grad);
+    if (aj_check(&J)) return -4;
+    aj_bind(&J, ws);
+    double *scratch = ws + aj_joint_doubles(&J);
+    aj_start(&J, m, s, dm, ds);
+    aj_trig(&J, scratch);
+    if (cost) {
+        const int rc = aj_trig_cost(&J, (const double *)(size_t)cost[0], (const double *)(size_t)cost[1], value,
+                                    cgrad, scratch);
+        if (rc) return rc;
+    }
+    if (m_p) aj_inputs(&J, J.Pn, J.pidx, m_p, s_p, dm_p, ds_p);
+    return 0;
+}
+
+/* The second half: A2 (pol: the linear policy's addresses; given: the partials, spec kind 2), A3, A4 on the joint
+ * tic_aug_begin left in ws. Outputs m1 (D), s1 (D, D) and with grad dm1 (D, X), ds1 (D, D, X). Returns 0 or
+ * tic_step's codes. */
+int tic_aug_finish(const int *spec, int grad, int direct, double *ws, const long long *pol, const long long *given,
+                   const long long *gp, const double *noise, double *m1, double *s1, double *dm1, double *ds1,
+                   int *repairs) {
+    ajoint J;
+    aj_spec(&J, spec, grad);
+    if (aj_check(&J)) return -4;
+    aj_bind(&J, ws);
+    J.nv = J.D + 2 * J.I;
+    double *scratch = ws + aj_joint_doubles(&J);
+    const int u0 = aj_policy(&J, pol, given, scratch);
+    if (u0 < 0) return u0;
+    return aj_model(&J, u0, direct, gp, noise, m1, s1, dm1, ds1, repairs, scratch);
+}
+
+/* The whole trajectory with the linear policy and the trig cost (propagation.predict_trajectory with an
+ * augmentation): costs at x_0 .. x_H, means (H+1, D), covs (H+1, D, D), with grad total_grad (X). */
+int tic_aug_trajectory(const int *spec, int H, int grad, int direct, const long long *pol, const long long *gp,
+                       const double *noise, const long long *cost, const double *m0, const double *s0, double *means,
+                       double *covs, double *costs, double *total_grad, int *repairs) {
+    ajoint J;
+    aj_spec(&J, spec, grad);
+    if (aj_check(&J) || J.kind == 2) return -4;
+    const int D = J.D, X = J.X;
+    const size_t sens = (size_t)D * X + (size_t)D * D * X;
+    const size_t need = aj_joint_doubles(&J) + aj_scratch_doubles(&J) + 2 * sens + 1;
+    double *mem = malloc(sizeof(double) * need);
+    if (!mem) return -1;
+    double *ws = mem, *dmA = mem + aj_joint_doubles(&J) + aj_scratch_doubles(&J), *dsA = dmA + (size_t)D * X;
+    double *dmB = dmA + sens, *dsB = dmB + (size_t)D * X;
+    memset(dmA, 0, sizeof(double) * 2 * sens);
+    for (int x = 0; x < X; ++x) total_grad[x] = 0.0;
+    memcpy(means, m0, sizeof(double) * D);
+    memcpy(covs, s0, sizeof(double) * D * D);
+    int rc = 0, rep = 0;
+    for (int t = 0;; ++t) {
+        const double *m = means + (size_t)t * D, *s = covs + (size_t)t * D * D;
+        rc = tic_aug_begin(spec, grad, ws, cost, m, s, dmA, dsA, costs + t, total_grad, NULL, NULL, NULL, NULL);
+        if (rc || t == H) break;
+        rc = tic_aug_finish(spec, grad, direct, ws, pol, NULL, gp, noise, means + (size_t)(t + 1) * D,
+                            covs + (size_t)(t + 1) * D * D, dmB, dsB, &rep);
+        if (rc) break;
+        double *q = dmA; dmA = dmB; dmB = q;
+        q = dsA; dsA = dsB; dsB = q;
+    }
+    if (rc == 0) *repairs += rep;
+    free(mem);
+    return rc;
+}
