@@ -29,6 +29,7 @@ import math
 import numpy as np
 import pytest
 
+from tic_pilco import propagation
 from tic_pilco.benchmarks.linear_model import LinearGaussianModel
 from tic_pilco.benchmarks.pendulum import PendulumScenario
 from tic_pilco.costs import AngleSaturatingCost
@@ -41,7 +42,6 @@ from tic_pilco.policies import (
     RBFPolicy,
     policy_from_fields,
 )
-from tic_pilco import propagation
 from tic_pilco.propagation import predict_trajectory
 from tic_pilco.trig import TrigAugmentation, augment_points, trig_moments
 

@@ -564,7 +564,7 @@ class AugmentedStep:
                                              _ptr(self.repairs))
             return (means, covs, costs, total) if self._accepted(rc) else None
         lib, spec, ws, mode = self.lib, _ptr(self.spec), _ptr(self.ws[grad]), _mode()
-        Pn, F = self.Pn, self.F
+        Pn = self.Pn
         means[0], covs[0] = m0, s0
         dm, ds = (np.zeros((D, P)), np.zeros((D, D, P))) if grad else (None, None)
         value = np.zeros(1)
