@@ -509,16 +509,16 @@ class AugmentedStep:
     """propagation.propagate_step_augmented in C (native/mm_step.c, tic_aug_begin / tic_aug_finish /
     tic_aug_trajectory) for a fitted gp.GPDynamicsModel and a trig.TrigAugmentation: the trig moments of the
     angles, the policy on the augmented Gaussian, the GP, the joint's bookkeeping and the chain rule of dm/dtheta,
-    ds/dtheta. A LinearPolicy (either squashing) runs wholly in C (with a TrigCostProgram the whole horizon is one
-    call); any other policy (the RBF ones) has its moments computed by its own `moments` between the two C halves
-    of each step, which take its partials.
+    ds/dtheta. A LinearPolicy, RBFPolicy or PseudoTargetRBFPolicy (either squashing) runs wholly in C (with a
+    TrigCostProgram the whole horizon is one call); any other policy (or policy_in_c=False) has its moments computed
+    by its own `moments` between the two C halves of each step, which take its partials.
 
     Built once per trajectory (theta and the model are fixed while it is used). trajectory() returns
     (means, covs, costs, total_grad or None), or None where the C code refused (the caller then runs the numpy
     steps, which raise the error that names the problem or compute the step themselves)."""
 
-    def __init__(self, policy, model, augmentation):
-        from tic_pilco.policies import LinearPolicy
+    def __init__(self, policy, model, augmentation, policy_in_c: bool = True):
+        from tic_pilco.policies import LinearPolicy, PseudoTargetRBFPolicy, RBFPolicy, Squashing
 
         self.lib = _load()
         self.model, self.policy = model, policy
@@ -526,9 +526,21 @@ class AugmentedStep:
         self.D, self.F, self.P = D, policy.action_dim, policy.n_params
         prep = _prepare(model._summary)
         self.linear = type(policy) is LinearPolicy
+        nc = 0
+        scaling = [np.ascontiguousarray(a, dtype=float) for a in (policy.state_offset, policy.state_scale)]
         if self.linear:
             kind, pol = _policy_arrays(policy)
-            pol += [np.ascontiguousarray(a, dtype=float) for a in (policy.state_offset, policy.state_scale)]
+            pol += scaling
+        elif policy_in_c and type(policy) in (RBFPolicy, PseudoTargetRBFPolicy):
+            # the RBF policies' moments in C too (mm_step.c rbf_policy): kind 3 + 2 pseudo + gsat
+            pseudo = type(policy) is PseudoTargetRBFPolicy
+            kind = 3 + 2 * int(pseudo) + int(policy.squashing is Squashing.GSAT)
+            nc = policy.n_basis
+            pol = [np.ascontiguousarray(a, dtype=float) for a in (policy.centres, policy.log_lengthscales,
+                                                                  policy.weights, policy.action_lower,
+                                                                  policy.action_upper)]
+            pol += scaling + [np.array([PseudoTargetRBFPolicy.NOISE_STD ** 2 if pseudo else 0.0])]
+            self.linear = True                    # wholly in C, as the linear policy
         else:
             kind, pol = 2, []
         norm = [np.ascontiguousarray(a, dtype=float) for a in (model._x_mean, model._x_std, model._y_mean,
@@ -541,7 +553,7 @@ class AugmentedStep:
         ang, pidx, gidx = augmentation.angle_indices, augmentation.policy_inputs, augmentation.model_inputs
         self.Pn = pidx.size
         self.spec = np.ascontiguousarray(np.concatenate([[D, ang.size, pidx.size, gidx.size, self.F, self.P,
-                                                          prep["n"], kind], ang, pidx, gidx]), dtype=np.intc)
+                                                          prep["n"], kind, nc], ang, pidx, gidx]), dtype=np.intc)
         self.ws = {g: np.empty(int(self.lib.tic_aug_workspace(_ptr(self.spec), int(g)))) for g in (False, True)}
         self.repairs = np.zeros(1, dtype=np.intc)
 

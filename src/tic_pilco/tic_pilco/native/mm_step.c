@@ -1016,6 +1016,35 @@ static void block_sine(const gblock *in, const double *mid, const double *half, 
     }
 }
 
+/* u = squash(pre) into out: kind 1 gSat (a = (u~, 3 u~), sin(a) exactly, u = mid + half (9/8 sin u~ + 1/8 sin 3u~)),
+ * 0 the sine (policies._gsat, _squash). a2, s2: blocks of 2F quantities; T (2F F), Kt (F 2F), work (8 F), mid, half
+ * (2F each): scratch. */
+static void block_squash(int kind, const gblock *pre, const double *lower, const double *upper, gblock *a2,
+                         gblock *s2, double *T, double *Kt, double *work, double *mid, double *half, gblock *out) {
+    const int F = pre->F, F2 = 2 * F;
+    double *M = out->M;
+    if (kind == 1) {
+        for (int k = 0; k < F2; ++k) {
+            for (int f = 0; f < F; ++f) T[k * F + f] = (k % F == f) ? (k < F ? 1.0 : 3.0) : 0.0;
+            mid[k] = 0.0;
+            half[k] = 1.0;
+        }
+        block_linear_map(pre, F2, T, a2);
+        block_sine(a2, mid, half, s2, work);
+        for (int f = 0; f < F; ++f)
+            for (int k = 0; k < F2; ++k)
+                Kt[f * F2 + k] = (k % F == f) ? (k < F ? 9.0 / 8.0 : 1.0 / 8.0) * (0.5 * (upper[f] - lower[f])) : 0.0;
+        block_linear_map(s2, F, Kt, out);
+        for (int f = 0; f < F; ++f) M[f] += 0.5 * (upper[f] + lower[f]);
+    } else {
+        for (int f = 0; f < F; ++f) {
+            mid[f] = 0.5 * (upper[f] + lower[f]);
+            half[f] = 0.5 * (upper[f] - lower[f]);
+        }
+        block_sine(pre, mid, half, out, work);
+    }
+}
+
 /* The moments of u = squash(A x + b) for x ~ N(m, s) (normalised units of the policy's input), with their
  * derivatives along X directions given by dm (D, X), ds (D, D, X), dA (F, D, X), db (F, X). kind: 0 the sine,
  * 1 gSat (policies.Squashing). Outputs M (F), S (F, F), V = cov[x, u] (D, F), dM (F, X), dS (F, F, X),
@@ -1090,29 +1119,273 @@ int tic_policy_linear(int F, int D, int X, int kind, const double *A, const doub
         }
     out.F = F; out.D = D; out.X = X;
     out.M = M; out.S = S; out.V = V; out.dM = dM; out.dS = dS; out.dV = dV;
-    if (kind == 1) {
-        /* gSat: a = (u~, 3 u~), sin(a) exactly, u = mid + half (9/8 sin u~ + 1/8 sin 3u~) */
-        for (int k = 0; k < F2; ++k) {
-            for (int f = 0; f < F; ++f) T[k * F + f] = (k % F == f) ? (k < F ? 1.0 : 3.0) : 0.0;
-            mid[k] = 0.0;
-            half[k] = 1.0;
-        }
-        block_linear_map(&pre, F2, T, &a2);
-        block_sine(&a2, mid, half, &s2, work);
-        for (int f = 0; f < F; ++f)
-            for (int k = 0; k < F2; ++k)
-                Kt[f * F2 + k] = (k % F == f) ? (k < F ? 9.0 / 8.0 : 1.0 / 8.0) * (0.5 * (upper[f] - lower[f])) : 0.0;
-        block_linear_map(&s2, F, Kt, &out);
-        for (int f = 0; f < F; ++f) M[f] += 0.5 * (upper[f] + lower[f]);
-    } else {
-        for (int f = 0; f < F; ++f) {
-            mid[f] = 0.5 * (upper[f] + lower[f]);
-            half[f] = 0.5 * (upper[f] - lower[f]);
-        }
-        block_sine(&pre, mid, half, &out, work);
-    }
+    block_squash(kind, &pre, lower, upper, &a2, &s2, T, Kt, work, mid, half, &out);
     free(mem);
     return 0;
+}
+
+
+static void chol_solve_cols(int k, const double *L, double *b, int cols);
+
+/* The RBF policy's pre-squash moments (policies.RBFPolicy._pre_squash_moments, TPAMI 2015 eqs. (20)-(23)) in
+ * forward mode: u~_f = sum_i beta_if exp(-1/2 (x - c_i)^T Lam^-1 (x - c_i)), Lam = diag(exp(2 log l)), at
+ * x ~ N(m, s) (normalised units, Pn dims), nc centres, F outputs. Directions x < X: the input's dm (Pn, X),
+ * ds (Pn, Pn, X) plus theta's own unit direction x (theta = [c (nc Pn), log l (Pn), beta (nc F)]; pseudo != 0:
+ * the last block is the pseudo-targets t, beta = (K + sn2 I)^-1 t, policies.PseudoTargetRBFPolicy). Fills pre's
+ * M, S, V = cov[x, u~] (Pn, F) and their derivatives. Returns 0, -1 (memory), -2 (a factorisation failed). */
+static int rbf_presquash(int nc, int Pn, int F, int X, int pseudo, const double *c, const double *logl,
+                         const double *beta, double sn2, const double *m, const double *s, const double *dm,
+                         const double *ds, gblock *pre) {
+    const int PP = Pn * Pn, n2 = nc * nc;
+    const size_t need = 8 * (size_t)PP + 4 * (size_t)Pn + (size_t)nc * (2 * Pn + 4) + (size_t)n2 * (Pn + 6)
+                        + (size_t)nc * F * 4 + (size_t)F * Pn * 2 + 2 * (size_t)n2 + (size_t)nc + 16;
+    double *mem = malloc(sizeof(double) * need);
+    if (!mem) return -1;
+    double *p = mem;
+#define TAKE(name, count) double *name = p; p += (count)
+    TAKE(lam, Pn); TAKE(Q, PP); TAKE(L, PP); TAKE(Qi, PP); TAKE(Q2, PP); TAKE(L2, PP); TAKE(Q2i, PP); TAKE(tmp, PP);
+    TAKE(dQ, PP);
+    TAKE(a, (size_t)nc * Pn); TAKE(Gv, nc); TAKE(dG, nc); TAKE(da, (size_t)nc * Pn);
+    TAKE(a2, (size_t)n2 * Pn); TAKE(Qm, n2); TAKE(dQm, n2); TAKE(KA, n2); TAKE(LA, n2); TAKE(dbeta, (size_t)nc * F);
+    TAKE(rhs, (size_t)nc * F); TAKE(g, (size_t)F * Pn); TAKE(dg, (size_t)F * Pn); TAKE(dnu, Pn); TAKE(w, Pn);
+    TAKE(Kc, n2);
+#undef TAKE
+    int rc = 0;
+    double sum_logl = 0.0, logdet = 0.0, logdet2 = 0.0, half_lam = 0.0;
+    for (int d = 0; d < Pn; ++d) {
+        lam[d] = exp(2.0 * logl[d]);
+        sum_logl += logl[d];
+        half_lam += 0.5 * log(0.5 * lam[d]);
+    }
+    for (int i = 0; i < PP; ++i) {
+        Q[i] = s[i];
+        Q2[i] = s[i];
+    }
+    for (int d = 0; d < Pn; ++d) {
+        Q[d * Pn + d] += lam[d];
+        Q2[d * Pn + d] += 0.5 * lam[d];
+    }
+    if (tic_cholesky(Pn, Q, L) != 0 || tic_cholesky(Pn, Q2, L2) != 0) { rc = -2; goto done; }
+    inverse_from_cholesky(Pn, L, Qi, tmp);
+    inverse_from_cholesky(Pn, L2, Q2i, tmp);
+    for (int d = 0; d < Pn; ++d) {
+        logdet += 2.0 * log(L[d * Pn + d]);
+        logdet2 += 2.0 * log(L2[d * Pn + d]);
+    }
+    /* first moments: G_i, a_i = Q^-1 (m - c_i), M, g = dM/dm, V = s g^T */
+    for (int f = 0; f < F; ++f) {
+        pre->M[f] = 0.0;
+        for (int d = 0; d < Pn; ++d) g[f * Pn + d] = 0.0;
+    }
+    for (int i = 0; i < nc; ++i) {
+        double *ai = a + (size_t)i * Pn;
+        for (int d = 0; d < Pn; ++d) ai[d] = m[d] - c[i * Pn + d];
+        double quad = 0.0;
+        for (int d = 0; d < Pn; ++d) w[d] = ai[d];
+        chol_solve_cols(Pn, L, ai, 1);
+        for (int d = 0; d < Pn; ++d) quad += w[d] * ai[d];
+        Gv[i] = exp(sum_logl - 0.5 * logdet - 0.5 * quad);
+        for (int f = 0; f < F; ++f) {
+            const double bg = beta[i * F + f] * Gv[i];
+            pre->M[f] += bg;
+            for (int d = 0; d < Pn; ++d) g[f * Pn + d] -= bg * ai[d];
+        }
+    }
+    for (int d = 0; d < Pn; ++d)
+        for (int f = 0; f < F; ++f) {
+            double t = 0.0;
+            for (int e = 0; e < Pn; ++e) t += s[d * Pn + e] * g[f * Pn + e];
+            pre->V[d * F + f] = t;
+        }
+    /* second moments: Qm_ij = kappa_ij G2_ij, E2 = beta^T Qm beta, S = E2 - M M^T */
+    for (int i = 0; i < nc; ++i)
+        for (int j = 0; j < nc; ++j) {
+            double *aij = a2 + ((size_t)i * nc + j) * Pn;
+            double kq = 0.0, quad = 0.0;
+            for (int d = 0; d < Pn; ++d) {
+                const double dd = c[i * Pn + d] - c[j * Pn + d];
+                kq += dd * dd / lam[d];
+                aij[d] = m[d] - 0.5 * (c[i * Pn + d] + c[j * Pn + d]);
+                w[d] = aij[d];
+            }
+            chol_solve_cols(Pn, L2, aij, 1);
+            for (int d = 0; d < Pn; ++d) quad += w[d] * aij[d];
+            Qm[i * nc + j] = exp(-0.25 * kq) * exp(half_lam - 0.5 * logdet2 - 0.5 * quad);
+            if (pseudo) Kc[i * nc + j] = exp(-0.5 * kq);
+        }
+    for (int f = 0; f < F; ++f)
+        for (int h = 0; h < F; ++h) {
+            double t = 0.0;
+            for (int i = 0; i < nc; ++i) {
+                double r = 0.0;
+                for (int j = 0; j < nc; ++j) r += Qm[i * nc + j] * beta[j * F + h];
+                t += beta[i * F + f] * r;
+            }
+            pre->S[f * F + h] = t - pre->M[f] * pre->M[h];
+        }
+    for (int f = 0; f < F; ++f)
+        for (int h = f + 1; h < F; ++h)
+            pre->S[f * F + h] = pre->S[h * F + f] = 0.5 * (pre->S[f * F + h] + pre->S[h * F + f]);
+    if (pseudo && X) {
+        for (int i = 0; i < n2; ++i) KA[i] = Kc[i];
+        for (int i = 0; i < nc; ++i) KA[i * nc + i] += sn2;
+        if (tic_cholesky(nc, KA, LA) != 0) { rc = -2; goto done; }
+    }
+    /* the directions */
+    const int nP = nc * Pn;
+    for (int x = 0; x < X; ++x) {
+        /* theta's own direction: dc (one entry), dlogl (one entry) or dbeta / dt (one entry) */
+        int ci = -1, cd = -1, ld = -1, bi = -1, bf = -1;
+        if (x < nP) { ci = x / Pn; cd = x % Pn; }
+        else if (x < nP + Pn) ld = x - nP;
+        else if (x < nP + Pn + nc * F) { bi = (x - nP - Pn) / F; bf = (x - nP - Pn) % F; }
+        const double dl = ld >= 0 ? 1.0 : 0.0;
+        for (int d = 0; d < Pn; ++d) w[d] = (d == ld) ? 2.0 * lam[d] : 0.0;     /* dLam */
+        const double *dmx = dm, *dsx = ds;
+        double trQ = 0.0, trQ2 = 0.0;
+        for (int d = 0; d < Pn; ++d)
+            for (int e = 0; e < Pn; ++e) {
+                const double v = dsx[((size_t)d * Pn + e) * X + x];
+                dQ[d * Pn + e] = v;
+                trQ += Qi[e * Pn + d] * v;
+                trQ2 += Q2i[e * Pn + d] * v;
+            }
+        for (int d = 0; d < Pn; ++d) {
+            trQ += Qi[d * Pn + d] * w[d];
+            trQ2 += Q2i[d * Pn + d] * 0.5 * w[d];
+        }
+        /* dbeta */
+        for (int k = 0; k < nc * F; ++k) dbeta[k] = 0.0;
+        if (!pseudo) {
+            if (bi >= 0) dbeta[bi * F + bf] = 1.0;
+        } else {
+            /* dbeta = A^-1 (dt - dK beta), dK_ij = K_ij (-sum_d delta_d ddelta_d / lam_d + sum_d delta_d^2 dlogl_d / lam_d) */
+            for (int k = 0; k < nc * F; ++k) rhs[k] = 0.0;
+            if (bi >= 0) rhs[bi * F + bf] = 1.0;
+            if (ci >= 0 || ld >= 0) {
+                for (int i = 0; i < nc; ++i)
+                    for (int j = 0; j < nc; ++j) {
+                        double dk = 0.0;
+                        if (ci >= 0 && (i == ci) != (j == ci)) {
+                            const double dd = c[i * Pn + cd] - c[j * Pn + cd];
+                            dk -= dd * (i == ci ? 1.0 : -1.0) / lam[cd];
+                        }
+                        if (ld >= 0) {
+                            const double dd = c[i * Pn + ld] - c[j * Pn + ld];
+                            dk += dd * dd / lam[ld];
+                        }
+                        if (dk == 0.0) continue;
+                        dk *= Kc[i * nc + j];
+                        for (int f = 0; f < F; ++f) rhs[i * F + f] -= dk * beta[j * F + f];
+                    }
+            }
+            chol_solve_cols(nc, LA, rhs, F);
+            for (int k = 0; k < nc * F; ++k) dbeta[k] = rhs[k];
+        }
+        /* first moments */
+        for (int f = 0; f < F; ++f) {
+            pre->dM[(size_t)f * X + x] = 0.0;
+            for (int d = 0; d < Pn; ++d) dg[f * Pn + d] = 0.0;
+        }
+        for (int i = 0; i < nc; ++i) {
+            const double *ai = a + (size_t)i * Pn;
+            double *dai = da + (size_t)i * Pn;
+            double lin = 0.0, qf = 0.0;
+            for (int d = 0; d < Pn; ++d) {
+                dnu[d] = dmx[(size_t)d * X + x] - (i == ci && d == cd ? 1.0 : 0.0);
+                lin += ai[d] * dnu[d];
+            }
+            for (int d = 0; d < Pn; ++d) {
+                double t = w[d] * ai[d];
+                for (int e = 0; e < Pn; ++e) t += dQ[d * Pn + e] * ai[e];
+                qf += ai[d] * t;
+                dai[d] = dnu[d] - t;                                   /* dnu - dQ a */
+            }
+            chol_solve_cols(Pn, L, dai, 1);
+            dG[i] = Gv[i] * (dl - 0.5 * trQ - lin + 0.5 * qf);
+            for (int f = 0; f < F; ++f) {
+                const double b = beta[i * F + f], db = dbeta[i * F + f];
+                const double dbg = db * Gv[i] + b * dG[i];
+                pre->dM[(size_t)f * X + x] += dbg;
+                for (int d = 0; d < Pn; ++d) dg[f * Pn + d] -= dbg * ai[d] + b * Gv[i] * dai[d];
+            }
+        }
+        for (int d = 0; d < Pn; ++d)
+            for (int f = 0; f < F; ++f) {
+                double t = 0.0;
+                for (int e = 0; e < Pn; ++e) t += dsx[((size_t)d * Pn + e) * X + x] * g[f * Pn + e] + s[d * Pn + e] * dg[f * Pn + e];
+                pre->dV[((size_t)d * F + f) * X + x] = t;
+            }
+        /* second moments */
+        for (int i = 0; i < nc; ++i)
+            for (int j = 0; j < nc; ++j) {
+                const double *aij = a2 + ((size_t)i * nc + j) * Pn;
+                double dk = 0.0, lin = 0.0, qf = 0.0;
+                if (ci >= 0 && (i == ci) != (j == ci)) {
+                    const double dd = c[i * Pn + cd] - c[j * Pn + cd];
+                    dk -= 0.5 * dd * (i == ci ? 1.0 : -1.0) / lam[cd];
+                }
+                if (ld >= 0) {
+                    const double dd = c[i * Pn + ld] - c[j * Pn + ld];
+                    dk += 0.5 * dd * dd / lam[ld];
+                }
+                for (int d = 0; d < Pn; ++d) {
+                    double dn = dmx[(size_t)d * X + x];
+                    if (d == cd) dn -= 0.5 * ((i == ci ? 1.0 : 0.0) + (j == ci ? 1.0 : 0.0));
+                    lin += aij[d] * dn;
+                    double t = 0.5 * w[d] * aij[d];
+                    for (int e = 0; e < Pn; ++e) t += dQ[d * Pn + e] * aij[e];
+                    qf += aij[d] * t;
+                }
+                dQm[i * nc + j] = Qm[i * nc + j] * (dk + dl - 0.5 * trQ2 - lin + 0.5 * qf);
+            }
+        for (int f = 0; f < F; ++f)
+            for (int h = 0; h < F; ++h) {
+                double t = 0.0;
+                for (int i = 0; i < nc; ++i)
+                    for (int j = 0; j < nc; ++j)
+                        t += (dbeta[i * F + f] * beta[j * F + h] + beta[i * F + f] * dbeta[j * F + h]) * Qm[i * nc + j]
+                             + beta[i * F + f] * beta[j * F + h] * dQm[i * nc + j];
+                pre->dS[((size_t)f * F + h) * X + x] = t - pre->dM[(size_t)f * X + x] * pre->M[h]
+                                                       - pre->M[f] * pre->dM[(size_t)h * X + x];
+            }
+    }
+done:
+    free(mem);
+    return rc;
+}
+
+
+/* The RBF policy's moments (kind 3 + 2 pseudo + gsat, pol as in the augmented step's spec comment): the
+ * pre-squash block (rbf_presquash), then the squashing (block_squash), in the normalised input's units. */
+static int rbf_policy(int nc, int Pn, int F, int X, int kind, const long long *pol, const double *m, const double *s,
+                      const double *dm, const double *ds, double *M, double *S, double *V, double *dM, double *dS,
+                      double *dV) {
+#define ADDR(arr, k) ((const double *)(size_t)(arr)[k])
+    const int F2 = 2 * F, pseudo = (kind - 3) >> 1, gsat = (kind - 3) & 1;
+    double *mem = malloc(sizeof(double) * (block_doubles(F, Pn, X) + 2 * block_doubles(F2, Pn, X)
+                                           + (size_t)F2 * (F + F2 + 4) + 4 * (size_t)F2 + 8));
+    if (!mem) return -1;
+    gblock pre, a2, s2, out;
+    double *p = mem;
+    block_init(&pre, F, Pn, X, p); p += block_doubles(F, Pn, X);
+    block_init(&a2, F2, Pn, X, p); p += block_doubles(F2, Pn, X);
+    block_init(&s2, F2, Pn, X, p); p += block_doubles(F2, Pn, X);
+    double *T = p; p += (size_t)F2 * F;
+    double *Kt = p; p += (size_t)F * F2;
+    double *work = p; p += 4 * (size_t)F2;
+    double *mid = p; p += F2;
+    double *half = p; p += F2;
+    int rc = rbf_presquash(nc, Pn, F, X, pseudo, ADDR(pol, 0), ADDR(pol, 1), ADDR(pol, 2), ADDR(pol, 7)[0], m, s, dm,
+                           ds, &pre);
+    if (rc == 0) {
+        out.F = F; out.D = Pn; out.X = X;
+        out.M = M; out.S = S; out.V = V; out.dM = dM; out.dS = dS; out.dV = dV;
+        block_squash(gsat, &pre, ADDR(pol, 3), ADDR(pol, 4), &a2, &s2, T, Kt, work, mid, half, &out);
+    }
+    free(mem);
+    return rc;
+#undef ADDR
 }
 
 /* ==== One predicted step x_t -> x_{t+1} (propagation.propagate_step) with the linear policy and the GP ====
@@ -1455,20 +1728,22 @@ int tic_trajectory(int D, int F, int n, int H, int grad, int kind, int direct, c
  * partials, computed by the caller), A3 the GP on (v[gidx], u) (tic_mm_gaussian_moments with predict_moments'
  * checks, PSD clip and units; gradient form T_d = dM/dm), A4 x' = x + Delta. The trig cost
  * (costs.TrigSaturatingCost) is evaluated on the joint after A1, which is the cost's own Gaussian over
- * (x, sin, cos). spec (ints): D, I, Pn, G, F, X, n, kind, then the I angle indices, the Pn policy inputs and the
- * G model inputs (indices into v). kind: 0 linear + sine, 1 linear + gSat (pol: tic_step's 6 addresses), 2 the
- * policy's partials are given (tic_aug_finish's `given`). */
+ * (x, sin, cos). spec (ints): D, I, Pn, G, F, X, n, kind, nc, then the I angle indices, the Pn policy inputs and
+ * the G model inputs (indices into v). kind: 0 linear + sine, 1 linear + gSat (pol: tic_step's 6 addresses), 2 the
+ * policy's partials are given (tic_aug_finish's `given`), 3 + 2 pseudo + gsat the RBF policy with nc centres
+ * (pseudo: PseudoTargetRBFPolicy; gsat: gSat, else the sine; pol: addresses of centres (nc, Pn), log l (Pn),
+ * weights (nc, F), lower, upper (F), offset, scale (Pn), sn2 (1)). */
 typedef struct {
-    int D, I, Pn, G, F, E, X, n, kind, nmax, nv;
+    int D, I, Pn, G, F, E, X, n, kind, nc, nmax, nv;
     const int *ang, *pidx, *gidx;
     double *m, *S, *dm, *dS;
 } ajoint;
 
 static void aj_spec(ajoint *J, const int *spec, int grad) {
     J->D = spec[0]; J->I = spec[1]; J->Pn = spec[2]; J->G = spec[3]; J->F = spec[4];
-    J->X = grad ? spec[5] : 0; J->n = spec[6]; J->kind = spec[7];
+    J->X = grad ? spec[5] : 0; J->n = spec[6]; J->kind = spec[7]; J->nc = spec[8];
     J->E = J->D;
-    J->ang = spec + 8; J->pidx = J->ang + J->I; J->gidx = J->pidx + J->Pn;
+    J->ang = spec + 9; J->pidx = J->ang + J->I; J->gidx = J->pidx + J->Pn;
     J->nmax = J->D + 2 * J->I + J->F + J->E;
     J->nv = 0;
 }
@@ -1785,8 +2060,9 @@ static int aj_policy(ajoint *J, const long long *pol, const long long *given, do
             rows_times(Pn * F, PP, X, ADDR(given, 8), PP, 1, ds_p, Xs, dCu, Xs, 1);
         }
     } else {
-        const double *A = ADDR(pol, 0), *b = ADDR(pol, 1), *lower = ADDR(pol, 2), *upper = ADDR(pol, 3);
-        const double *offset = ADDR(pol, 4), *scale = ADDR(pol, 5);
+        const int rbf = J->kind >= 3;
+        const double *A = ADDR(pol, 0), *b = ADDR(pol, 1), *lower = ADDR(pol, 2 + rbf), *upper = ADDR(pol, 3 + rbf);
+        const double *offset = ADDR(pol, 4 + rbf), *scale = ADDR(pol, 5 + rbf);
         double *m_n = Lp, *s_n = wk;                   /* Lp, wk are free until the solve below */
         for (int i = 0; i < Pn; ++i) {
             m_n[i] = (m_p[i] - offset[i]) / scale[i];
@@ -1806,15 +2082,22 @@ static int aj_policy(ajoint *J, const long long *pol, const long long *given, do
                     for (int x = 0; x < X; ++x) ds_n[((size_t)i * Pn + j) * X + x] = ds_p[((size_t)i * Pn + j) * X + x] * k;
                 }
             }
-            memset(dA, 0, sizeof(double) * (size_t)F * Pn * Xs);
-            memset(db, 0, sizeof(double) * (size_t)F * Xs);
-            for (int k = 0; k < F * Pn; ++k) dA[(size_t)k * X + k] = 1.0;
-            for (int f = 0; f < F; ++f) db[(size_t)f * X + F * Pn + f] = 1.0;
+            if (J->kind <= 1) {
+                memset(dA, 0, sizeof(double) * (size_t)F * Pn * Xs);
+                memset(db, 0, sizeof(double) * (size_t)F * Xs);
+                for (int k = 0; k < F * Pn; ++k) dA[(size_t)k * X + k] = 1.0;
+                for (int f = 0; f < F; ++f) db[(size_t)f * X + F * Pn + f] = 1.0;
+            }
         }
-        const int rc = tic_policy_linear(F, Pn, X, J->kind, A, b, lower, upper, m_n, s_n, dm_n, ds_n, dA, db, Mu,
-                                         Su, Vu, dMu, dSu, dVu);
+        int rc;
+        if (J->kind <= 1) {
+            rc = tic_policy_linear(F, Pn, X, J->kind, A, b, lower, upper, m_n, s_n, dm_n, ds_n, dA, db, Mu, Su, Vu,
+                                   dMu, dSu, dVu);
+        } else {
+            rc = rbf_policy(J->nc, Pn, F, X, J->kind, pol, m_n, s_n, dm_n, ds_n, Mu, Su, Vu, dMu, dSu, dVu);
+        }
         free(mem);
-        if (rc != 0) return -1;
+        if (rc != 0) return rc == -2 ? -2 : -1;
         for (int i = 0; i < Pn; ++i)
             for (int f = 0; f < F; ++f) {
                 Cu[i * F + f] = scale[i] * Vu[i * F + f];
