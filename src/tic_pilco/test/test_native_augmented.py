@@ -197,3 +197,48 @@ def test_refusal_falls_back_to_the_numpy_step(monkeypatch):
     a = _run(case, True, "c")
     b = _run(case, True, "py")
     assert a.J == b.J and np.array_equal(a.grad, b.grad)
+
+
+def _cartpole_congp_case(s0_scale):
+    """settings_cp.m's policy (PseudoTargetRBFPolicy, 10 centres, gSat) on the cart-pole workload's GP."""
+    from tic_pilco.benchmarks.cartpole import CartPoleScenario
+
+    model, _, cost, aug, m0, _, H = cw.cartpole_workload(s0_scale=s0_scale)
+    policy = CartPoleScenario().initial_policy(np.random.default_rng(3))
+    theta = policy.get_theta()
+    theta[-policy.n_basis:] *= 10.0                                   # targets N(0, 1): a policy that pushes
+    policy.set_theta(theta)
+    return policy, model, cost, aug, m0, s0_scale * np.eye(4), H
+
+
+@pytest.mark.parametrize("s0_scale", [0.01, 1.0])
+@pytest.mark.parametrize("grad", [True, False], ids=["J+dJ", "J"])
+def test_cartpole_congp_policy_compiled_equals_the_numpy_step(s0_scale, grad):
+    case = _cartpole_congp_case(s0_scale)
+    step = propagation._compiled_augmented(case[0], case[1], case[3])
+    assert step.spec[7] == 6                                          # pseudo-target RBF + gSat, in C
+    c = _run(case, grad, "c")
+    for path in ("py", "np"):
+        ej, eg = _errors(c, _run(case, grad, path))
+        assert ej <= J_RTOL, (path, ej)
+        if grad:
+            assert eg <= DJ_RTOL, (path, eg)
+
+
+@pytest.mark.parametrize("k", [4, 5, 6, 7])
+def test_rbf_policy_in_c_equals_its_python_moments_between_the_c_halves(k, monkeypatch):
+    """The RBF policies' moments in C (rbf_presquash) against the same step with policy.moments (numpy) between
+    the two C halves (AugmentedStep(policy_in_c=False)): the same arithmetic elsewhere, so to round-off."""
+    case = _random_case(*RANDOM_CASES[k])
+    c = _run(case, True, "c")
+    original = native_kernel.AugmentedStep.__init__
+
+    def python_policy(self, policy, model, augmentation, policy_in_c=True):
+        original(self, policy, model, augmentation, policy_in_c=False)
+
+    monkeypatch.setattr(native_kernel.AugmentedStep, "__init__", python_policy)
+    step = propagation._compiled_augmented(case[0], case[1], case[3])
+    assert step.spec[7] == 2
+    p = _run(case, True, "c")
+    ej, eg = _errors(c, p)
+    assert ej <= 1e-12 and eg <= 1e-10, (ej, eg)
