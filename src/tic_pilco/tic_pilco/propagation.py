@@ -47,8 +47,11 @@ show. The carried state is (x, u_{t-1}); A2-A3 run on that joint (the policy on 
 covariances are all exact in it (u_t is an input of the GP, so cov[Delta, u_t] comes from T_d).
 The cost acts on x.
 Pure numpy, no rclpy; on the compiled backend the plain step of a LinearPolicy with a GPDynamicsModel (and,
-for the costs native_kernel.CostProgram knows, the whole horizon) runs in C (native/mm_step.c), this code
-being its fallback and oracle.
+for the costs native_kernel.CostProgram knows, the whole horizon) runs in C (native/mm_step.c), and so does
+the augmented step A1-A4 of a LinearPolicy, RBFPolicy or PseudoTargetRBFPolicy with a GPDynamicsModel
+(native_kernel.AugmentedStep; with a TrigSaturatingCost on the augmentation's angles the whole horizon is one
+C call; other policies' moments are computed here between its two C halves), this code being its fallback and
+oracle (test_native_augmented.py).
 """
 
 from __future__ import annotations
@@ -374,7 +377,9 @@ def predict_trajectory(policy, model, cost, m0, s0, horizon: int, grad: bool = T
     On the compiled backend the plain step of a LinearPolicy with a GPDynamicsModel runs in C
     (native_kernel.CompiledStep, native/mm_step.c: the same formulas as propagate_step, one call per step);
     with a cost C evaluates too (native_kernel.CostProgram: saturating costs with widths, the reactive
-    energy, their sums) the whole horizon is one C call. Other costs are evaluated here.
+    energy, their sums) the whole horizon is one C call. Other costs are evaluated here. With an augmentation
+    the step runs in C as native_kernel.AugmentedStep (see _compiled_augmented), the whole horizon with a
+    TrigSaturatingCost (native_kernel.TrigCostProgram).
     """
     m = np.asarray(m0, dtype=float).copy()
     s = np.asarray(s0, dtype=float).copy()
