@@ -135,8 +135,10 @@ def time_evaluation(n_rollouts: int, settings, repeats: int = 3):
     mean = sum(times) / repeats
     for name, seconds in parts.items():
         print(f"  {name}: {1000 * seconds / repeats:.0f} ms per evaluation ({100 * seconds / repeats / mean:.0f} %)")
-    print(f"  the rest (the joint's bookkeeping and the chain rule in propagation.py): "
-          f"{1000 * (mean - sum(parts.values()) / repeats):.0f} ms")
+    rest = "the rest (the joint's bookkeeping and the chain rule in propagation.py)"
+    if not parts:                                 # the compiled augmented step: all of it in one C call
+        rest = "the compiled augmented step (native_kernel.AugmentedStep: GP, policy, trig, cost, chain rule in C)"
+    print(f"  {rest}: {1000 * (mean - sum(parts.values()) / repeats):.0f} ms")
 
 
 def _time_parts() -> dict:
