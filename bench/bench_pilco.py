@@ -174,8 +174,9 @@ def series_degrees(model, policy, cost, s0=None, quiet: bool = False, grad: bool
 
     use("compiled")
     native_kernel.gaussian_moments = record
-    compiled_step = propagation._compiled_step
+    compiled_step, compiled_augmented = propagation._compiled_step, propagation._compiled_augmented
     propagation._compiled_step = lambda *a: None        # the step by step path, whose calls can be watched
+    propagation._compiled_augmented = lambda *a: None   # (the augmented step in C calls the kernel from C)
     try:
         if run is None:
             predict_trajectory(policy, model, cost, M0, S0 if s0 is None else s0, 40, grad=grad)
@@ -184,6 +185,7 @@ def series_degrees(model, policy, cost, s0=None, quiet: bool = False, grad: bool
     finally:
         native_kernel.gaussian_moments = original
         propagation._compiled_step = compiled_step
+        propagation._compiled_augmented = compiled_augmented
         use(None)
     if not quiet:
         print("  off-diagonal pairs, series degree (-1: pass) x count over 40 steps:",
