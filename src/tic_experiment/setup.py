@@ -23,6 +23,7 @@ setup(
             'slip_calibration = tic_experiment.slip_calibration:main',
             'gain_sweep = tic_experiment.gain_sweep:main',
             'slip_samples = tic_experiment.slip_calibration_rig:main',
+            'transfer = tic_experiment.transfer:main',
         ],
     },
 )

@@ -236,6 +236,16 @@ def run_inprocess_trial(args, obj, strategy: Strategy, trial: int, seed: int) ->
     object (ObjectSpec) or its name, loaded once here and passed down."""
     obj = _object(obj)
     object_name = obj.name
+    env, learner, settings, goal = inprocess_trial_parts(args, obj, strategy, seed)
+    return run_trial(env, learner, strategy, settings, goal, experiment=f"{strategy.value}_{object_name}",
+                     object_name=object_name, trial=trial, seed=seed, max_rollouts=args.max_rollouts,
+                     progress=lambda line: print("   " + line, flush=True))
+
+
+def inprocess_trial_parts(args, obj, strategy: Strategy, seed: int):
+    """(env, learner, rollout settings, goal) of an in-process trial of `obj` (ObjectSpec) at `seed`, as
+    the runner's arguments set them: what run_inprocess_trial runs, and what the transfer check
+    (tic_experiment.transfer) learns on and runs a learned policy on."""
     additions = Addition.parse(getattr(args, "additions", ()))
     calibration = None
     if getattr(args, "calibration_file", None):   # a band level's own slip calibration (tic_experiment.band)
@@ -262,6 +272,4 @@ def run_inprocess_trial(args, obj, strategy: Strategy, trial: int, seed: int) ->
                                                    force_scale=learner_force_scale(env.calibration),
                                                    additions=additions, **overrides),
                          seed=seed)
-    return run_trial(env, learner, strategy, settings, goal, experiment=f"{strategy.value}_{object_name}",
-                     object_name=object_name, trial=trial, seed=seed, max_rollouts=args.max_rollouts,
-                     progress=lambda line: print("   " + line, flush=True))
+    return env, learner, settings, goal
