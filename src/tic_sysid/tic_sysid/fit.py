@@ -55,12 +55,17 @@ CHANNEL_RESTART_CONSTANTS = 5   # constants re-spread after a fit inconsistent i
 CHANNEL_RESTART_POINTS = 16     # the restart's screening batch in their subspace
 CHANNEL_RESTART_CHANNELS = 2     # ... when at most this many channels are off
 CHANNEL_RESTART_COST_FACTOR = 2.0   # ... and -log L is within this factor of the expected optimum's
+FIT_CONTINUATIONS = 6      # budgets a still-descending fit may go on for, besides its restarts
 CONSISTENT_SIGMAS = 4.0    # an optimum's -log L above the noise model's expectation by more: restart
-START_YAW_RANGE_RAD = math.radians(3.0)   # the start yaw's nuisance range around the frames' mean
+# the start yaw's nuisance range around the frames' mean: the object can turn while those frames are taken,
+# by 6-22 deg in sysid draw 514 (a rolling gain of 9 rad and 0.2 s of camera latency), where +-3 deg could
+# not reach the truth and every fit ended in a wrong optimum
+START_YAW_RANGE_RAD = math.radians(30.0)
 NOISE_REPLICATES = 200     # redrawn recordings for the noise model's covariance (its sigmas to ~5 %)
 # The staged start (Identification._staged_start): each stage's screening batch in its own constants, and its
 # least-squares budget in batches (a stage's batch replays 2-7 parameter sets, a full one 25)
 STAGE_SCREENING_POINTS = 16
+STAGE_STARTS = 3
 STAGE_BATCHES = 25
 FINGER_SCREENING_POINTS = 24
 
@@ -191,7 +196,7 @@ class Identification:
         self.n_constants = len(self.parameters)
         # The start yaw is a nuisance constant of each recording: the frames before the first command are
         # few (the reflex moves the fingers from the first tick) and the object turns while they are
-        # taken, so their mean is off by up to ~1 deg, and where a contact sits near an FSR's edge
+        # taken, so their mean is off by ~1 deg, up to 22 deg (draw 514), and where a contact sits near an FSR's edge
         # (A1) its reading moves far beyond the ADC's noise with it. Fitted in +-START_YAW_RANGE_RAD.
         self._yaw0 = np.asarray([r.yaw0 for r in recordings], dtype=float)
         self.stages = []     # the staged start's stages, (label, constants freed), once fit has run
@@ -310,8 +315,9 @@ class Identification:
         data the model does not describe) starts again from the next screening point, or, when the check
         names channels, from the best of a screening batch in the constants those channels depend on most
         (_channel_restart); a run that spent
-        its budget of `max_batches` goes on from where it stopped (up to `restarts` times in all); the
-        lowest -log L is kept and the report says whether it passed that check.
+        its budget of `max_batches` goes on from where it stopped (up to FIT_CONTINUATIONS times, besides the
+        `restarts` new starts); the lowest -log L is kept and the report says whether it passed that check.
+        The first start is the staged one (_staged_start) from the screening's best.
         """
         started = time.monotonic()
         n = len(self.recordings)
@@ -340,7 +346,8 @@ class Identification:
         if staged_cost > costs[order[0]]:   # the stages made it worse (never seen): the screening's best
             point = candidates[order[0]]
         best, screened = None, list(order[1:])
-        for attempt in range(1 + restarts):
+        attempt, continuations = 0, 0
+        while True:
             solution = least_squares(fun, point, jac=jac, bounds=(0.0, 1.0), method="trf",
                                      x_scale="jac", max_nfev=max_batches, xtol=1e-6, ftol=1e-8)
             budget_spent = solution.status == 0
@@ -351,13 +358,19 @@ class Identification:
                 best = result
             if result.consistent and not budget_spent:
                 break
-            if result.consistent:   # consistent, but the optimiser was still going down: let it finish
-                self.progress(f"  budget of {max_batches} batches spent at -log L {result.cost:.1f}: going on")
+            if budget_spent and continuations < FIT_CONTINUATIONS:
+                # the optimiser was still going down: let it go on from there. Not a restart: a slow descent
+                # (sysid draw 511: 16527, 13287, 12585, 12283 at the ends of four budgets, the noise model's
+                # optimum near 11560) would otherwise spend every restart and stop short
+                continuations += 1
+                self.progress(f"  budget of {max_batches} batches spent at -log L {result.cost:.1f} (the noise "
+                              f"model's optimum {result.expected_cost:.1f}): going on from there "
+                              f"({continuations} of {FIT_CONTINUATIONS})")
                 point = solution.x
                 continue
             if attempt == restarts:
                 how = "kept the lowest; the model may not describe these recordings"
-            elif budget_spent:      # out of budget: go on from where it stopped
+            elif budget_spent:      # out of budget and of continuations: go on from where it stopped
                 how, point = "going on from there (budget spent)", solution.x
             elif (result.inconsistent_channels and len(result.inconsistent_channels) <= CHANNEL_RESTART_CHANNELS
                   and result.cost <= CHANNEL_RESTART_COST_FACTOR * result.expected_cost):
@@ -375,6 +388,9 @@ class Identification:
                           + "".join(f"; in {c}: {cost:.1f} against {mean:.1f} +- {sd:.1f}"
                                     for c, cost, mean, sd in result.inconsistent_channels)
                           + f": {how}")
+            if attempt == restarts:
+                break
+            attempt += 1
         best.seconds = time.monotonic() - started
         best.evaluations = self.evaluations
         return best
@@ -435,11 +451,11 @@ class Identification:
         n = self.n_constants
         if len(free) == 0 or not np.any(rows):
             return u
-        spread = qmc.LatinHypercube(len(free), seed=2).random(max(STAGE_SCREENING_POINTS, 2 * len(free)))
+        spread = qmc.LatinHypercube(len(free), seed=2).random(max(STAGE_SCREENING_POINTS, 8 * len(free)))
         candidates = np.repeat(u[None, :], len(spread) + 1, axis=0)
         candidates[1:, free] = 0.05 + 0.9 * spread
         screening = self.residuals_batch(candidates)[:, rows]
-        u = candidates[int(np.argmin(np.einsum("sn,sn->s", screening, screening)))]
+        order = np.argsort(np.einsum("sn,sn->s", screening, screening))
         index = np.concatenate([free, np.arange(n, len(u))]) if start_yaws else np.asarray(free)
         step, last = 2e-4, {}
 
@@ -475,12 +491,18 @@ class Identification:
                     columns.append(column)
             return np.asarray(columns).T[rows]
 
+        # the best few screening points each a start: one start ended in a wrong optimum of the kinematics
+        # (sysid draw 514's yaw stage at 89660 where the truth's strokes and yaw give about 6500)
         before = 0.5 * float(np.sum(fun(u[index]) ** 2))
-        solution = least_squares(fun, u[index], jac=jac, bounds=(0.0, 1.0), method="trf", x_scale="jac",
-                                 max_nfev=STAGE_BATCHES, xtol=1e-6, ftol=1e-8)
+        best = None
+        for c in order[:STAGE_STARTS]:
+            solution = least_squares(fun, candidates[c][index], jac=jac, bounds=(0.0, 1.0), method="trf",
+                                     x_scale="jac", max_nfev=STAGE_BATCHES, xtol=1e-6, ftol=1e-8)
+            if best is None or solution.cost < best.cost:
+                best = solution
         self.progress(f"  stage, {label} ({len(free)} constants{' and the start yaws' if start_yaws else ''}): "
-                      f"-log L there {before:.1f} -> {solution.cost:.1f}")
-        return full(solution.x)
+                      f"-log L there {before:.1f} -> {best.cost:.1f} (best of {min(STAGE_STARTS, len(order))} starts)")
+        return full(best.x)
 
     def _finger_screen(self, u, groups, forces) -> np.ndarray:
         """u with each finger's force-only constants screened in turn (the others kept), by the forces' -log L.
