@@ -113,11 +113,16 @@ def test_the_nodes_do_not_outlive_a_killed_supervisor(tmp_path):
         proc.send_signal(signal.SIGKILL)          # no handler can run: the kernel's PDEATHSIG does
         proc.communicate(timeout=10)
         left = _wait_gone(pids, 10.0)
+        # which node, and where its threads wait in the kernel: the diagnosis of a node that hangs in its exit
+        named = {pid: ("echo", "reactive")[pids.index(pid)] for pid in left}
+        where = {named[pid]: sorted({(t / "wchan").read_text() for t in Path(f"/proc/{pid}/task").glob("*")
+                                     if (t / "wchan").exists()}) for pid in left}
+        logs = {named[pid]: (tmp_path / "logs" / f"{named[pid]}.log").read_text()[-800:] for pid in left}
     finally:
         for pid in pids:
             if _alive(pid):
                 os.kill(pid, signal.SIGKILL)
-    assert left == [], "node processes outlived their SIGKILLed supervisor"
+    assert left == [], f"node processes outlived their SIGKILLed supervisor: {where}; their logs' ends: {logs}"
     for name in ("echo", "reactive"):             # they stopped through their SIGTERM path, cleanly
         assert "Traceback" not in (tmp_path / "logs" / f"{name}.log").read_text()
 
