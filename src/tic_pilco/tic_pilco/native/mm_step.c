@@ -1399,13 +1399,50 @@ static int rbf_policy(int nc, int Pn, int F, int X, int kind, const long long *p
  * Returns 0; -1 out of memory; -2 a factorisation failed; -3 the joint input covariance is not finite or not
  * positive semi-definite beyond round-off (check_gaussian_input's rule). On a nonzero return the caller runs
  * the numpy step, which raises the error that names the problem. */
+/* The GP's moments of the normalised input (mu, Sig) as predict_moments gives them: tic_mm_gaussian_moments on
+ * the GP packed in gp (its arrays by address), the PSD clip of S (counted in *repairs), then M and S in the
+ * outputs' original units (C and the partials stay normalised: each caller scales what it uses). lam, V, work:
+ * scratch of E, E x E and E x E doubles. The plain step (tic_step) and the augmented one (aj_model) share it. */
+static int gp_moments_original_units(int n, int Dz, int E, int grad, int direct, const long long *gp, const double *mu,
+                                     const double *Sig, double *M, double *S, double *C, double *gdM_dm,
+                                     double *gdM_ds, double *gdS_dm, double *gdS_ds, double *gdC_dm, double *gdC_ds,
+                                     double *gdMdm_ds, double *lam, double *V, double *work, int *repairs) {
+#define ADDR(arr, k) ((const double *)(size_t)(arr)[k])
+    const double *y_mean = ADDR(gp, 11), *y_std = ADDR(gp, 12);
+    int rc = tic_mm_gaussian_moments(n, Dz, E, grad, direct, ADDR(gp, 0), ADDR(gp, 1), ADDR(gp, 2), ADDR(gp, 3),
+                                     ADDR(gp, 4), ADDR(gp, 5), (const int *)(size_t)gp[6],
+                                     (const long long *)(size_t)gp[7], (const int *)(size_t)gp[8], mu, Sig, M, S, C,
+                                     gdM_dm, gdM_ds, gdS_dm, gdS_ds, gdC_dm, gdC_ds, gdMdm_ds, NULL, NULL);
+#undef ADDR
+    if (rc != 0) return rc;
+    tic_sym_eig(E, S, lam, V, work);
+    int neg = 0;
+    for (int k = 0; k < E; ++k) neg |= lam[k] < 0.0;
+    if (neg) {
+        ++*repairs;
+        for (int i = 0; i < E; ++i)
+            for (int j = 0; j < E; ++j) {
+                double t = 0.0;
+                for (int k = 0; k < E; ++k) t += V[i * E + k] * (lam[k] > 0.0 ? lam[k] : 0.0) * V[j * E + k];
+                work[i * E + j] = t;
+            }
+        for (int i = 0; i < E; ++i)
+            for (int j = 0; j < E; ++j) S[i * E + j] = 0.5 * (work[i * E + j] + work[j * E + i]);
+    }
+    for (int a = 0; a < E; ++a) {
+        M[a] = y_mean[a] + y_std[a] * M[a];
+        for (int c = 0; c < E; ++c) S[a * E + c] *= y_std[a] * y_std[c];
+    }
+    return 0;
+}
+
 int tic_step(int D, int F, int n, int grad, int kind, int direct, const long long *pol, const long long *gp,
              const double *noise, const double *m, const double *s, const double *dm, const double *ds,
              double *m1, double *s1, double *dm1, double *ds1, int *repairs) {
 #define ADDR(arr, k) ((const double *)(size_t)(arr)[k])
     const double *A = ADDR(pol, 0), *b = ADDR(pol, 1), *lower = ADDR(pol, 2), *upper = ADDR(pol, 3);
     const double *offset = ADDR(pol, 4), *scale = ADDR(pol, 5);
-    const double *x_mean = ADDR(gp, 9), *x_std = ADDR(gp, 10), *y_mean = ADDR(gp, 11), *y_std = ADDR(gp, 12);
+    const double *x_mean = ADDR(gp, 9), *x_std = ADDR(gp, 10), *y_std = ADDR(gp, 12);
     const int E = D, Dz = D + F, P = grad ? F * D + F : 0, X = P;
     const int DzDz = Dz * Dz;
     size_t need = (size_t)D * (1 + D) * (1 + (size_t)X) + (size_t)F * D * X + (size_t)F * X  /* m_n.., dA, db */
@@ -1478,29 +1515,9 @@ int tic_step(int D, int F, int n, int grad, int kind, int direct, const long lon
         for (int j = 0; j < Dz; ++j) Sig[i * Dz + j] = s_z[i * Dz + j] / (x_std[i] * x_std[j]);
     }
     /* 3. the GP's moments (normalised units), the PSD clip of predict_moments, back to original units */
-    rc = tic_mm_gaussian_moments(n, Dz, E, grad, direct, ADDR(gp, 0), ADDR(gp, 1), ADDR(gp, 2), ADDR(gp, 3),
-                                 ADDR(gp, 4), ADDR(gp, 5), (const int *)(size_t)gp[6], (const long long *)(size_t)gp[7],
-                                 (const int *)(size_t)gp[8], mu, Sig, M, S, C, gdM_dm, gdM_ds, gdS_dm, gdS_ds, gdC_dm,
-                                 gdC_ds, gdMdm_ds, NULL, NULL);
+    rc = gp_moments_original_units(n, Dz, E, grad, direct, gp, mu, Sig, M, S, C, gdM_dm, gdM_ds, gdS_dm, gdS_ds,
+                                   gdC_dm, gdC_ds, gdMdm_ds, lam, Vz, work, repairs);
     if (rc != 0) goto done;
-    tic_sym_eig(E, S, lam, Vz, work);
-    int neg = 0;
-    for (int k = 0; k < E; ++k) neg |= lam[k] < 0.0;
-    if (neg) {
-        ++*repairs;
-        for (int i = 0; i < E; ++i)
-            for (int j = 0; j < E; ++j) {
-                double t = 0.0;
-                for (int k = 0; k < E; ++k) t += Vz[i * E + k] * (lam[k] > 0.0 ? lam[k] : 0.0) * Vz[j * E + k];
-                work[i * E + j] = t;
-            }
-        for (int i = 0; i < E; ++i)
-            for (int j = 0; j < E; ++j) S[i * E + j] = 0.5 * (work[i * E + j] + work[j * E + i]);
-    }
-    for (int a = 0; a < E; ++a) {
-        M[a] = y_mean[a] + y_std[a] * M[a];
-        for (int c = 0; c < E; ++c) S[a * E + c] *= y_std[a] * y_std[c];
-    }
     for (int k = 0; k < Dz; ++k)
         for (int a = 0; a < E; ++a) C[k * E + a] *= x_std[k] * y_std[a];
     /* 4. x_{t+1} = x_t + Delta_t */
@@ -2130,7 +2147,7 @@ static int aj_policy(ajoint *J, const long long *pol, const long long *given, do
 static int aj_model(ajoint *J, int u0, int direct, const long long *gp, const double *noise, double *m1,
                     double *s1, double *dm1, double *ds1, int *repairs, double *work) {
 #define ADDR(arr, k) ((const double *)(size_t)(arr)[k])
-    const double *x_mean = ADDR(gp, 9), *x_std = ADDR(gp, 10), *y_mean = ADDR(gp, 11), *y_std = ADDR(gp, 12);
+    const double *x_mean = ADDR(gp, 9), *x_std = ADDR(gp, 10), *y_std = ADDR(gp, 12);
     const int D = J->D, E = J->E, F = J->F, G = J->G, Dz = G + F, DzDz = Dz * Dz, X = J->X, nm = J->nmax;
     const size_t Xs = (size_t)X;
     const int grad = X > 0;
@@ -2163,30 +2180,11 @@ static int aj_model(ajoint *J, int u0, int direct, const long long *gp, const do
         mu[i] = (m_z[i] - x_mean[i]) / x_std[i];
         for (int j = 0; j < Dz; ++j) Sig[i * Dz + j] = s_z[i * Dz + j] / (x_std[i] * x_std[j]);
     }
-    int rc = tic_mm_gaussian_moments(J->n, Dz, E, grad, direct, ADDR(gp, 0), ADDR(gp, 1), ADDR(gp, 2), ADDR(gp, 3),
-                                     ADDR(gp, 4), ADDR(gp, 5), (const int *)(size_t)gp[6],
-                                     (const long long *)(size_t)gp[7], (const int *)(size_t)gp[8], mu, Sig, M, S, C,
-                                     gdM_dm, gdM_ds, gdS_dm, gdS_ds, gdC_dm, gdC_ds, gdMdm_ds, NULL, NULL);
+    int rc = gp_moments_original_units(J->n, Dz, E, grad, direct, gp, mu, Sig, M, S, C, gdM_dm, gdM_ds, gdS_dm,
+                                       gdS_ds, gdC_dm, gdC_ds, gdMdm_ds, lam, Vz, wk, repairs);
     if (rc != 0) return rc;
-    tic_sym_eig(E, S, lam, Vz, wk);
-    int neg = 0;
-    for (int k = 0; k < E; ++k) neg |= lam[k] < 0.0;
-    if (neg) {
-        ++*repairs;
-        for (int i = 0; i < E; ++i)
-            for (int j = 0; j < E; ++j) {
-                double t = 0.0;
-                for (int k = 0; k < E; ++k) t += Vz[i * E + k] * (lam[k] > 0.0 ? lam[k] : 0.0) * Vz[j * E + k];
-                wk[i * E + j] = t;
-            }
-        for (int i = 0; i < E; ++i)
-            for (int j = 0; j < E; ++j) S[i * E + j] = 0.5 * (wk[i * E + j] + wk[j * E + i]);
-    }
-    for (int a = 0; a < E; ++a) {
-        M[a] = y_mean[a] + y_std[a] * M[a];
-        for (int c = 0; c < E; ++c) S[a * E + c] *= y_std[a] * y_std[c];
-        if (noise) S[a * E + a] += noise[a];
-    }
+    if (noise)
+        for (int a = 0; a < E; ++a) S[a * E + a] += noise[a];
     for (int j = 0; j < Dz; ++j)
         for (int a = 0; a < E; ++a) Td[j * E + a] = y_std[a] * gdM_dm[a * Dz + j] / x_std[j];
     if (grad) {
