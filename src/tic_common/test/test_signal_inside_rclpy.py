@@ -133,6 +133,7 @@ _STUCK = r"""
 import os, signal, sys, threading, time
 from rclpy.node import Node
 from rclpy.task import Task
+from tic_common import node_main
 from tic_common.node_main import MAX_WAIT_FOR_RCLPY_S, run_node
 
 class SlowToDestroy(Node):
@@ -157,21 +158,46 @@ def returns_after_signal(node):
         node.get_clock().now()                  # rclpy's code, until the context is shut down
     return 0
 
-body = stuck if sys.argv[1] == "stuck" else returns_after_signal
+class SlowToCollect:
+    def __del__(self):
+        until = time.monotonic() + 0.04     # busy, not asleep: a sleep would hand the timer thread the GIL
+        while time.monotonic() < until:       # in here every time, and every interrupt would land here
+            pass
+
+def lost_in_del(node):
+    threading.Timer(0.2, os.kill, args=(os.getpid(), signal.SIGTERM)).start()
+    sent = time.monotonic() + 0.2
+    try:
+        while not node_main._signalled.is_set():
+            Task(lambda: None)                  # rclpy's code: the signal is mostly recorded, not raised
+        while True:                             # from here 80 % of the time is in a __del__, where an
+            SlowToCollect()                     # interrupt is printed as "Exception ignored" and lost
+            until = time.monotonic() + 0.01
+            while time.monotonic() < until:
+                Task(lambda: None)
+    finally:
+        print(f"left the loop after {time.monotonic() - sent:.2f}", flush=True)
+
+body = {"stuck": stuck, "returns": returns_after_signal, "lost_in_del": lost_in_del}[sys.argv[1]]
 print("code", run_node("probe_stuck", lambda: SlowToDestroy("probe_stuck"), body, interrupted_code=143))
 """
 
 
 @pytest.mark.graph
-@pytest.mark.parametrize("mode", ["stuck", "returns"])
+@pytest.mark.parametrize("mode", ["stuck", "returns", "lost_in_del"])
 def test_a_body_stuck_in_rclpy_is_stopped_and_the_clean_up_is_never_interrupted(mode):
+    # lost_in_del: the forced interrupt is delivered until the body is left, never raised in a __del__;
+    # delivered once, as before the fix, it was lost in the __del__ in most runs and the process looped
+    # for ever (seen in CI in the "stuck" mode, where a collected Future's __del__ swallowed it)
     proc = subprocess.run([sys.executable, "-c", _STUCK, mode], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.split("\n")
     assert "destroyed" in lines and "code 143" in lines, (proc.stdout, proc.stderr)
-    if mode == "stuck":
+    if mode in ("stuck", "lost_in_del"):
         left = float(next(line for line in lines if line.startswith("left")).split()[-1])
-        assert left < 3.0, proc.stdout        # the fallback's bound (0.5 s) plus load, not a speed figure
+        # the fallback's bound (0.5 s) plus load, not a speed figure; lost_in_del: plus deliveries that
+        # meet the __del__ (each about 0.065 s apart, 80 % of them: 0.8^60 = 2e-6 to need more than 4 s)
+        assert left < (3.0 if mode == "stuck" else 6.0), proc.stdout
         # (the fallback raises wherever the main thread is, possibly inside Task.__init__: a
         # half-built Task's __del__ may then print at exit; that is the residual risk of a loop
         # that never leaves rclpy's code, documented in docs/hardware.md)

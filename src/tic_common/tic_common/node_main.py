@@ -27,7 +27,8 @@
   node, e.g. a tracker without frames, waited for ever; seen in CI, reproduced in
   test_signal_inside_rclpy.py). Should it still be there ``MAX_WAIT_FOR_RCLPY_S`` after the first
   signal (a loop that never asks ``rclpy.ok()``, rclpy's handler disabled), the signal is delivered
-  once more and the interrupt raised wherever it is. Once the body
+  again every ``SIGNAL_AGAIN_S`` and the interrupt raised wherever it is, until the body is left (one
+  raised inside a ``__del__`` is lost: Python prints it as "Exception ignored"). Once the body
   has returned nothing is raised any more (the shut-down below must not be cut short).
 * A node whose clean-up needs the middleware after a signal (the recorder: the messages DDS still holds
   for its subscriptions are the file's tail) runs with ``rclpy_signal_handlers=False``: rclpy's
@@ -64,6 +65,7 @@ from __future__ import annotations
 import enum
 import faulthandler
 import os
+import random
 import re
 import signal
 import sys
@@ -138,6 +140,11 @@ class _Interrupts:
             phase, forced = self.phase, self.forced
             # the wake-up is recorded wherever it lands: it repeats a signal already recorded, and
             # raising it in our code would cut short what the body does after its spin ended
+            if phase is _Phase.BODY and forced and (_in_run_node(frame) or _in_finaliser(frame)):
+                # the body has ended (an earlier forced interrupt left it): not again; or the main
+                # thread runs a __del__, where a raise is printed as "Exception ignored" and lost:
+                # the next delivery comes SIGNAL_AGAIN_S later
+                return
             if phase is _Phase.BODY and not forced and (self.waking or _inside_rclpy(frame)):
                 self.waking = False
                 if self.timer is None:
@@ -166,13 +173,20 @@ class _Interrupts:
             self.waking = True
             signal.pthread_kill(threading.main_thread().ident, signum)
         time.sleep(MAX_WAIT_FOR_RCLPY_S - SIGNAL_AGAIN_S)
-        with self.lock:
-            if self.phase is not _Phase.BODY:
-                return
-            self.forced = True
-            # still in rclpy's code (a loop that never asks rclpy.ok(), rclpy's handler disabled):
-            # the signal again, and this time its handler raises wherever the main thread is
-            signal.pthread_kill(threading.main_thread().ident, signum)
+        # still in rclpy's code (a loop that never asks rclpy.ok(), rclpy's handler disabled): the
+        # signal again, and this time its handler raises wherever the main thread is. Repeated until
+        # the body is left: an interrupt raised inside a __del__ (a Future collected in the loop) is
+        # printed as "Exception ignored" and lost, and the loop goes on (seen in CI: a body that
+        # builds Tasks in a loop outlived the single forced signal for 60 s)
+        while True:
+            with self.lock:
+                if self.phase is not _Phase.BODY:
+                    return
+                self.forced = True
+                signal.pthread_kill(threading.main_thread().ident, signum)
+            # jittered: a body whose loop has a period near SIGNAL_AGAIN_S must not be met at the same
+            # point (a __del__) every time
+            time.sleep(SIGNAL_AGAIN_S * random.uniform(0.3, 1.0))
 
 
 _interrupts = _Interrupts()
@@ -192,6 +206,24 @@ def _inside_rclpy(frame) -> bool:
     while frame is not None and _is_stdlib(frame) and not _is_rclpy(frame):
         frame = frame.f_back
     return frame is not None and _is_rclpy(frame)
+
+
+def _in_run_node(frame) -> bool:
+    """The innermost frame that is not the standard library's is _run_node itself: its except and
+    finally clauses, after the body was left, before the clean-up phase begins."""
+    while frame is not None and _is_stdlib(frame):
+        frame = frame.f_back
+    return frame is not None and frame.f_code is _run_node.__code__
+
+
+def _in_finaliser(frame) -> bool:
+    """Some frame of the main thread's stack is a __del__ (Python calls it from a deallocation and
+    ignores whatever it raises)."""
+    while frame is not None:
+        if frame.f_code.co_name == "__del__":
+            return True
+        frame = frame.f_back
+    return False
 
 
 def _raise_terminated(signum, frame):

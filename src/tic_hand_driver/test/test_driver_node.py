@@ -191,6 +191,12 @@ def test_nan_and_out_of_range_commands_keep_the_last_safe_command(rig_factory, w
 def test_bad_lines_dropped_and_stream_continues(rig_factory, wait):
     rig = rig_factory()
     assert wait(rig.ok, 6.0)
+    # counted from here: the driver may have joined either stream mid-line when it opened the port
+    # (a PARTIAL line, seen in CI under load), which is right and not what this test is about
+    fsr_before, hand_before = dict(rig.driver.core.fsr.rejected), dict(rig.driver.core.hand.rejected)
+
+    def new_faults(now, before):
+        return {fault: n - before.get(fault, 0) for fault, n in now.items() if n > before.get(fault, 0)}
     for junk in (b"\xff\xfe\x00garbage\r\n", b"12,1,2\r\n", b"123,4" + b"5" * 600 + b"\r\n", b"1,2,3,4*00\r\n"):
         rig.board.write(junk)
     rig.firmware.write(b"1,2,3\r\n")
@@ -198,9 +204,10 @@ def test_bad_lines_dropped_and_stream_continues(rig_factory, wait):
     rig.firmware.write(b"9999,1,1,1,1\r\n")
     t0 = time.monotonic()
     assert wait(lambda: rig.probe.count_since(rig.probe.tactile, t0) > 50, 6.0)
-    assert set(rig.driver.core.fsr.rejected) == {LineFault.GARBAGE, LineFault.MISSING_CHECKSUM,
-                                                 LineFault.OVERSIZED, LineFault.BAD_CHECKSUM}
-    assert rig.driver.core.hand.rejected == {LineFault.WRONG_FIELD_COUNT: 2, LineFault.OUT_OF_RANGE: 1}
+    assert new_faults(rig.driver.core.fsr.rejected, fsr_before) == {
+        LineFault.GARBAGE: 1, LineFault.MISSING_CHECKSUM: 1, LineFault.OVERSIZED: 1, LineFault.BAD_CHECKSUM: 1}
+    assert new_faults(rig.driver.core.hand.rejected, hand_before) == {LineFault.WRONG_FIELD_COUNT: 2,
+                                                                      LineFault.OUT_OF_RANGE: 1}
     with rig.probe.lock:
         forces = np.array([m.force for _, m in rig.probe.tactile])
     assert np.all(np.isfinite(forces)) and np.all(np.abs(forces - [1.0, 2.0, 0.5]) < 0.05)
