@@ -61,6 +61,9 @@ CONSISTENT_SIGMAS = 4.0    # an optimum's -log L above the noise model's expecta
 # by 6-22 deg in sysid draw 514 (a rolling gain of 9 rad and 0.2 s of camera latency), where +-3 deg could
 # not reach the truth and every fit ended in a wrong optimum
 START_YAW_RANGE_RAD = math.radians(30.0)
+# the finite-difference step of both Jacobians (_fd_jacobian), in units of a constant's prior range
+# (a start yaw's unit is 2 * START_YAW_RANGE_RAD)
+FD_STEP = 2e-4
 NOISE_REPLICATES = 200     # redrawn recordings for the noise model's covariance (its sigmas to ~5 %)
 # The staged start (Identification._staged_start): each stage's screening batch in its own constants, and its
 # least-squares budget in batches (a stage's batch replays 2-7 parameter sets, a full one 25)
@@ -283,27 +286,42 @@ class Identification:
             r = self.residuals_batch(u[None, :])[0]
             self._cache = (u.copy(), r, None)
             return r, None
-        step, n = 2e-4, self.n_constants
-        sets = [u]
-        for i in range(len(u)):
-            if i > n:
-                break
-            shifted = u.copy()
-            # step inwards at the upper bound, so the perturbed set stays inside the prior range; the
-            # start yaws (i = n: all of them in one set, each moves only its own recording's rows)
-            index = slice(n, None) if i == n else i
-            shifted[index] = np.where(u[index] + step <= 1.0, u[index] + step, u[index] - step)
+        r, jac = self._fd_jacobian(u, np.arange(self.n_constants), len(u) > self.n_constants)
+        self._cache = (u.copy(), r, jac)
+        return r, jac
+
+    def _fd_jacobian(self, base, columns, start_yaws: bool, r0=None):
+        """The residuals at base and their forward-difference Jacobian in the constants `columns` and, with
+        start_yaws, every start yaw (columns in that order), from one replay batch (base in it unless r0, its
+        residuals, is given). Each step goes inwards at the upper bound, so the perturbed set stays inside
+        the prior range; the start yaws share one set, since each moves only its own recording's rows."""
+        n = self.n_constants
+        groups = [[j] for j in columns] + ([list(range(n, len(base)))] if start_yaws else [])
+        sets = [] if r0 is not None else [base]
+        for group in groups:
+            shifted = base.copy()
+            shifted[group] = np.where(base[group] + FD_STEP <= 1.0, base[group] + FD_STEP, base[group] - FD_STEP)
             sets.append(shifted)
-        sets = np.asarray(sets)
-        batch = self.residuals_batch(sets)
-        jac = np.zeros((batch.shape[1], len(u)))
-        jac[:, :n] = ((batch[1:n + 1] - batch[0]) / (sets[1:n + 1] - u).sum(axis=1)[:, None]).T
-        if len(u) > n:
-            moved = (batch[n + 1] - batch[0])
-            for j, (a, b) in enumerate(self.recording_rows):
-                jac[a:b, n + j] = moved[a:b] / (sets[n + 1, n + j] - u[n + j])
-        self._cache = (u.copy(), batch[0], jac)
-        return batch[0], jac
+        batch = self.residuals_batch(np.asarray(sets))
+        if r0 is None:
+            r0, batch = batch[0], batch[1:]
+        shifted = np.asarray(sets[len(sets) - len(groups):])
+        jac = np.zeros((len(r0), len(columns) + (len(base) - n if start_yaws else 0)))
+        for c, j in enumerate(columns):
+            jac[:, c] = (batch[c] - r0) / (shifted[c, j] - base[j])
+        if start_yaws:
+            moved = batch[-1] - r0
+            for k, (a, b) in enumerate(self.recording_rows):
+                jac[a:b, len(columns) + k] = moved[a:b] / (shifted[-1, n + k] - base[n + k])
+        return r0, jac
+
+    def _spread(self, u, index, points: int, seed: int, keep_u: bool = True) -> np.ndarray:
+        """Candidate parameter sets: u itself (keep_u), then `points` copies of u whose columns `index` are
+        spread over 5-95 % of their prior ranges by a Latin hypercube (seeded: the same candidates every fit)."""
+        spread = qmc.LatinHypercube(len(index), seed=seed).random(points)
+        candidates = np.repeat(np.asarray(u, dtype=float)[None, :], points + int(keep_u), axis=0)
+        candidates[int(keep_u):, index] = 0.05 + 0.9 * spread
+        return candidates
 
     # --- the fit ------------------------------------------------------------------------------------
     def fit(self, start=None, max_batches: int = 60, restarts: int = 3) -> FitResult:
@@ -324,9 +342,8 @@ class Identification:
         self.progress(f"fitting {len(self.parameters)} constants to {n} recordings "
                       f"({sum(r.duration for r in self.recordings):.0f} s of data)")
         first = np.clip(self.to_unit(self.nominal if start is None else start), 1e-3, 1 - 1e-3)
-        spread = qmc.LatinHypercube(len(first), seed=0).random(max(SCREENING_STARTS, len(first)))
-        candidates = np.vstack([first, 0.05 + 0.9 * spread])
-        candidates = np.hstack([candidates, np.full((len(candidates), n), 0.5)])
+        candidates = self._spread(np.concatenate([first, np.full(n, 0.5)]), np.arange(len(first)),
+                                  max(SCREENING_STARTS, len(first)), seed=0)
         screening = self.residuals_batch(candidates)
         costs = 0.5 * np.einsum("sn,sn->s", screening, screening)
         order = np.argsort(costs)
@@ -451,13 +468,11 @@ class Identification:
         n = self.n_constants
         if len(free) == 0 or not np.any(rows):
             return u
-        spread = qmc.LatinHypercube(len(free), seed=2).random(max(STAGE_SCREENING_POINTS, 8 * len(free)))
-        candidates = np.repeat(u[None, :], len(spread) + 1, axis=0)
-        candidates[1:, free] = 0.05 + 0.9 * spread
+        candidates = self._spread(u, free, max(STAGE_SCREENING_POINTS, 8 * len(free)), seed=2)
         screening = self.residuals_batch(candidates)[:, rows]
         order = np.argsort(np.einsum("sn,sn->s", screening, screening))
         index = np.concatenate([free, np.arange(n, len(u))]) if start_yaws else np.asarray(free)
-        step, last = 2e-4, {}
+        last = {}
 
         def full(v):
             w = u.copy()
@@ -473,23 +488,7 @@ class Identification:
             return residual(v)[rows]
 
         def jac(v):
-            base, r0 = full(v), residual(v)
-            sets, moves = [], []
-            for group in [[j] for j in free] + ([list(range(n, len(u)))] if start_yaws else []):
-                shifted = base.copy()
-                # inwards at the upper bound, as in _evaluate
-                shifted[group] = np.where(base[group] + step <= 1.0, base[group] + step, base[group] - step)
-                sets.append(shifted)
-                moves.append(shifted[group] - base[group])
-            batch = self.residuals_batch(np.asarray(sets))
-            columns = [(batch[c] - r0) / moves[c][0] for c in range(len(free))]
-            if start_yaws:   # one set moved every start yaw; each moves only its own recording's rows
-                moved = batch[-1] - r0
-                for j, (a, b) in enumerate(self.recording_rows):
-                    column = np.zeros_like(r0)
-                    column[a:b] = moved[a:b] / moves[-1][j]
-                    columns.append(column)
-            return np.asarray(columns).T[rows]
+            return self._fd_jacobian(full(v), free, start_yaws, r0=residual(v))[1][rows]
 
         # the best few screening points each a start: one start ended in a wrong optimum of the kinematics
         # (sysid draw 514's yaw stage at 89660 where the truth's strokes and yaw give about 6500)
@@ -515,9 +514,7 @@ class Identification:
             for finger, constants in groups:
                 if constants.size == 0:
                     continue
-                spread = qmc.LatinHypercube(len(constants), seed=3 + round_).random(FINGER_SCREENING_POINTS)
-                candidates = np.repeat(u[None, :], FINGER_SCREENING_POINTS + 1, axis=0)
-                candidates[1:, constants] = 0.05 + 0.9 * spread
+                candidates = self._spread(u, constants, FINGER_SCREENING_POINTS, seed=3 + round_)
                 residuals = self.residuals_batch(candidates)[:, forces]
                 costs = 0.5 * np.einsum("sn,sn->s", residuals, residuals)
                 u = candidates[int(np.argmin(costs))]
@@ -635,9 +632,7 @@ class Identification:
         chosen = chosen[sensitivity[chosen] > 0.0]
         if chosen.size == 0:
             return np.asarray(u, dtype=float)
-        spread = qmc.LatinHypercube(len(chosen), seed=1 + attempt).random(CHANNEL_RESTART_POINTS)
-        candidates = np.repeat(np.asarray(u, dtype=float)[None, :], CHANNEL_RESTART_POINTS, axis=0)
-        candidates[:, chosen] = 0.05 + 0.9 * spread
+        candidates = self._spread(u, chosen, CHANNEL_RESTART_POINTS, seed=1 + attempt, keep_u=False)
         residuals = self.residuals_batch(candidates)
         costs = 0.5 * np.einsum("sn,sn->s", residuals, residuals)
         self.progress(f"  re-spreading {', '.join(self.parameters[i].name for i in chosen)}, the constants "
