@@ -1399,6 +1399,41 @@ static int rbf_policy(int nc, int Pn, int F, int X, int kind, const long long *p
  * Returns 0; -1 out of memory; -2 a factorisation failed; -3 the joint input covariance is not finite or not
  * positive semi-definite beyond round-off (check_gaussian_input's rule). On a nonzero return the caller runs
  * the numpy step, which raises the error that names the problem. */
+/* The GP's input in its normalised units, from the joint (m_z, s_z) in original units: check_gaussian_input's
+ * rule first (finite, positive semi-definite beyond round-off, 1e-6 of the largest entry; -3 otherwise), then
+ * mu = (m_z - x_mean) / x_std, Sig = s_z / (x_std x_std^T), and with X > 0 the joint's sensitivities scaled
+ * into the same units in place (dmu = dm_z / x_std, dSigma = ds_z / (x_std x_std^T): the GP's partials apply to
+ * them as they are). lam, V, work: scratch of Dz, Dz x Dz and Dz x Dz doubles. The plain step (tic_step) and
+ * the augmented one (aj_model) share it. */
+static int gp_normalised_input(int Dz, int X, const double *x_mean, const double *x_std, const double *m_z,
+                               const double *s_z, double *dm_z, double *ds_z, double *mu, double *Sig, double *lam,
+                               double *V, double *work) {
+    const int DzDz = Dz * Dz;
+    double smax = 0.0;
+    for (int k = 0; k < Dz; ++k)
+        if (!isfinite(m_z[k])) return -3;
+    for (int k = 0; k < DzDz; ++k) {
+        if (!isfinite(s_z[k])) return -3;
+        if (fabs(s_z[k]) > smax) smax = fabs(s_z[k]);
+    }
+    tic_sym_eig(Dz, s_z, lam, V, work);
+    for (int k = 0; k < Dz; ++k)
+        if (lam[k] < -1e-6 * smax) return -3;
+    for (int i = 0; i < Dz; ++i) {
+        mu[i] = (m_z[i] - x_mean[i]) / x_std[i];
+        for (int j = 0; j < Dz; ++j) Sig[i * Dz + j] = s_z[i * Dz + j] / (x_std[i] * x_std[j]);
+    }
+    for (int j = 0; j < Dz && X > 0; ++j) {
+        for (int x = 0; x < X; ++x) dm_z[(size_t)j * X + x] /= x_std[j];
+        for (int k = 0; k < Dz; ++k) {
+            const double q = 1.0 / (x_std[j] * x_std[k]);
+            double *o = ds_z + ((size_t)j * Dz + k) * X;
+            for (int x = 0; x < X; ++x) o[x] *= q;
+        }
+    }
+    return 0;
+}
+
 /* The GP's moments of the normalised input (mu, Sig) as predict_moments gives them: tic_mm_gaussian_moments on
  * the GP packed in gp (its arrays by address), the PSD clip of S (counted in *repairs), then M and S in the
  * outputs' original units (C and the partials stay normalised: each caller scales what it uses). lam, V, work:
@@ -1499,21 +1534,28 @@ int tic_step(int D, int F, int n, int grad, int kind, int direct, const long lon
         }
     for (int i = 0; i < Dz; ++i)
         for (int j = i + 1; j < Dz; ++j) s_z[i * Dz + j] = s_z[j * Dz + i] = 0.5 * (s_z[i * Dz + j] + s_z[j * Dz + i]);
-    /* check_gaussian_input: finite and positive semi-definite beyond round-off (1e-6 of the largest entry) */
-    double smax = 0.0;
-    for (int k = 0; k < Dz; ++k)
-        if (!isfinite(m_z[k])) { rc = -3; goto done; }
-    for (int k = 0; k < DzDz; ++k) {
-        if (!isfinite(s_z[k])) { rc = -3; goto done; }
-        if (fabs(s_z[k]) > smax) smax = fabs(s_z[k]);
+    /* the joint's sensitivities along theta (cov[x, u] = diag(scale) V, as above) */
+    if (grad) {
+        for (int i = 0; i < D; ++i) memcpy(dm_z + (size_t)i * X, dm + (size_t)i * X, sizeof(double) * X);
+        memcpy(dm_z + (size_t)D * X, dMu, sizeof(double) * (size_t)F * X);
+        for (int i = 0; i < Dz; ++i)
+            for (int j = 0; j < Dz; ++j) {
+                double *o = ds_z + ((size_t)i * Dz + j) * X;
+                if (i < D && j < D) {
+                    memcpy(o, ds + ((size_t)i * D + j) * X, sizeof(double) * X);
+                } else if (i < D || j < D) {
+                    const int d = i < D ? i : j, f = (i < D ? j : i) - D;
+                    const double *dv = dVu + ((size_t)d * F + f) * X;
+                    for (int x = 0; x < X; ++x) o[x] = scale[d] * dv[x];
+                } else {
+                    const double *u1 = dSu + ((size_t)(i - D) * F + (j - D)) * X, *u2 = dSu + ((size_t)(j - D) * F + (i - D)) * X;
+                    for (int x = 0; x < X; ++x) o[x] = 0.5 * (u1[x] + u2[x]);
+                }
+            }
     }
-    tic_sym_eig(Dz, s_z, lam, Vz, work);
-    for (int k = 0; k < Dz; ++k)
-        if (lam[k] < -1e-6 * smax) { rc = -3; goto done; }
-    for (int i = 0; i < Dz; ++i) {
-        mu[i] = (m_z[i] - x_mean[i]) / x_std[i];
-        for (int j = 0; j < Dz; ++j) Sig[i * Dz + j] = s_z[i * Dz + j] / (x_std[i] * x_std[j]);
-    }
+    /* the GP's input in its normalised units (the sensitivities too), after check_gaussian_input's rule */
+    rc = gp_normalised_input(Dz, X, x_mean, x_std, m_z, s_z, dm_z, ds_z, mu, Sig, lam, Vz, work);
+    if (rc != 0) goto done;
     /* 3. the GP's moments (normalised units), the PSD clip of predict_moments, back to original units */
     rc = gp_moments_original_units(n, Dz, E, grad, direct, gp, mu, Sig, M, S, C, gdM_dm, gdM_ds, gdS_dm, gdS_ds,
                                    gdC_dm, gdC_ds, gdMdm_ds, lam, Vz, work, repairs);
@@ -1528,33 +1570,8 @@ int tic_step(int D, int F, int n, int grad, int kind, int direct, const long lon
     for (int i = 0; i < D; ++i)
         for (int j = 0; j < D; ++j) s1[i * D + j] = 0.5 * (work[i * D + j] + work[j * D + i]);
     if (!grad) goto done;
-    /* 5. the sensitivities: the joint's, then the GP's moments' (its partials in original units folded in:
-     * d/dm_j = d/dmu_j / x_std_j, d/ds_jk = d/dSigma_jk / (x_std_j x_std_k), outputs scaled by y_std, x_std) */
-    for (int i = 0; i < D; ++i) memcpy(dm_z + (size_t)i * X, dm + (size_t)i * X, sizeof(double) * X);
-    memcpy(dm_z + (size_t)D * X, dMu, sizeof(double) * (size_t)F * X);
-    for (int i = 0; i < Dz; ++i)
-        for (int j = 0; j < Dz; ++j) {
-            double *o = ds_z + ((size_t)i * Dz + j) * X;
-            if (i < D && j < D) {
-                memcpy(o, ds + ((size_t)i * D + j) * X, sizeof(double) * X);
-            } else if (i < D || j < D) {
-                const int d = i < D ? i : j, f = (i < D ? j : i) - D;
-                const double *dv = dVu + ((size_t)d * F + f) * X;
-                for (int x = 0; x < X; ++x) o[x] = scale[d] * dv[x];
-            } else {
-                const double *u1 = dSu + ((size_t)(i - D) * F + (j - D)) * X, *u2 = dSu + ((size_t)(j - D) * F + (i - D)) * X;
-                for (int x = 0; x < X; ++x) o[x] = 0.5 * (u1[x] + u2[x]);
-            }
-        }
-    /* scale the inputs' sensitivities into the GP's normalised units once: dmu = dm_z / x_std, dSigma = ds_z / (x_std x_std^T) */
-    for (int j = 0; j < Dz; ++j) {
-        for (int x = 0; x < X; ++x) dm_z[(size_t)j * X + x] /= x_std[j];
-        for (int k = 0; k < Dz; ++k) {
-            const double q = 1.0 / (x_std[j] * x_std[k]);
-            double *o = ds_z + ((size_t)j * Dz + k) * X;
-            for (int x = 0; x < X; ++x) o[x] *= q;
-        }
-    }
+    /* 5. the sensitivities: the GP's moments' partials (normalised units) applied to the joint's sensitivities
+     * (scaled into those units above); outputs scaled by y_std, x_std */
     /* dm1 = dm + y_std (dM/dmu dmu + dM/dSigma : dSigma) */
     rows_times(E, Dz, X, gdM_dm, Dz, 1, dm_z, (size_t)X, dm1, (size_t)X, 0);
     rows_times(E, DzDz, X, gdM_ds, DzDz, 1, ds_z, (size_t)X, dm1, (size_t)X, 1);
@@ -2166,20 +2183,7 @@ static int aj_model(ajoint *J, int u0, int direct, const long long *gp, const do
     TAKE(row, DzDz);
 #undef TAKE
     aj_inputs(J, Dz, zin, m_z, s_z, dm_z, ds_z);
-    double smax = 0.0;
-    for (int k = 0; k < Dz; ++k)
-        if (!isfinite(m_z[k])) return -3;
-    for (int k = 0; k < DzDz; ++k) {
-        if (!isfinite(s_z[k])) return -3;
-        if (fabs(s_z[k]) > smax) smax = fabs(s_z[k]);
-    }
-    tic_sym_eig(Dz, s_z, lam, Vz, wk);
-    for (int k = 0; k < Dz; ++k)
-        if (lam[k] < -1e-6 * smax) return -3;
-    for (int i = 0; i < Dz; ++i) {
-        mu[i] = (m_z[i] - x_mean[i]) / x_std[i];
-        for (int j = 0; j < Dz; ++j) Sig[i * Dz + j] = s_z[i * Dz + j] / (x_std[i] * x_std[j]);
-    }
+    if (gp_normalised_input(Dz, X, x_mean, x_std, m_z, s_z, dm_z, ds_z, mu, Sig, lam, Vz, wk) != 0) return -3;
     int rc = gp_moments_original_units(J->n, Dz, E, grad, direct, gp, mu, Sig, M, S, C, gdM_dm, gdM_ds, gdS_dm,
                                        gdS_ds, gdC_dm, gdC_ds, gdMdm_ds, lam, Vz, wk, repairs);
     if (rc != 0) return rc;
@@ -2188,14 +2192,6 @@ static int aj_model(ajoint *J, int u0, int direct, const long long *gp, const do
     for (int j = 0; j < Dz; ++j)
         for (int a = 0; a < E; ++a) Td[j * E + a] = y_std[a] * gdM_dm[a * Dz + j] / x_std[j];
     if (grad) {
-        for (int j = 0; j < Dz; ++j) {
-            for (int x = 0; x < X; ++x) dm_z[(size_t)j * X + x] /= x_std[j];
-            for (int k = 0; k < Dz; ++k) {
-                const double q = 1.0 / (x_std[j] * x_std[k]);
-                double *o = ds_z + ((size_t)j * Dz + k) * X;
-                for (int x = 0; x < X; ++x) o[x] *= q;
-            }
-        }
         rows_times(E, Dz, X, gdM_dm, Dz, 1, dm_z, Xs, dMd, Xs, 0);
         rows_times(E, DzDz, X, gdM_ds, DzDz, 1, ds_z, Xs, dMd, Xs, 1);
         for (int a = 0; a < E; ++a)
