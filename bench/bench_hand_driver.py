@@ -11,7 +11,6 @@ Prints medians (and quartiles); ratios are measured side by side in this run.
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import sys
 import tempfile
@@ -24,18 +23,10 @@ os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 80))
 import numpy as np  # noqa: E402
 
 from tic_hand_driver import artichoke, fsr_board  # noqa: E402
+from tic_hand_driver import emulators as em  # noqa: E402
 from tic_hand_driver.driver_core import CoreConfig, HandDriverCore  # noqa: E402
 from tic_hand_driver.fsr_calibration import FsrCalibration  # noqa: E402
 from tic_hand_driver.serial_link import LineAssembler  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def load_emulators():
-    spec = importlib.util.spec_from_file_location("hw_emulators", ROOT / "src/tic_hand_driver/test/hw_emulators.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def per_call_us(fn, n=20000, repeats=5):
@@ -77,7 +68,6 @@ def bench_node():
     from tic_hand_driver.driver_node import HandDriverNode
     from tic_msgs.msg import HandCommand, HandState, Tactile
 
-    em = load_emulators()
     qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10)
     tmp = Path(tempfile.mkdtemp(prefix="bench_driver_"))
     ctx = rclpy.Context()

@@ -40,7 +40,6 @@ Usage (after source scripts/env.sh; ~4 min with the defaults):
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import os
 import select
 import subprocess
@@ -55,7 +54,6 @@ import numpy as np
 
 from tic_common.realtime import process_policies, request_realtime, reset_priority_in_child
 
-ROOT = Path(__file__).resolve().parents[1]
 BOUNDS_HOLD = [0.5, 0.55, 0.6]        # the driver's fixed-rig grasp (grasp_stroke)
 PROBE_PRIORITY = 60                    # above the nodes' 50: the "hardware" and the meter
 TACTILE_TIMEOUT_S = 0.05               # reactive_node's default
@@ -66,13 +64,6 @@ _BUSY = {
     "numpy": ("import numpy as np\nrng = np.random.default_rng(0)\na = rng.standard_normal((300, 300))\n"
               "k = a @ a.T + 300 * np.eye(300)\nwhile True:\n    np.linalg.solve(np.linalg.cholesky(k), a)\n"),
 }
-
-
-def load_emulators():
-    spec = importlib.util.spec_from_file_location("hw_emulators", ROOT / "src/tic_hand_driver/test/hw_emulators.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def start_busy(n: int) -> list[subprocess.Popen]:
@@ -231,12 +222,13 @@ def run_once(path: str, busy: int, priority: int, duration: float, domain: int, 
              camera_hz: float = SIM_CAMERA_HZ, inproc: bool = False,
              sim_module: str = "tic_hand_driver.sim_node") -> dict:
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1")
-    em = board = firmware = None
+    board = firmware = None
     procs: list[subprocess.Popen] = []
     logs = []
     rt = {"realtime_priority": priority}
     if path == "driver":
-        em = load_emulators()
+        from tic_hand_driver import emulators as em
+
         firmware = em.ArtichokeEmulator(tmp / f"hand{domain}", demo_moves=False).start()
         board = em.FsrBoardEmulator(tmp / f"fsr{domain}", noise_counts=2.0).start()
         board.force[:] = [2.5, 2.5, 2.5]

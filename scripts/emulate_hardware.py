@@ -5,7 +5,7 @@
     python scripts/emulate_hardware.py [--dir /tmp/tic_emulated_hw] [--force 1.0 1.5 0.8]
 
 Starts the Openbionics Artichoke firmware and the FSR board sketch of
-src/tic_hand_driver/test/hw_emulators.py (the emulators the driver's tests and the fault campaign use:
+tic_hand_driver.emulators (the emulators the driver's tests and the fault campaign use:
 banners, hand-shake replies, the firmware's merged reads and persisted toggles, the board's
 ``t_ms,a0,a1,a2*CS`` lines at 200 Hz) behind two stable paths, DIR/ttyHAND and DIR/ttyFSR, the way
 udev's /dev/serial/by-id names a real board. It prints the hand_driver command for those paths and
@@ -20,22 +20,10 @@ when a path cannot be created.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import signal
 import sys
 import threading
 from pathlib import Path
-
-ROOT = Path(__file__).resolve().parents[1]
-EMULATORS = ROOT / "src" / "tic_hand_driver" / "test" / "hw_emulators.py"
-
-
-def load_emulators():
-    spec = importlib.util.spec_from_file_location("tic_hw_emulators", EMULATORS)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
 
 
 def main(argv=None) -> int:
@@ -53,7 +41,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if not all(0.0 <= f <= 20.0 for f in args.force):
         parser.error(f"--force: each of {list(args.force)} must be 0-20 N (an FSR 406 saturates near 20 N)")
-    em = load_emulators()
+    from tic_hand_driver import emulators as em
+
     calibration = None
     if args.fsr_calibration is not None:
         from tic_common.files import FileFormatError

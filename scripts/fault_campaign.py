@@ -6,7 +6,7 @@
     python scripts/fault_campaign.py --cases fsr_unplug,bad_commands --markdown
 
 The driver runs in this process (a private rclpy context on its own ROS domain) against the emulated
-Artichoke firmware and FSR board of src/tic_hand_driver/test/hw_emulators.py on pseudo-terminals; a
+Artichoke firmware and FSR board of tic_hand_driver.emulators on pseudo-terminals; a
 probe node subscribes like any downstream node. Each case injects one kind of fault `count` times
 and checks, against what the emulators sent and received:
 
@@ -32,7 +32,6 @@ tests/test_fault_campaign.py runs a fast subset of the same cases.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import math
 import os
 import random
@@ -67,15 +66,6 @@ class Outcome:
     ok: bool
 
 
-def load_emulators():
-    path = ROOT / "src" / "tic_hand_driver" / "test" / "hw_emulators.py"
-    spec = importlib.util.spec_from_file_location("tic_hw_emulators", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
 def wait_for(predicate, timeout, period=0.01):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -95,12 +85,12 @@ class Rig:
         from rclpy.parameter import Parameter
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+        from tic_hand_driver import emulators as em
         from tic_hand_driver.driver_node import HandDriverNode
         from tic_msgs.msg import HandCommand, HandState, Tactile
         from tic_msgs.srv import ResetGrasp
 
         self.HandCommand, self.ResetGrasp = HandCommand, ResetGrasp
-        em = load_emulators()
         workdir.mkdir(parents=True, exist_ok=True)
         self.firmware = em.ArtichokeEmulator(workdir / "ttyHAND", demo_on=False, research_on=True,
                                              demo_moves=False).start()

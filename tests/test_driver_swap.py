@@ -8,11 +8,8 @@ of messages through the same code. sim/truth and the camera are simulator-only b
 rig a separate camera driver publishes camera/*), so they are outside the compared set.
 """
 
-import importlib.util
-import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,6 +18,7 @@ rclpy = pytest.importorskip("rclpy")
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
+from tic_hand_driver import emulators as em  # noqa: E402
 from tic_hand_driver import sim_node  # noqa: E402
 from tic_hand_driver.driver_node import HandDriverNode  # noqa: E402
 from tic_msgs.msg import GraspBounds, HandCommand, HandState, Tactile  # noqa: E402
@@ -35,18 +33,6 @@ HAND_PUBLISHED = {"/tactile": "tic_msgs/msg/Tactile", "/hand/state": "tic_msgs/m
                   "/hand/grasp_bounds": "tic_msgs/msg/GraspBounds"}
 HAND_SUBSCRIBED = {"/hand/command": "tic_msgs/msg/HandCommand"}
 HAND_SERVICES = {"/hand/reset_grasp": "tic_msgs/srv/ResetGrasp"}
-
-EMULATORS = Path(__file__).resolve().parents[1] / "src" / "tic_hand_driver" / "test" / "hw_emulators.py"
-
-
-def load_emulators():
-    name = "tic_hand_driver_hw_emulators"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, EMULATORS)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
 
 
 class Subscriber:
@@ -136,7 +122,6 @@ def test_swapping_sim_for_driver_changes_nothing_for_a_subscriber(ros_context, w
     ros_context.executor.remove_node(sim)
     sim.destroy_node()
 
-    em = load_emulators()
     # demo_moves=False: the fingers rest mid-travel, so the registered grasp is a meaningful one
     with em.ArtichokeEmulator(tmp_path / "ttyHAND", demo_moves=False) as firmware, \
             em.FsrBoardEmulator(tmp_path / "ttyFSR") as board:

@@ -1,32 +1,19 @@
 """Artichoke codec, stroke map, command scheduling and the connection hand-shake; plain pytest.
 
 The last tests run the hand-shake over a pseudo-terminal against the emulated firmware
-(hw_emulators.py), through the real SerialLink.
+(tic_hand_driver.emulators), through the real SerialLink.
 """
 
-import importlib.util
-import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from tic_hand_driver import artichoke as ak
+from tic_hand_driver import emulators as em
 from tic_hand_driver.protocol import LineFault, LineRejected
 from tic_hand_driver.serial_link import LinkConfig, LinkState, SerialLink
-
-
-def load_emulators():
-    name = "tic_hand_driver_hw_emulators"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name("hw_emulators.py"))
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
-
 
 # -- received lines ---------------------------------------------------------------------------------
 
@@ -207,7 +194,6 @@ def test_banner_while_streaming_means_firmware_restart():
 # -- hand-shake against the emulated firmware, over a pty --------------------------------------------------
 
 def run_session(emulator_kwargs, tmp_path, timeout=8.0):
-    em = load_emulators()
     path = tmp_path / "ttyHAND"
     session = ak.ArtichokeSession(banner_timeout=1.0, reply_timeout=3.0)
     lock = threading.Lock()

@@ -3,7 +3,6 @@
 Every wait is bounded; timeouts are short so that the whole module stays within a few tens of seconds.
 """
 
-import importlib.util
 import math
 import sys
 import threading
@@ -19,6 +18,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from tic_hand_driver import artichoke as ak  # noqa: E402
+from tic_hand_driver import emulators as em  # noqa: E402
 from tic_hand_driver.driver_node import HandDriverNode  # noqa: E402
 from tic_hand_driver.fsr_calibration import FsrCalibration  # noqa: E402
 from tic_hand_driver.protocol import LineFault  # noqa: E402
@@ -38,16 +38,6 @@ FAST = {
     "drop_confirm_time": 0.3, "status_period": 0.05, "reconnect_backoff_min": 0.05,
     "reconnect_backoff_max": 0.2,
 }
-
-
-def load_emulators():
-    name = "tic_hand_driver_hw_emulators"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name("hw_emulators.py"))
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
 
 
 class Probe(Node):
@@ -94,7 +84,6 @@ class Probe(Node):
 
 class Rig:
     def __init__(self, ros, tmp_path, hand_kwargs=None, **params):
-        em = load_emulators()
         self.ros = ros
         hand_kwargs = {"demo_moves": False, **(hand_kwargs or {})}
         self.firmware = em.ArtichokeEmulator(tmp_path / "ttyHAND", **hand_kwargs).start()
@@ -497,7 +486,6 @@ def _driver_process(*ros_args):
 @pytest.mark.graph
 def test_process_stops_motors_and_exits_cleanly_on_sigint(tmp_path, wait):
     import signal
-    em = load_emulators()
     with em.ArtichokeEmulator(tmp_path / "ttyHAND", demo_moves=False) as firmware, \
             em.FsrBoardEmulator(tmp_path / "ttyFSR"):
         proc = _driver_process("-p", f"hand_port:={tmp_path / 'ttyHAND'}", "-p", f"fsr_port:={tmp_path / 'ttyFSR'}",

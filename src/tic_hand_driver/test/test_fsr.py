@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import yaml
 
+from tic_hand_driver import emulators as em
 from tic_hand_driver import fsr_board
 from tic_hand_driver.fsr_calibration import (
     CalibrationError,
@@ -472,24 +473,10 @@ def test_millis_wrap_under_transport_jitter_is_no_step_back():
 
 # -- the calibration command ----------------------------------------------------------------------------
 
-def _load_emulators():
-    import importlib.util
-    import sys
-    from pathlib import Path
-    name = "tic_hand_driver_hw_emulators"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name("hw_emulators.py"))
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
-
-
 def test_fsr_calibrate_live_recovers_the_boards_true_curves(tmp_path):
     import re
 
     from tic_hand_driver import fsr_calibrate
-    em = _load_emulators()
     truth = FsrCalibration(a=[5e4, 8e4, 1.1e5], b=[1.1, 1.3, 1.2])       # three different parts
     with em.FsrBoardEmulator(tmp_path / "ttyFSR", calibration=truth, noise_counts=1.0) as board:
         def operator(text):                                                # puts the weight it is asked for
@@ -521,7 +508,6 @@ def test_fsr_calibrate_refuses_readings_that_do_not_follow_the_weights(tmp_path,
     # the emulated board of scripts/emulate_hardware.py keeps its forces whatever weight is "put on": the
     # fit used to write a calibration (log-residual 1.1, exit 0) from readings that describe nothing
     from tic_hand_driver import fsr_calibrate
-    em = _load_emulators()
     with em.FsrBoardEmulator(tmp_path / "ttyFSR") as board:
         board.force[:] = [1.0, 1.5, 0.8]
         out_path = tmp_path / "fsr.yaml"

@@ -1,27 +1,15 @@
 """Line assembly and the reconnecting serial link (pty-backed emulated device); plain pytest."""
 
-import importlib.util
-import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tic_hand_driver import emulators as em
 from tic_hand_driver import fsr_board
 from tic_hand_driver.protocol import LineFault
 from tic_hand_driver.serial_link import LineAssembler, LinkConfig, LinkState, SerialLink
-
-
-def load_emulators():
-    name = "tic_hand_driver_hw_emulators"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name("hw_emulators.py"))
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
 
 
 def test_first_fragment_after_connect_is_dropped_as_partial():
@@ -102,7 +90,6 @@ def wait_until(predicate, timeout):
 
 
 def test_link_reconnects_when_the_device_comes_back(tmp_path):
-    em = load_emulators()
     path = tmp_path / "ttyFSR"
     c = Collector()
     with em.FsrBoardEmulator(path) as board:
@@ -128,7 +115,6 @@ def test_link_reconnects_when_the_device_comes_back(tmp_path):
 
 
 def test_joining_a_running_stream_drops_the_cut_line(tmp_path):
-    em = load_emulators()
     path = tmp_path / "ttyFSR"
     c = Collector()
     with em.FsrBoardEmulator(path, reset_on_open=False):
@@ -147,7 +133,6 @@ def test_a_handler_that_keeps_raising_is_logged_throttled(tmp_path, caplog):
     # reading continues and every failure is still counted
     import logging
 
-    em = load_emulators()
     path = tmp_path / "ttyFSR"
     calls = []
 

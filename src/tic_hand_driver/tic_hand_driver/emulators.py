@@ -1,4 +1,4 @@
-"""Emulated hardware on pseudo-terminals, for the driver tests (not part of the installed package).
+"""Emulated hardware on pseudo-terminals: the driver tests, the fault campaign, bring-up without hardware.
 
 ``ArtichokeEmulator`` plays the Openbionics Artichoke firmware and ``FsrBoardEmulator`` our FSR
 sketch, each in a thread on the master side of a pty; the driver opens a stable symlink to the slave
@@ -9,7 +9,8 @@ bytes that arrive together as one command, its A0/A10 commands are toggles whose
 across reboots (EEPROM), it only reads serial at the end of a demo cycle, and every new connection
 reboots it (DTR reset).
 
-Load with ``load_emulators()`` from a test module (the tests use --import-mode=importlib).
+Users import it as ``tic_hand_driver.emulators``: the driver's tests, tests/test_driver_swap.py,
+scripts/emulate_hardware.py, scripts/fault_campaign.py and the driver benchmarks in bench/.
 """
 
 from __future__ import annotations
