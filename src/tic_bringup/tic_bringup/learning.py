@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tic_bringup.rollout import Addition, RolloutRecord, Strategy, state_indices
+from tic_bringup.rollout import POLICY_RESTARTS, Addition, RolloutRecord, Strategy, state_indices
 from tic_pilco.costs import PAPER_F_DES_N, PAPER_WIDTH, tic_cost, visual_cost, visuo_tactile_cost
 from tic_pilco.gp import GPDynamicsModel
 from tic_pilco.optimize import PolicyOptimiser
@@ -192,6 +192,14 @@ class TicLearner:
             return PolicyOptimiser.BFGS_LINE_SEARCH
         return PolicyOptimiser.LBFGSB
 
+    def _restarts(self) -> dict:
+        """PilcoLearner's policy_restarts and restart_rng for the addition policy_restarts (none without it:
+        the learner's own random stream is then drawn from exactly as before)."""
+        if Addition.POLICY_RESTARTS not in self.settings.additions:
+            return {}
+        seed = int(self._rng.integers(2**31))
+        return {"policy_restarts": POLICY_RESTARTS, "restart_rng": np.random.default_rng(seed)}
+
     def update(self, records: list[RolloutRecord], bounds):
         lower, upper = bounds
         usable = [r for r in records if r.length > 0]
@@ -206,7 +214,7 @@ class TicLearner:
                 self._new_policy(lower, upper, self._rng), self.cost,
                 lambda: GPDynamicsModel(n_restarts=self.settings.gp_restarts, random_state=0),
                 self.settings.horizon, mean, cov, max_policy_iter=self.settings.max_policy_iter,
-                carry_previous_action=carry, policy_optimiser=self._policy_optimiser())
+                carry_previous_action=carry, policy_optimiser=self._policy_optimiser(), **self._restarts())
         for record in records[self._seen:]:
             if record.length > 0:
                 states = record.states[:, state_indices(self.state_names)]

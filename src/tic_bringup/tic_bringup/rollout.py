@@ -84,6 +84,13 @@ class Addition(enum.Enum):
     # the policy search and no optimiser; on the cart-pole (docs/pilco.md, issue 26) this search is what
     # took the seeds L-BFGS-B left in a poor optimum to the swing-up.
     MINIMIZE_SEARCH = "minimize_search"
+    # Each policy search also starts from POLICY_RESTARTS random policies (the weights a new policy gets),
+    # with the same budget each, and the lowest predicted J wins (tic_pilco.pilco.PilcoLearner's
+    # policy_restarts). Not in the paper, whose search is PILCO's single warm start. Measured (tuning seeds,
+    # docs/experiment.md): trials that end away from the goal with an accurate model, the predicted final
+    # yaw where the measured one is (cup 80-88 deg, bottle -47 deg against the goals 70 and -60), their
+    # warm start's J above a learned trial's; the warm-started search does not leave that optimum.
+    POLICY_RESTARTS = "policy_restarts"
 
     @classmethod
     def parse(cls, values) -> tuple[Addition, ...]:
@@ -103,6 +110,9 @@ class Addition(enum.Enum):
 
 
 SLEW_LIMIT_RATE = 0.15  # [stroke/s] what Addition.SLEW_LIMIT sets (reactive_node's policy_slew_rate)
+# what Addition.POLICY_RESTARTS sets: chosen before measuring it (each restart costs one more search's
+# time), not tuned
+POLICY_RESTARTS = 2
 
 
 def policy_slew_rate(additions) -> float:

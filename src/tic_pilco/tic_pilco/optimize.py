@@ -58,6 +58,7 @@ class PolicyOptimResult:
     n_evaluations: int
     status: OptimStatus
     message: str
+    start: int = 0          # the search that gave theta: 0 the warm start, k the k-th random restart (PilcoLearner)
 
 
 class _NonFinite(Exception):

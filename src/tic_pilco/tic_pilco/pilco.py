@@ -21,8 +21,9 @@ from initial_action (set it like initial_mean). Not combined with angle_indices.
 
 from __future__ import annotations
 
+import copy
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -51,7 +52,8 @@ class UpdateReport:
         return (f"PILCO update: N = {self.n_data}; GP fit {self.fit_seconds:.2f} s ({self.gp_kind or '?'}, "
                 f"{self.gp_iterations} iterations, NLML [{nlml}]); policy {self.optimise_seconds:.2f} s "
                 f"({opt.n_iterations} iterations, {opt.n_evaluations} evaluations, {opt.status.value}, "
-                f"J {opt.J_initial:.4g} -> {opt.J:.4g}); PSD repairs {self.psd_repairs}")
+                f"J {opt.J_initial:.4g} -> {opt.J:.4g}{f', from random restart {opt.start}' if opt.start else ''}); "
+                f"PSD repairs {self.psd_repairs}")
 
 
 class PilcoLearner:
@@ -71,6 +73,12 @@ class PilcoLearner:
     policy_optimiser : tic_pilco.optimize.PolicyOptimiser: L-BFGS-B (default; max_policy_iter iterations)
         or BFGS_LINE_SEARCH, pilco-matlab's minimize.m method (max_policy_iter line searches, each with at
         most max_evaluations_per_line_search evaluations; settings_cp.m: 150 and 30).
+    policy_restarts : besides the warm start, this many searches from random policies
+        (policy.randomize(restart_rng), the weights a new policy gets) with the same budget each; the
+        lowest J wins. 0 (the default) is PILCO's single warm-started search. A warm start that saturates
+        the squash (a policy at its stroke limits) sits where dJ/dtheta nearly vanishes, and its search
+        cannot leave that optimum; a start in the squash's linear range can.
+    restart_rng : numpy Generator for the restarts' policies (default: seeded 0).
     add_observation_noise_to_predictions : add the GP's observation-noise variances to every predicted
         state covariance. Off by default, as in PILCO (propagation.predict_trajectory).
     angle_indices : None (no augmentation), or the indices of angles in the raw state, augmented by
@@ -84,7 +92,8 @@ class PilcoLearner:
                  max_policy_iter: int = 50, add_observation_noise_to_predictions: bool = False, angle_indices=None,
                  policy_inputs=None, model_inputs=None, carry_previous_action: bool = False, initial_action=None,
                  restart_after_line_search_failure: bool = False,
-                 policy_optimiser: PolicyOptimiser = PolicyOptimiser.LBFGSB, max_evaluations_per_line_search: int = 30):
+                 policy_optimiser: PolicyOptimiser = PolicyOptimiser.LBFGSB, max_evaluations_per_line_search: int = 30,
+                 policy_restarts: int = 0, restart_rng: np.random.Generator | None = None):
         self.policy = policy
         self.cost = cost
         self.model_factory = model_factory
@@ -130,6 +139,10 @@ class PilcoLearner:
         if int(max_evaluations_per_line_search) < 2:
             raise ValueError(f"max_evaluations_per_line_search must be >= 2, got {max_evaluations_per_line_search}")
         self.max_evaluations_per_line_search = int(max_evaluations_per_line_search)
+        if int(policy_restarts) < 0:
+            raise ValueError(f"policy_restarts must be >= 0, got {policy_restarts}")
+        self.policy_restarts = int(policy_restarts)
+        self.restart_rng = np.random.default_rng(0) if restart_rng is None else restart_rng
         self.add_observation_noise_to_predictions = bool(add_observation_noise_to_predictions)
         self._inputs: list[np.ndarray] = []
         self._targets: list[np.ndarray] = []
@@ -237,10 +250,20 @@ class PilcoLearner:
         objective = PolicyObjective(self.policy, self.model_, self.cost, m0, s0, self.horizon,
                                     add_observation_noise_to_predictions=self.add_observation_noise_to_predictions,
                                     augmentation=self.augmentation, carried_actions=carried)
-        result = optimize_policy(objective, self.policy.get_theta(), max_iter=self.max_policy_iter,
-                                 restart_after_line_search_failure=self.restart_after_line_search_failure,
-                                 method=self.policy_optimiser,
-                                 max_evaluations_per_line_search=self.max_evaluations_per_line_search)
+        starts = [self.policy.get_theta()]
+        for _ in range(self.policy_restarts):   # drawn on a copy: the policy keeps theta until the best is known
+            starts.append(copy.deepcopy(self.policy).randomize(self.restart_rng).get_theta())
+        results = [optimize_policy(objective, theta0, max_iter=self.max_policy_iter,
+                                   restart_after_line_search_failure=self.restart_after_line_search_failure,
+                                   method=self.policy_optimiser,
+                                   max_evaluations_per_line_search=self.max_evaluations_per_line_search)
+                   for theta0 in starts]
+        k = int(np.argmin([r.J for r in results]))     # ties: the warm start
+        result = results[k]
+        if len(results) > 1:   # J_initial stays the warm start's: what this update improved on
+            result = replace(result, J_initial=results[0].J_initial, start=k,
+                                         n_iterations=sum(r.n_iterations for r in results),
+                                         n_evaluations=sum(r.n_evaluations for r in results))
         self.policy.set_theta(result.theta)
         return result
 
