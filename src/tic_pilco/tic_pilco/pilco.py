@@ -262,8 +262,8 @@ class PilcoLearner:
         result = results[k]
         if len(results) > 1:   # J_initial stays the warm start's: what this update improved on
             result = replace(result, J_initial=results[0].J_initial, start=k,
-                                         n_iterations=sum(r.n_iterations for r in results),
-                                         n_evaluations=sum(r.n_evaluations for r in results))
+                             n_iterations=sum(r.n_iterations for r in results),
+                             n_evaluations=sum(r.n_evaluations for r in results))
         self.policy.set_theta(result.theta)
         return result
 
