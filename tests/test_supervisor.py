@@ -57,6 +57,18 @@ def _wchan(pid: int) -> str:
         return "gone"
 
 
+def _signal_state(pid: int) -> dict:
+    """The signal lines of /proc/<pid>/status and of each thread's (hexadecimal masks; SIGTERM is bit 15)."""
+    def lines(path):
+        try:
+            return [line for line in Path(path).read_text().splitlines()
+                    if line.split(":")[0] in ("ShdPnd", "SigPnd", "SigBlk", "SigIgn", "SigCgt", "Name")]
+        except OSError:
+            return ["gone"]
+    return {"process": lines(f"/proc/{pid}/status"),
+            **{t.name: lines(t / "status") for t in Path(f"/proc/{pid}/task").glob("*")}}
+
+
 def _wait_gone(pids, timeout):
     deadline = time.monotonic() + timeout
     while any(_alive(p) for p in pids) and time.monotonic() < deadline:
@@ -117,14 +129,68 @@ def test_the_nodes_do_not_outlive_a_killed_supervisor(tmp_path):
         named = {pid: ("echo", "reactive")[pids.index(pid)] for pid in left}
         where = {named[pid]: sorted({(t / "wchan").read_text() for t in Path(f"/proc/{pid}/task").glob("*")
                                      if (t / "wchan").exists()}) for pid in left}
-        logs = {named[pid]: (tmp_path / "logs" / f"{named[pid]}.log").read_text()[-800:] for pid in left}
+        # the signal's fate: pending for the process (ShdPnd) or a thread (SigPnd), blocked, caught, ignored;
+        # and every thread's Python stack (run_node registers faulthandler on SIGUSR1)
+        masks = {named[pid]: _signal_state(pid) for pid in left}
+        for pid in left:
+            os.kill(pid, signal.SIGUSR1)
+        time.sleep(1.0 if left else 0.0)
+        logs = {named[pid]: (tmp_path / "logs" / f"{named[pid]}.log").read_text()[-6000:] for pid in left}
     finally:
         for pid in pids:
             if _alive(pid):
                 os.kill(pid, signal.SIGKILL)
-    assert left == [], f"node processes outlived their SIGKILLed supervisor: {where}; their logs' ends: {logs}"
+    assert left == [], (f"node processes outlived their SIGKILLed supervisor: {where}; signal state: {masks}; "
+                        f"their logs' ends: {logs}")
     for name in ("echo", "reactive"):             # they stopped through their SIGTERM path, cleanly
         assert "Traceback" not in (tmp_path / "logs" / f"{name}.log").read_text()
+
+
+_PARENT_WITHOUT_PDEATHSIG = """
+import os, subprocess, sys, time
+from tic_bringup.cli import resolve_executable
+from tic_common.node_main import SUPERVISOR_ENV
+log = open(sys.argv[1], "w")
+# as Graph.start, but without the kernel's parent-death signal: only the node's own watch can stop it
+node = subprocess.Popen([str(resolve_executable("tic_bringup", "interface_echo")), "--ros-args", "-r", "__ns:=/orphan"],
+                        stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                        env={**os.environ, SUPERVISOR_ENV: str(os.getpid())})
+print(node.pid, flush=True)
+time.sleep(600)
+"""
+
+
+def test_a_node_stops_itself_when_its_supervisor_is_gone_without_the_kernels_signal(tmp_path):
+    log = tmp_path / "echo.log"
+    proc = subprocess.Popen([sys.executable, "-c", _PARENT_WITHOUT_PDEATHSIG, str(log)], stdout=subprocess.PIPE,
+                            text=True)
+    pid = int(proc.stdout.readline())
+    try:
+        deadline = time.monotonic() + 30
+        while not (log.exists() and "ready" in log.read_text()) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert "ready" in log.read_text(), log.read_text()
+        proc.kill()
+        proc.communicate(timeout=10)
+        left = _wait_gone([pid], 10.0)
+    finally:
+        if _alive(pid):
+            os.kill(pid, signal.SIGKILL)
+    text = log.read_text()
+    assert left == [], f"the node outlived its supervisor by 10 s: {text[-2000:]}"
+    assert f"its supervisor (pid {proc.pid}) is gone: stopping" in text, text[-2000:]
+    assert "SIGKILL" not in text and "Traceback" not in text, text[-2000:]     # its SIGTERM path stopped it
+
+
+def test_only_a_supervisor_that_is_the_parent_is_watched(monkeypatch):
+    from tic_common import node_main
+
+    monkeypatch.setenv(node_main.SUPERVISOR_ENV, str(os.getppid()))
+    assert node_main._supervisor_pid() == os.getppid()
+    assert node_main.SUPERVISOR_ENV not in os.environ        # a process this one starts does not inherit it
+    for other in (str(os.getpid()), "1", "", "x"):           # not our parent, init, unset, malformed
+        monkeypatch.setenv(node_main.SUPERVISOR_ENV, other)
+        assert node_main._supervisor_pid() is None
 
 
 NODES = {"sim_hand": "tic_hand_driver", "hand_driver": "tic_hand_driver", "tracker": "tic_tracker",

@@ -6,7 +6,8 @@ them with SIGINT, then SIGTERM, then SIGKILL, each with a bounded wait.
 
 The children never outlive the supervisor: each runs in its own process group (a terminal's Ctrl-C
 reaches only the supervisor, which stops them in order) and asks the kernel for SIGTERM when the
-supervisor dies (PR_SET_PDEATHSIG), so even a SIGKILL of the supervisor stops them; every node
+supervisor dies (PR_SET_PDEATHSIG), so even a SIGKILL of the supervisor stops them (and each node
+started through run_node watches that the supervisor stays its parent: the second line); every node
 exits on SIGTERM within a second (tic_common.node_main). While a Graph is open, SIGTERM to the
 supervisor raises like Ctrl-C, so the `with` block stops the nodes. ``stops_cleanly`` wraps a
 command's main: an interrupt ends with one line saying what was stopped and what was kept.
@@ -27,7 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from tic_bringup.cli import resolve_executable
-from tic_common.node_main import Terminated, install_sigterm_handler
+from tic_common.node_main import SUPERVISOR_ENV, Terminated, install_sigterm_handler
 
 _PR_SET_PDEATHSIG = 1                     # linux/prctl.h
 _LIBC = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)   # loaded before any fork
@@ -106,8 +107,10 @@ class Graph:
         log_path = self.log_dir / f"{name}.log"
         log = open(log_path, "w")  # noqa: SIM115 - owned by the child process until it exits
         # own session: a terminal's Ctrl-C reaches the supervisor only, which stops the nodes in order
+        # the supervisor's pid: the node also watches that it stays its parent (node_main.watch_supervisor)
+        env = {**self.env, SUPERVISOR_ENV: str(os.getpid())}
         process = subprocess.Popen([str(path), *ros_args(parameters, remappings)], stdout=log,
-                                   stderr=subprocess.STDOUT, env=self.env, start_new_session=True,
+                                   stderr=subprocess.STDOUT, env=env, start_new_session=True,
                                    preexec_fn=_die_with(os.getpid()))
         log.close()
         node = NodeProcess(name, process, log_path)

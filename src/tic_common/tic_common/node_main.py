@@ -49,6 +49,10 @@
   too far into its exit to run that thread, SIGALRM ``EXIT_ALARM_MARGIN_S`` later ends the process
   (exit status 142, with faulthandler's stacks if it can still print them).
 
+A node started by our supervisor (``tic_bringup.launch.Graph``, which sets ``TIC_SUPERVISOR_PID``) also
+watches that its supervisor is still its parent (``watch_supervisor``): the kernel's parent-death SIGTERM is
+the first line, this the second (SIGTERM to itself, SIGKILL ``ORPHAN_KILL_S`` later).
+
 A node that hangs can be asked where: ``kill -USR1 <pid>`` writes every thread's Python stack to its
 stderr (``faulthandler``, which works while the main thread is blocked inside C++, e.g. in rclpy's wait);
 the node goes on running.
@@ -380,6 +384,49 @@ def spin_until_signal(executor, on_signal: Callable[[], None], poll: float = 0.2
         shutdown_executor(executor)
 
 
+SUPERVISOR_ENV = "TIC_SUPERVISOR_PID"   # set by tic_bringup.launch.Graph for every node it starts
+PARENT_POLL_S = 0.5           # [s] how often a supervised node looks whether its supervisor is still its parent
+ORPHAN_KILL_S = 10.0          # [s] from the orphan's own SIGTERM to its SIGKILL (the supervisor's escalation)
+
+
+def watch_supervisor(name: str, supervisor_pid: int, poll: float = PARENT_POLL_S,
+                     kill_after: float = ORPHAN_KILL_S) -> threading.Thread:
+    """A daemon thread that stops this process when its supervisor is no longer its parent.
+
+    The supervisor asks the kernel for SIGTERM at its death (PR_SET_PDEATHSIG, tic_bringup.launch); this
+    is the second line for a node that outlived a SIGKILLed supervisor all the same (seen in CI, about
+    once in 20 runs: the node's log ended at its start-up line, no shut-down, no watchdog). It says so on
+    stderr, sends SIGTERM to its own process (the path every signal takes, see the module docstring) and,
+    should the process still run kill_after later, SIGKILL: what the supervisor would have done."""
+    def watch() -> None:
+        while os.getppid() == supervisor_pid:
+            time.sleep(poll)
+        sys.stderr.write(f"[{name}] its supervisor (pid {supervisor_pid}) is gone: stopping (SIGTERM to itself)\n")
+        sys.stderr.flush()
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(kill_after)
+        sys.stderr.write(f"[{name}] still running {kill_after:g} s after its supervisor died: SIGKILL\n")
+        sys.stderr.flush()
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    thread = threading.Thread(target=watch, name="supervisor-watch", daemon=True)
+    thread.start()
+    return thread
+
+
+def _supervisor_pid() -> int | None:
+    """The supervisor's pid if it is this process's parent. Taken out of the environment, so that a process
+    this node starts does not take the node's supervisor for its own (its parent is the node)."""
+    text = os.environ.pop(SUPERVISOR_ENV, "")
+    try:
+        pid = int(text)
+    except ValueError:
+        return None
+    # not the parent (any more): the variable came from further up, or the supervisor died before this line,
+    # which the parent-death check of its preexec_fn covers
+    return pid if pid > 1 and os.getppid() == pid else None
+
+
 class ExitWatchdog:
     """Bounds the end of a node process (see the module docstring): arm() at the start of the shut-down,
     finished(code) once run_node has its exit code. Only for a process whose main is run_node: it ends
@@ -429,6 +476,9 @@ def run_node(name: str, make_node: Callable[[], object], body: Callable[[object]
     watchdog = ExitWatchdog(name) if main_thread and args is None else None
     if watchdog is not None:
         realtime.claim_process()
+        supervisor = _supervisor_pid()
+        if supervisor is not None:
+            watch_supervisor(name, supervisor)
     code = _run_node(name, make_node, body, args, errors, interrupted_code, bad_input_code,
                      rclpy_signal_handlers, main_thread, watchdog)
     if watchdog is not None:
