@@ -45,8 +45,11 @@ def _random_summary(D, E, n, rng):
 
 # Since issue 25 the numpy path forms S and dS/dm in the ratio form (no cancellation), the kernel still
 # as a full sum minus M_a M_b: for those two the agreement is bounded by the kernel's own round-off too
-# (the compiled call on the permuted summary); their accuracy is test_mp_reference.py's.
-CANCELLING_IN_C = ("S", "dS_dm")
+# (the compiled call on the permuted summary); their accuracy is test_mp_reference.py's. dS/dSigma is a
+# difference in the kernel as well (B^-1 U2 B^-1 - sum G B^-1, mm_pairs.c): on the issue-12 workload its own
+# round-off reaches 1.4e-9 relative over four permutations of the support points (2.2e-9 since the symmetric
+# pairs' derivative pass visits j >= i only), above the 1e-9 bound that an order of the points can pass by luck.
+CANCELLING_IN_C = ("S", "dS_dm", "dS_ds")
 
 
 def _assert_agree(ref, other, got, what, got_other=None):

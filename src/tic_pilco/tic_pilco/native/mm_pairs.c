@@ -22,9 +22,10 @@
  * quadratic form) and into a, b (beta): nothing n x n is read for them. One pass over the rows
  * (one_pair) does the n x n part with one exp per entry and no n x n temporary; with derivatives
  * it accumulates the D + 1 sums GB_i = sum_j G_ij Rg_j in registers. A symmetric pair (the
- * diagonal pairs: z and Wt symmetric) visits only j >= i for J alone (half the exps; the mirrored
- * entry counted twice); with derivatives it is visited whole (scattering the mirrored entries into
- * GB would cost a store per entry and direction, more than the exp saved).
+ * diagonal pairs: z and Wt symmetric) visits only j >= i (half the exps): for J alone the mirrored
+ * entry is counted twice; with derivatives (one_pair_sym_grad) it is also scattered into row j's
+ * sums, a load, an FMA and a store per sum, which costs less than the exp it saves (J + dJ 10-18 %
+ * faster on the speed_vs_pilco workloads, issue 25, session 21; until then visited whole).
  *
  * exp and expm1: one branch-free routine (range reduction x = k ln2 + r, |r| <= ln2/2, Taylor
  * series of expm1(r) to degree 13 (Estrin's scheme), truncation below 1.2e-17 relative; exp = 2^k (p + 1),
@@ -89,12 +90,15 @@ static inline double hsum(vd v) {
     return out;
 }
 
-/* One block of LANES entries (j .. j + LANES - 1) of row i of a pair: the exponent z_ij from the rank-K
- * factors, exp or expm1 of it, the weighted row sum into *racc and the fused GB sums into acc. */
+#ifndef PREFETCH_LINES
+#define PREFETCH_LINES 16    /* 8-32 measured: 16 as good as 32 within the noise, 8 a few % slower */
+#endif
+
+/* One block's entries, without the sums: *src = Wt_ij expm1(z_ij) (ratio) or Wt_ij exp(z_ij), *ev = Wt_ij exp(z_ij)
+ * (the same arithmetic as pair_block's). */
 static inline __attribute__((always_inline)) void
-pair_block(int j, int K, int Dg, int ratio, int weighted, int poly, int fused, int keep_e, int keep_m, int np,
-           const double *pc, const double *Li, const double *RT, const double *wrow, const double *srow,
-           const double *RgT, double *e, double *em, vd *racc, vd *acc) {
+pair_entries(int j, int K, int ratio, int weighted, int poly, int np, const double *pc, const double *Li,
+             const double *RT, const double *wrow, vd *src_out, vd *ev_out) {
     /* the rank-K product in three independent partial sums: one chain of K dependent FMAs
      * made the loop latency-bound (measured 1.6x slower at K = 9) */
     /* the last two columns are the row term (left_i[K-2], times right's column of ones) and the
@@ -122,6 +126,18 @@ pair_block(int j, int K, int Dg, int ratio, int weighted, int poly, int fused, i
         src *= w;
         ev *= w;                                      /* G_ij / (a_i b_j) */
     }
+    *src_out = src;
+    *ev_out = ev;
+}
+
+/* One block of LANES entries (j .. j + LANES - 1) of row i of a pair: the exponent z_ij from the rank-K
+ * factors, exp or expm1 of it, the weighted row sum into *racc and the fused GB sums into acc. */
+static inline __attribute__((always_inline)) void
+pair_block(int j, int K, int Dg, int ratio, int weighted, int poly, int fused, int keep_e, int keep_m, int np,
+           const double *pc, const double *Li, const double *RT, const double *wrow, const double *srow,
+           const double *RgT, double *e, double *em, vd *racc, vd *acc) {
+    vd src, ev;
+    pair_entries(j, K, ratio, weighted, poly, np, pc, Li, RT, wrow, &src, &ev);
     *racc += src * loadv(srow + j);
     if (keep_m) storev(em + j, src);                  /* Wt_ij expm1(z_ij): the ratio pair's column sums */
     if (fused) {
@@ -130,9 +146,65 @@ pair_block(int j, int K, int Dg, int ratio, int weighted, int poly, int fused, i
     if (keep_e) storev(e + j, ev);
 }
 
-#ifndef PREFETCH_LINES
-#define PREFETCH_LINES 16    /* 8-32 measured: 16 as good as 32 within the noise, 8 a few % slower */
-#endif
+/* A symmetric pair with derivatives (the diagonal pairs: z and Wt symmetric, the row and column scales equal):
+ * only the entries j >= i are computed, half the exps and rank-K products. Entry (i, j > i) adds to row i's sums
+ * as in one_pair and, mirrored, to row j's: GS[d][j] += ev_ij RgT[d][i], RS[j] += src_ij srow_i (a load, an
+ * FMA and a store per sum and block, against the ~25 operations of the exp and the product it saves). The
+ * diagonal entry counts once. Outputs as one_pair's for a symmetric pair: S, GBT, rowm (no column sums: they
+ * are the row sums). srow: the column scale, zero-padded to np; GS: Dg + 1 rows of np doubles of scratch. */
+static inline __attribute__((always_inline)) void
+one_pair_sym_grad(int n, int K, int Dg, int ratio, int weighted, int poly, const double *pc, const double *left,
+                  const double *RT, const double *Wt, const double *s, const double *srow, const double *RgT,
+                  double *S_out, double *GBT, double *rowm, double *wlast, double *GS) {
+    const int np = n + LANES;
+    double *RS = GS + (size_t)Dg * np;
+    memset(GS, 0, sizeof(double) * (size_t)(Dg + 1) * np);
+    vd lane;
+    for (int l = 0; l < LANES; ++l) lane[l] = (double)l;
+    double S = 0.0;
+    for (int i = 0; i < n; ++i) {
+        const int j0 = i & ~(LANES - 1);                  /* lane-aligned start */
+        const double *Li = left + (size_t)i * K;
+        const double *wrow = weighted ? Wt + (size_t)i * n : NULL;
+        if (weighted && i == n - 1) {                     /* nothing past the array is read (as one_pair) */
+            memcpy(wlast, wrow, sizeof(double) * (size_t)n);
+            wrow = wlast;
+        }
+        if (weighted && i + 1 < n) {
+            const double *next = Wt + (size_t)(i + 1) * n + ((i + 1) & ~(LANES - 1));
+            for (int k = 0; k < PREFETCH_LINES; ++k) __builtin_prefetch(next + 8 * k, 0, 3);
+        }
+        double rgi[16];
+        for (int d = 0; d < Dg; ++d) rgi[d] = RgT[(size_t)d * np + i];
+        const double si = srow[i];
+        vd acc[16], racc = {0.0};
+        for (int d = 0; d < Dg; ++d) acc[d] = (vd){0.0};
+        /* padding lanes (j >= n) add nothing to row i (srow and RgT are zero there) and scatter only into the
+         * padding of GS and RS, which is never read */
+        for (int j = j0; j < n; j += LANES) {
+            vd src, ev;
+            pair_entries(j, K, ratio, weighted, poly, np, pc, Li, RT, wrow, &src, &ev);
+            vd src_own = src, ev_own = ev, src_mir = src, ev_mir = ev;
+            if (j == j0) {                                /* the block of the diagonal */
+                const vd jv = lane + (double)j, iv = (vd){0.0} + (double)i;
+                const vi own = jv >= iv, mirror = jv > iv;
+                src_own = (vd)((vi)src & own);
+                ev_own = (vd)((vi)ev & own);
+                src_mir = (vd)((vi)src & mirror);
+                ev_mir = (vd)((vi)ev & mirror);
+            }
+            racc += src_own * loadv(srow + j);
+            for (int d = 0; d < Dg; ++d) acc[d] += ev_own * loadv(RgT + (size_t)d * np + j);
+            for (int d = 0; d < Dg; ++d) storev(GS + (size_t)d * np + j, loadv(GS + (size_t)d * np + j) + ev_mir * rgi[d]);
+            storev(RS + j, loadv(RS + j) + src_mir * si);
+        }
+        for (int d = 0; d < Dg; ++d) GBT[(size_t)d * n + i] = GS[(size_t)d * np + i] + hsum(acc[d]);
+        const double row = RS[i] + hsum(racc);
+        S += s[i] * row;
+        if (rowm) rowm[i] = s[i] * row;
+    }
+    *S_out = S;
+}
 
 /* One pair. RT (K, n + LANES) and RgT (Dg, n + LANES) are the transposed right factors, zero-padded to a
  * multiple of LANES; buf 3 padded rows of scratch; GBT (Dg, n) the transposed GB accumulator. */
@@ -147,9 +219,12 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col, int weigh
      * row scale (the same vector for a symmetric pair) */
     memcpy(srow, sc, sizeof(double) * (size_t)n);
     for (int j = n; j < np; ++j) srow[j] = 0.0;
+    if (symmetric && Dg > 0 && Dg <= 16) {
+        one_pair_sym_grad(n, K, Dg, ratio, weighted, poly, pc, left, RT, Wt, s, srow, RgT, S_out, GBT, rowm, wlast,
+                          buf + 4 * (size_t)np);
+        return;
+    }
     double S = 0.0;
-    /* With derivatives the mirrored entries would have to be scattered into GB (a store per
-     * entry and direction, dearer than the exp it saves): symmetry is used for S alone. */
     symmetric = symmetric && Dg == 0;
     if (Dg) memset(GBT, 0, sizeof(double) * (size_t)Dg * n);
     if (want_col) memset(colw, 0, sizeof(double) * (size_t)n);
@@ -587,7 +662,7 @@ int tic_mm_moments(int P, int n, int D, int grad, const double *nu, const double
     double *RgT = calloc((size_t)np * (Dg > 0 ? Dg : 1), sizeof(double));
     double *GBT = malloc(sizeof(double) * (size_t)n * (Dg > 0 ? Dg : 1));
     double *colw = malloc(sizeof(double) * (size_t)n);
-    double *buf = calloc((size_t)4 * np, sizeof(double));
+    double *buf = calloc((size_t)(4 + (Dg > 0 ? Dg + 1 : 0)) * np, sizeof(double));   /* one_pair's, GS */
     double *nuT = calloc((size_t)np * D, sizeof(double));
     double *work = calloc((size_t)np * 4, sizeof(double));
     double *bl = calloc((size_t)np * K, sizeof(double)), *br = calloc((size_t)np * K, sizeof(double));
