@@ -497,6 +497,59 @@ static size_t series_scratch(int n, int M, int Dg) {
     return (size_t)M * (2 + (Dg > 0 ? Dg : 1)) + (2 * (size_t)M + 5 + (Dg > 0 ? Dg : 1)) * np;
 }
 
+/* The series' G sums, its last stage (series_pair): WR[alpha][d] = scale coef_alpha sum_j PR[alpha][j] G[d][j], then
+ * GBT[d][i] = er_i sum_alpha WR[alpha][d] PL[alpha][i]. Dg is a compile-time constant where this is inlined
+ * (series_gb's switch), so that the Dg sums stay in registers: with a run-time Dg they went through memory, and
+ * each WR entry was a separate dot product, one chain of dependent FMAs (together 40 % of series_pair's time at
+ * S0 = 100 I). Every sum is formed in the same order as before (dot3's blocks, horizontal sum and tail): the
+ * results are bit for bit those of the separate loops. */
+static inline __attribute__((always_inline)) void
+series_gb_k(int n, int Dg, int MG, int np, double scale, const double *coef, const double *PL, const double *PR,
+            const double *G, const double *er, double *WR, double *GBT) {
+    for (int m = 0; m < MG; ++m) {
+        const double *pr = PR + (size_t)m * np;
+        vd acc[16];
+        for (int d = 0; d < Dg; ++d) acc[d] = (vd){0.0};
+        int i = 0;
+        for (; i + LANES <= n; i += LANES) {
+            const vd x = loadv(pr + i);
+            for (int d = 0; d < Dg; ++d) acc[d] += x * loadv(G + (size_t)d * np + i);
+        }
+        for (int d = 0; d < Dg; ++d) {
+            double dot = hsum(acc[d]);
+            for (int k = i; k < n; ++k) dot += pr[k] * G[(size_t)d * np + k];
+            WR[(size_t)m * Dg + d] = scale * coef[m] * dot;
+        }
+    }
+    for (int i0 = 0; i0 < n; i0 += LANES) {
+        vd acc[16];
+        for (int d = 0; d < Dg; ++d) acc[d] = (vd){0.0};
+        for (int m = 0; m < MG; ++m) {
+            const vd ph = loadv(PL + (size_t)m * np + i0);
+            const double *w = WR + (size_t)m * Dg;
+            for (int d = 0; d < Dg; ++d) acc[d] += w[d] * ph;
+        }
+        const vd e = loadv(er + i0);
+        for (int d = 0; d < Dg; ++d) {
+            const vd v = acc[d] * e;
+            for (int l = 0; l < LANES && i0 + l < n; ++l) GBT[(size_t)d * n + i0 + l] = v[l];
+        }
+    }
+}
+
+static void series_gb(int n, int Dg, int MG, int np, double scale, const double *coef, const double *PL,
+                      const double *PR, const double *G, const double *er, double *WR, double *GBT) {
+#define SERIES_GB(K) series_gb_k(n, K, MG, np, scale, coef, PL, PR, G, er, WR, GBT)
+    switch (Dg) {
+    case 1: SERIES_GB(1); break;   case 2: SERIES_GB(2); break;   case 3: SERIES_GB(3); break;
+    case 4: SERIES_GB(4); break;   case 5: SERIES_GB(5); break;   case 6: SERIES_GB(6); break;
+    case 7: SERIES_GB(7); break;   case 8: SERIES_GB(8); break;   case 9: SERIES_GB(9); break;
+    case 10: SERIES_GB(10); break; case 11: SERIES_GB(11); break;
+    default: SERIES_GB(Dg); break;                  /* series_choice allows Dg <= 16 */
+    }
+#undef SERIES_GB
+}
+
 /* ratio != 0: the pair is in the ratio form (S = sum_ij a_i expm1(z_ij) b_j, issue 25), the exponent's row and
  * column terms are bounded (z <= 300, mm_step.c) and taken unshifted, and
  *     expm1(z_ij) = e^row_i e^col_j (exp(l_i . r_j) - 1) + expm1(row_i) e^col_j + expm1(col_j),
@@ -605,24 +658,7 @@ static void series_pair(int n, int D, int Dg, int p, int pg, int ratio, const do
     for (int d = 0; d < Dg; ++d)
         for (int j = 0; j < n; ++j) G[(size_t)d * np + j] = ec[j] * RgT[(size_t)d * np + j];
     double *WR = wl;
-    for (int m = 0; m < MG; ++m) {
-        const double *pr = PR + (size_t)m * np;
-        for (int d = 0; d < Dg; ++d) WR[(size_t)m * Dg + d] = scale * coef[m] * dot3(pr, G + (size_t)d * np, NULL, n);
-    }
-    for (int i0 = 0; i0 < n; i0 += LANES) {
-        vd acc[16];
-        for (int d = 0; d < Dg; ++d) acc[d] = (vd){0.0};
-        for (int m = 0; m < MG; ++m) {
-            const vd ph = loadv(PL + (size_t)m * np + i0);
-            const double *w = WR + (size_t)m * Dg;
-            for (int d = 0; d < Dg; ++d) acc[d] += w[d] * ph;
-        }
-        const vd e = loadv(er + i0);
-        for (int d = 0; d < Dg; ++d) {
-            const vd v = acc[d] * e;
-            for (int l = 0; l < LANES && i0 + l < n; ++l) GBT[(size_t)d * n + i0 + l] = v[l];
-        }
-    }
+    series_gb(n, Dg, MG, np, scale, coef, PL, PR, G, er, WR, GBT);
 }
 
 void tic_rows_times(int R, int C, int n, const double *A, int ars, int acs, const double *x, size_t xs, double *out,
