@@ -15,7 +15,8 @@ def test_additions_parse_in_a_fixed_order_and_reject_unknown_names():
     assert Addition.parse(["no_Er_cost", "slew_limit"]) == (Addition.SLEW_LIMIT, Addition.NO_ER_COST)
     assert Addition.parse("paper_fdes_2N") == (Addition.PAPER_FDES_2N,)
     with pytest.raises(ValueError, match=r"unknown addition 'slew'.*allowed: \['minimize_search', 'no_Er_cost', "
-                                         r"'paper_fdes_2N', 'policy_restarts', 'prev_command', 'random_actions_first', 'slew_limit'\]"):
+                                         r"'paper_fdes_2N', 'policy_restarts', 'prev_command', "
+                                         r"'random_actions_first', 'slew_limit'\]"):
         Addition.parse(["slew"])
     assert policy_slew_rate(()) == 0.0                 # the paper's law: no slew limit
     assert policy_slew_rate(["slew_limit"]) == pytest.approx(0.15)

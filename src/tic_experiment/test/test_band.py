@@ -133,3 +133,25 @@ def test_a_level_without_calibration_is_reported_with_its_reason(tmp_path):
     assert "- fsr_sensing_width_low, cup: all 50 calibration samples were left out" in text
     assert "trials run on commit abc1234" in text
     assert band.plot_band(args, lines, tmp_path / "band.png").read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.parametrize("code", [130, 143])
+def test_an_interrupted_runner_stops_the_whole_band(tmp_path, monkeypatch, code):
+    """Ctrl-C or SIGTERM ends the experiment runner with 130 / 143: the band stops there (it went on to its
+    next level), and still writes its report of what ran."""
+    calls = []
+
+    def fake_runner(command):
+        calls.append(command)
+        return code
+
+    def fake_calibrate(object_name, scales, out):
+        path = out / f"slip_calibration_{object_name}.yaml"
+        path.write_text("{}\n")
+        return path
+
+    monkeypatch.setattr(band, "experiment_main", fake_runner)
+    monkeypatch.setattr(band, "calibrate", fake_calibrate)
+    assert band.main(["--out", str(tmp_path), "--rows", "tic", "--constants", "friction", "--trials", "1"]) == code
+    assert len(calls) == 1                            # not the other object, not the other levels
+    assert (tmp_path / "BAND.md").is_file()

@@ -127,6 +127,11 @@ def parse_args(argv):
     return args
 
 
+# the experiment runner's exit codes after Ctrl-C and SIGTERM (tic_bringup.launch.stops_cleanly): seen, the band
+# went on to its next level after a SIGTERM had stopped one
+INTERRUPTED = (130, 143)
+
+
 def runs(args) -> dict[str, dict]:
     """run name -> scales, for the constants and levels asked for (nominal once)."""
     planned = {}
@@ -167,6 +172,8 @@ def run_level(args, run: str, scales: dict) -> int:
         if not calibration.is_file():
             continue
         code = max(code, experiment_main(command + ["--calibration-file", str(calibration)]))
+        if code in INTERRUPTED:
+            return code          # Ctrl-C or SIGTERM: the band stops there, not only this object's runner
     return code
 
 
@@ -281,6 +288,9 @@ def main(argv=None) -> int:
     code = 0
     for run, scales in planned.items():
         code = max(code, run_level(args, run, scales))
+        if code in INTERRUPTED:
+            print("band: interrupted; the report covers the levels that ran (a rerun resumes)", flush=True)
+            break
     lines = collect(args)
     command = " ".join(["python -m tic_experiment.band", *argv])
     (args.out / "band.json").write_text(json.dumps(lines, indent=1) + "\n")
