@@ -145,3 +145,29 @@ def test_a_signal_that_shuts_the_context_down_under_a_half_built_executor_leaves
     assert out.returncode == 0 and out.stdout.strip() == "end", (out.stdout, out.stderr)
     assert ("_sigint_gc" in out.stderr) is not signalled, out.stderr
     assert "an unrelated failure in a finaliser" in out.stderr
+
+
+_SECOND_SIGNAL = """
+import sys
+import rclpy
+from rclpy.node import Node
+from tic_common import node_main
+
+def body(node):
+    node_main._signalled.set()                 # a first signal arrived and ended the body by an error
+    raise ValueError("the interrupt surfacing from inside rclpy")
+
+def second_signal(initialised):                # a second SIGTERM lands in run_node's except clause
+    raise node_main.Terminated()
+
+node_main._stopping = second_signal
+code = node_main.run_node("probe_node", lambda: Node("probe_node"), body, interrupted_code=7)
+print("code", code, "rclpy ok", rclpy.ok(), flush=True)
+"""
+
+
+def test_a_second_signal_in_run_nodes_own_except_clause_is_the_interrupt_not_a_traceback():
+    # seen in CI: the supervisor's death reached a node twice (the kernel's SIGTERM, then its own watch's)
+    proc = subprocess.run([sys.executable, "-c", _SECOND_SIGNAL], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+    assert "code 7 rclpy ok False" in proc.stdout, proc.stdout + proc.stderr    # the shut-down ran

@@ -386,24 +386,33 @@ def spin_until_signal(executor, on_signal: Callable[[], None], poll: float = 0.2
 
 SUPERVISOR_ENV = "TIC_SUPERVISOR_PID"   # set by tic_bringup.launch.Graph for every node it starts
 PARENT_POLL_S = 0.5           # [s] how often a supervised node looks whether its supervisor is still its parent
+ORPHAN_GRACE_S = 2.0          # [s] for the kernel's parent-death SIGTERM to reach our handler first
 ORPHAN_KILL_S = 10.0          # [s] from the orphan's own SIGTERM to its SIGKILL (the supervisor's escalation)
 
 
-def watch_supervisor(name: str, supervisor_pid: int, poll: float = PARENT_POLL_S,
+def watch_supervisor(name: str, supervisor_pid: int, poll: float = PARENT_POLL_S, grace: float = ORPHAN_GRACE_S,
                      kill_after: float = ORPHAN_KILL_S) -> threading.Thread:
     """A daemon thread that stops this process when its supervisor is no longer its parent.
 
     The supervisor asks the kernel for SIGTERM at its death (PR_SET_PDEATHSIG, tic_bringup.launch); this
     is the second line for a node that outlived a SIGKILLed supervisor all the same (seen in CI, about
-    once in 20 runs: the node's log ended at its start-up line, no shut-down, no watchdog). It says so on
-    stderr, sends SIGTERM to its own process (the path every signal takes, see the module docstring) and,
-    should the process still run kill_after later, SIGKILL: what the supervisor would have done."""
+    once in 20 runs: the node's log ended at its start-up line, no shut-down, no watchdog). Should no
+    signal have reached run_node's handlers grace seconds after the parent changed, it says so on stderr
+    and sends SIGTERM to its own process (the path every signal takes, see the module docstring); the
+    grace keeps it from sending a second SIGTERM to a node already stopping on the kernel's (seen in CI
+    with grace 0: the second one landed in run_node's own except clause). Should the process still run
+    kill_after later, SIGKILL: what the supervisor would have done."""
     def watch() -> None:
         while os.getppid() == supervisor_pid:
             time.sleep(poll)
-        sys.stderr.write(f"[{name}] its supervisor (pid {supervisor_pid}) is gone: stopping (SIGTERM to itself)\n")
-        sys.stderr.flush()
-        os.kill(os.getpid(), signal.SIGTERM)
+        deadline = time.monotonic() + grace
+        while not _signalled.is_set() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        if not _signalled.is_set():
+            sys.stderr.write(f"[{name}] its supervisor (pid {supervisor_pid}) is gone and no signal came: "
+                             "stopping (SIGTERM to itself)\n")
+            sys.stderr.flush()
+            os.kill(os.getpid(), signal.SIGTERM)
         time.sleep(kill_after)
         sys.stderr.write(f"[{name}] still running {kill_after:g} s after its supervisor died: SIGKILL\n")
         sys.stderr.flush()
@@ -479,8 +488,15 @@ def run_node(name: str, make_node: Callable[[], object], body: Callable[[object]
         supervisor = _supervisor_pid()
         if supervisor is not None:
             watch_supervisor(name, supervisor)
-    code = _run_node(name, make_node, body, args, errors, interrupted_code, bad_input_code,
-                     rclpy_signal_handlers, main_thread, watchdog)
+    try:
+        code = _run_node(name, make_node, body, args, errors, interrupted_code, bad_input_code,
+                         rclpy_signal_handlers, main_thread, watchdog)
+    except KeyboardInterrupt:
+        if not (main_thread and _signalled.is_set()):
+            raise
+        # a second signal that landed in _run_node's own except clauses, after the body had ended (their
+        # finally, the shut-down, has run by now): the node stops on a signal either way, without a traceback
+        code = interrupted_code
     if watchdog is not None:
         watchdog.finished(code)
     return code
