@@ -143,7 +143,11 @@ def test_the_nodes_do_not_outlive_a_killed_supervisor(tmp_path):
     assert left == [], (f"node processes outlived their SIGKILLed supervisor: {where}; signal state: {masks}; "
                         f"their logs' ends: {logs}")
     for name in ("echo", "reactive"):             # they stopped through their SIGTERM path, cleanly
-        assert "Traceback" not in (tmp_path / "logs" / f"{name}.log").read_text()
+        text = (tmp_path / "logs" / f"{name}.log").read_text()
+        assert "Traceback" not in text, text[-2000:]
+        # and on the kernel's signal alone: their own watch of the supervisor (which sees the parent change
+        # too) sent no second SIGTERM (one once landed in run_node's own except clause: a traceback)
+        assert "is gone and no signal came" not in text, text[-2000:]
 
 
 _PARENT_WITHOUT_PDEATHSIG = """
@@ -180,25 +184,6 @@ def test_a_node_stops_itself_when_its_supervisor_is_gone_without_the_kernels_sig
     assert left == [], f"the node outlived its supervisor by 10 s: {text[-2000:]}"
     assert f"its supervisor (pid {proc.pid}) is gone and no signal came: stopping" in text, text[-2000:]
     assert "SIGKILL" not in text and "Traceback" not in text, text[-2000:]     # its SIGTERM path stopped it
-
-
-def test_with_the_kernels_signal_the_watch_sends_no_second_one(tmp_path):
-    """The usual case: PR_SET_PDEATHSIG stops the nodes, and their watch (which sees the parent change too)
-    leaves them to it: one SIGTERM, no line from the watch (a second SIGTERM once landed in run_node's own
-    except clause and left a traceback)."""
-    proc, pids = _start(tmp_path)
-    try:
-        proc.send_signal(signal.SIGKILL)
-        proc.communicate(timeout=10)
-        left = _wait_gone(pids, 10.0)
-    finally:
-        for pid in pids:
-            if _alive(pid):
-                os.kill(pid, signal.SIGKILL)
-    assert left == []
-    for name in ("echo", "reactive"):
-        text = (tmp_path / "logs" / f"{name}.log").read_text()
-        assert "is gone and no signal came" not in text and "Traceback" not in text, text[-2000:]
 
 
 def test_only_a_supervisor_that_is_the_parent_is_watched(monkeypatch):
