@@ -10,4 +10,4 @@ firmly_held_below: 0.2896461178558268
 slipped_above: 0.707112946428767
 source: sim calibration, 50 samples, seed 0, nominal bottle preset with viscous_friction_s_per_m
   x 2.5 (tic_experiment.band)
-created: '2026-12-24T05:44:25+00:00'
+created: '2026-12-24T21:34:40+00:00'

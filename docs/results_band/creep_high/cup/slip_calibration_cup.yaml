@@ -10,4 +10,4 @@ firmly_held_below: 0.34840729221690475
 slipped_above: 0.6654592358532254
 source: sim calibration, 100 samples, seed 0, nominal cup preset with viscous_friction_s_per_m
   x 2.5 (tic_experiment.band)
-created: '2026-12-24T05:43:20+00:00'
+created: '2026-12-24T21:31:40+00:00'

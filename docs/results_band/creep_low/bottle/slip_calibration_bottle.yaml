@@ -10,4 +10,4 @@ firmly_held_below: 0.4915958914012192
 slipped_above: 0.5462148003513487
 source: sim calibration, 50 samples, seed 0, nominal bottle preset with viscous_friction_s_per_m
   x 0.25 (tic_experiment.band)
-created: '2026-12-24T05:42:28+00:00'
+created: '2026-12-24T21:29:26+00:00'

@@ -10,4 +10,4 @@ firmly_held_below: 0.5098149594246546
 slipped_above: 0.5286606106910552
 source: sim calibration, 50 samples, seed 0, nominal cup preset with viscous_friction_s_per_m
   x 0.25 (tic_experiment.band)
-created: '2026-12-24T05:41:18+00:00'
+created: '2026-12-24T21:26:56+00:00'

@@ -10,4 +10,4 @@ firmly_held_below: 0.3517988458066148
 slipped_above: 0.6629507664408913
 source: sim calibration, 50 samples, seed 0, nominal bottle preset with friction_coefficient
   x 1.25 (tic_experiment.band)
-created: '2026-12-24T05:38:13+00:00'
+created: '2026-12-24T21:19:11+00:00'

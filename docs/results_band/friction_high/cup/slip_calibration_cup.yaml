@@ -10,4 +10,4 @@ firmly_held_below: 0.42383380967074796
 slipped_above: 0.6063752317862867
 source: sim calibration, 100 samples, seed 0, nominal cup preset with friction_coefficient
   x 1.25 (tic_experiment.band)
-created: '2026-12-24T05:37:00+00:00'
+created: '2026-12-24T21:16:15+00:00'

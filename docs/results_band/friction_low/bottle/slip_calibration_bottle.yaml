@@ -10,4 +10,4 @@ firmly_held_below: 0.4355053637345433
 slipped_above: 0.5965423944061842
 source: sim calibration, 50 samples, seed 0, nominal bottle preset with friction_coefficient
   x 0.75 (tic_experiment.band)
-created: '2026-12-24T05:36:24+00:00'
+created: '2026-12-24T21:14:38+00:00'

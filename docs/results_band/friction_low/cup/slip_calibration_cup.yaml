@@ -10,4 +10,4 @@ firmly_held_below: 0.4505727061112428
 slipped_above: 0.5835385275164322
 source: sim calibration, 50 samples, seed 0, nominal cup preset with friction_coefficient
   x 0.75 (tic_experiment.band)
-created: '2026-12-24T05:35:34+00:00'
+created: '2026-12-24T21:13:12+00:00'

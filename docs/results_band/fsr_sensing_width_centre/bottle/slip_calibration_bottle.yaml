@@ -10,4 +10,4 @@ firmly_held_below: 0.45471887349906076
 slipped_above: 0.5798965560086814
 source: sim calibration, 50 samples, seed 0, nominal bottle preset with fsr_active_width_m
   x 0.648649 (tic_experiment.band)
-created: '2026-12-24T05:40:17+00:00'
+created: '2026-12-24T21:24:53+00:00'

@@ -10,4 +10,4 @@ firmly_held_below: 0.43947864636296075
 slipped_above: 0.5931478301950294
 source: sim calibration, 100 samples, seed 0, nominal cup preset with fsr_active_width_m
   x 0.648649 (tic_experiment.band)
-created: '2026-12-24T05:39:14+00:00'
+created: '2026-12-24T21:21:58+00:00'

@@ -10,4 +10,4 @@ firmly_held_below: 0.436762406227209
 slipped_above: 0.5954710778087288
 source: sim calibration, 50 samples, seed 0, nominal bottle preset with the object
   file's constants (tic_experiment.band)
-created: '2026-12-24T05:43:18+00:00'
+created: '2026-12-24T21:03:44+00:00'

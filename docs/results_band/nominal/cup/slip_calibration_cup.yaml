@@ -10,4 +10,4 @@ firmly_held_below: 0.4895153901326019
 slipped_above: 0.5481794718794325
 source: sim calibration, 50 samples, seed 0, nominal cup preset with the object file's
   constants (tic_experiment.band)
-created: '2026-12-24T05:43:18+00:00'
+created: '2026-12-24T21:00:09+00:00'

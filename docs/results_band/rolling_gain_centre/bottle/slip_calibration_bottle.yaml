@@ -10,4 +10,4 @@ firmly_held_below: 0.4292812844353614
 slipped_above: 0.6018113854853555
 source: sim calibration, 50 samples, seed 0, nominal bottle preset with roll_gain_rad
   x 0.75 (tic_experiment.band)
-created: '2026-12-24T05:48:23+00:00'
+created: '2026-12-24T21:43:17+00:00'

@@ -10,4 +10,4 @@ firmly_held_below: 0.47216215776751547
 slipped_above: 0.5642606296455124
 source: sim calibration, 50 samples, seed 0, nominal cup preset with roll_gain_rad
   x 0.75 (tic_experiment.band)
-created: '2026-12-24T05:47:13+00:00'
+created: '2026-12-24T21:41:31+00:00'

@@ -10,4 +10,4 @@ firmly_held_below: 0.4373393396795054
 slipped_above: 0.5949785709736208
 source: sim calibration, 50 samples, seed 0, nominal bottle preset with roll_gain_rad
   x 0.5 (tic_experiment.band)
-created: '2026-12-24T05:46:16+00:00'
+created: '2026-12-24T21:39:47+00:00'

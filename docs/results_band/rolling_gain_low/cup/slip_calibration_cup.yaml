@@ -10,4 +10,4 @@ firmly_held_below: 0.48575897695645454
 slipped_above: 0.5517065631050445
 source: sim calibration, 50 samples, seed 0, nominal cup preset with roll_gain_rad
   x 0.5 (tic_experiment.band)
-created: '2026-12-24T05:45:02+00:00'
+created: '2026-12-24T21:36:10+00:00'

@@ -10,4 +10,4 @@ firmly_held_below: 0.44068715930844954
 slipped_above: 0.5921104854979303
 source: sim calibration, 50 samples, seed 0, nominal bottle preset with palm_normal_force_n
   x 2.5, pad_hysteresis_loss x 2.5 (tic_experiment.band)
-created: '2026-12-24T05:34:45+00:00'
+created: '2026-12-24T21:10:13+00:00'

@@ -10,4 +10,4 @@ firmly_held_below: 0.49107243207697115
 slipped_above: 0.5467098713772162
 source: sim calibration, 50 samples, seed 0, nominal cup preset with palm_normal_force_n
   x 2.5, pad_hysteresis_loss x 2.5 (tic_experiment.band)
-created: '2026-12-24T05:33:23+00:00'
+created: '2026-12-24T21:06:50+00:00'

@@ -10,4 +10,4 @@ firmly_held_below: 0.43662690382921593
 slipped_above: 0.5955866768177962
 source: sim calibration, 50 samples, seed 0, nominal bottle preset with palm_normal_force_n
   x 0.25, pad_hysteresis_loss x 0.25 (tic_experiment.band)
-created: '2026-12-24T05:29:58+00:00'
+created: '2026-12-24T20:58:16+00:00'

@@ -10,4 +10,4 @@ firmly_held_below: 0.4912536676892802
 slipped_above: 0.5465385220954677
 source: sim calibration, 50 samples, seed 0, nominal cup preset with palm_normal_force_n
   x 0.25, pad_hysteresis_loss x 0.25 (tic_experiment.band)
-created: '2026-12-24T05:28:41+00:00'
+created: '2026-12-24T20:56:37+00:00'
