@@ -4,6 +4,7 @@ Standalone: python bench/cartpole_trials.py [--seeds 0 1 2 ...] [--max-updates 1
             [--settings pilco_settings] [--json out.json] [--plot out.png]
             python bench/cartpole_trials.py --time-evaluation 10 [--settings ...]   (CPU of one J + dJ, by part)
             python bench/cartpole_trials.py --compare-optimisers SEED   (both optimisers, one first update)
+            python bench/cartpole_trials.py --time-update 10 [--settings ...]   (one whole update at n = 400)
 Each seed: one random rollout, then up to --max-updates policy updates; after each, the learning
 rollout and the strict test (--n-check fresh rollouts from x0 ~ N(0, 0.1^2 I) on the true system,
 each with the tip within 0.25 m of upright for the whole last second). A seed succeeds at the first
@@ -82,7 +83,10 @@ def _learner_on_random_rollouts(settings, rng, seeds):
         n_restarts=0, sparse_threshold=settings.sparse_threshold, n_inducing=settings.n_inducing,
         max_iter=settings.gp_max_iter, max_snr=settings.gp_max_snr, fitc_training=settings.gp_fitc_training),
         horizon=scenario.horizon,
-        initial_mean=scenario.initial_mean, initial_cov=scenario.initial_cov, angle_indices=[ANGLE_INDEX])
+        initial_mean=scenario.initial_mean, initial_cov=scenario.initial_cov, angle_indices=[ANGLE_INDEX],
+        max_policy_iter=settings.max_policy_iter, policy_optimiser=settings.optimiser,
+        max_evaluations_per_line_search=settings.evaluations_per_line_search,
+        restart_after_line_search_failure=settings.restart_line_search)   # the row's search, as in run_trial
     for k in seeds:
         measured, actions, _ = scenario.rollout(RandomActionPolicy(5, 1, -10, 10, seed=k), rng)
         learner.add_rollout(measured, actions)
@@ -141,6 +145,56 @@ def time_evaluation(n_rollouts: int, settings, repeats: int = 3):
     print(f"  {rest}: {1000 * (mean - sum(parts.values()) / repeats):.0f} ms")
 
 
+def time_update(n_rollouts: int, settings):
+    """One whole policy update at n = 40 x n_rollouts (random rollouts' data), as run_trial makes it, on one core.
+
+    Its parts in CPU seconds: the GP fit from nothing (the first fit at this size), the refit warm-started from
+    it (what a learning run does after each rollout), and the policy search (max_policy_iter line searches or
+    iterations). Then what one evaluation costs: J + dJ (the search's CPU over its evaluations) and J alone
+    (a prediction without derivatives), and the floor the evaluations set: evaluations x J alone, the time the
+    search would take if the derivatives were free. System CPU (page faults of the allocator) is shown apart."""
+    import resource
+
+    import numpy as np
+
+    def cpu():
+        usage = resource.getrusage(resource.RUSAGE_SELF)
+        return usage.ru_utime, usage.ru_stime
+
+    c0 = cpu()
+    learner, _ = _learner_on_random_rollouts(settings, np.random.default_rng(0), range(n_rollouts))
+    c1 = cpu()
+    learner.model_.warm_start = True                 # run_trial's model: refitted from its previous fit
+    learner.fit_model()
+    c2 = cpu()
+    result = learner.improve_policy()
+    c3 = cpu()
+    repeats = 5
+    for _ in range(repeats):
+        learner.predict(grad=False)
+    c4 = cpu()
+
+    def seconds(a, b):
+        return (b[0] - a[0]) + (b[1] - a[1])
+
+    n = learner.training_data()[0].shape[0]
+    search = seconds(c2, c3)
+    evaluations = max(result.n_evaluations, 1)
+    j_alone = seconds(c3, c4) / repeats
+    print(f"n = {n} ({learner.model_.kind_.value} GP), settings {settings.name} "
+          f"({settings.optimiser.value}, {settings.max_policy_iter}), one core:")
+    for name, a, b in (("GP fit from nothing", c0, c1), ("GP refit, warm-started", c1, c2),
+                       ("policy search", c2, c3)):
+        print(f"  {name}: {seconds(a, b):.2f} s CPU ({b[1] - a[1]:.2f} s of it system)")
+    print(f"  policy search: {result.n_iterations} iterations, {result.n_evaluations} evaluations, "
+          f"{result.status.value}; J + dJ {1000 * search / evaluations:.0f} ms per evaluation, "
+          f"J alone {1000 * j_alone:.0f} ms")
+    update = seconds(c1, c3)
+    print(f"  the update a learning run makes (warm refit + search): {update:.1f} s CPU; "
+          f"floor with free derivatives: {evaluations} x J alone = {evaluations * j_alone:.1f} s "
+          f"(issue 26's goal: 10 s)")
+
+
 def _time_parts() -> dict:
     """Wrap the parts of one predicted step so that their CPU time adds up in the returned dict (seconds)."""
     import tic_pilco.gp as gp
@@ -179,11 +233,17 @@ def main():
     parser.add_argument("--quiet", action="store_true", help="one line per seed instead of one per trial")
     parser.add_argument("--compare-optimisers", type=int, metavar="SEED",
                         help="only run both policy optimisers on that seed's first update (n = 40) from the same start")
+    parser.add_argument("--time-update", type=int, metavar="ROLLOUTS",
+                        help="only time one whole update (GP fit, warm refit, policy search; CPU) with the GP of "
+                             "this many random rollouts (10: n = 400)")
     parser.add_argument("--time-evaluation", type=int, metavar="ROLLOUTS",
                         help="only time one J + dJ (CPU) with the GP of this many random rollouts (10: n = 400)")
     args = parser.parse_args()
     if args.compare_optimisers is not None:
         compare_optimisers(args.compare_optimisers)
+        return
+    if args.time_update:
+        time_update(args.time_update, SETTINGS[args.settings])
         return
     if args.time_evaluation:
         time_evaluation(args.time_evaluation, SETTINGS[args.settings])

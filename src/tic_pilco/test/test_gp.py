@@ -481,3 +481,61 @@ def test_from_hyperparameters_with_inducing_inputs_at_the_data_is_the_full_gp():
     np.testing.assert_allclose(rs.S, rf.S, rtol=3e-3, atol=1e-6)
     with pytest.raises(ValueError, match=r"inducing_inputs must be finite with shape \(M, 2\)"):
         GPDynamicsModel.from_hyperparameters(X, Y, log_hyp, inducing_inputs=X[:, :1])
+
+
+def test_scaled_sqdist_is_the_per_dimension_sum_of_squared_differences_bit_for_bit():
+    """scaled_sqdist (scipy's cdist) against the sum written out: each (a_d - b_d) / l_d squared and
+    added in dimension order, per pair in plain Python floats. Bit-equality is the claim (the hand's
+    trials replay exactly on it), on inputs near zero, far from it, and A == B."""
+    from tic_pilco.moment_matching import scaled_sqdist
+
+    rng = np.random.default_rng(7)
+    for A, B, ell in (
+        (rng.normal(size=(9, 7)), rng.normal(size=(6, 7)), np.exp(rng.normal(size=7))),
+        (1e4 + rng.normal(size=(5, 3)), 1e4 + rng.normal(size=(8, 3)), np.array([0.3, 2.0, 11.0])),
+        (rng.normal(size=(7, 4)),) * 2 + (np.full(4, 0.7),),
+    ):
+        got = scaled_sqdist(A, B, ell)
+        As, Bs = A / ell, B / ell  # the same scaled inputs, then the sum by hand
+        want = np.array([[sum_in_order((float(a[d]) - float(b[d])) ** 2 for d in range(A.shape[1]))
+                          for b in Bs] for a in As])
+        assert got.shape == (len(A), len(B))
+        assert np.array_equal(got, want)
+
+
+def sum_in_order(terms):
+    total = 0.0
+    for t in terms:
+        total += t
+    return total
+
+
+def test_fitc_triangular_solve_of_a_singular_factor_is_a_clear_error():
+    from tic_pilco.gp import _trsm
+
+    L = np.tril(np.ones((3, 3)))
+    L[1, 1] = 0.0
+    with pytest.raises(CholeskyFailedError, match="dtrtrs"):
+        _trsm(L, np.ones((3, 2)), lower=True)
+    assert np.allclose(np.tril(np.ones((3, 3))) @ _trsm(np.tril(np.ones((3, 3))), np.eye(3), lower=True), np.eye(3))
+    Lt = np.tril(np.ones((3, 3)))
+    assert np.allclose(Lt.T @ _trsm(Lt, np.eye(3), lower=True, trans=True), np.eye(3))
+
+
+def test_the_allocator_thresholds_are_set_once_and_can_be_declined():
+    """keep_large_blocks in fresh interpreters: glibc takes the thresholds; TIC_PILCO_MALLOC=default leaves
+    them; a FITC fit sets them, a full-GP fit does not."""
+    import os
+    import subprocess
+    import sys
+
+    probe = ("import numpy as np, tic_pilco.allocator as al; from tic_pilco.gp import GPDynamicsModel; "
+             "rng = np.random.default_rng(0); X = rng.normal(size=(30, 2)); Y = np.sin(X[:, :1]); "
+             "GPDynamicsModel(n_restarts=0, max_iter=5, sparse_threshold={t}, n_inducing=10).fit(X, Y); "
+             "print(al._done['applied'], al.keep_large_blocks())")
+    for threshold, env, want in ((20, {}, "True True"), (1000, {}, "None True"),
+                                 (20, {"TIC_PILCO_MALLOC": "default"}, "False False")):
+        out = subprocess.run([sys.executable, "-c", probe.format(t=threshold)], capture_output=True, text=True,
+                             env={**os.environ, **env}, timeout=120)
+        assert out.returncode == 0, out.stderr
+        assert out.stdout.split() == want.split(), (threshold, env, out.stdout)

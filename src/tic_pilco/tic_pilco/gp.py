@@ -35,6 +35,7 @@ from scipy.linalg import cholesky as _scipy_cholesky
 from scipy.linalg import lapack as _lapack
 from scipy.optimize import minimize
 
+from .allocator import keep_large_blocks
 from .moment_matching import (
     MomentResult,
     SEGPSummary,
@@ -131,6 +132,16 @@ def robust_cholesky(K: np.ndarray, what: str = "kernel matrix", hint: str = "",
         f"Cholesky of the {what} ({n}x{n}) failed even with jitter {max_relative_jitter:.0e} x its mean "
         f"diagonal ({max_relative_jitter * scale:.3g}): the matrix is not positive definite. {hint}".strip()
     )
+
+
+def _trsm(L: np.ndarray, B: np.ndarray, lower: bool, trans: bool = False) -> np.ndarray:
+    """L^-1 B (trans: L^-T B) for a triangular factor L, by LAPACK's dtrtrs without the finite check.
+
+    The factors come from robust_cholesky, which has checked its input; B is built from them."""
+    X, info = _lapack.dtrtrs(L, B, lower=int(lower), trans=int(trans))
+    if info != 0:
+        raise CholeskyFailedError(f"triangular solve failed (LAPACK dtrtrs info {info}). {_FIT_HINT}")
+    return X
 
 
 def _inverse_from_cholesky(L: np.ndarray) -> np.ndarray:
@@ -263,7 +274,7 @@ def _fitc_factors(Z, X, ell, sf2, sn2):
     Kmm = se_kernel(Z, Z, ell, sf2) + _INDUCING_JITTER * sf2 * np.eye(M)
     Knm = se_kernel(X, Z, ell, sf2)
     Lm = robust_cholesky(Kmm, "FITC inducing-point kernel matrix K_MM", _FIT_HINT)
-    V = solve_triangular(Lm, Knm.T, lower=True)
+    V = _trsm(Lm, Knm.T, lower=True)
     # Lambda = diag(K_NN - Q_NN) + sn^2, Q_NN = K_NM K_MM^-1 K_MN = V^T V; clip round-off below 0
     lam = np.maximum(sf2 - np.sum(V**2, 0), 0.0) + sn2
     A = np.eye(M) + (V / lam) @ V.T
@@ -294,14 +305,17 @@ def fitc_nlml(theta: np.ndarray, Z: np.ndarray, X: np.ndarray, y: np.ndarray, gr
     if not grad:
         return nlml
     Vl = f.V / f.lam  # V Lambda^-1
+    # A^-1 V Lambda^-1 through its half, Wh = LA^-1 V Lambda^-1: Vl^T A^-1 Vl = Wh^T Wh
+    Wh = _trsm(f.LA, Vl, lower=True)
+    T = _trsm(f.LA, Wh, lower=True, trans=True)  # A^-1 V Lambda^-1 (M, N)
     # alpha = Kt^-1 y = Lambda^-1 y - Lambda^-1 V^T A^-1 V Lambda^-1 y   (Woodbury)
     alpha = r - Vl.T @ solve_triangular(f.LA.T, c, lower=False)
-    T = cho_solve((f.LA, True), Vl)  # A^-1 V Lambda^-1 (M, N)
-    diag_Kt_inv = 1.0 / f.lam - np.sum(Vl * T, 0)
+    diag_Kt_inv = 1.0 / f.lam - np.einsum("mn,mn->n", Wh, Wh)
     gamma = diag_Kt_inv - alpha**2
-    U = solve_triangular(f.Lm.T, f.V, lower=False)  # K_MM^-1 K_MN
-    # U Gamma' = U Kt^-1 - (U alpha) alpha^T - U diag(gamma), with U Kt^-1 = U Lambda^-1 - (U Vl^T) T
-    UG = U / f.lam - (U @ Vl.T) @ T - np.outer(U @ alpha, alpha) - U * gamma
+    # U Gamma' with U = K_MM^-1 K_MN = Lm^-T V. Since V V^T Lambda^-1 = A - I, V Kt^-1 = A^-1 V Lambda^-1 = T,
+    # so U Gamma' = Lm^-T (T - (V alpha) alpha^T - V diag(gamma)): one triangular solve, no M x M x N product.
+    UG = _trsm(f.Lm, T - np.outer(f.V @ alpha, alpha) - f.V * gamma, lower=True, trans=True)
+    U = _trsm(f.Lm, f.V, lower=True, trans=True)  # K_MM^-1 K_MN
     F_nm = UG.T  # dNLML/dK_NM
     F_mm = 0.5 * UG @ U.T
     F_mm = 0.5 * (F_mm + F_mm.T)  # -dNLML/dK_MM
@@ -497,6 +511,8 @@ class GPDynamicsModel:
 
         sparse = N > self.sparse_threshold
         M = min(self.n_inducing, N)
+        if sparse:
+            keep_large_blocks()  # the FITC training's ~1 MB temporaries: no page faults per evaluation (allocator.py)
         if sparse and FitcTraining(self.fitc_training) is FitcTraining.FULL_GP_HYPERPARAMETERS:
             theta = np.stack([self._optimise_full(Xn, Yn[:, a], rng, None if previous is None else previous[a])
                               for a in range(E)])

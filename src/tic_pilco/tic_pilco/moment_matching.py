@@ -89,6 +89,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_triangular
 from scipy.linalg.blas import dtrsv as _dtrsv
+from scipy.spatial.distance import cdist as _cdist
 
 from tic_pilco import native_kernel
 
@@ -153,16 +154,16 @@ def output_pairs(E: int) -> list[tuple[int, int]]:
 def scaled_sqdist(A: np.ndarray, B: np.ndarray, lengthscales: np.ndarray) -> np.ndarray:
     """sum_d (a_d - b_d)^2 / l_d^2 for all row pairs, from the differences themselves.
 
-    Accumulated one input dimension at a time, so the result keeps full relative precision however
-    far the inputs are from zero (the expanded |a|^2 + |b|^2 - 2 a.b loses it: issue 12 item 8).
+    Summed from the differences, one input dimension after the other, so the result keeps full
+    relative precision however far the inputs are from zero (the expanded |a|^2 + |b|^2 - 2 a.b loses
+    it: issue 12 item 8). scipy's cdist does exactly that sum in one C loop (the same operations in the
+    same order as numpy over each dimension, so the same bits: tests/test_gp.py checks it), 8x faster
+    than numpy's pass per dimension at 400 x 300 points, which the FITC training calls twice per
+    output and evaluation.
     """
-    As, Bs = A / lengthscales, B / lengthscales
-    out = np.zeros((A.shape[0], B.shape[0]))
-    for d in range(A.shape[1]):
-        diff = As[:, d][:, None] - Bs[:, d][None, :]
-        diff *= diff
-        out += diff
-    return out
+    As = np.ascontiguousarray(A / lengthscales, dtype=float)
+    Bs = np.ascontiguousarray(B / lengthscales, dtype=float)
+    return _cdist(As, Bs, "sqeuclidean")
 
 
 def pair_weights(support, beta, W, lengthscales, signal_var) -> np.ndarray:

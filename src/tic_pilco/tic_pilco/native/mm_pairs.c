@@ -146,6 +146,25 @@ pair_block(int j, int K, int Dg, int ratio, int weighted, int poly, int fused, i
     if (keep_e) storev(e + j, ev);
 }
 
+/* Row i of a pair matrix Wt (n, n), read in place: its last block may run past the row end into the next row
+ * (finite numbers, multiplied by the zero padding of the column scale); only the very last row is copied into
+ * wlast, so that nothing past the array is read. The next row's segment (from the diagonal's block when
+ * from_diagonal) starts a new stream, a jump past its lower part: its first lines are asked for now, so that
+ * they arrive while this row is computed. */
+static inline __attribute__((always_inline)) const double *
+weighted_row(const double *Wt, double *wlast, int n, int i, int from_diagonal) {
+    const double *wrow = Wt + (size_t)i * n;
+    if (i == n - 1) {
+        memcpy(wlast, wrow, sizeof(double) * (size_t)n);
+        wrow = wlast;
+    }
+    if (i + 1 < n) {
+        const double *next = Wt + (size_t)(i + 1) * n + (from_diagonal ? ((i + 1) & ~(LANES - 1)) : 0);
+        for (int k = 0; k < PREFETCH_LINES; ++k) __builtin_prefetch(next + 8 * k, 0, 3);
+    }
+    return wrow;
+}
+
 /* A symmetric pair with derivatives (the diagonal pairs: z and Wt symmetric, the row and column scales equal):
  * only the entries j >= i are computed, half the exps and rank-K products. Entry (i, j > i) adds to row i's sums
  * as in one_pair and, mirrored, to row j's: GS[d][j] += ev_ij RgT[d][i], RS[j] += src_ij srow_i (a load, an
@@ -165,15 +184,7 @@ one_pair_sym_grad(int n, int K, int Dg, int ratio, int weighted, int poly, const
     for (int i = 0; i < n; ++i) {
         const int j0 = i & ~(LANES - 1);                  /* lane-aligned start */
         const double *Li = left + (size_t)i * K;
-        const double *wrow = weighted ? Wt + (size_t)i * n : NULL;
-        if (weighted && i == n - 1) {                     /* nothing past the array is read (as one_pair) */
-            memcpy(wlast, wrow, sizeof(double) * (size_t)n);
-            wrow = wlast;
-        }
-        if (weighted && i + 1 < n) {
-            const double *next = Wt + (size_t)(i + 1) * n + ((i + 1) & ~(LANES - 1));
-            for (int k = 0; k < PREFETCH_LINES; ++k) __builtin_prefetch(next + 8 * k, 0, 3);
-        }
+        const double *wrow = weighted ? weighted_row(Wt, wlast, n, i, 1) : NULL;
         double rgi[16];
         for (int d = 0; d < Dg; ++d) rgi[d] = RgT[(size_t)d * np + i];
         const double si = srow[i];
@@ -207,7 +218,8 @@ one_pair_sym_grad(int n, int K, int Dg, int ratio, int weighted, int poly, const
 }
 
 /* One pair. RT (K, n + LANES) and RgT (Dg, n + LANES) are the transposed right factors, zero-padded to a
- * multiple of LANES; buf 3 padded rows of scratch; GBT (Dg, n) the transposed GB accumulator. */
+ * multiple of LANES; buf scratch of n + LANES doubles a row: 4 rows (e, the last weighted row, the column
+ * scale, em), then Dg + 1 rows for one_pair_sym_grad's GS and RS; GBT (Dg, n) the transposed GB accumulator. */
 static inline __attribute__((always_inline)) void
 one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col, int weighted, int poly,
                      const double *pc, const double *left, const double *RT, const double *Wt, const double *s,
@@ -237,20 +249,7 @@ one_pair(int n, int K, int Dg, int ratio, int symmetric, int want_col, int weigh
     for (int i = 0; i < n; ++i) {
         const int j0 = symmetric ? (i & ~(LANES - 1)) : 0;              /* lane-aligned start */
         const double *Li = left + (size_t)i * K;
-        /* The pair-matrix row is read in place; its last block may run past the row end into the next
-         * row (finite numbers, multiplied by the zero padding of srow); only the very last row is
-         * copied, so that nothing past the array is read. */
-        const double *wrow = weighted ? Wt + (size_t)i * n : NULL;
-        if (weighted && i == n - 1) {
-            memcpy(wlast, wrow, sizeof(double) * (size_t)n);
-            wrow = wlast;
-        }
-        if (weighted && i + 1 < n) {
-            /* the next row's segment starts a new stream (a jump past its lower part): its first lines are
-             * asked for now, so that they arrive while this row is computed */
-            const double *next = Wt + (size_t)(i + 1) * n + (symmetric ? ((i + 1) & ~(LANES - 1)) : 0);
-            for (int k = 0; k < PREFETCH_LINES; ++k) __builtin_prefetch(next + 8 * k, 0, 3);
-        }
+        const double *wrow = weighted ? weighted_row(Wt, wlast, n, i, symmetric) : NULL;
         if (symmetric) {
             for (int j = j0; j < i; ++j) srow[j] = 0.0;       /* j < i: counted by the mirror */
             srow[i] = 0.5 * s[i];                           /* the diagonal once after x2 */
