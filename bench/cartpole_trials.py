@@ -86,7 +86,8 @@ def _learner_on_random_rollouts(settings, rng, seeds):
         initial_mean=scenario.initial_mean, initial_cov=scenario.initial_cov, angle_indices=[ANGLE_INDEX],
         max_policy_iter=settings.max_policy_iter, policy_optimiser=settings.optimiser,
         max_evaluations_per_line_search=settings.evaluations_per_line_search,
-        restart_after_line_search_failure=settings.restart_line_search)   # the row's search, as in run_trial
+        restart_after_line_search_failure=settings.restart_line_search,   # the row's search, as in run_trial
+        policy_restarts=settings.policy_restarts)
     for k in seeds:
         measured, actions, _ = scenario.rollout(RandomActionPolicy(5, 1, -10, 10, seed=k), rng)
         learner.add_rollout(measured, actions)

@@ -183,7 +183,7 @@ class LearnerSettings:
     gp_max_iter: int = 300            # trainOpt(1) = 300 line searches
     gp_max_snr: float = 1000.0        # train.m's curb.snr = 1000 (the library's default: 500)
     restart_line_search: bool = False  # optimize_policy's restart_after_line_search_failure
-    policy_restarts: int = 0          # PilcoLearner's policy_restarts: searches from fresh policies besides the warm one
+    policy_restarts: int = 0          # PilcoLearner's policy_restarts: searches from fresh policies as well
 
 
 # The rows of the comparison: "pilco_settings" is settings_cp.m's configuration on tic_pilco's learner,
@@ -251,7 +251,8 @@ def run_trial(seed: int, scenario: CartPoleScenario = CartPoleScenario(), settin
                            horizon=scenario.horizon, initial_mean=scenario.initial_mean,
                            initial_cov=scenario.initial_cov, max_policy_iter=settings.max_policy_iter,
                            angle_indices=[ANGLE_INDEX], restart_after_line_search_failure=settings.restart_line_search,
-                           policy_restarts=settings.policy_restarts, restart_rng=np.random.default_rng(seed + 3_000_000),
+                           policy_restarts=settings.policy_restarts,
+                           restart_rng=np.random.default_rng(seed + 3_000_000),
                            policy_optimiser=settings.optimiser,
                            max_evaluations_per_line_search=settings.evaluations_per_line_search)
     result = TrialResult(seed=seed, settings=settings.name)
