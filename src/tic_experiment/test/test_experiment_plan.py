@@ -1,6 +1,7 @@
 """The experiment's plan, seeds, provenance and resume rules, with a stand-in trial (fast)."""
 
 import json
+import os
 import subprocess
 from dataclasses import replace
 
@@ -180,7 +181,34 @@ def test_the_moment_matching_kernel_is_part_of_a_trials_configuration(tmp_path, 
     assert numpy_path[0].config["libraries"]["tic_pilco_kernel"] == "numpy"
     assert compiled[0].config_hash != numpy_path[0].config_hash
     assert provenance.differences(compiled[0].config, numpy_path[0].config) == [
-        "libraries.tic_pilco_kernel: 'compiled' -> 'numpy'"]
+        "libraries.tic_pilco_kernel: 'compiled' -> 'numpy'",
+        f"libraries.tic_pilco_kernel_isa: {native_kernel.build_isa()!r} -> 'none'"]
+
+
+CPUINFO = "processor\t: 0\nvendor_id\t: AuthenticAMD\nflags\t\t: fpu sse2 {}\nbogomips\t: 4000\n"
+
+
+@pytest.mark.parametrize("flags, level", [
+    ("ssse3 sse4_1 sse4_2 popcnt avx avx2 fma bmi2 avx512f avx512dq avx512bw avx512vl", "x86-64-v4"),
+    ("ssse3 sse4_1 sse4_2 popcnt avx avx2 fma bmi2 avx512f", "x86-64-v3"),   # AVX-512 F alone is not v4
+    ("ssse3 sse4_1 sse4_2 popcnt avx", "x86-64-v2"),
+    ("ssse3", "x86-64")])
+def test_the_cpus_isa_level_is_read_from_its_flags(flags, level):
+    assert provenance.cpu_isa_level(CPUINFO.format(flags)) == level
+
+
+def test_the_kernel_records_the_isa_it_was_built_for():
+    """setup.sh builds the library for this CPU's level: what the compiler's macros say it was built for
+    (read from the library) equals what /proc/cpuinfo says the CPU is, and both enter a trial's config."""
+    from tic_pilco import native_kernel
+
+    if not native_kernel.available():
+        pytest.skip("the compiled kernel is not built (scripts/setup.sh)")
+    if os.environ.get("TIC_NATIVE_MARCH"):
+        pytest.skip("TIC_NATIVE_MARCH overrides the build's level")
+    libraries = provenance.library_versions()
+    assert libraries["tic_pilco_kernel_isa"] == native_kernel.build_isa() == provenance.cpu_isa_level()
+    assert libraries["cpu_isa"] == provenance.cpu_isa_level()
 
 
 def test_the_in_process_trials_see_the_graphs_camera_latency_by_default(monkeypatch):

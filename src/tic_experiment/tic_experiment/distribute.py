@@ -37,7 +37,7 @@ SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_N
 def run_spec(spec: TrialSpec) -> dict:
     """Run one trial from its spec; any exception becomes the trial's "aborted" result with the
     message, so one trial never stops an experiment."""
-    from tic_experiment.provenance import code_version
+    from tic_experiment.provenance import code_version, differences, library_versions
 
     started = time.monotonic()
     mine = code_version()
@@ -45,6 +45,14 @@ def run_spec(spec: TrialSpec) -> dict:
         if mine.version != spec.code_version:
             raise RuntimeError(f"this worker runs code {mine.version} ({mine.commit}), the experiment was planned "
                                f"with {spec.code_version}: update the worker's checkout and rebuild")
+        # The planner recorded its own libraries in spec.config; a worker elsewhere (a Dask node, another
+        # environment) that runs other ones would write a JSON claiming the planner's. Refuse instead.
+        planned = spec.config.get("libraries")
+        if planned is not None:
+            changed = differences(planned, library_versions())
+            if changed:
+                raise RuntimeError(f"this worker's libraries differ from the plan's ({'; '.join(changed)}): run it "
+                                   "in the planner's environment (scripts/setup.sh compiles tic_pilco's kernel)")
         if spec.backend != "inprocess":
             raise ValueError(f"run_spec runs the inprocess backend, not {spec.backend!r}")
         from tic_bringup.rollout import Strategy

@@ -78,10 +78,42 @@ def library_versions() -> dict:
     import numpy
     import scipy
 
-    from tic_pilco.native_kernel import resolve_backend
+    from tic_pilco.native_kernel import Backend, build_isa, resolve_backend
 
+    backend = resolve_backend()
     return {"numpy": numpy.__version__, "scipy": scipy.__version__, "opencv": cv2.__version__,
-            "tic_pilco_kernel": resolve_backend().value}
+            "tic_pilco_kernel": backend.value,
+            # the vector width the kernel was built for and the one numpy's and OpenBLAS's own dispatch
+            # pick on this CPU: both set the order of sums, so two machines that differ in them (an
+            # AVX-512 host and an AVX2 one) give other round-off, and other single trials (docs/experiment.md)
+            "tic_pilco_kernel_isa": build_isa() if backend is Backend.COMPILED else "none",
+            "cpu_isa": cpu_isa_level()}
+
+
+def cpu_isa_level(cpuinfo: str | None = None) -> str:
+    """This CPU's x86-64 micro-architecture level (v4: AVX-512 F/BW/DQ/VL, v3: AVX2 and FMA, v2: SSE4.2
+    and POPCNT), read from /proc/cpuinfo's flags as scripts/setup.sh does; the machine name elsewhere."""
+    import platform
+
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return platform.machine() or "unknown"
+    flags = set()
+    for line in cpuinfo.splitlines():
+        if line.startswith("flags"):
+            flags = set(line.partition(":")[2].split())
+            break
+    if not flags:
+        return platform.machine() or "unknown"
+    if {"avx512f", "avx512bw", "avx512dq", "avx512vl"} <= flags:
+        return "x86-64-v4"
+    if {"avx2", "fma"} <= flags:
+        return "x86-64-v3"
+    if {"sse4_2", "popcnt"} <= flags:
+        return "x86-64-v2"
+    return "x86-64"
 
 
 def file_digest(path: Path) -> str:

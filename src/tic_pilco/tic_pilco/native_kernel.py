@@ -72,6 +72,7 @@ def _load():
             fn.restype, fn.argtypes = ctypes.c_int, argtypes
         lib.tic_aug_workspace.restype = ctypes.c_longlong
         lib.tic_aug_workspace.argtypes = [ctypes.c_void_p, ctypes.c_int]
+        lib.tic_build_isa.restype, lib.tic_build_isa.argtypes = ctypes.c_char_p, []
     except AttributeError:
         return None          # a library built from older sources (not rebuilt by setup.sh): numpy, with the warning
     _state["lib"] = lib
@@ -80,6 +81,12 @@ def _load():
 
 def available() -> bool:
     return _load() is not None
+
+
+def build_isa() -> str | None:
+    """The ISA level the compiled library was built for ("x86-64-v3", ...; None without the library)."""
+    lib = _load()
+    return None if lib is None else lib.tic_build_isa().decode()
 
 
 def set_backend(backend: str | Backend | None) -> None:

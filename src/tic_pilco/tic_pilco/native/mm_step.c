@@ -2329,3 +2329,21 @@ int tic_aug_trajectory(const int *spec, int H, int grad, int direct, const long 
     free(mem);
     return rc;
 }
+
+/* The x86-64 ISA level this library was compiled for, from the compiler's predefined macros (what
+ * -march set, not what the CPU has). The vector width decides the order of the kernel's reductions, so
+ * libraries of two levels agree only to round-off, and round-off moves single learning trials: the
+ * experiment records this string in each trial's configuration (tic_experiment.provenance). */
+const char *tic_build_isa(void) {
+#if defined(__AVX512F__) && defined(__AVX512BW__) && defined(__AVX512DQ__) && defined(__AVX512VL__)
+    return "x86-64-v4";
+#elif defined(__AVX2__) && defined(__FMA__)
+    return "x86-64-v3";
+#elif defined(__SSE4_2__) && defined(__POPCNT__)
+    return "x86-64-v2";
+#elif defined(__x86_64__)
+    return "x86-64";
+#else
+    return "generic";
+#endif
+}
