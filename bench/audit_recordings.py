@@ -29,13 +29,16 @@ from tic_recording.bag_reader import BagReadError, read_bag
 from tic_recording.mcap_check import check_mcap
 from tic_recording.mcap_writer import END_METADATA_NAME
 
+# the table's columns, in order: every row audit() returns has them (and "problems")
+COLUMNS = ("file", "check", "outcome", "written", "lost", "dropped", "unaccounted", "adjusted", "tail", "xcheck")
+
 
 def audit(path: str) -> tuple[dict, bool]:
     problems = check_mcap(path)
     try:
         bag = read_bag(path)
     except BagReadError as error:   # a damaged file is one bad row; the files after it are still audited
-        row = dict.fromkeys(("outcome", "written", "lost", "dropped", "unaccounted", "adjusted", "tail", "xcheck"), "-")
+        row = dict.fromkeys(COLUMNS, "-")
         row.update(file=path.rsplit("/", 1)[-1], check="unreadable", problems=[str(error), *problems[:2]])
         return row, True
     end = bag.metadata.get(END_METADATA_NAME, {})
@@ -90,13 +93,12 @@ def main(argv: list[str]) -> int:
             print(f"audit_recordings: {path} does not exist; give rollout recordings (.mcap files or their "
                   "folder)", file=sys.stderr)
             return 2
-    columns = ["file", "check", "outcome", "written", "lost", "dropped", "unaccounted", "adjusted", "tail", "xcheck"]
-    print(" | ".join(columns))
+    print(" | ".join(COLUMNS))
     any_bad = False
     for path in map(str, paths):
         row, bad = audit(path)
         any_bad |= bad
-        print(" | ".join(str(row[c]) for c in columns))
+        print(" | ".join(str(row[c]) for c in COLUMNS))
         for problem in row["problems"]:
             print(f"    {problem}")
     return 1 if any_bad else 0

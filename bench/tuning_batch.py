@@ -45,6 +45,17 @@ def _bursty_reflex(controller, burst: int) -> None:
     controller.step = bursty
 
 
+def _override(text: str) -> tuple[str, object]:
+    """--set name=value: a number where it reads as one, else the string (policy_kind=rbf)."""
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise SystemExit(f"--set {text!r}: expected name=value (a LearnerSettings field)")
+    try:
+        return name, float(value)
+    except ValueError:
+        return name, value
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--objects", nargs="+", default=["cup"])
@@ -124,7 +135,7 @@ def main(argv=None) -> int:
     sim_env.InProcessHandEnv.__init__ = init
     args = Namespace(dt=0.25, horizon=16, hold_time=10.0, max_rollouts=a.max_rollouts,
                      max_policy_iter=a.max_policy_iter, additions=tuple(a.additions), camera_latency=a.camera_latency,
-                     learner_overrides={k: float(v) for k, v in (x.split("=") for x in a.set)},
+                     learner_overrides=dict(_override(x) for x in a.set),
                      sim_scales={k: float(v) for k, v in (x.split("=") for x in a.sim_scale)})
     rows = []
     for obj in a.objects:

@@ -57,21 +57,3 @@ def test_a_dask_cluster_writes_the_same_trials(serial, tmp_path):
         experiment.main([*TINY, "--dask-scheduler", cluster.scheduler_address, "--out", str(tmp_path)])
     assert _trial_jsons(tmp_path) == serial
 
-
-def test_a_worker_with_other_libraries_refuses_the_trial(tmp_path):
-    """A worker whose libraries differ from the planner's (here: the kernel the plan recorded is not the
-    one this process runs) writes an aborted result naming the field, not a JSON claiming the plan's."""
-    import dataclasses
-
-    from tic_experiment.distribute import run_spec
-    from tic_experiment.provenance import library_versions
-
-    args = experiment.parse_args([*TINY, "--trials", "1", "--rows", "tic", "--out", str(tmp_path)])
-    spec = experiment.make_plan(args)[0]
-    assert spec.config["libraries"] == library_versions()
-    other = {"compiled": "numpy", "numpy": "compiled"}[library_versions()["tic_pilco_kernel"]]
-    changed = dict(spec.config, libraries=dict(spec.config["libraries"], tic_pilco_kernel=other))
-    result = run_spec(dataclasses.replace(spec, config=changed))
-    assert result["status"] == "aborted" and result["rollouts"] == []
-    assert "tic_pilco_kernel" in result["error"] and other in result["error"]
-    assert "planner's environment" in result["error"]

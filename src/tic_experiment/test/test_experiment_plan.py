@@ -114,6 +114,34 @@ def test_a_worker_with_other_code_refuses(tmp_path):
     assert result["status"] == "aborted" and "this worker runs code" in result["error"] and result["rollouts"] == []
 
 
+def test_a_worker_with_other_libraries_refuses(tmp_path):
+    """A worker whose libraries differ from the planner's (here the plan recorded the other kernel) writes an
+    aborted result naming the field, not a JSON that claims the plan's libraries."""
+    from tic_experiment.provenance import library_versions
+
+    spec = experiment.make_plan(experiment.parse_args([*ARGS, "--rows", "tic", "--out", str(tmp_path)]))[0]
+    assert spec.config["libraries"] == library_versions()
+    other = {"compiled": "numpy", "numpy": "compiled"}[library_versions()["tic_pilco_kernel"]]
+    changed = dict(spec.config, libraries=dict(spec.config["libraries"], tic_pilco_kernel=other))
+    result = run_spec(replace(spec, config=changed))
+    assert result["status"] == "aborted" and result["rollouts"] == []
+    assert f"tic_pilco_kernel: '{other}' ->" in result["error"] and "planner's environment" in result["error"]
+
+
+def test_report_only_tells_stale_results_from_missing_ones(tmp_path, monkeypatch, capsys):
+    import tic_experiment.sim_env as sim_env
+
+    monkeypatch.setattr(sim_env, "run_inprocess_trial", _fake_trial([]))
+    args = [*ARGS, "--rows", "tic", "--out", str(tmp_path)]
+    assert experiment.main(args) == 0                      # 3 trials, written
+    (tmp_path / "tic_cup_trial02.json").unlink()           # one missing
+    capsys.readouterr()
+    assert experiment.main([*args, "--horizon", "7", "--report-only"]) == 1
+    err = capsys.readouterr().err
+    assert "2 planned trials have JSONs that are not this plan's" in err and "settings.horizon: 6 -> 7" in err
+    assert "1 planned trials have no result yet" in err
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--rows", "tik"], "unknown strategy 'tik'"),
     (["--rows", "tic", "--strategies", "tic"], "not allowed with argument"),

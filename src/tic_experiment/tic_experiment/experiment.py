@@ -526,7 +526,16 @@ def _main(args, argv) -> int:
         print(f"README Table I block rewritten: {args.update_readme}")
     missing = len(plan) - len(ordered)
     if missing:
-        print(f"experiment: {missing} planned trials have no result (--report-only)", file=sys.stderr)
+        # A planned trial without a current result either has no JSON at all or has one from other code or
+        # configuration (reported above as one of the folder's other results, not as this plan's).
+        absent = missing - len(stale)
+        if stale:
+            print(f"experiment: {len(stale)} planned trials have JSONs that are not this plan's (other code or "
+                  f"configuration, or unreadable); rerun them with --force-rerun. The first:\n  {stale[0]}",
+                  file=sys.stderr)
+        if absent:
+            print(f"experiment: {absent} planned trials have no result yet (--report-only runs nothing)",
+                  file=sys.stderr)
     return 1 if failures or missing else 0
 
 
