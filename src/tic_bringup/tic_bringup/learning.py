@@ -180,7 +180,7 @@ class TicLearner:
 
     def _new_policy(self, lower, upper, rng):
         kwargs = dict(state_offset=0.0, state_scale=self._state_scale())
-        if self.settings.policy_kind is PolicyKind.RBF:
+        if self.settings.policy_kind is PolicyKind.RBF or Addition.RBF_POLICY in self.settings.additions:
             policy = RBFPolicy(self._dim, 3, lower, upper, n_basis=self.settings.n_basis, **kwargs)
         else:
             policy = LinearPolicy(self._dim, 3, lower, upper, **kwargs)

@@ -91,6 +91,12 @@ class Addition(enum.Enum):
     # yaw where the measured one is (cup 80-88 deg, bottle -47 deg against the goals 70 and -60), their
     # warm start's J above a learned trial's; the warm-started search does not leave that optimum.
     POLICY_RESTARTS = "policy_restarts"
+    # The learned policies are PILCO's radial-basis-function network (tic_pilco.policies.RBFPolicy,
+    # LearnerSettings.n_basis centres on the state, squashed like the linear one) instead of the paper's
+    # linear policy, eq. (4); the first rollout stays the paper's random linear policy. Not in the paper.
+    # Why measured (docs/experiment.md): the trials that neither learn nor slip end with an accurate model
+    # past or short of the band, a policy-class limit a linear map of (yaw, forces) may set.
+    RBF_POLICY = "rbf_policy"
 
     @classmethod
     def parse(cls, values) -> tuple[Addition, ...]:

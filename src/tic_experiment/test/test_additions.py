@@ -16,7 +16,7 @@ def test_additions_parse_in_a_fixed_order_and_reject_unknown_names():
     assert Addition.parse("paper_fdes_2N") == (Addition.PAPER_FDES_2N,)
     with pytest.raises(ValueError, match=r"unknown addition 'slew'.*allowed: \['minimize_search', 'no_Er_cost', "
                                          r"'paper_fdes_2N', 'policy_restarts', 'prev_command', "
-                                         r"'random_actions_first', 'slew_limit'\]"):
+                                         r"'random_actions_first', 'rbf_policy', 'slew_limit'\]"):
         Addition.parse(["slew"])
     assert policy_slew_rate(()) == 0.0                 # the paper's law: no slew limit
     assert policy_slew_rate(["slew_limit"]) == pytest.approx(0.15)
@@ -96,6 +96,21 @@ def test_too_few_measured_transitions_give_another_exploratory_rollout_not_an_er
                                                        additions=("random_actions_first",)))
     policy = learner.update([_record([True])], bounds)
     assert type(policy).__name__ == "RandomActionPolicy" and learner.explorations == 1
+
+
+def test_rbf_policy_learns_an_rbf_network_after_the_papers_random_linear_first_rollout():
+    bounds = (np.full(3, 0.4), np.full(3, 0.9))
+    records = [_record([True] * 6, seed) for seed in (0, 1)]
+    for additions, learned in (((), "LinearPolicy"), (("rbf_policy",), "RBFPolicy")):
+        settings = LearnerSettings(horizon=4, max_policy_iter=2, n_basis=5, additions=additions)
+        learner = TicLearner(Strategy.TIC, settings)
+        assert type(learner.initial_policy(bounds, np.random.default_rng(0))).__name__ == "LinearPolicy"
+        policy = learner.update(records, bounds)
+        assert type(policy).__name__ == learned and learner.last_report is not None
+        if learned == "RBFPolicy":
+            assert policy.n_basis == 5 and policy.state_dim == 4 and policy.action_dim == 3
+            u = np.asarray(policy(np.array([0.2, 3.0, 3.0, 3.0])))
+            assert np.all(u >= 0.4 - 1e-12) and np.all(u <= 0.9 + 1e-12)   # squashed into the grasp bounds
 
 
 def test_goal_is_judged_at_the_end_of_the_hold():
