@@ -65,7 +65,7 @@ def main(argv=None) -> int:
     p.add_argument("--first", type=int, default=0)
     p.add_argument("--seed-base", type=int, default=5000)
     p.add_argument("--max-rollouts", type=int, default=11)
-    p.add_argument("--max-policy-iter", type=int, default=40)
+    p.add_argument("--max-policy-iter", type=int, default=150)
     p.add_argument("--set", nargs="*", default=[], help="LearnerSettings overrides name=value")
     p.add_argument("--out", default=None, help="JSON file for all rows")
     p.add_argument("--reflex-burst", type=int, default=1,

@@ -61,7 +61,8 @@ class LearnerNode(Node):
         self.learner_settings = LearnerSettings(
             horizon=self.rollout.horizon, phi_des=goal.phi_des,
             policy_kind=declare("policy", "linear", "linear (paper eq. 4) | rbf; anything else is refused"),
-            max_policy_iter=declare("max_policy_iter", 40, "L-BFGS-B iterations per policy update", (1, 1000)),
+            max_policy_iter=declare("max_policy_iter", LearnerSettings.max_policy_iter,
+                                    "L-BFGS-B iterations per policy update (PILCO's opt.length)", (1, 1000)),
             force_scale=declare("force_scale", 5.0, "[N] force normalisation of alpha_slip in the TIC cost",
                                 (0.01, 100.0)),
             alpha_des=declare("alpha_des", 0.25, "alpha_des of the TIC cost's E_r, eq. (10): reactive_node's set point "

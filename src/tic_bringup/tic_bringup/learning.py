@@ -49,7 +49,10 @@ class LearnerSettings:
     horizon: int = 16
     policy_kind: PolicyKind = PolicyKind.LINEAR  # a PolicyKind or its name
     n_basis: int = 10  # RBF policy only
-    max_policy_iter: int = 40  # L-BFGS-B iterations per update (bounded: a few seconds)
+    # L-BFGS-B iterations per update: PILCO's own budget, pilco-matlab's opt.length = 150 line searches (its
+    # scenarios' settings files). 40 until session 25; every update stopped at that cap with J still falling,
+    # and 150 learned more tuning trials (docs/experiment.md, "The policy search's budget")
+    max_policy_iter: int = 150
     gp_restarts: int = 1
     force_scale: float = 5.0  # [N] tic_reactive.calibration default; replaced by the calibration file
     alpha_des: float = 0.25

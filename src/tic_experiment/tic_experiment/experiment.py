@@ -32,6 +32,7 @@ import time
 from pathlib import Path
 
 from tic_bringup.launch import Graph, NodeDied, stops_cleanly
+from tic_bringup.learning import LearnerSettings
 from tic_bringup.outcome import TrialStatus
 from tic_bringup.rollout import GRAPH_CAMERA_LATENCY_S, RolloutSettings, Strategy
 from tic_bringup.trial import TrialResult
@@ -314,7 +315,8 @@ def parse_args(argv):
     p.add_argument("--dt", type=float, default=RolloutSettings.dt)
     p.add_argument("--horizon", type=int, default=RolloutSettings.horizon)
     p.add_argument("--hold-time", type=float, default=RolloutSettings.hold_time, help="paper: 10 s")
-    p.add_argument("--max-policy-iter", type=int, default=40)
+    p.add_argument("--max-policy-iter", type=int, default=LearnerSettings.max_policy_iter,
+                   help=f"L-BFGS-B iterations per policy update (default {LearnerSettings.max_policy_iter}, PILCO's)")
     p.add_argument("--camera-latency", type=float, default=GRAPH_CAMERA_LATENCY_S, metavar="S",
                    help="in-process backend: [s] age of the yaw each policy step acts on (default: the graph's "
                         f"measured median, {GRAPH_CAMERA_LATENCY_S} s; 0 = a frame at the step's boundary)")

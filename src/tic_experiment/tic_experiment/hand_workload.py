@@ -78,7 +78,8 @@ def trial_predictions(seed: int = 1000, obj: str = "cup", strategy: Strategy = S
             return policy
 
     args = types.SimpleNamespace(dt=RolloutSettings.dt, horizon=RolloutSettings.horizon,
-                                 hold_time=RolloutSettings.hold_time, max_policy_iter=40, max_rollouts=max_rollouts)
+                                 hold_time=RolloutSettings.hold_time, max_policy_iter=LearnerSettings.max_policy_iter,
+                                 max_rollouts=max_rollouts)
     original = sim_env.TicLearner
     sim_env.TicLearner = Recording
     try:

@@ -25,6 +25,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 
+from tic_bringup.learning import LearnerSettings
 from tic_bringup.outcome import RolloutOutcome, TrialStatus
 from tic_bringup.rollout import GRAPH_CAMERA_LATENCY_S, RolloutSettings, Strategy
 from tic_bringup.trial import RolloutRequest, run_trial
@@ -124,7 +125,8 @@ def parse_args(argv):
     p.add_argument("--dt", type=float, default=RolloutSettings.dt)
     p.add_argument("--horizon", type=int, default=RolloutSettings.horizon)
     p.add_argument("--hold-time", type=float, default=RolloutSettings.hold_time)
-    p.add_argument("--max-policy-iter", type=int, default=40)
+    p.add_argument("--max-policy-iter", type=int, default=LearnerSettings.max_policy_iter,
+                   help=f"L-BFGS-B iterations per policy update (default {LearnerSettings.max_policy_iter}, PILCO's)")
     p.add_argument("--out", type=Path, default=None, help="JSON of the rows (default: print only)")
     args = p.parse_args(argv)
     if args.trials < 1 or args.rollouts < 1 or args.max_rollouts < 1:
