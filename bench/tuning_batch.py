@@ -1,6 +1,8 @@
 """Tuning batches (tuning seeds only): in-process trials, one JSON line per trial ("ROW {...}") with the
 final yaw, reactions, mean E_r, each rollout's detail (largest turn rate in deg/s of the
-measured yaw, smallest grip, largest step change of u_p, slip) and the policy optimiser's
+measured yaw, smallest grip, largest step change of u_p, slip; for a linear policy, per finger, the share
+of steps where its pre-squash output sits on gSat's flat part, slope under a tenth of the slope at the
+centre, and where its command is within 2 % of a grasp bound) and the policy optimiser's
 (iterations, status, J before, J after, predicted final yaw, its predicted std) per update, then one SUMMARY line
 per (object, row). What docs/experiment.md's tuning tables were measured with:
 
@@ -43,6 +45,22 @@ def _bursty_reflex(controller, burst: int) -> None:
         return held["out"]
 
     controller.step = bursty
+
+
+def _saturation(policy, record) -> dict:
+    """Where a linear policy sat on its gSat squashing in this rollout, per finger: the share of steps with
+    the slope d gSat / d u~ under a tenth of its value at u~ = 0 (the search's gradient through it nearly
+    gone), and with the command within 2 % of the grasp bounds. Empty for other policies."""
+    from tic_pilco.policies import LinearPolicy
+
+    if not isinstance(policy, LinearPolicy):
+        return {}
+    u_tilde = policy._pre_squash_point(policy._normalise(record.states[:-1, :policy.state_dim]))
+    slope = (9.0 * np.cos(u_tilde) + 3.0 * np.cos(3.0 * u_tilde)) / 12.0   # 1 at u~ = 0
+    lower, upper = policy.action_lower, policy.action_upper
+    near = (record.actions - lower < 0.02 * (upper - lower)) | (upper - record.actions < 0.02 * (upper - lower))
+    return dict(flat_share=np.round((np.abs(slope) < 0.1).mean(axis=0), 2).tolist(),
+                at_bound_share=np.round(near.mean(axis=0), 2).tolist())
 
 
 def _override(text: str) -> tuple[str, object]:
@@ -109,7 +127,7 @@ def main(argv=None) -> int:
         if record.length > 0:
             yaw = np.degrees(record.states[:, 0])
             grip = record.states[:, 1:4].sum(axis=1)
-            details.append(dict(
+            details.append(_saturation(policy, record) | dict(
                 outcome=outcome.name, yaw0=round(float(yaw[0]), 1), policy_end=round(float(yaw[-1]), 1),
                 steps=int(record.length), rate=round(float(np.max(np.abs(np.diff(yaw)))) / record.dt, 1),
                 grip_min=round(float(grip[1:].min()), 2), grip0=round(float(grip[0]), 2),

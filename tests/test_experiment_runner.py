@@ -56,4 +56,3 @@ def test_a_dask_cluster_writes_the_same_trials(serial, tmp_path):
                       dashboard_address=None, env=env) as cluster:
         experiment.main([*TINY, "--dask-scheduler", cluster.scheduler_address, "--out", str(tmp_path)])
     assert _trial_jsons(tmp_path) == serial
-
