@@ -28,7 +28,8 @@ from argparse import Namespace
 
 import numpy as np
 
-from tic_bringup.rollout import GRAPH_CAMERA_LATENCY_S
+from tic_bringup.learning import LearnerSettings
+from tic_bringup.rollout import GRAPH_CAMERA_LATENCY_S, RolloutSettings
 
 
 def _bursty_reflex(controller, burst: int) -> None:
@@ -83,7 +84,11 @@ def main(argv=None) -> int:
     p.add_argument("--first", type=int, default=0)
     p.add_argument("--seed-base", type=int, default=5000)
     p.add_argument("--max-rollouts", type=int, default=11)
-    p.add_argument("--max-policy-iter", type=int, default=150)
+    p.add_argument("--max-policy-iter", type=int, default=LearnerSettings.max_policy_iter)
+    p.add_argument("--dt", type=float, default=RolloutSettings.dt,
+                   help="[s] the learner's time step (RolloutSettings.dt)")
+    p.add_argument("--horizon", type=int, default=RolloutSettings.horizon,
+                   help="steps a rollout (RolloutSettings.horizon); keep dt * horizon at the default 4 s to compare")
     p.add_argument("--set", nargs="*", default=[], help="LearnerSettings overrides name=value")
     p.add_argument("--out", default=None, help="JSON file for all rows")
     p.add_argument("--reflex-burst", type=int, default=1,
@@ -151,7 +156,7 @@ def main(argv=None) -> int:
             self._rng = camera_rng(seed + noise["offset"])
 
     sim_env.InProcessHandEnv.__init__ = init
-    args = Namespace(dt=0.25, horizon=16, hold_time=10.0, max_rollouts=a.max_rollouts,
+    args = Namespace(dt=a.dt, horizon=a.horizon, hold_time=10.0, max_rollouts=a.max_rollouts,
                      max_policy_iter=a.max_policy_iter, additions=tuple(a.additions), camera_latency=a.camera_latency,
                      learner_overrides=dict(_override(x) for x in a.set),
                      sim_scales={k: float(v) for k, v in (x.split("=") for x in a.sim_scale)})

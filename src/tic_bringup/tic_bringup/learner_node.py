@@ -52,8 +52,8 @@ class LearnerNode(Node):
             except OutputError as error:
                 raise ValueError(f"parameter output={self.output!r} is invalid: {error}") from None
         self.rollout = RolloutSettings(
-            dt=declare("dt", 0.25, "[s] control period", (0.01, 5.0)),
-            horizon=declare("horizon", 16, "control steps per rollout", (1, 1000)),
+            dt=declare("dt", RolloutSettings.dt, "[s] control period", (0.01, 5.0)),
+            horizon=declare("horizon", RolloutSettings.horizon, "control steps per rollout", (1, 1000)),
             hold_time=declare("hold_time", 10.0, "[s] hold after the policy (paper: 10 s)", (0.0, 120.0)))
         goal = GoalSpec(declare("goal_yaw", math.radians(70.0), "[rad] phi_des", (-math.pi, math.pi)),
                         declare("goal_tolerance", math.radians(5.0), "[rad] goal half-width", (0.001, 1.0)))

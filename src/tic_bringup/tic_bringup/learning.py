@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tic_bringup.rollout import POLICY_RESTARTS, Addition, RolloutRecord, Strategy, state_indices
+from tic_bringup.rollout import POLICY_RESTARTS, Addition, RolloutRecord, RolloutSettings, Strategy, state_indices
 from tic_pilco.costs import PAPER_F_DES_N, PAPER_WIDTH, tic_cost, visual_cost, visuo_tactile_cost
 from tic_pilco.gp import GPDynamicsModel
 from tic_pilco.optimize import PolicyOptimiser
@@ -46,7 +46,7 @@ class PolicyKind(enum.StrEnum):
 
 @dataclass(frozen=True)
 class LearnerSettings:
-    horizon: int = 16
+    horizon: int = RolloutSettings.horizon  # the prediction's steps: a rollout's
     policy_kind: PolicyKind = PolicyKind.LINEAR  # a PolicyKind or its name
     n_basis: int = 10  # RBF policy only
     # L-BFGS-B iterations per update: PILCO's own budget, pilco-matlab's opt.length = 150 line searches (its

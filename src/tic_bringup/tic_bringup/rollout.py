@@ -130,14 +130,19 @@ def policy_slew_rate(additions) -> float:
 class RolloutSettings:
     """Timing of a rollout. The paper leaves horizon and time step open (see docs/experiment.md).
 
-    dt 0.25 s: about three times the actuators' time to move a tenth of their stroke, so each step
-    has a visible effect, and 8 tracker frames per step. horizon 16 steps = 4 s: the simulated fingers
-    turn the cup by 70 deg in about 2-3 s, leaving time to settle. hold_time 10 s: paper sec. V
-    ("the object does not slip for 10 s after the policy execution is over").
+    dt 0.5 s: long enough that a policy step's effect is over within the step, so that x_{t+1} depends on
+    (x_t, u_t) and not on the command before, which the learner's state (yaw, forces) does not hold. The
+    largest step of a learned rollout moves a finger 0.08 stroke (median; interquartile 0.03-0.16, tuning
+    seeds at 0.25 s); at the actuators' 0.4 stroke/s (DESIGN.md) that takes 0.2 s, after their 50 ms lag and
+    the yaw's 94 ms age (GRAPH_CAMERA_LATENCY_S): 0.34 s in all, more than the 0.25 s the step was until
+    session 26, less than 0.5 s. Chosen from that arithmetic, then measured on the tuning
+    seeds (docs/experiment.md, "The learner's time step"). 16 tracker frames per step. horizon 8 steps =
+    4 s: the simulated fingers turn the cup by 70 deg in about 2-3 s, leaving time to settle. hold_time
+    10 s: paper sec. V ("the object does not slip for 10 s after the policy execution is over").
     """
 
-    dt: float = 0.25
-    horizon: int = 16
+    dt: float = 0.5
+    horizon: int = 8
     hold_time: float = 10.0
 
     def __post_init__(self):
