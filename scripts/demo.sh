@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The main job: one TIC learning trial (TIC + prev_command by default) on the simulated cup through the full node graph
+# The main job: one TIC learning trial (the project's best row by default) on the simulated cup through the full node graph
 # (sim_hand, tracker, reactive_node, rollout_executor, learner as separate processes), every
 # rollout recorded to MCAP, then the report (table and plots). Sets the project up first when needed.
 # Extra arguments go to the experiment runner, e.g. scripts/demo.sh --objects bottle
@@ -14,10 +14,9 @@ echo "[demo] TIC learning on the simulated hand through the full graph; results 
 echo "[demo] (about 3-5 minutes: up to 11 rollouts of 4 s + a 10 s hold, each followed by a PILCO update)"
 cd "$ROOT"
 status=0
-# The TIC row with the previous command as a GP input: through the graph each step's yaw is about
-# 94 ms old, and the command in force meanwhile is the state the GP needs (docs/experiment.md,
-# "Session 7"). The paper's TIC alone: scripts/demo.sh --rows tic
-ROWS=(--rows tic+prev_command)
+# The project's best row (tic_experiment.plan.BEST_ROW, the method we would hand a user; docs/experiment.md,
+# "The project's best row"). The paper's TIC alone: scripts/demo.sh --rows tic
+ROWS=(--rows "$(python -c 'from tic_experiment.plan import BEST_ROW; print(BEST_ROW)')")
 for arg in "$@"; do
     if [[ "$arg" == --rows || "$arg" == --strategies ]]; then ROWS=(); fi
 done

@@ -37,13 +37,16 @@ _ADDITION_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*$")
 # paper_fdes_2N (visuo-tactile only: the baselines' f_des).
 PAPER_ROWS = ("visual", "visuo_tactile", "tic")
 # The project's best row: the method we would hand a user with a real hand, reported beside the paper's
-# TIC on the same seeds (report.best_row_table). TIC with the previous command as a GP input: through the
-# graph (and in-process, which models its 94 ms camera latency) the yaw a step acts on is old, and the
-# command of the step before is the hidden state that the GP needs (docs/experiment.md, "The project's
-# best row", has the tuning-seed evidence). Its addition is run for every strategy below.
-BEST_ROW = "tic+prev_command"
+# TIC on the same seeds (report.best_row_table). TIC with two more policy searches from random policies
+# at every update (policy_restarts): at the learner's 0.5 s step the paper's TIC learns most cup trials,
+# and what stops the rest, most of them bottle trials, is a search that stays in a local optimum the model
+# describes correctly (docs/experiment.md, "The learner's time step" and "Policy-search restarts", has the
+# tuning-seed evidence). tic+prev_command was the best row at the 0.25 s step, where the command of the
+# step before was the hidden state the GP needed. Each addition is run for every strategy below.
+BEST_ROW = "tic+policy_restarts"
 ADDITION_ROWS: tuple[str, ...] = (
-    "visual+prev_command", "visuo_tactile+prev_command", BEST_ROW,
+    "visual+policy_restarts", "visuo_tactile+policy_restarts", BEST_ROW,
+    "visual+prev_command", "visuo_tactile+prev_command", "tic+prev_command",
     "visual+slew_limit", "visuo_tactile+slew_limit", "tic+slew_limit",
     "visual+random_actions_first", "visuo_tactile+random_actions_first", "tic+random_actions_first",
     "tic+no_Er_cost", "visuo_tactile+paper_fdes_2N")
