@@ -37,18 +37,19 @@ _ADDITION_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*$")
 # paper_fdes_2N (visuo-tactile only: the baselines' f_des).
 PAPER_ROWS = ("visual", "visuo_tactile", "tic")
 # The project's best row: the method we would hand a user with a real hand, reported beside the paper's
-# TIC on the same seeds (report.best_row_table). TIC with two more policy searches from random policies
-# at every update (policy_restarts): at the learner's 0.5 s step the paper's TIC learns most cup trials,
-# and what stops the rest, most of them bottle trials, is a search that stays in a local optimum the model
-# describes correctly (docs/experiment.md, "The learner's time step" and "Policy-search restarts", has the
-# tuning-seed evidence). tic+prev_command was the best row at the 0.25 s step, where the command of the
-# step before was the hidden state the GP needed. Each addition is run for every strategy below.
-BEST_ROW = "tic+policy_restarts"
+# TIC on the same seeds (report.best_row_table). TIC whose first rollout applies per-step random actions
+# (random_actions_first, pilco-matlab's first rollouts) instead of the paper's random linear policy. At the
+# learner's 0.5 s step it learned as many tuning trials as policy_restarts (76 against 74 of 80) in fewer
+# rollouts (median 5 against 6; docs/experiment.md, "The project's best row" and "The learner's time step",
+# has the tuning-seed evidence and says in which order it was measured). tic+prev_command was the best row
+# at the 0.25 s step, where the command of the step before was the hidden state the GP needed. Each
+# addition is run for every strategy below.
+BEST_ROW = "tic+random_actions_first"
 ADDITION_ROWS: tuple[str, ...] = (
-    "visual+policy_restarts", "visuo_tactile+policy_restarts", BEST_ROW,
+    "visual+random_actions_first", "visuo_tactile+random_actions_first", BEST_ROW,
+    "visual+policy_restarts", "visuo_tactile+policy_restarts", "tic+policy_restarts",
     "visual+prev_command", "visuo_tactile+prev_command", "tic+prev_command",
     "visual+slew_limit", "visuo_tactile+slew_limit", "tic+slew_limit",
-    "visual+random_actions_first", "visuo_tactile+random_actions_first", "tic+random_actions_first",
     "tic+no_Er_cost", "visuo_tactile+paper_fdes_2N")
 DEFAULT_ROWS = PAPER_ROWS + ADDITION_ROWS
 
