@@ -12,15 +12,12 @@ reactions`); a trial that ended before rollout i does not count there (n says ho
 from __future__ import annotations
 
 import argparse
-import json
-from collections import defaultdict
-from pathlib import Path
 
 import numpy as np
 
-
-def _row(data: dict) -> str:
-    return "+".join([data["strategy"], *data.get("additions", [])])
+from tic_common.files import FileFormatError
+from tic_experiment.plan import Row
+from tic_experiment.report import group, load_results
 
 
 def main(argv=None) -> int:
@@ -29,29 +26,23 @@ def main(argv=None) -> int:
     p.add_argument("--rows", nargs="+", default=["tic", "tic+no_Er_cost"], help="rows to print (strategy+additions)")
     p.add_argument("--rollouts", type=int, default=6, help="rollout indices to print, from 1")
     a = p.parse_args(argv)
-    reactions: dict[tuple[str, str], list[list[int]]] = defaultdict(list)
-    files = sorted(Path(a.folder).glob("*_trial*.json"))
-    if not files:
-        raise SystemExit(f"{a.folder}: no trial JSONs (*_trial*.json) here; give the folder the experiment wrote")
-    for path in files:
-        try:
-            data = json.loads(path.read_text())
-            counts = [int(r["reactions"]) for r in data["rollouts"]]
-            key = (data["object_name"], _row(data))
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
-            raise SystemExit(f"{path}: not a trial JSON with rollouts[i].reactions ({error}); "
-                             "remove it from the folder or rerun its trial") from None
-        reactions[key].append(counts)
+    try:
+        rows = {Row.parse(text) for text in a.rows}
+        results = load_results(a.folder)     # the report's reader: a bad file is named, with what to do
+    except (ValueError, FileFormatError) as error:
+        raise SystemExit(str(error)) from None
+    if not results:
+        raise SystemExit(f"{a.folder}: no trial JSONs (*trial*.json) here; give the folder the experiment wrote")
     print("| object | row | rollout | n | share reacting | mean | p75 | p90 | median |")
     print("|---|---|---|---|---|---|---|---|---|")
-    for (obj, row), trials in sorted(reactions.items(), key=lambda kv: (kv[0][0] != "cup", kv[0][1])):
-        if row not in a.rows:
+    for (obj, row), trials in group(results).items():
+        if row not in rows:
             continue
         for i in range(a.rollouts):
-            values = np.array([t[i] for t in trials if len(t) > i])
+            values = np.array([t.rollouts[i].reactions for t in trials if len(t.rollouts) > i])
             if values.size == 0:
                 break
-            print(f"| {obj} | {row} | {i + 1} | {values.size} | {np.mean(values > 0):.0%} | {values.mean():.1f} | "
+            print(f"| {obj} | {row.name} | {i + 1} | {values.size} | {np.mean(values > 0):.0%} | {values.mean():.1f} | "
                   f"{np.percentile(values, 75):.0f} | {np.percentile(values, 90):.0f} | {np.median(values):.0f} |")
     return 0
 

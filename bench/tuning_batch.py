@@ -156,7 +156,7 @@ def main(argv=None) -> int:
             self._rng = camera_rng(seed + noise["offset"])
 
     sim_env.InProcessHandEnv.__init__ = init
-    args = Namespace(dt=a.dt, horizon=a.horizon, hold_time=10.0, max_rollouts=a.max_rollouts,
+    args = Namespace(dt=a.dt, horizon=a.horizon, hold_time=RolloutSettings.hold_time, max_rollouts=a.max_rollouts,
                      max_policy_iter=a.max_policy_iter, additions=tuple(a.additions), camera_latency=a.camera_latency,
                      learner_overrides=dict(_override(x) for x in a.set),
                      sim_scales={k: float(v) for k, v in (x.split("=") for x in a.sim_scale)})
